@@ -1,0 +1,297 @@
+//! Binned SAH bounding volume hierarchy, built on the CPU, flattened into the layout the kernels walk.
+//!
+//! Each GPU node stores the bounds of both children, so a traversal step tests two boxes with one fetch
+//! and descends into the nearer child first (Aila & Laine's layout). The same builder serves both levels:
+//! bottom-level trees over triangles and top-level trees over instance bounds, one per frame.
+
+use glam::Vec3;
+
+use crate::layout::GpuBvhNode;
+
+/// Child slot that holds nothing: a box no ray can enter.
+pub const EMPTY_CHILD: u32 = u32::MAX;
+
+const BINS: usize = 16;
+/// Cost of one node visit relative to one primitive test.
+const TRAVERSAL_COST: f32 = 1.0;
+
+#[derive(Clone, Copy, Debug)]
+pub struct Aabb {
+    pub lo: Vec3,
+    pub hi: Vec3,
+}
+
+impl Aabb {
+    pub const EMPTY: Aabb = Aabb { lo: Vec3::splat(f32::INFINITY), hi: Vec3::splat(f32::NEG_INFINITY) };
+
+    pub fn grow(&mut self, o: &Aabb) {
+        self.lo = self.lo.min(o.lo);
+        self.hi = self.hi.max(o.hi);
+    }
+
+    pub fn grow_point(&mut self, p: Vec3) {
+        self.lo = self.lo.min(p);
+        self.hi = self.hi.max(p);
+    }
+
+    pub fn half_area(&self) -> f32 {
+        let d = (self.hi - self.lo).max(Vec3::ZERO);
+        d.x * d.y + d.y * d.z + d.z * d.x
+    }
+
+    pub fn centre(&self) -> Vec3 {
+        (self.lo + self.hi) * 0.5
+    }
+}
+
+/// A built hierarchy: GPU nodes (root at index 0, child indices local to this tree) and the primitive
+/// order that leaves index into.
+#[derive(Debug, Clone)]
+pub struct Bvh {
+    pub nodes: Vec<GpuBvhNode>,
+    /// `order[k]` = the input primitive stored at leaf position k.
+    pub order: Vec<u32>,
+}
+
+enum Tmp {
+    Leaf { bounds: Aabb, first: u32, count: u32 },
+    Inner { bounds: Aabb, left: usize, right: usize },
+}
+
+/// Builds a tree over `prims` with at most `max_leaf` primitives per leaf (where SAH allows).
+pub fn build(prims: &[Aabb], max_leaf: usize) -> Bvh {
+    assert!(!prims.is_empty(), "a BVH needs at least one primitive");
+    let max_leaf = max_leaf.max(1);
+    let centres: Vec<Vec3> = prims.iter().map(Aabb::centre).collect();
+    let mut order: Vec<u32> = (0..prims.len() as u32).collect();
+    let mut tmp: Vec<Tmp> = Vec::with_capacity(prims.len() * 2 / max_leaf.max(1) + 1);
+    // Explicit stack of (range start, range end, slot in tmp to fill); slot usize::MAX = the root.
+    tmp.push(Tmp::Leaf { bounds: Aabb::EMPTY, first: 0, count: 0 });
+    let mut stack = vec![(0usize, prims.len(), 0usize)];
+    while let Some((start, end, slot)) = stack.pop() {
+        let idx = &mut order[start..end];
+        let mut bounds = Aabb::EMPTY;
+        let mut cb = Aabb::EMPTY;
+        for &i in idx.iter() {
+            bounds.grow(&prims[i as usize]);
+            cb.grow_point(centres[i as usize]);
+        }
+        let n = idx.len();
+        let split = if n <= 1 { None } else { find_split(prims, &centres, idx, &bounds, &cb) };
+        let leaf_cost = n as f32;
+        let mid = match split {
+            Some((axis, pos, cost)) if cost < leaf_cost || n > max_leaf => {
+                let mut m = partition(idx, |i| centres[i as usize][axis] < pos);
+                if m == 0 || m == n {
+                    m = n / 2; // all centroids on one side of every bin boundary: split by count
+                }
+                Some(m)
+            }
+            None if n > max_leaf => Some(n / 2), // coincident centroids
+            _ => None,
+        };
+        match mid {
+            None => tmp[slot] = Tmp::Leaf { bounds, first: start as u32, count: n as u32 },
+            Some(m) => {
+                let left = tmp.len();
+                tmp.push(Tmp::Leaf { bounds: Aabb::EMPTY, first: 0, count: 0 });
+                tmp.push(Tmp::Leaf { bounds: Aabb::EMPTY, first: 0, count: 0 });
+                tmp[slot] = Tmp::Inner { bounds, left, right: left + 1 };
+                stack.push((start + m, end, left + 1));
+                stack.push((start, start + m, left));
+            }
+        }
+    }
+    Bvh { nodes: flatten(&tmp), order }
+}
+
+/// Best SAH split over three axes: (axis, centroid position, cost in primitive-test units).
+fn find_split(prims: &[Aabb], centres: &[Vec3], idx: &[u32], bounds: &Aabb, cb: &Aabb) -> Option<(usize, f32, f32)> {
+    let parent_area = bounds.half_area().max(f32::MIN_POSITIVE);
+    let mut best: Option<(usize, f32, f32)> = None;
+    for axis in 0..3 {
+        let (lo, hi) = (cb.lo[axis], cb.hi[axis]);
+        if hi - lo <= f32::EPSILON * lo.abs().max(hi.abs()).max(1e-30) {
+            continue;
+        }
+        let scale = BINS as f32 / (hi - lo);
+        let mut bin_bounds = [Aabb::EMPTY; BINS];
+        let mut bin_count = [0u32; BINS];
+        for &i in idx {
+            let b = (((centres[i as usize][axis] - lo) * scale) as usize).min(BINS - 1);
+            bin_count[b] += 1;
+            bin_bounds[b].grow(&prims[i as usize]);
+        }
+        let mut right_area = [0.0f32; BINS];
+        let mut acc = Aabb::EMPTY;
+        let mut cnt = 0;
+        let mut right_count = [0u32; BINS];
+        for b in (1..BINS).rev() {
+            acc.grow(&bin_bounds[b]);
+            cnt += bin_count[b];
+            right_area[b] = acc.half_area();
+            right_count[b] = cnt;
+        }
+        let mut left = Aabb::EMPTY;
+        let mut left_count = 0;
+        for b in 0..BINS - 1 {
+            left.grow(&bin_bounds[b]);
+            left_count += bin_count[b];
+            if left_count == 0 || right_count[b + 1] == 0 {
+                continue;
+            }
+            let cost = TRAVERSAL_COST
+                + (left.half_area() * left_count as f32 + right_area[b + 1] * right_count[b + 1] as f32) / parent_area;
+            if best.is_none_or(|(_, _, c)| cost < c) {
+                best = Some((axis, lo + (b + 1) as f32 / scale, cost));
+            }
+        }
+    }
+    best
+}
+
+fn partition(idx: &mut [u32], pred: impl Fn(u32) -> bool) -> usize {
+    let mut m = 0;
+    for k in 0..idx.len() {
+        if pred(idx[k]) {
+            idx.swap(k, m);
+            m += 1;
+        }
+    }
+    m
+}
+
+fn child_ref(tmp: &[Tmp], t: usize, gpu_index: &[u32]) -> (Aabb, u32, u32) {
+    match tmp[t] {
+        Tmp::Leaf { bounds, first, count } => (bounds, first, count),
+        Tmp::Inner { bounds, .. } => (bounds, gpu_index[t], 0),
+    }
+}
+
+fn flatten(tmp: &[Tmp]) -> Vec<GpuBvhNode> {
+    // Interior nodes get GPU indices in depth-first order, so a parent sits just before its left subtree.
+    let mut gpu_index = vec![u32::MAX; tmp.len()];
+    let mut interior = Vec::new();
+    let mut stack = vec![0usize];
+    while let Some(t) = stack.pop() {
+        if let Tmp::Inner { left, right, .. } = tmp[t] {
+            gpu_index[t] = interior.len() as u32;
+            interior.push(t);
+            stack.push(right);
+            stack.push(left);
+        }
+    }
+    let node = |a: (Aabb, u32, u32), b: (Aabb, u32, u32)| GpuBvhNode {
+        a_lo: a.0.lo.into(),
+        a_child: a.1,
+        a_hi: a.0.hi.into(),
+        a_count: a.2,
+        b_lo: b.0.lo.into(),
+        b_child: b.1,
+        b_hi: b.0.hi.into(),
+        b_count: b.2,
+    };
+    if interior.is_empty() {
+        // The whole tree is one leaf: a root whose second child is empty.
+        return vec![node(child_ref(tmp, 0, &gpu_index), (Aabb::EMPTY, EMPTY_CHILD, 0))];
+    }
+    interior
+        .iter()
+        .map(|&t| match tmp[t] {
+            Tmp::Inner { left, right, .. } => {
+                node(child_ref(tmp, left, &gpu_index), child_ref(tmp, right, &gpu_index))
+            }
+            Tmp::Leaf { .. } => unreachable!(),
+        })
+        .collect()
+}
+
+/// Sum of the SAH costs of every node (for tests and build reports).
+pub fn sah_cost(bvh: &Bvh) -> f32 {
+    let area = |lo: [f32; 3], hi: [f32; 3]| Aabb { lo: lo.into(), hi: hi.into() }.half_area();
+    let n0 = &bvh.nodes[0];
+    let root = {
+        let mut b = Aabb { lo: n0.a_lo.into(), hi: n0.a_hi.into() };
+        if n0.b_child != EMPTY_CHILD {
+            b.grow(&Aabb { lo: n0.b_lo.into(), hi: n0.b_hi.into() });
+        }
+        b.half_area().max(f32::MIN_POSITIVE)
+    };
+    let mut cost = 0.0;
+    for n in &bvh.nodes {
+        for (lo, hi, child, count) in [(n.a_lo, n.a_hi, n.a_child, n.a_count), (n.b_lo, n.b_hi, n.b_child, n.b_count)] {
+            if child == EMPTY_CHILD {
+                continue;
+            }
+            let a = area(lo, hi) / root;
+            cost += if count > 0 { a * count as f32 } else { a * TRAVERSAL_COST };
+        }
+    }
+    cost
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn boxes(n: usize) -> Vec<Aabb> {
+        // A deterministic scatter of small boxes.
+        (0..n)
+            .map(|i| {
+                let h = (i as u32).wrapping_mul(2654435761);
+                let p = Vec3::new((h & 1023) as f32, ((h >> 10) & 1023) as f32, ((h >> 20) & 1023) as f32);
+                Aabb { lo: p, hi: p + Vec3::splat(1.0 + (i % 7) as f32) }
+            })
+            .collect()
+    }
+
+    /// Every primitive appears in exactly one leaf, and each child box contains what is below it.
+    fn check(bvh: &Bvh, prims: &[Aabb]) {
+        let mut seen = vec![0u32; prims.len()];
+        let mut stack = vec![0u32];
+        while let Some(i) = stack.pop() {
+            let n = &bvh.nodes[i as usize];
+            for (lo, hi, child, count) in [(n.a_lo, n.a_hi, n.a_child, n.a_count), (n.b_lo, n.b_hi, n.b_child, n.b_count)] {
+                if child == EMPTY_CHILD {
+                    continue;
+                }
+                let b = Aabb { lo: lo.into(), hi: hi.into() };
+                if count == 0 {
+                    stack.push(child);
+                    continue;
+                }
+                for k in child..child + count {
+                    let p = bvh.order[k as usize] as usize;
+                    seen[p] += 1;
+                    assert!(prims[p].lo.cmpge(b.lo).all() && prims[p].hi.cmple(b.hi).all());
+                }
+            }
+        }
+        assert!(seen.iter().all(|&s| s == 1), "each primitive in exactly one leaf");
+    }
+
+    #[test]
+    fn covers_every_primitive_once() {
+        for n in [1, 2, 3, 5, 64, 1000, 20_000] {
+            let prims = boxes(n);
+            let bvh = build(&prims, 4);
+            check(&bvh, &prims);
+        }
+    }
+
+    #[test]
+    fn coincident_primitives_still_split() {
+        let prims = vec![Aabb { lo: Vec3::ZERO, hi: Vec3::ONE }; 100];
+        let bvh = build(&prims, 4);
+        check(&bvh, &prims);
+        assert!(bvh.nodes.len() > 1);
+    }
+
+    #[test]
+    fn sah_beats_a_degenerate_tree() {
+        // A SAH tree over scattered boxes costs far less than testing every box.
+        let prims = boxes(4096);
+        let bvh = build(&prims, 4);
+        assert!(sah_cost(&bvh) < 4096.0 * 0.05, "SAH cost {}", sah_cost(&bvh));
+    }
+}

@@ -1,0 +1,30 @@
+//! gridlight's renderer: a wgpu compute **wavefront** path tracer for glTF 2.0 scenes.
+//!
+//! A worker renders arbitrary sets of pixels drawn from anywhere in an animation. The core types:
+//!
+//! - [`Scene`] (built from a [`SceneSpec`]): a glTF file or `builtin:cornell` flattened for a frame range;
+//!   only instance transforms, cameras and punctual lights vary per frame.
+//! - [`Renderer`]: the scene on the GPU (two-level SAH BVH, packed textures, light alias table) and the
+//!   wavefront kernels of `shaders/` — generate → intersect → escaped/shade → shadow → accumulate.
+//! - [`PixelBatch`] → [`BatchResult`]: (frame, x, y) triples with a sample range in, per-pixel RGB sums,
+//!   sample counts and work counters out.
+//! - [`Gpu`]: getting a device, kept apart from using one, so tests and tools pass their own.
+//!
+//! The invariant everything rests on: sample j of pixel (x, y) of frame f is a pure function of
+//! (scene, f, x, y, j, seed). The sampler is keyed by exactly those, each path is computed by one thread
+//! whatever its queue position, and each pixel sums its samples in sample order — so a pixel rendered
+//! alone, in a batch of ten or in a batch of 100 000 from 48 frames gives bit-identical values.
+
+pub mod bvh;
+pub mod exr_out;
+pub mod gpu;
+pub mod integrator;
+pub mod layout;
+pub mod scene;
+pub mod shaders;
+pub mod sobol;
+pub mod upload;
+
+pub use gpu::{Gpu, GpuError};
+pub use integrator::{BatchResult, PixelBatch, PixelRef, RenderError, Renderer, RendererOptions, WorkCounters};
+pub use scene::{CameraOverride, LookAt, MaterialMode, RenderSettings, Scene, SceneError, SceneSource, SceneSpec};

@@ -1,0 +1,365 @@
+//! glTF 2.0 (.gltf + .bin + images, or .glb) → [`Asset`]: only what the kernels read.
+//!
+//! Every problem is reported with the file's path; nothing here panics on bad input.
+
+use std::path::Path;
+
+use glam::{Mat4, Quat, Vec2, Vec3, Vec4};
+use gltf::animation::util::ReadOutputs;
+
+use super::anim::{Channel, Interpolation, Local, Path as AnimPath};
+use super::{
+    AlphaMode, Asset, Image, LightDef, MAX_IMAGE_SIDE, MAX_TRIANGLES, Material, Node, Primitive, Projection,
+    SceneError, TexRef, Wrap,
+};
+
+/// Extensions a file may require that the renderer understands.
+const UNDERSTOOD: &[&str] = &["KHR_materials_emissive_strength", "KHR_lights_punctual", "KHR_texture_transform"];
+/// Files larger than this are refused before they are read into memory.
+const MAX_FILE_BYTES: u64 = 4 << 30;
+
+pub(crate) fn load(path: &Path) -> Result<Asset, SceneError> {
+    let gltf_err = |source| SceneError::Gltf { path: path.to_path_buf(), source };
+    let meta = std::fs::metadata(path).map_err(|e| SceneError::invalid(path, format!("cannot open: {e}")))?;
+    if meta.len() > MAX_FILE_BYTES {
+        return Err(SceneError::invalid(path, format!("{} bytes is larger than the supported 4 GiB", meta.len())));
+    }
+    let bytes = std::fs::read(path).map_err(|e| SceneError::invalid(path, format!("cannot read: {e}")))?;
+    // Check required extensions before validation, so that a Draco or meshopt file gets a message that
+    // says what to do rather than a validation error about accessors it cannot read.
+    if let Ok(unvalidated) = gltf::Gltf::from_slice_without_validation(&bytes) {
+        let missing: Vec<&str> = unvalidated.extensions_required().filter(|e| !UNDERSTOOD.contains(e)).collect();
+        if !missing.is_empty() {
+            return Err(SceneError::invalid(
+                path,
+                format!(
+                    "requires unsupported extension(s) {} (decompress Draco/meshopt/KTX2 files first, \
+                     e.g. with gltf-transform)",
+                    missing.join(", ")
+                ),
+            ));
+        }
+    }
+    let gltf::Gltf { document, blob } = gltf::Gltf::from_slice(&bytes).map_err(gltf_err)?;
+    drop(bytes);
+    let base = path.parent().unwrap_or(Path::new("."));
+    let buffers = gltf::import_buffers(&document, Some(base), blob).map_err(gltf_err)?;
+
+    let mut asset = Asset { path: path.to_path_buf(), ..Asset::default() };
+    asset.images = load_images(path, &document, base, &buffers)?;
+    asset.materials = document.materials().map(|m| material(&mut asset, &m)).collect();
+    if let Some(lights) = document.lights() {
+        for l in lights {
+            let c = Vec3::from(l.color()) * l.intensity();
+            let def = match l.kind() {
+                gltf::khr_lights_punctual::Kind::Directional => LightDef::Directional(c),
+                gltf::khr_lights_punctual::Kind::Point => LightDef::Point(c),
+                gltf::khr_lights_punctual::Kind::Spot { .. } => {
+                    asset.warn("spot light rendered as a point light (cone falloff not modelled)");
+                    LightDef::Point(c)
+                }
+            };
+            asset.lights.push(def);
+            if l.range().is_some() {
+                asset.warn("KHR_lights_punctual 'range' ignored (pure inverse-square falloff)");
+            }
+        }
+    }
+    let mut triangles = 0usize;
+    for mesh in document.meshes() {
+        let mut prims = Vec::new();
+        for (pi, p) in mesh.primitives().enumerate() {
+            let where_ = format!("mesh {} ('{}') primitive {pi}", mesh.index(), mesh.name().unwrap_or(""));
+            if let Some(prim) = primitive(&mut asset, &buffers, &p, &where_)? {
+                triangles += prim.indices.len();
+                if triangles > MAX_TRIANGLES {
+                    return Err(SceneError::invalid(path, format!("more than {MAX_TRIANGLES} triangles")));
+                }
+                prims.push(prim);
+            }
+        }
+        asset.meshes.push(prims);
+    }
+    for n in document.nodes() {
+        let local = match n.transform() {
+            gltf::scene::Transform::Matrix { matrix } => Local::Matrix(Mat4::from_cols_array_2d(&matrix)),
+            gltf::scene::Transform::Decomposed { translation, rotation, scale } => Local::Trs {
+                t: translation.into(),
+                r: Quat::from_array(rotation).normalize(),
+                s: scale.into(),
+            },
+        };
+        let m = match local {
+            Local::Matrix(m) => m,
+            Local::Trs { t, r, s } => Mat4::from_scale_rotation_translation(s, r, t),
+        };
+        if !m.is_finite() {
+            return Err(SceneError::invalid(path, format!("node {} has a non-finite transform", n.index())));
+        }
+        if n.skin().is_some() {
+            asset.warn("skinning ignored: skinned meshes are drawn in bind pose with the node transform");
+        }
+        let camera = n.camera().map(|c| match c.projection() {
+            gltf::camera::Projection::Perspective(p) => Projection::Perspective { yfov: p.yfov() },
+            gltf::camera::Projection::Orthographic(o) => Projection::Orthographic { ymag: o.ymag() },
+        });
+        if let Some(Projection::Perspective { yfov }) = camera
+            && !(yfov > 0.0 && yfov < std::f32::consts::PI)
+        {
+            return Err(SceneError::invalid(path, format!("camera on node {} has yfov {yfov}", n.index())));
+        }
+        asset.nodes.push(Node {
+            local,
+            children: n.children().map(|c| c.index()).collect(),
+            mesh: n.mesh().map(|m| m.index()),
+            camera,
+            light: n.light().map(|l| l.index()),
+        });
+    }
+    asset.roots = match document.default_scene().or_else(|| document.scenes().next()) {
+        Some(s) => s.nodes().map(|n| n.index()).collect(),
+        None => (0..asset.nodes.len()).collect(),
+    };
+    for a in document.animations() {
+        for ch in a.channels() {
+            let reader = ch.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
+            let path_kind = match ch.target().property() {
+                gltf::animation::Property::Translation => AnimPath::Translation,
+                gltf::animation::Property::Rotation => AnimPath::Rotation,
+                gltf::animation::Property::Scale => AnimPath::Scale,
+                gltf::animation::Property::MorphTargetWeights => {
+                    asset.warn("morph target weight animation ignored (base shape rendered)");
+                    continue;
+                }
+            };
+            let interpolation = match ch.sampler().interpolation() {
+                gltf::animation::Interpolation::Linear => Interpolation::Linear,
+                gltf::animation::Interpolation::Step => Interpolation::Step,
+                gltf::animation::Interpolation::CubicSpline => Interpolation::CubicSpline,
+            };
+            let bad = |what: &str| SceneError::invalid(path, format!("animation {} channel: {what}", a.index()));
+            let times: Vec<f32> = reader.read_inputs().ok_or_else(|| bad("no key times"))?.collect();
+            let values: Vec<Vec4> = match reader.read_outputs().ok_or_else(|| bad("no key values"))? {
+                ReadOutputs::Translations(it) | ReadOutputs::Scales(it) => it.map(|v| Vec3::from(v).extend(0.0)).collect(),
+                ReadOutputs::Rotations(r) => r.into_f32().map(Vec4::from).collect(),
+                ReadOutputs::MorphTargetWeights(_) => continue,
+            };
+            let per_key = if interpolation == Interpolation::CubicSpline { 3 } else { 1 };
+            if times.is_empty() || values.len() != times.len() * per_key {
+                return Err(bad(&format!("{} key times but {} values", times.len(), values.len())));
+            }
+            if times.iter().any(|t| !t.is_finite()) || times.windows(2).any(|w| w[1] < w[0]) {
+                return Err(bad("key times are not finite and increasing"));
+            }
+            if values.iter().any(|v| !v.is_finite()) {
+                return Err(bad("non-finite key values"));
+            }
+            asset.channels.push(Channel {
+                node: ch.target().node().index(),
+                path: path_kind,
+                interpolation,
+                times,
+                values,
+            });
+        }
+    }
+    Ok(asset)
+}
+
+fn load_images(
+    path: &Path,
+    document: &gltf::Document,
+    base: &Path,
+    buffers: &[gltf::buffer::Data],
+) -> Result<Vec<Image>, SceneError> {
+    let mut out = Vec::new();
+    for img in document.images() {
+        let name = match img.source() {
+            gltf::image::Source::Uri { uri, .. } if !uri.starts_with("data:") => format!("image {} ('{uri}')", img.index()),
+            _ => format!("image {}", img.index()),
+        };
+        let data = gltf::image::Data::from_source(img.source(), Some(base), buffers)
+            .map_err(|e| SceneError::invalid(path, format!("{name}: {e}")))?;
+        if data.width == 0 || data.height == 0 || data.width > MAX_IMAGE_SIDE || data.height > MAX_IMAGE_SIDE {
+            return Err(SceneError::invalid(
+                path,
+                format!("{name} is {}x{}; sides must be 1..={MAX_IMAGE_SIDE}", data.width, data.height),
+            ));
+        }
+        out.push(Image { width: data.width, height: data.height, texels: to_rgba8(&data) });
+    }
+    Ok(out)
+}
+
+/// Any decoded glTF image format → packed RGBA8 (16-bit and float images are quantised).
+fn to_rgba8(d: &gltf::image::Data) -> Vec<u32> {
+    use gltf::image::Format as F;
+    let (channels, bytes_per) = match d.format {
+        F::R8 => (1, 1),
+        F::R8G8 => (2, 1),
+        F::R8G8B8 => (3, 1),
+        F::R8G8B8A8 => (4, 1),
+        F::R16 => (1, 2),
+        F::R16G16 => (2, 2),
+        F::R16G16B16 => (3, 2),
+        F::R16G16B16A16 => (4, 2),
+        F::R32G32B32FLOAT => (3, 4),
+        F::R32G32B32A32FLOAT => (4, 4),
+    };
+    let texel = channels * bytes_per;
+    d.pixels
+        .chunks_exact(texel)
+        .map(|px| {
+            let ch = |c: usize| -> u32 {
+                let b = &px[c * bytes_per..(c + 1) * bytes_per];
+                match bytes_per {
+                    1 => b[0] as u32,
+                    2 => (u16::from_le_bytes([b[0], b[1]]) >> 8) as u32,
+                    _ => (f32::from_le_bytes([b[0], b[1], b[2], b[3]]).clamp(0.0, 1.0) * 255.0 + 0.5) as u32,
+                }
+            };
+            let (r, g, b, a) = match channels {
+                1 => (ch(0), ch(0), ch(0), 255),
+                2 => (ch(0), ch(0), ch(0), ch(1)),
+                3 => (ch(0), ch(1), ch(2), 255),
+                _ => (ch(0), ch(1), ch(2), ch(3)),
+            };
+            r | (g << 8) | (b << 16) | (a << 24)
+        })
+        .collect()
+}
+
+fn tex_ref(asset: &mut Asset, info: gltf::texture::Info<'_>) -> Option<TexRef> {
+    let tex = info.texture();
+    let image = tex.source().index() as u32;
+    if image as usize >= asset.images.len() {
+        return None;
+    }
+    let mut tex_coord = info.tex_coord();
+    let mut uv_transform = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+    if let Some(t) = info.texture_transform() {
+        let [ox, oy] = t.offset();
+        let [sx, sy] = t.scale();
+        let (s, c) = t.rotation().sin_cos();
+        // T · R · S, with glTF's rotation sign convention.
+        uv_transform = [[c * sx, s * sy, ox], [-s * sx, c * sy, oy]];
+        if let Some(tc) = t.tex_coord() {
+            tex_coord = tc;
+        }
+    }
+    if tex_coord != 0 {
+        asset.warn("textures on TEXCOORD_1 or higher read TEXCOORD_0 (only one UV set is loaded)");
+    }
+    let s = tex.sampler();
+    let wrap = |w| match w {
+        gltf::texture::WrappingMode::ClampToEdge => Wrap::Clamp,
+        gltf::texture::WrappingMode::MirroredRepeat => Wrap::Mirror,
+        gltf::texture::WrappingMode::Repeat => Wrap::Repeat,
+    };
+    Some(TexRef {
+        image,
+        wrap_s: wrap(s.wrap_s()),
+        wrap_t: wrap(s.wrap_t()),
+        nearest: s.mag_filter() == Some(gltf::texture::MagFilter::Nearest),
+        uv_transform,
+    })
+}
+
+fn material(asset: &mut Asset, m: &gltf::Material<'_>) -> Material {
+    let pbr = m.pbr_metallic_roughness();
+    if m.normal_texture().is_some() {
+        asset.warn("normal maps ignored (interpolated vertex normals are used)");
+    }
+    if m.occlusion_texture().is_some() {
+        asset.warn("occlusion textures ignored (the path tracer computes occlusion)");
+    }
+    let strength = m.emissive_strength().unwrap_or(1.0);
+    Material {
+        name: m.name().unwrap_or("unnamed").to_owned(),
+        base_color: pbr.base_color_factor(),
+        base_color_tex: pbr.base_color_texture().and_then(|i| tex_ref(asset, i)),
+        metallic: pbr.metallic_factor(),
+        roughness: pbr.roughness_factor(),
+        metallic_roughness_tex: pbr.metallic_roughness_texture().and_then(|i| tex_ref(asset, i)),
+        emissive: m.emissive_factor().map(|e| e * strength),
+        emissive_tex: m.emissive_texture().and_then(|i| tex_ref(asset, i)),
+        alpha: match m.alpha_mode() {
+            gltf::material::AlphaMode::Opaque => AlphaMode::Opaque,
+            gltf::material::AlphaMode::Mask => AlphaMode::Mask(m.alpha_cutoff().unwrap_or(0.5)),
+            gltf::material::AlphaMode::Blend => AlphaMode::Blend,
+        },
+        double_sided: m.double_sided(),
+    }
+}
+
+fn primitive(
+    asset: &mut Asset,
+    buffers: &[gltf::buffer::Data],
+    p: &gltf::Primitive<'_>,
+    where_: &str,
+) -> Result<Option<Primitive>, SceneError> {
+    use gltf::mesh::Mode;
+    let path = asset.path.clone();
+    let bad = |what: String| SceneError::invalid(&path, format!("{where_}: {what}"));
+    if !matches!(p.mode(), Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan) {
+        asset.warn(format!("{:?} primitives ignored (only triangles are rendered)", p.mode()));
+        return Ok(None);
+    }
+    if p.morph_targets().len() > 0 {
+        asset.warn("morph targets ignored (base shape rendered)");
+    }
+    let reader = p.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
+    let Some(positions) = reader.read_positions() else {
+        return Err(bad("has no POSITION attribute".into()));
+    };
+    let positions: Vec<Vec3> = positions.map(Vec3::from).collect();
+    if let Some(i) = positions.iter().position(|v| !v.is_finite()) {
+        return Err(bad(format!("vertex {i} has a non-finite position {:?}", positions[i])));
+    }
+    let n = positions.len();
+    let normals: Option<Vec<Vec3>> = reader.read_normals().map(|it| it.map(Vec3::from).collect());
+    if let Some(ns) = &normals {
+        if ns.len() != n {
+            return Err(bad(format!("{} normals for {n} positions", ns.len())));
+        }
+        if ns.iter().any(|v| !v.is_finite()) {
+            return Err(bad("non-finite normals".into()));
+        }
+    }
+    let uvs: Option<Vec<Vec2>> = reader.read_tex_coords(0).map(|t| t.into_f32().map(Vec2::from).collect());
+    if let Some(uv) = &uvs
+        && (uv.len() != n || uv.iter().any(|v| !v.is_finite()))
+    {
+        return Err(bad("TEXCOORD_0 does not match POSITION or is not finite".into()));
+    }
+    let flat: Vec<u32> = match reader.read_indices() {
+        Some(i) => i.into_u32().collect(),
+        None => (0..n as u32).collect(),
+    };
+    if let Some(&i) = flat.iter().find(|&&i| i as usize >= n) {
+        return Err(bad(format!("index {i} is out of range for {n} vertices")));
+    }
+    let tris: Vec<[u32; 3]> = match p.mode() {
+        Mode::Triangles => flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+        Mode::TriangleStrip => (0..flat.len().saturating_sub(2))
+            .map(|k| if k % 2 == 0 { [flat[k], flat[k + 1], flat[k + 2]] } else { [flat[k], flat[k + 2], flat[k + 1]] })
+            .collect(),
+        _ => (1..flat.len().saturating_sub(1)).map(|k| [flat[0], flat[k], flat[k + 1]]).collect(),
+    };
+    let before = tris.len();
+    let indices: Vec<[u32; 3]> = tris
+        .into_iter()
+        .filter(|t| {
+            let [a, b, c] = t.map(|i| positions[i as usize]);
+            (b - a).cross(c - a).length_squared() > 0.0
+        })
+        .collect();
+    if indices.len() < before {
+        asset.warn(format!("{} degenerate (zero-area) triangles skipped", before - indices.len()));
+    }
+    if indices.is_empty() {
+        return Ok(None);
+    }
+    let material = p.material().index().map_or(u32::MAX, |i| i as u32);
+    Ok(Some(Primitive { positions, normals, uvs, indices, material }))
+}

@@ -1,0 +1,575 @@
+//! The scene as the kernels see it: flat triangle arrays, materials, packed textures, and per frame only
+//! what changes (camera, instance transforms, punctual lights).
+//!
+//! A glTF asset (or the built-in Cornell box) is flattened once for a frame range by [`Scene::build`].
+//! Geometry that never moves is baked into world space as mesh 0; every node under an animated node keeps
+//! its object-space mesh and becomes an instance whose transform is sampled per frame. Only that changes
+//! per frame, so one upload serves every frame and a batch may mix pixels of many frames.
+
+mod anim;
+pub mod camera;
+mod cornell;
+mod gltf_load;
+
+use std::fmt;
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+
+use glam::{Mat4, Vec2, Vec3};
+
+pub use camera::{Camera, CameraOverride, LookAt, Projection};
+
+/// Why a scene could not be built. Every variant names the file (or `builtin:…`) and the problem.
+#[derive(Debug, thiserror::Error)]
+pub enum SceneError {
+    #[error("{path}: {source}")]
+    Gltf {
+        path: PathBuf,
+        #[source]
+        source: gltf::Error,
+    },
+    #[error("{path}: {problem}")]
+    Invalid { path: PathBuf, problem: String },
+    #[error("unknown built-in scene '{0}' (known: builtin:cornell)")]
+    UnknownBuiltin(String),
+    #[error("{0}")]
+    Settings(String),
+}
+
+impl SceneError {
+    pub(crate) fn invalid(path: &Path, problem: impl Into<String>) -> Self {
+        SceneError::Invalid { path: path.to_path_buf(), problem: problem.into() }
+    }
+}
+
+/// Which BSDF the kernels evaluate.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum MaterialMode {
+    /// glTF metallic-roughness: Lambert diffuse plus a GGX specular lobe (F0 = 0.04 for dielectrics).
+    #[default]
+    Pbr,
+    /// Everything two-sided Lambertian with the base colour as albedo (the reference renders' model).
+    Lambert,
+}
+
+impl fmt::Display for MaterialMode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            MaterialMode::Pbr => "pbr",
+            MaterialMode::Lambert => "lambert",
+        })
+    }
+}
+
+/// Film and integrator settings: part of the scene because a sample's value depends on them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RenderSettings {
+    pub width: u32,
+    pub height: u32,
+    /// Maximum number of path segments (1 = emitters only, 2 = direct lighting).
+    pub max_depth: u32,
+    pub materials: MaterialMode,
+    /// Global seed of the per-pixel sample sequences.
+    pub seed: u32,
+}
+
+impl Default for RenderSettings {
+    fn default() -> Self {
+        RenderSettings { width: 320, height: 240, max_depth: 8, materials: MaterialMode::Pbr, seed: 0 }
+    }
+}
+
+/// Where a scene comes from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum SceneSource {
+    /// `builtin:cornell`: the classic Cornell box with a 48-frame camera dolly, generated in code.
+    Cornell,
+    /// A `.gltf` or `.glb` file.
+    File(PathBuf),
+}
+
+impl SceneSource {
+    /// Parses `builtin:NAME` or a path.
+    pub fn parse(s: &str) -> Result<Self, SceneError> {
+        match s.strip_prefix("builtin:") {
+            Some("cornell") => Ok(SceneSource::Cornell),
+            Some(other) => Err(SceneError::UnknownBuiltin(other.to_owned())),
+            None => Ok(SceneSource::File(PathBuf::from(s))),
+        }
+    }
+
+    /// The label used in messages and hashes: `builtin:cornell` or the path.
+    pub fn label(&self) -> String {
+        match self {
+            SceneSource::Cornell => "builtin:cornell".to_owned(),
+            SceneSource::File(p) => p.display().to_string(),
+        }
+    }
+}
+
+/// Everything needed to build a [`Scene`].
+#[derive(Clone, Debug)]
+pub struct SceneSpec {
+    pub source: SceneSource,
+    /// Half-open range of frame numbers; frame f is evaluated at t = f / fps.
+    pub frames: Range<u32>,
+    pub fps: f32,
+    pub camera: CameraOverride,
+    /// Uniform environment radiance seen by every escaping ray.
+    pub env: [f32; 3],
+    pub settings: RenderSettings,
+}
+
+impl SceneSpec {
+    pub fn new(source: SceneSource, frames: Range<u32>, settings: RenderSettings) -> Self {
+        SceneSpec { source, frames, fps: 24.0, camera: CameraOverride::None, env: [0.0; 3], settings }
+    }
+}
+
+/// How alpha is interpreted (glTF `alphaMode`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum AlphaMode {
+    Opaque,
+    /// Texel alpha thresholded at the cutoff, then filtered: stochastic pass-through at cut-out edges.
+    Mask(f32),
+    /// Alpha used as a stochastic opacity, without refraction.
+    Blend,
+}
+
+/// Texture addressing outside [0, 1].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Wrap {
+    Repeat = 0,
+    Clamp = 1,
+    Mirror = 2,
+}
+
+/// A texture as one material slot uses it: an image, its sampler and its UV transform.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TexRef {
+    pub image: u32,
+    pub wrap_s: Wrap,
+    pub wrap_t: Wrap,
+    pub nearest: bool,
+    /// Row-major 2×3 affine map applied to TEXCOORD_0 (KHR_texture_transform).
+    pub uv_transform: [[f32; 3]; 2],
+}
+
+/// An RGBA8 image (sRGB-encoded colour, linear alpha), decoded to linear per texel in the kernels.
+#[derive(Clone, Debug)]
+pub struct Image {
+    pub width: u32,
+    pub height: u32,
+    /// One `u32` per texel, little-endian RGBA, row 0 at the top.
+    pub texels: Vec<u32>,
+}
+
+/// A glTF metallic-roughness material, reduced to what the kernels read.
+#[derive(Clone, Debug)]
+pub struct Material {
+    pub name: String,
+    pub base_color: [f32; 4],
+    pub base_color_tex: Option<TexRef>,
+    pub metallic: f32,
+    pub roughness: f32,
+    /// glTF: blue = metallic, green = roughness.
+    pub metallic_roughness_tex: Option<TexRef>,
+    /// emissiveFactor × KHR_materials_emissive_strength.
+    pub emissive: [f32; 3],
+    pub emissive_tex: Option<TexRef>,
+    pub alpha: AlphaMode,
+    pub double_sided: bool,
+}
+
+impl Default for Material {
+    /// The glTF default material: white, rough, dielectric... except that glTF's default metallic is 1,
+    /// which only applies to materials that exist; a primitive without a material is white Lambert.
+    fn default() -> Self {
+        Material {
+            name: "default".to_owned(),
+            base_color: [1.0; 4],
+            base_color_tex: None,
+            metallic: 0.0,
+            roughness: 1.0,
+            metallic_roughness_tex: None,
+            emissive: [0.0; 3],
+            emissive_tex: None,
+            alpha: AlphaMode::Opaque,
+            double_sided: false,
+        }
+    }
+}
+
+impl Material {
+    pub fn is_emissive(&self) -> bool {
+        self.emissive.iter().any(|&e| e > 0.0)
+    }
+}
+
+/// One triangle: three vertex indices and a material.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Triangle {
+    pub v: [u32; 3],
+    pub material: u32,
+}
+
+/// A range of triangles that shares one bottom-level BVH and one coordinate frame.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Mesh {
+    pub name: String,
+    pub triangles: Range<u32>,
+}
+
+/// A placement of a mesh; its transform is sampled per frame in [`FrameState::instance_world`].
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Instance {
+    pub mesh: u32,
+}
+
+/// KHR_lights_punctual lights, read as radiometric quantities (no 683 lm/W).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum PunctualLight {
+    /// Radiant intensity `color × intensity` [W/sr] at a world position.
+    Point { position: Vec3, intensity: Vec3 },
+    /// Irradiance `color × intensity` on a perpendicular surface; `direction` is where the light travels.
+    Directional { direction: Vec3, irradiance: Vec3 },
+}
+
+/// What changes from frame to frame.
+#[derive(Clone, Debug)]
+pub struct FrameState {
+    pub camera: Camera,
+    /// World-from-object matrix of every instance (index = instance).
+    pub instance_world: Vec<Mat4>,
+    pub lights: Vec<PunctualLight>,
+}
+
+/// A scene flattened for one frame range, ready for [`crate::Renderer::new`].
+#[derive(Clone, Debug)]
+pub struct Scene {
+    /// `builtin:cornell` or the file path.
+    pub label: String,
+    pub positions: Vec<Vec3>,
+    /// Per vertex; zero where the primitive had no NORMAL (the kernels then use the geometric normal).
+    pub normals: Vec<Vec3>,
+    pub uvs: Vec<Vec2>,
+    pub triangles: Vec<Triangle>,
+    /// Mesh 0 is the static geometry, already in world space.
+    pub meshes: Vec<Mesh>,
+    pub instances: Vec<Instance>,
+    pub materials: Vec<Material>,
+    pub images: Vec<Image>,
+    pub first_frame: u32,
+    /// One entry per frame of the range, starting at `first_frame`.
+    pub frames: Vec<FrameState>,
+    pub env: [f32; 3],
+    pub settings: RenderSettings,
+    /// Features seen and ignored (skins, morph targets, unsupported extensions…), each once.
+    pub warnings: Vec<String>,
+}
+
+/// Sizes above which a scene is refused rather than risking the GPU or the host running out of memory.
+pub const MAX_TRIANGLES: usize = 1 << 26;
+pub const MAX_IMAGE_SIDE: u32 = 16384;
+pub const MAX_FRAMES: u32 = 1 << 20;
+
+impl Scene {
+    /// Loads (or generates) the scene and flattens it for `spec.frames`.
+    pub fn build(spec: &SceneSpec) -> Result<Scene, SceneError> {
+        validate_spec(spec)?;
+        let asset = match &spec.source {
+            SceneSource::Cornell => cornell::asset(),
+            SceneSource::File(path) => gltf_load::load(path)?,
+        };
+        asset.flatten(spec)
+    }
+
+    pub fn frame_count(&self) -> u32 {
+        self.frames.len() as u32
+    }
+
+    pub fn frame_range(&self) -> Range<u32> {
+        self.first_frame..self.first_frame + self.frame_count()
+    }
+
+    /// The state of absolute frame number `frame`, if it is in the range.
+    pub fn frame(&self, frame: u32) -> Option<&FrameState> {
+        frame.checked_sub(self.first_frame).and_then(|i| self.frames.get(i as usize))
+    }
+
+    /// World-space bounds over every frame (used for directional-light power and ray epsilons).
+    pub fn world_bounds(&self) -> (Vec3, Vec3) {
+        let mut lo = Vec3::splat(f32::INFINITY);
+        let mut hi = Vec3::splat(f32::NEG_INFINITY);
+        let mut mesh_bounds = Vec::with_capacity(self.meshes.len());
+        for m in &self.meshes {
+            let (mut a, mut b) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
+            for t in &self.triangles[m.triangles.start as usize..m.triangles.end as usize] {
+                for &v in &t.v {
+                    a = a.min(self.positions[v as usize]);
+                    b = b.max(self.positions[v as usize]);
+                }
+            }
+            mesh_bounds.push((a, b));
+        }
+        for f in &self.frames {
+            for (inst, world) in self.instances.iter().zip(&f.instance_world) {
+                let (a, b) = mesh_bounds[inst.mesh as usize];
+                if a.x > b.x {
+                    continue;
+                }
+                for corner in 0..8 {
+                    let c = Vec3::new(
+                        if corner & 1 == 0 { a.x } else { b.x },
+                        if corner & 2 == 0 { a.y } else { b.y },
+                        if corner & 4 == 0 { a.z } else { b.z },
+                    );
+                    let w = world.transform_point3(c);
+                    lo = lo.min(w);
+                    hi = hi.max(w);
+                }
+            }
+        }
+        if lo.x > hi.x {
+            (Vec3::ZERO, Vec3::ONE)
+        } else {
+            (lo, hi)
+        }
+    }
+}
+
+fn validate_spec(spec: &SceneSpec) -> Result<(), SceneError> {
+    let s = &spec.settings;
+    let bad = |m: String| Err(SceneError::Settings(m));
+    if spec.frames.is_empty() {
+        return bad(format!("frame range {}..{} is empty", spec.frames.start, spec.frames.end));
+    }
+    if spec.frames.end - spec.frames.start > MAX_FRAMES {
+        return bad(format!("{} frames is more than the {MAX_FRAMES} supported", spec.frames.len()));
+    }
+    if !(spec.fps.is_finite() && spec.fps > 0.0) {
+        return bad(format!("fps must be a positive number, got {}", spec.fps));
+    }
+    if s.width == 0 || s.height == 0 || s.width > 1 << 15 || s.height > 1 << 15 {
+        return bad(format!("image size {}x{} must be between 1 and 32768 on each side", s.width, s.height));
+    }
+    if s.max_depth == 0 || s.max_depth > 64 {
+        return bad(format!("max depth {} must be between 1 and 64", s.max_depth));
+    }
+    if spec.env.iter().any(|c| !c.is_finite() || *c < 0.0) {
+        return bad(format!("environment radiance {:?} must be finite and non-negative", spec.env));
+    }
+    Ok(())
+}
+
+/// Unflattened asset: a node tree with local transforms, animations and primitives in object space.
+#[derive(Debug, Default)]
+pub(crate) struct Asset {
+    pub path: PathBuf,
+    pub nodes: Vec<Node>,
+    pub roots: Vec<usize>,
+    /// Per glTF mesh, its triangle primitives.
+    pub meshes: Vec<Vec<Primitive>>,
+    pub materials: Vec<Material>,
+    pub images: Vec<Image>,
+    pub lights: Vec<LightDef>,
+    pub channels: Vec<anim::Channel>,
+    pub warnings: Vec<String>,
+}
+
+#[derive(Debug, Clone)]
+pub(crate) struct Node {
+    pub local: anim::Local,
+    pub children: Vec<usize>,
+    pub mesh: Option<usize>,
+    pub camera: Option<Projection>,
+    pub light: Option<usize>,
+}
+
+#[derive(Debug, Clone)]
+pub(crate) struct Primitive {
+    pub positions: Vec<Vec3>,
+    pub normals: Option<Vec<Vec3>>,
+    pub uvs: Option<Vec<Vec2>>,
+    pub indices: Vec<[u32; 3]>,
+    pub material: u32,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum LightDef {
+    Point(Vec3),
+    Directional(Vec3),
+}
+
+impl Asset {
+    pub(crate) fn warn(&mut self, msg: impl Into<String>) {
+        let msg = msg.into();
+        if !self.warnings.contains(&msg) {
+            self.warnings.push(msg);
+        }
+    }
+
+    /// Nodes in depth-first order from the roots, with their parents (the glTF traversal order).
+    fn traversal(&self) -> Vec<(usize, Option<usize>)> {
+        let mut out = Vec::new();
+        let mut stack: Vec<(usize, Option<usize>)> = self.roots.iter().rev().map(|&r| (r, None)).collect();
+        let mut seen = vec![false; self.nodes.len()];
+        while let Some((n, parent)) = stack.pop() {
+            if std::mem::replace(&mut seen[n], true) {
+                continue; // a node reachable twice would be a cycle or a DAG; glTF forbids both
+            }
+            out.push((n, parent));
+            for &c in self.nodes[n].children.iter().rev() {
+                stack.push((c, Some(n)));
+            }
+        }
+        out
+    }
+
+    fn world_matrices(&self, order: &[(usize, Option<usize>)], t: f32) -> Vec<Mat4> {
+        let locals = anim::evaluate(&self.nodes, &self.channels, t);
+        let mut world = vec![Mat4::IDENTITY; self.nodes.len()];
+        for &(n, parent) in order {
+            world[n] = parent.map_or(Mat4::IDENTITY, |p| world[p]) * locals[n];
+        }
+        world
+    }
+
+    fn flatten(mut self, spec: &SceneSpec) -> Result<Scene, SceneError> {
+        let order = self.traversal();
+        // A node moves if it or an ancestor is animated; its meshes become instances.
+        let animated: Vec<bool> = {
+            let mut a = vec![false; self.nodes.len()];
+            for c in &self.channels {
+                a[c.node] = true;
+            }
+            for &(n, parent) in &order {
+                if let Some(p) = parent {
+                    a[n] |= a[p];
+                }
+            }
+            a
+        };
+        let t0 = spec.frames.start as f32 / spec.fps;
+        let world0 = self.world_matrices(&order, t0);
+
+        let mut scene = Scene {
+            label: spec.source.label(),
+            positions: Vec::new(),
+            normals: Vec::new(),
+            uvs: Vec::new(),
+            triangles: Vec::new(),
+            meshes: vec![Mesh { name: "static".into(), triangles: 0..0 }],
+            instances: vec![Instance { mesh: 0 }],
+            materials: std::mem::take(&mut self.materials),
+            images: std::mem::take(&mut self.images),
+            first_frame: spec.frames.start,
+            frames: Vec::new(),
+            env: spec.env,
+            settings: spec.settings.clone(),
+            warnings: Vec::new(),
+        };
+        let default_material = scene.materials.len() as u32;
+        scene.materials.push(Material::default());
+
+        // Static geometry first (baked to world space), then one mesh per animated glTF mesh.
+        for &(n, _) in &order {
+            if let (Some(m), false) = (self.nodes[n].mesh, animated[n]) {
+                self.append_mesh(&mut scene, m, world0[n], default_material);
+            }
+        }
+        scene.meshes[0].triangles = 0..scene.triangles.len() as u32;
+        let mut dynamic_nodes = Vec::new();
+        let mut mesh_of_gltf_mesh = std::collections::HashMap::new();
+        for &(n, _) in &order {
+            if let (Some(m), true) = (self.nodes[n].mesh, animated[n]) {
+                let mesh = *mesh_of_gltf_mesh.entry(m).or_insert_with(|| {
+                    let start = scene.triangles.len() as u32;
+                    self.append_mesh(&mut scene, m, Mat4::IDENTITY, default_material);
+                    scene.meshes.push(Mesh { name: format!("mesh {m}"), triangles: start..scene.triangles.len() as u32 });
+                    scene.meshes.len() as u32 - 1
+                });
+                scene.instances.push(Instance { mesh });
+                dynamic_nodes.push(n);
+            }
+        }
+        if scene.triangles.is_empty() {
+            return Err(SceneError::invalid(&self.path, "the scene has no (non-degenerate) triangles to render"));
+        }
+        if scene.triangles.len() > MAX_TRIANGLES {
+            return Err(SceneError::invalid(
+                &self.path,
+                format!("{} triangles is more than the {MAX_TRIANGLES} supported", scene.triangles.len()),
+            ));
+        }
+
+        let camera_node = order.iter().map(|&(n, _)| n).find(|&n| self.nodes[n].camera.is_some());
+        let (lo, hi) = scene.world_bounds();
+        let auto = camera::auto_camera(lo, hi);
+        if camera_node.is_none() && matches!(spec.camera, CameraOverride::None) {
+            self.warn(format!(
+                "no camera in the scene: automatic camera at {:?} looking along -Z (use --lookat to choose)",
+                auto.world.w_axis.truncate()
+            ));
+        }
+        let count = spec.frames.len() as u32;
+        for (i, frame) in spec.frames.clone().enumerate() {
+            let world = if self.channels.is_empty() { world0.clone() } else {
+                self.world_matrices(&order, frame as f32 / spec.fps)
+            };
+            let file_camera = camera_node.map(|n| Camera {
+                world: camera::rigid_part(world[n]),
+                projection: self.nodes[n].camera.unwrap(),
+            });
+            let camera = spec
+                .camera
+                .camera_at(i as u32, count)
+                .map_err(SceneError::Settings)?
+                .or(file_camera)
+                .unwrap_or(auto);
+            let mut instance_world = vec![Mat4::IDENTITY];
+            instance_world.extend(dynamic_nodes.iter().map(|&n| world[n]));
+            let lights = order
+                .iter()
+                .filter_map(|&(n, _)| {
+                    let def = self.lights[self.nodes[n].light?];
+                    let frame = camera::rigid_part(world[n]);
+                    Some(match def {
+                        LightDef::Point(i) => PunctualLight::Point { position: frame.w_axis.truncate(), intensity: i },
+                        LightDef::Directional(e) => PunctualLight::Directional {
+                            direction: -frame.z_axis.truncate(),
+                            irradiance: e,
+                        },
+                    })
+                })
+                .collect();
+            scene.frames.push(FrameState { camera, instance_world, lights });
+        }
+        scene.warnings = self.warnings;
+        Ok(scene)
+    }
+
+    /// Appends every primitive of glTF mesh `m`, transformed by `world`, to the scene arrays.
+    fn append_mesh(&self, scene: &mut Scene, m: usize, world: Mat4, default_material: u32) {
+        let normal_matrix = glam::Mat3::from_mat4(world).inverse().transpose();
+        // A mirroring transform flips the winding, and glTF says front faces follow the determinant.
+        let mirrored = world.determinant() < 0.0;
+        for p in &self.meshes[m] {
+            let base = scene.positions.len() as u32;
+            scene.positions.extend(p.positions.iter().map(|&v| world.transform_point3(v)));
+            match &p.normals {
+                Some(n) => scene.normals.extend(n.iter().map(|&v| (normal_matrix * v).normalize_or_zero())),
+                None => scene.normals.extend(std::iter::repeat_n(Vec3::ZERO, p.positions.len())),
+            }
+            match &p.uvs {
+                Some(uv) => scene.uvs.extend_from_slice(uv),
+                None => scene.uvs.extend(std::iter::repeat_n(Vec2::ZERO, p.positions.len())),
+            }
+            let material = if (p.material as usize) < scene.materials.len() - 1 { p.material } else { default_material };
+            for &[a, b, c] in &p.indices {
+                let v = if mirrored { [a, c, b] } else { [a, b, c] };
+                scene.triangles.push(Triangle { v: v.map(|i| base + i), material });
+            }
+        }
+    }
+}

@@ -1,0 +1,96 @@
+//! Sobol generator matrices (Joe & Kuo's `new-joe-kuo-6.21201` direction numbers) for the first four
+//! dimensions, which the kernels use as the base of their Owen-scrambled per-pixel sequences.
+//!
+//! The master has its own 3-D Sobol volume; the two crates never depend on each other, and these few
+//! lines are checked against the same scipy vectors on both sides.
+
+/// (s, a, m) of Joe–Kuo dimensions 2..=4; dimension 1 is the van der Corput sequence.
+const JOE_KUO: [(u32, u32, &[u32]); 3] = [(1, 0, &[1]), (2, 1, &[1, 3]), (3, 1, &[1, 3, 1])];
+
+/// `matrices()[d][k]`: the 32-bit column XORed in when bit k of the index is set, for dimension d.
+pub fn matrices() -> [[u32; 32]; 4] {
+    let mut out = [[0u32; 32]; 4];
+    for (k, v) in out[0].iter_mut().enumerate() {
+        *v = 1u32 << (31 - k);
+    }
+    for (d, &(s, a, m)) in JOE_KUO.iter().enumerate() {
+        let v = &mut out[d + 1];
+        let s = s as usize;
+        for k in 0..32 {
+            v[k] = if k < s {
+                m[k] << (31 - k)
+            } else {
+                let mut x = v[k - s] ^ (v[k - s] >> s);
+                for j in 1..s {
+                    if (a >> (s - 1 - j)) & 1 == 1 {
+                        x ^= v[k - j];
+                    }
+                }
+                x
+            };
+        }
+    }
+    out
+}
+
+/// The matrices transposed into the layout of the shader's `Params.sobol` (bit k → 4 dimensions).
+pub fn shader_table() -> [[u32; 4]; 32] {
+    let m = matrices();
+    std::array::from_fn(|k| [m[0][k], m[1][k], m[2][k], m[3][k]])
+}
+
+/// Unscrambled Sobol point `index` in dimension `d` (0..4), as 32-bit fixed point.
+pub fn sample(index: u32, d: usize) -> u32 {
+    let m = matrices();
+    (0..32).filter(|k| index >> k & 1 == 1).fold(0, |acc, k| acc ^ m[d][k])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The first 1024 points of scipy's unscrambled 3-D Sobol sequence (Joe–Kuo), when `../shared` exists.
+    #[test]
+    fn matches_scipy_vectors() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/vectors/sobol3d_unscrambled_first1024.csv");
+        let Ok(text) = std::fs::read_to_string(path) else {
+            eprintln!("no ../shared/vectors: checking the known first points only");
+            let first = [[0.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.75, 0.25, 0.25], [0.25, 0.75, 0.75]];
+            for (i, p) in first.iter().enumerate() {
+                for d in 0..3 {
+                    assert_eq!(sample(i as u32, d) as f64 / 2f64.powi(32), p[d]);
+                }
+            }
+            return;
+        };
+        let mut n = 0;
+        for line in text.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty()) {
+            let v: Vec<f64> = line.split(',').map(|x| x.trim().parse().unwrap()).collect();
+            let i = v[0] as u32;
+            for d in 0..3 {
+                let got = sample(i, d) as f64 / 2f64.powi(32);
+                assert!((got - v[d + 1]).abs() < 1e-9, "point {i} dim {d}: {got} vs {}", v[d + 1]);
+            }
+            n += 1;
+        }
+        assert_eq!(n, 1024);
+    }
+
+    /// Every aligned run of 2^k points has one point in each of the 2^k elementary intervals of each
+    /// dimension, and dims (0, 1) form a (0, m, 2)-net.
+    #[test]
+    fn stratified() {
+        for d in 0..4 {
+            let mut seen = vec![false; 256];
+            for i in 0..256 {
+                seen[(sample(i, d) >> 24) as usize] = true;
+            }
+            assert!(seen.iter().all(|&s| s), "dimension {d}");
+        }
+        let mut cells = vec![0; 256];
+        for i in 0..256u32 {
+            cells[((sample(i, 0) >> 28) * 16 + (sample(i, 1) >> 28)) as usize] += 1;
+        }
+        assert!(cells.iter().all(|&c| c == 1));
+    }
+}

@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# Installs what gridlight needs on Debian 12 beyond rustup: Mesa's Vulkan drivers (lavapipe runs the path
+# tracer on the CPU when there is no GPU) and the X libraries the viewer opens windows with.
+set -euo pipefail
+SUDO=""
+[ "$(id -u)" -eq 0 ] || SUDO=sudo
+if dpkg -s mesa-vulkan-drivers >/dev/null 2>&1 && dpkg -s libxkbcommon-x11-0 >/dev/null 2>&1; then
+  exit 0
+fi
+export DEBIAN_FRONTEND=noninteractive
+if ! grep -rqs bookworm-backports /etc/apt/sources.list /etc/apt/sources.list.d; then
+  printf 'Types: deb\nURIs: http://deb.debian.org/debian\nSuites: bookworm-backports\nComponents: main\nSigned-By: /usr/share/keyrings/debian-archive-keyring.gpg\n' \
+    | $SUDO tee /etc/apt/sources.list.d/backports.sources >/dev/null
+fi
+$SUDO apt-get update -qq
+# Mesa 25 (backports) runs BVH traversal faster than bookworm's 22.3.
+$SUDO apt-get install -y -qq -t bookworm-backports mesa-vulkan-drivers >/dev/null
+$SUDO apt-get install -y -qq xvfb libxcursor1 libxi6 libxkbcommon-x11-0 >/dev/null

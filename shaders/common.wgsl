@@ -1,0 +1,647 @@
+// common.wgsl — shared by every wavefront kernel: the host↔shader structs (mirrored in
+// renderer/src/layout.rs and checked there against naga's reflection of this file), the bindings, the
+// sampler, ray/BVH traversal and the materials. Each kernel module is this file followed by one stage file.
+
+const PI: f32 = 3.14159265358979;
+const INV_PI: f32 = 0.318309886183791;
+const INF: f32 = 3.0e38;
+const NONE: u32 = 0xffffffffu;
+const RR_DEPTH: u32 = 5u;
+const WG: u32 = 64u;
+const BLAS_STACK: u32 = 64u;
+const TLAS_STACK: u32 = 32u;
+// Triangle flag (in Tri.flags): the material has alpha, so hits need a stochastic opacity test.
+const TRI_ALPHA: u32 = 1u;
+// Material flags.
+const MAT_MASK: u32 = 1u;
+const MAT_BLEND: u32 = 2u;
+// Light kinds.
+const LIGHT_TRIANGLE: u32 = 0u;
+const LIGHT_POINT: u32 = 1u;
+const LIGHT_DIRECTIONAL: u32 = 2u;
+
+struct Params {
+    width: u32,
+    height: u32,
+    max_depth: u32,
+    spp: u32,
+    first_sample: u32,
+    wave_base: u32,
+    wave_count: u32,
+    n_pixels: u32,
+    seed: u32,
+    lambert: u32,
+    n_instances: u32,
+    n_punctual: u32,
+    n_lights: u32,
+    tlas_nodes_per_frame: u32,
+    frame_count: u32,
+    // Capacity of each half of `rays`.
+    queue_capacity: u32,
+    env: vec4<f32>,
+    // x: camera near distance, y: distance used for rays to infinity, z: directional-light disc area.
+    extent: vec4<f32>,
+    // Sobol direction numbers: sobol[k] holds bit k's column for dimensions 0..3.
+    sobol: array<vec4<u32>, 32>,
+}
+
+struct Camera {
+    // xyz: position, w: 0 perspective, 1 orthographic.
+    origin: vec4<f32>,
+    right: vec4<f32>,
+    up: vec4<f32>,
+    forward: vec4<f32>,
+}
+
+struct Instance {
+    world_from_object: mat3x4<f32>,
+    object_from_world: mat3x4<f32>,
+    blas_root: u32,
+    identity: u32,
+    light_base: u32,
+    pad: u32,
+}
+
+struct BvhNode {
+    a_lo: vec3<f32>,
+    a_child: u32,
+    a_hi: vec3<f32>,
+    a_count: u32,
+    b_lo: vec3<f32>,
+    b_child: u32,
+    b_hi: vec3<f32>,
+    b_count: u32,
+}
+
+// Intersection data, in BVH leaf order.
+struct Tri {
+    v0: vec3<f32>,
+    flags: u32,
+    e1: vec3<f32>,
+    pad0: u32,
+    e2: vec3<f32>,
+    pad1: u32,
+}
+
+// Shading data, same order as Tri.
+struct TriInfo {
+    v: array<u32, 3>,
+    material: u32,
+}
+
+struct Vertex {
+    p: vec3<f32>,
+    u: f32,
+    n: vec3<f32>,
+    v: f32,
+}
+
+struct TexSlot {
+    m0: vec3<f32>,
+    image: u32,
+    m1: vec3<f32>,
+    // bits 0-1 wrap S, 2-3 wrap T (0 repeat, 1 clamp, 2 mirror), bit 4 nearest.
+    sampler: u32,
+}
+
+struct Material {
+    base_color: vec4<f32>,
+    emissive: vec3<f32>,
+    alpha_cutoff: f32,
+    metallic: f32,
+    roughness: f32,
+    flags: u32,
+    pad: u32,
+    base_tex: TexSlot,
+    mr_tex: TexSlot,
+    emissive_tex: TexSlot,
+}
+
+struct ImageInfo {
+    offset: u32,
+    width: u32,
+    height: u32,
+    pad: u32,
+}
+
+struct Light {
+    kind: u32,
+    // Triangle lights: instance and triangle; punctual lights: index into this frame's punctual array.
+    instance: u32,
+    index: u32,
+    pad: u32,
+}
+
+struct AliasEntry {
+    q: f32,
+    alias_index: u32,
+    pmf: f32,
+    pad: u32,
+}
+
+struct Punctual {
+    // Point: position; directional: travel direction.
+    pos_or_dir: vec4<f32>,
+    // Point: intensity [W/sr]; directional: irradiance.
+    value: vec4<f32>,
+}
+
+struct Pixel {
+    frame: u32,
+    x: u32,
+    y: u32,
+    pad: u32,
+}
+
+// ---- queue payloads (one struct per queue) ----
+
+struct PathState {
+    radiance: vec3<f32>,
+    // Solid-angle pdf of the BSDF sample that produced the current ray (for MIS on emitter hits).
+    bsdf_pdf: f32,
+    throughput: vec3<f32>,
+    // Non-zero when the path went numerically wrong; its sample is then dropped and counted.
+    invalid: u32,
+}
+
+struct RayWork {
+    origin: vec3<f32>,
+    path: u32,
+    dir: vec3<f32>,
+    // Path segments including this ray (the camera ray is segment 1).
+    depth: u32,
+}
+
+struct HitWork {
+    ray: u32,
+    tri: u32,
+    instance: u32,
+    t: f32,
+    b1: f32,
+    b2: f32,
+    pad0: u32,
+    pad1: u32,
+}
+
+struct ShadowWork {
+    origin: vec3<f32>,
+    path: u32,
+    dir: vec3<f32>,
+    tmax: f32,
+    contribution: vec3<f32>,
+    depth: u32,
+}
+
+struct PixelAccum {
+    sum: vec3<f32>,
+    count: u32,
+}
+
+struct Bounce {
+    // Which half of `rays` is this bounce's input (the other half receives the next bounce).
+    parity: u32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
+}
+
+// Queue counters: 0/1 ray queues (by parity), 2 hits, 3 misses, 4 shadow rays, 5 rays traced,
+// 6 shadow rays traced, 7 non-finite samples dropped.
+const Q_HITS: u32 = 2u;
+const Q_MISSES: u32 = 3u;
+const Q_SHADOWS: u32 = 4u;
+const Q_RAYS_TRACED: u32 = 5u;
+const Q_SHADOWS_TRACED: u32 = 6u;
+const Q_NONFINITE: u32 = 7u;
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read> cameras: array<Camera>;
+@group(0) @binding(2) var<storage, read> instances: array<Instance>;
+@group(0) @binding(3) var<storage, read> tlas: array<BvhNode>;
+@group(0) @binding(4) var<storage, read> blas: array<BvhNode>;
+@group(0) @binding(5) var<storage, read> tris: array<Tri>;
+@group(0) @binding(6) var<storage, read> tri_info: array<TriInfo>;
+@group(0) @binding(7) var<storage, read> vertices: array<Vertex>;
+@group(0) @binding(8) var<storage, read> materials: array<Material>;
+@group(0) @binding(9) var<storage, read> images: array<ImageInfo>;
+@group(0) @binding(10) var<storage, read> texels: array<u32>;
+@group(0) @binding(11) var<storage, read> lights: array<Light>;
+@group(0) @binding(12) var<storage, read> alias_table: array<AliasEntry>;
+@group(0) @binding(13) var<storage, read> punctual: array<Punctual>;
+@group(0) @binding(14) var<storage, read> tri_light: array<u32>;
+@group(0) @binding(15) var<storage, read> pixels: array<Pixel>;
+
+@group(1) @binding(0) var<uniform> bounce: Bounce;
+@group(1) @binding(1) var<storage, read_write> paths: array<PathState>;
+@group(1) @binding(2) var<storage, read_write> rays: array<RayWork>;
+@group(1) @binding(3) var<storage, read_write> hits: array<HitWork>;
+@group(1) @binding(4) var<storage, read_write> misses: array<u32>;
+@group(1) @binding(5) var<storage, read_write> shadows: array<ShadowWork>;
+@group(1) @binding(6) var<storage, read_write> counts: array<atomic<u32>, 8>;
+@group(1) @binding(7) var<storage, read_write> accum: array<PixelAccum>;
+
+// ---------------------------------------------------------------------------------------------
+// Hashing and the sampler: Owen-scrambled, index-shuffled Sobol (Burley 2020, "Practical Hash-based
+// Owen Scrambling"), 4 dimensions per group; groups are decorrelated by their seeds ("padding").
+// ---------------------------------------------------------------------------------------------
+
+fn hash_u32(x_in: u32) -> u32 {
+    var x = x_in;
+    x ^= x >> 16u;
+    x *= 0x7feb352du;
+    x ^= x >> 15u;
+    x *= 0x846ca68bu;
+    x ^= x >> 16u;
+    return x;
+}
+
+fn hash_combine(seed: u32, v: u32) -> u32 {
+    return seed ^ (hash_u32(v) + 0x9e3779b9u + (seed << 6u) + (seed >> 2u));
+}
+
+fn laine_karras(x_in: u32, seed: u32) -> u32 {
+    var x = x_in + seed;
+    x ^= x * 0x6c50b47cu;
+    x ^= x * 0xb82f1e52u;
+    x ^= x * 0xc7afe638u;
+    x ^= x * 0x8d22f6e6u;
+    return x;
+}
+
+fn nested_uniform_scramble(x: u32, seed: u32) -> u32 {
+    return reverseBits(laine_karras(reverseBits(x), seed));
+}
+
+fn sobol4(index: u32) -> vec4<u32> {
+    var r = vec4<u32>(0u);
+    var i = index;
+    var k = 0u;
+    while (i != 0u) {
+        if ((i & 1u) != 0u) {
+            r ^= params.sobol[k];
+        }
+        i >>= 1u;
+        k += 1u;
+    }
+    return r;
+}
+
+fn to_unit(x: vec4<u32>) -> vec4<f32> {
+    // Top 24 bits: exact in f32 and strictly below 1.
+    return vec4<f32>(x >> vec4<u32>(8u)) * (1.0 / 16777216.0);
+}
+
+// Sample `index` of the 4-D group `group` of the pixel sequence `pixel_seed`.
+fn sample4(pixel_seed: u32, group: u32, index: u32) -> vec4<f32> {
+    let seed = hash_combine(pixel_seed, group);
+    let s = sobol4(nested_uniform_scramble(index, seed));
+    return to_unit(vec4<u32>(
+        nested_uniform_scramble(s.x, hash_combine(seed, 1u)),
+        nested_uniform_scramble(s.y, hash_combine(seed, 2u)),
+        nested_uniform_scramble(s.z, hash_combine(seed, 3u)),
+        nested_uniform_scramble(s.w, hash_combine(seed, 4u)),
+    ));
+}
+
+fn pixel_seed(px: Pixel) -> u32 {
+    return hash_combine(hash_combine(hash_combine(hash_u32(params.seed), px.frame), px.x), px.y);
+}
+
+// Dimension groups: 0 = film; vertex k (k >= 1) uses 2k - 1 for the BSDF and 2k for the light.
+fn bsdf_group(vertex: u32) -> u32 { return 2u * vertex - 1u; }
+fn light_group(vertex: u32) -> u32 { return 2u * vertex; }
+
+// The path's identity: which pixel of the batch and which sample of that pixel.
+struct PathId {
+    pixel: u32,
+    sample: u32,
+}
+
+fn path_id(path: u32) -> PathId {
+    let g = params.wave_base + path;
+    return PathId(g / params.spp, params.first_sample + g % params.spp);
+}
+
+// Seed of the stochastic alpha test for one ray of one path sample.
+fn alpha_seed(pixel_seed_v: u32, sample: u32, depth: u32) -> u32 {
+    return hash_combine(hash_combine(pixel_seed_v ^ 0xa5a5a5a5u, sample), depth);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Geometry helpers
+// ---------------------------------------------------------------------------------------------
+
+fn xform_point(m: mat3x4<f32>, p: vec3<f32>) -> vec3<f32> {
+    let h = vec4<f32>(p, 1.0);
+    return vec3<f32>(dot(m[0], h), dot(m[1], h), dot(m[2], h));
+}
+
+fn xform_vector(m: mat3x4<f32>, v: vec3<f32>) -> vec3<f32> {
+    return vec3<f32>(dot(m[0].xyz, v), dot(m[1].xyz, v), dot(m[2].xyz, v));
+}
+
+// Normal transform: inverse transpose, i.e. the transpose of object_from_world's 3x3 part.
+fn xform_normal(object_from_world: mat3x4<f32>, n: vec3<f32>) -> vec3<f32> {
+    return object_from_world[0].xyz * n.x + object_from_world[1].xyz * n.y + object_from_world[2].xyz * n.z;
+}
+
+// Wächter & Binder, "A Fast and Robust Method for Avoiding Self-Intersection" (Ray Tracing Gems, ch. 6).
+fn offset_ray(p: vec3<f32>, n: vec3<f32>) -> vec3<f32> {
+    let of_i = vec3<i32>(256.0 * n);
+    let p_i = vec3<f32>(
+        bitcast<f32>(bitcast<i32>(p.x) + select(of_i.x, -of_i.x, p.x < 0.0)),
+        bitcast<f32>(bitcast<i32>(p.y) + select(of_i.y, -of_i.y, p.y < 0.0)),
+        bitcast<f32>(bitcast<i32>(p.z) + select(of_i.z, -of_i.z, p.z < 0.0)),
+    );
+    let small = abs(p) < vec3<f32>(1.0 / 32.0);
+    return select(p_i, p + (1.0 / 65536.0) * n, small);
+}
+
+fn luminance(c: vec3<f32>) -> f32 {
+    return dot(c, vec3<f32>(0.2126, 0.7152, 0.0722));
+}
+
+fn is_finite3(v: vec3<f32>) -> bool {
+    // NaN fails every comparison; Inf fails the bound.
+    return all(abs(v) <= vec3<f32>(3.0e38));
+}
+
+// Orthonormal basis around n (Duff et al. 2017).
+fn basis(n: vec3<f32>) -> mat3x3<f32> {
+    let s = select(-1.0, 1.0, n.z >= 0.0);
+    let a = -1.0 / (s + n.z);
+    let b = n.x * n.y * a;
+    let t = vec3<f32>(1.0 + s * n.x * n.x * a, s * b, -s * n.x);
+    let bt = vec3<f32>(b, s + n.y * n.y * a, -n.y);
+    return mat3x3<f32>(t, bt, n);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Textures: RGBA8 texels packed in one buffer; sRGB decoded per texel before bilinear filtering.
+// ---------------------------------------------------------------------------------------------
+
+fn srgb_to_linear(c: vec3<f32>) -> vec3<f32> {
+    let lo = c / 12.92;
+    let hi = pow((c + vec3<f32>(0.055)) / 1.055, vec3<f32>(2.4));
+    return select(hi, lo, c <= vec3<f32>(0.04045));
+}
+
+fn wrap_coord(c: i32, n: i32, mode: u32) -> i32 {
+    if (mode == 1u) {
+        return clamp(c, 0, n - 1);
+    }
+    if (mode == 2u) {
+        let period = 2 * n;
+        var m = c % period;
+        if (m < 0) { m += period; }
+        return select(m, period - 1 - m, m >= n);
+    }
+    var m = c % n;
+    if (m < 0) { m += n; }
+    return m;
+}
+
+// mode 0: colour (sRGB decoded, alpha linear); 1: linear data; 2: alpha thresholded at `cutoff` per texel.
+fn fetch_texel(img: ImageInfo, x: i32, y: i32, mode: u32, cutoff: f32) -> vec4<f32> {
+    let t = unpack4x8unorm(texels[img.offset + u32(y) * img.width + u32(x)]);
+    if (mode == 0u) {
+        return vec4<f32>(srgb_to_linear(t.rgb), t.a);
+    }
+    if (mode == 2u) {
+        return vec4<f32>(t.rgb, select(0.0, 1.0, t.a >= cutoff));
+    }
+    return t;
+}
+
+fn sample_texture(slot: TexSlot, uv_in: vec2<f32>, mode: u32, cutoff: f32) -> vec4<f32> {
+    let img = images[slot.image];
+    let uvh = vec3<f32>(uv_in, 1.0);
+    let uv = vec2<f32>(dot(slot.m0, uvh), dot(slot.m1, uvh));
+    let size = vec2<f32>(f32(img.width), f32(img.height));
+    let ws = slot.sampler & 3u;
+    let wt = (slot.sampler >> 2u) & 3u;
+    let w = i32(img.width);
+    let h = i32(img.height);
+    let p = uv * size - vec2<f32>(0.5);
+    if ((slot.sampler & 16u) != 0u) {
+        let q = vec2<i32>(floor(p + vec2<f32>(0.5)));
+        return fetch_texel(img, wrap_coord(q.x, w, ws), wrap_coord(q.y, h, wt), mode, cutoff);
+    }
+    let f = floor(p);
+    let t = p - f;
+    let x0 = wrap_coord(i32(f.x), w, ws);
+    let x1 = wrap_coord(i32(f.x) + 1, w, ws);
+    let y0 = wrap_coord(i32(f.y), h, wt);
+    let y1 = wrap_coord(i32(f.y) + 1, h, wt);
+    let a = mix(fetch_texel(img, x0, y0, mode, cutoff), fetch_texel(img, x1, y0, mode, cutoff), t.x);
+    let b = mix(fetch_texel(img, x0, y1, mode, cutoff), fetch_texel(img, x1, y1, mode, cutoff), t.x);
+    return mix(a, b, t.y);
+}
+
+fn tri_uv(tri: u32, b1: f32, b2: f32) -> vec2<f32> {
+    let ti = tri_info[tri];
+    let a = vertices[ti.v[0]];
+    let b = vertices[ti.v[1]];
+    let c = vertices[ti.v[2]];
+    return vec2<f32>(a.u, a.v) * (1.0 - b1 - b2) + vec2<f32>(b.u, b.v) * b1 + vec2<f32>(c.u, c.v) * b2;
+}
+
+// Opacity of a material at a surface point (1 for opaque materials).
+fn opacity(m: Material, uv: vec2<f32>) -> f32 {
+    if ((m.flags & MAT_MASK) != 0u) {
+        if (m.base_tex.image == NONE) {
+            return select(0.0, 1.0, m.base_color.a >= m.alpha_cutoff);
+        }
+        // Factor × texel alpha, thresholded per texel, then filtered.
+        let t = sample_texture(m.base_tex, uv, 2u, m.alpha_cutoff / max(m.base_color.a, 1e-6));
+        return t.a;
+    }
+    if ((m.flags & MAT_BLEND) != 0u) {
+        var a = m.base_color.a;
+        if (m.base_tex.image != NONE) {
+            a *= sample_texture(m.base_tex, uv, 1u, 0.0).a;
+        }
+        return a;
+    }
+    return 1.0;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Traversal: a top-level tree per frame over instances, a bottom-level tree per mesh.
+// ---------------------------------------------------------------------------------------------
+
+struct Hit {
+    t: f32,
+    b1: f32,
+    b2: f32,
+    tri: u32,
+    instance: u32,
+}
+
+fn slab(lo: vec3<f32>, hi: vec3<f32>, inv_d: vec3<f32>, o_scaled: vec3<f32>, tmax: f32) -> f32 {
+    let t0 = lo * inv_d - o_scaled;
+    let t1 = hi * inv_d - o_scaled;
+    let tn = max(max(min(t0.x, t1.x), min(t0.y, t1.y)), max(min(t0.z, t1.z), 0.0));
+    let tf = min(min(max(t0.x, t1.x), max(t0.y, t1.y)), min(max(t0.z, t1.z), tmax));
+    return select(INF, tn, tn <= tf);
+}
+
+fn safe_inverse(d: vec3<f32>) -> vec3<f32> {
+    let tiny = vec3<f32>(1e-20);
+    let s = select(vec3<f32>(1.0), vec3<f32>(-1.0), d < vec3<f32>(0.0));
+    return 1.0 / select(d, s * tiny, abs(d) < tiny);
+}
+
+// Möller–Trumbore; returns (t, b1, b2) with t < 0 on a miss.
+fn intersect_tri(o: vec3<f32>, d: vec3<f32>, tri: Tri, tmax: f32) -> vec3<f32> {
+    let p = cross(d, tri.e2);
+    let det = dot(tri.e1, p);
+    if (det == 0.0) {
+        return vec3<f32>(-1.0);
+    }
+    let inv = 1.0 / det;
+    let s = o - tri.v0;
+    let b1 = dot(s, p) * inv;
+    let q = cross(s, tri.e1);
+    let b2 = dot(d, q) * inv;
+    let t = dot(tri.e2, q) * inv;
+    if (b1 < 0.0 || b2 < 0.0 || b1 + b2 > 1.0 || t <= 0.0 || t >= tmax) {
+        return vec3<f32>(-1.0);
+    }
+    return vec3<f32>(t, b1, b2);
+}
+
+fn alpha_passes(tri: u32, b1: f32, b2: f32, seed: u32) -> bool {
+    let m = materials[tri_info[tri].material];
+    let a = opacity(m, tri_uv(tri, b1, b2));
+    let u = f32(hash_combine(seed, tri) >> 8u) * (1.0 / 16777216.0);
+    return u >= a;
+}
+
+// Closest hit (any_hit = false) or any hit (true) in one bottom-level tree; object-space ray.
+fn trace_blas(root: u32, o: vec3<f32>, d: vec3<f32>, tmax_in: f32, any_hit: bool, seed: u32, best: ptr<function, Hit>) -> bool {
+    let inv_d = safe_inverse(d);
+    let o_scaled = o * inv_d;
+    var stack: array<u32, BLAS_STACK>;
+    var sp = 0u;
+    var node = root;
+    var found = false;
+    loop {
+        let n = blas[node];
+        var ta = slab(n.a_lo, n.a_hi, inv_d, o_scaled, (*best).t);
+        var tb = slab(n.b_lo, n.b_hi, inv_d, o_scaled, (*best).t);
+        if (ta < INF && n.a_count > 0u) {
+            for (var k = n.a_child; k < n.a_child + n.a_count; k++) {
+                let tri = tris[k];
+                let h = intersect_tri(o, d, tri, (*best).t);
+                if (h.x > 0.0 && ((tri.flags & TRI_ALPHA) == 0u || !alpha_passes(k, h.y, h.z, seed))) {
+                    (*best).t = h.x;
+                    (*best).b1 = h.y;
+                    (*best).b2 = h.z;
+                    (*best).tri = k;
+                    found = true;
+                    if (any_hit) { return true; }
+                }
+            }
+            ta = INF;
+        }
+        if (tb < INF && n.b_count > 0u) {
+            for (var k = n.b_child; k < n.b_child + n.b_count; k++) {
+                let tri = tris[k];
+                let h = intersect_tri(o, d, tri, (*best).t);
+                if (h.x > 0.0 && ((tri.flags & TRI_ALPHA) == 0u || !alpha_passes(k, h.y, h.z, seed))) {
+                    (*best).t = h.x;
+                    (*best).b1 = h.y;
+                    (*best).b2 = h.z;
+                    (*best).tri = k;
+                    found = true;
+                    if (any_hit) { return true; }
+                }
+            }
+            tb = INF;
+        }
+        let go_a = ta < (*best).t;
+        let go_b = tb < (*best).t;
+        if (go_a && go_b) {
+            let near_a = ta <= tb;
+            if (sp < BLAS_STACK) {
+                stack[sp] = root + select(n.a_child, n.b_child, near_a);
+                sp += 1u;
+            }
+            node = root + select(n.b_child, n.a_child, near_a);
+        } else if (go_a) {
+            node = root + n.a_child;
+        } else if (go_b) {
+            node = root + n.b_child;
+        } else {
+            if (sp == 0u) { break; }
+            sp -= 1u;
+            node = stack[sp];
+        }
+    }
+    return found;
+}
+
+fn trace_instance(inst_id: u32, o: vec3<f32>, d: vec3<f32>, any_hit: bool, seed: u32, best: ptr<function, Hit>) -> bool {
+    let inst = instances[inst_id];
+    var hit = false;
+    if (inst.identity != 0u) {
+        hit = trace_blas(inst.blas_root, o, d, (*best).t, any_hit, seed, best);
+    } else {
+        // Unnormalised object-space direction keeps t the same in both spaces.
+        let oo = xform_point(inst.object_from_world, o);
+        let od = xform_vector(inst.object_from_world, d);
+        hit = trace_blas(inst.blas_root, oo, od, (*best).t, any_hit, seed, best);
+    }
+    if (hit) {
+        (*best).instance = inst_id;
+    }
+    return hit;
+}
+
+// Traces a world-space ray in frame `frame` (index into the scene's frame range).
+fn trace(frame: u32, o: vec3<f32>, d: vec3<f32>, tmax: f32, any_hit: bool, seed: u32) -> Hit {
+    var best = Hit(tmax, 0.0, 0.0, NONE, NONE);
+    let base = frame * params.tlas_nodes_per_frame;
+    let inst_base = frame * params.n_instances;
+    let inv_d = safe_inverse(d);
+    let o_scaled = o * inv_d;
+    var stack: array<u32, TLAS_STACK>;
+    var sp = 0u;
+    var node = base;
+    loop {
+        let n = tlas[node];
+        var ta = slab(n.a_lo, n.a_hi, inv_d, o_scaled, best.t);
+        var tb = slab(n.b_lo, n.b_hi, inv_d, o_scaled, best.t);
+        if (ta < INF && n.a_count > 0u) {
+            if (trace_instance(inst_base + n.a_child, o, d, any_hit, seed, &best) && any_hit) { break; }
+            ta = INF;
+        }
+        if (tb < INF && n.b_count > 0u) {
+            if (trace_instance(inst_base + n.b_child, o, d, any_hit, seed, &best) && any_hit) { break; }
+            tb = INF;
+        }
+        let go_a = ta < best.t;
+        let go_b = tb < best.t;
+        if (go_a && go_b) {
+            let near_a = ta <= tb;
+            if (sp < TLAS_STACK) {
+                stack[sp] = base + select(n.a_child, n.b_child, near_a);
+                sp += 1u;
+            }
+            node = base + select(n.b_child, n.a_child, near_a);
+        } else if (go_a) {
+            node = base + n.a_child;
+        } else if (go_b) {
+            node = base + n.b_child;
+        } else {
+            if (sp == 0u) { break; }
+            sp -= 1u;
+            node = stack[sp];
+        }
+    }
+    if (best.instance != NONE) {
+        best.instance -= inst_base;
+    }
+    return best;
+}

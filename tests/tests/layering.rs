@@ -1,0 +1,76 @@
+//! The crate layers the architecture promises, checked against `cargo metadata`'s resolved graph:
+//! proto at the bottom without GPU or UI crates, renderer and master independent of each other, and egui
+//! reachable only from the viewer.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::process::Command;
+
+use serde_json::Value;
+
+/// Package name → the set of every package it depends on, transitively (normal and build edges).
+fn transitive_deps() -> BTreeMap<String, BTreeSet<String>> {
+    let out = Command::new(env!("CARGO"))
+        .args(["metadata", "--format-version", "1", "--locked", "--offline"])
+        .current_dir(gridlight_tests::workspace_root())
+        .output()
+        .expect("cargo metadata runs");
+    assert!(out.status.success(), "cargo metadata failed: {}", String::from_utf8_lossy(&out.stderr));
+    let meta: Value = serde_json::from_slice(&out.stdout).expect("metadata is JSON");
+
+    let name_of: BTreeMap<String, String> = meta["packages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| (p["id"].as_str().unwrap().to_owned(), p["name"].as_str().unwrap().to_owned()))
+        .collect();
+    let mut direct: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    for node in meta["resolve"]["nodes"].as_array().unwrap() {
+        let id = node["id"].as_str().unwrap();
+        let deps = node["deps"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|d| {
+                d["dep_kinds"].as_array().unwrap().iter().any(|k| k["kind"].is_null() || k["kind"] == "build")
+            })
+            .map(|d| d["pkg"].as_str().unwrap().to_owned())
+            .collect();
+        direct.insert(id.to_owned(), deps);
+    }
+    let mut result = BTreeMap::new();
+    for id in direct.keys() {
+        let mut seen = BTreeSet::new();
+        let mut stack = vec![id.clone()];
+        while let Some(cur) = stack.pop() {
+            for d in &direct[&cur] {
+                if seen.insert(d.clone()) {
+                    stack.push(d.clone());
+                }
+            }
+        }
+        result
+            .entry(name_of[id].clone())
+            .or_insert_with(BTreeSet::new)
+            .extend(seen.iter().map(|d| name_of[d].clone()));
+    }
+    result
+}
+
+#[test]
+fn crate_layers_hold() {
+    let deps = transitive_deps();
+    let of = |name: &str| deps.get(name).unwrap_or_else(|| panic!("package {name} is in the workspace"));
+
+    let proto = of("gridlight-proto");
+    for banned in ["wgpu", "egui", "eframe", "gridlight-renderer", "gridlight-master", "gridlight-viewer"] {
+        assert!(!proto.contains(banned), "gridlight-proto must not depend on {banned}");
+    }
+    assert!(!of("gridlight-renderer").contains("gridlight-master"), "renderer depends on master");
+    assert!(!of("gridlight-master").contains("gridlight-renderer"), "master depends on renderer");
+    for name in ["gridlight-renderer", "gridlight-master", "gridlight-proto"] {
+        assert!(!of(name).contains("egui"), "{name} must not see egui");
+    }
+    for dep in ["gridlight-renderer", "gridlight-master"] {
+        assert!(!of("gridlight-viewer").contains(dep), "the viewer talks to the master only through proto");
+    }
+}
