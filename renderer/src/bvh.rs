@@ -8,9 +8,6 @@ use glam::Vec3;
 
 use crate::layout::GpuBvhNode;
 
-/// Child slot that holds nothing: a box no ray can enter.
-pub const EMPTY_CHILD: u32 = u32::MAX;
-
 const BINS: usize = 16;
 /// Cost of one node visit relative to one primitive test.
 const TRAVERSAL_COST: f32 = 1.0;
@@ -192,8 +189,13 @@ fn flatten(tmp: &[Tmp]) -> Vec<GpuBvhNode> {
         b_count: b.2,
     };
     if interior.is_empty() {
-        // The whole tree is one leaf: a root whose second child is empty.
-        return vec![node(child_ref(tmp, 0, &gpu_index), (Aabb::EMPTY, EMPTY_CHILD, 0))];
+        // The whole tree is one leaf. The root still needs two children, and an "empty" box would not
+        // stay empty in the slab test (±inf bounds swap under negative ray directions), so the leaf is
+        // split in two, or repeated when it holds one primitive (testing it twice changes nothing).
+        let (bounds, first, count) = child_ref(tmp, 0, &gpu_index);
+        let half = (count / 2).max(1);
+        let b = if count > 1 { (bounds, first + half, count - half) } else { (bounds, first, count) };
+        return vec![node((bounds, first, half), b)];
     }
     interior
         .iter()
@@ -212,17 +214,12 @@ pub fn sah_cost(bvh: &Bvh) -> f32 {
     let n0 = &bvh.nodes[0];
     let root = {
         let mut b = Aabb { lo: n0.a_lo.into(), hi: n0.a_hi.into() };
-        if n0.b_child != EMPTY_CHILD {
-            b.grow(&Aabb { lo: n0.b_lo.into(), hi: n0.b_hi.into() });
-        }
+        b.grow(&Aabb { lo: n0.b_lo.into(), hi: n0.b_hi.into() });
         b.half_area().max(f32::MIN_POSITIVE)
     };
     let mut cost = 0.0;
     for n in &bvh.nodes {
-        for (lo, hi, child, count) in [(n.a_lo, n.a_hi, n.a_child, n.a_count), (n.b_lo, n.b_hi, n.b_child, n.b_count)] {
-            if child == EMPTY_CHILD {
-                continue;
-            }
+        for (lo, hi, count) in [(n.a_lo, n.a_hi, n.a_count), (n.b_lo, n.b_hi, n.b_count)] {
             let a = area(lo, hi) / root;
             cost += if count > 0 { a * count as f32 } else { a * TRAVERSAL_COST };
         }
@@ -245,16 +242,14 @@ mod tests {
             .collect()
     }
 
-    /// Every primitive appears in exactly one leaf, and each child box contains what is below it.
+    /// Every primitive appears in exactly one leaf (a lone primitive may appear twice in a one-leaf
+    /// tree), and each child box contains what is below it.
     fn check(bvh: &Bvh, prims: &[Aabb]) {
         let mut seen = vec![0u32; prims.len()];
         let mut stack = vec![0u32];
         while let Some(i) = stack.pop() {
             let n = &bvh.nodes[i as usize];
             for (lo, hi, child, count) in [(n.a_lo, n.a_hi, n.a_child, n.a_count), (n.b_lo, n.b_hi, n.b_child, n.b_count)] {
-                if child == EMPTY_CHILD {
-                    continue;
-                }
                 let b = Aabb { lo: lo.into(), hi: hi.into() };
                 if count == 0 {
                     stack.push(child);
@@ -267,7 +262,8 @@ mod tests {
                 }
             }
         }
-        assert!(seen.iter().all(|&s| s == 1), "each primitive in exactly one leaf");
+        let lone = prims.len() == 1 && seen[0] == 2;
+        assert!(lone || seen.iter().all(|&s| s == 1), "each primitive in exactly one leaf: {seen:?}");
     }
 
     #[test]

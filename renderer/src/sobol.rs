@@ -50,6 +50,7 @@ mod tests {
     use super::*;
 
     /// The first 1024 points of scipy's unscrambled 3-D Sobol sequence (Joe–Kuo), when `../shared` exists.
+    /// scipy enumerates points in Gray-code order, so its point i is our point gray(i).
     #[test]
     fn matches_scipy_vectors() {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/vectors/sobol3d_unscrambled_first1024.csv");
@@ -58,7 +59,8 @@ mod tests {
             let first = [[0.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.75, 0.25, 0.25], [0.25, 0.75, 0.75]];
             for (i, p) in first.iter().enumerate() {
                 for d in 0..3 {
-                    assert_eq!(sample(i as u32, d) as f64 / 2f64.powi(32), p[d]);
+                    let g = i as u32 ^ (i as u32 >> 1);
+                    assert_eq!(sample(g, d) as f64 / 2f64.powi(32), p[d]);
                 }
             }
             return;
@@ -68,7 +70,7 @@ mod tests {
             let v: Vec<f64> = line.split(',').map(|x| x.trim().parse().unwrap()).collect();
             let i = v[0] as u32;
             for d in 0..3 {
-                let got = sample(i, d) as f64 / 2f64.powi(32);
+                let got = sample(i ^ (i >> 1), d) as f64 / 2f64.powi(32);
                 assert!((got - v[d + 1]).abs() < 1e-9, "point {i} dim {d}: {got} vs {}", v[d + 1]);
             }
             n += 1;

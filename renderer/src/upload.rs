@@ -4,7 +4,7 @@
 
 use glam::{Mat4, Vec3};
 
-use crate::bvh::{self, Aabb, EMPTY_CHILD};
+use crate::bvh::{self, Aabb};
 use crate::layout::*;
 use crate::scene::{AlphaMode, Image, Projection, PunctualLight, Scene, TexRef};
 
@@ -64,13 +64,26 @@ fn srgb_to_linear(c: f32) -> f32 {
     if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) }
 }
 
-/// Mean linear colour of an image (for light power estimates).
-fn mean_linear(img: &Image) -> Vec3 {
-    let lut: Vec<f32> = (0..256).map(|i| srgb_to_linear(i as f32 / 255.0)).collect();
-    let sum = img.texels.iter().fold(glam::DVec3::ZERO, |acc, &t| {
-        acc + glam::DVec3::new(lut[(t & 255) as usize] as f64, lut[(t >> 8 & 255) as usize] as f64, lut[(t >> 16 & 255) as usize] as f64)
-    });
-    (sum / img.texels.len().max(1) as f64).as_vec3()
+/// Linear colour of a texture at `uv` (nearest texel), for light power estimates.
+fn texel_linear(img: &Image, t: &TexRef, uv: glam::Vec2) -> Vec3 {
+    let m = t.uv_transform;
+    let u = m[0][0] * uv.x + m[0][1] * uv.y + m[0][2];
+    let v = m[1][0] * uv.x + m[1][1] * uv.y + m[1][2];
+    let wrap = |c: f32, n: u32, mode: crate::scene::Wrap| -> u32 {
+        let i = (c * n as f32).floor() as i64;
+        let n = n as i64;
+        (match mode {
+            crate::scene::Wrap::Clamp => i.clamp(0, n - 1),
+            crate::scene::Wrap::Repeat => i.rem_euclid(n),
+            crate::scene::Wrap::Mirror => {
+                let m = i.rem_euclid(2 * n);
+                if m >= n { 2 * n - 1 - m } else { m }
+            }
+        }) as u32
+    };
+    let (x, y) = (wrap(u, img.width, t.wrap_s), wrap(v, img.height, t.wrap_t));
+    let px = img.texels[(y * img.width + x) as usize];
+    Vec3::new(srgb_to_linear((px & 255) as f32 / 255.0), srgb_to_linear((px >> 8 & 255) as f32 / 255.0), srgb_to_linear((px >> 16 & 255) as f32 / 255.0))
 }
 
 fn luminance(c: Vec3) -> f32 {
@@ -108,7 +121,7 @@ fn depth(nodes: &[GpuBvhNode]) -> usize {
         max = max.max(d);
         let n = &nodes[i as usize];
         for (child, count) in [(n.a_child, n.a_count), (n.b_child, n.b_count)] {
-            if count == 0 && child != EMPTY_CHILD {
+            if count == 0 {
                 stack.push((child, d + 1));
             }
         }
@@ -336,10 +349,17 @@ pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
             let e1 = world.transform_vector3(t.e1.into());
             let e2 = world.transform_vector3(t.e2.into());
             let area = 0.5 * e1.cross(e2).length();
-            let m = &scene.materials[a.tri_info[k as usize].material as usize];
+            let info = &a.tri_info[k as usize];
+            let m = &scene.materials[info.material as usize];
             let mut e = Vec3::from(m.emissive);
             if let Some(tex) = &m.emissive_tex {
-                e *= mean_linear(&scene.images[tex.image as usize]);
+                // Textured emitters are weighted by the texture at their corners and centre. A weight of 0
+                // for a triangle that does emit somewhere stays unbiased: BSDF sampling then finds it with
+                // MIS weight 1.
+                let uv = info.v.map(|v| scene.uvs[v as usize]);
+                let img = &scene.images[tex.image as usize];
+                let centre = (uv[0] + uv[1] + uv[2]) / 3.0;
+                e *= (uv.iter().map(|&p| texel_linear(img, tex, p)).sum::<Vec3>() + texel_linear(img, tex, centre)) / 4.0;
             }
             a.lights.push(GpuLight { kind: LIGHT_TRIANGLE, instance: i as u32, index: k, pad: 0 });
             weights.push(luminance(e) * area * std::f32::consts::PI);
@@ -370,8 +390,9 @@ mod tests {
 
     #[test]
     fn alias_table_reproduces_the_weights() {
-        let w = [1.0, 0.0, 3.0, 0.5, 2.5];
+        let w = [1.0f32, 0.0, 3.0, 0.5, 2.5];
         let t = alias_table(&w);
+        let w = w.map(f64::from);
         let n = w.len() as f64;
         let mut p = [0.0f64; 5];
         for (i, e) in t.iter().enumerate() {

@@ -43,6 +43,29 @@ pub(crate) fn load(path: &Path) -> Result<Asset, SceneError> {
     let gltf::Gltf { document, blob } = gltf::Gltf::from_slice(&bytes).map_err(gltf_err)?;
     drop(bytes);
     let base = path.parent().unwrap_or(Path::new("."));
+    // Name a missing external file ourselves: the importer's I/O error does not say which one.
+    let external = document
+        .buffers()
+        .filter_map(|b| match b.source() {
+            gltf::buffer::Source::Uri(u) => Some(("buffer", b.index(), u)),
+            gltf::buffer::Source::Bin => None,
+        })
+        .chain(document.images().filter_map(|i| match i.source() {
+            gltf::image::Source::Uri { uri, .. } => Some(("image", i.index(), uri)),
+            gltf::image::Source::View { .. } => None,
+        }));
+    for (kind, index, uri) in external {
+        if uri.starts_with("data:") {
+            continue;
+        }
+        if uri.contains("://") {
+            return Err(SceneError::invalid(path, format!("{kind} {index} refers to '{uri}'; only local files are read")));
+        }
+        let decoded = percent_decode(uri);
+        if !base.join(&decoded).is_file() {
+            return Err(SceneError::invalid(path, format!("{kind} {index} '{decoded}' not found next to the file")));
+        }
+    }
     let buffers = gltf::import_buffers(&document, Some(base), blob).map_err(gltf_err)?;
 
     let mut asset = Asset { path: path.to_path_buf(), ..Asset::default() };
@@ -164,6 +187,25 @@ pub(crate) fn load(path: &Path) -> Result<Asset, SceneError> {
         }
     }
     Ok(asset)
+}
+
+/// glTF URIs are percent-encoded (spaces as %20).
+fn percent_decode(uri: &str) -> String {
+    let b = uri.as_bytes();
+    let mut out = Vec::with_capacity(b.len());
+    let mut i = 0;
+    while i < b.len() {
+        if b[i] == b'%' && i + 2 < b.len() {
+            if let Ok(v) = u8::from_str_radix(&uri[i + 1..i + 3], 16) {
+                out.push(v);
+                i += 3;
+                continue;
+            }
+        }
+        out.push(b[i]);
+        i += 1;
+    }
+    String::from_utf8_lossy(&out).into_owned()
 }
 
 fn load_images(

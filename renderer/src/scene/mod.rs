@@ -299,6 +299,11 @@ impl Scene {
 
     /// World-space bounds over every frame (used for directional-light power and ray epsilons).
     pub fn world_bounds(&self) -> (Vec3, Vec3) {
+        self.bounds_of(self.frames.iter().map(|f| &f.instance_world[..]))
+    }
+
+    /// Bounds of the geometry placed by each of the given sets of instance transforms.
+    fn bounds_of<'a>(&self, placements: impl Iterator<Item = &'a [Mat4]>) -> (Vec3, Vec3) {
         let mut lo = Vec3::splat(f32::INFINITY);
         let mut hi = Vec3::splat(f32::NEG_INFINITY);
         let mut mesh_bounds = Vec::with_capacity(self.meshes.len());
@@ -312,8 +317,8 @@ impl Scene {
             }
             mesh_bounds.push((a, b));
         }
-        for f in &self.frames {
-            for (inst, world) in self.instances.iter().zip(&f.instance_world) {
+        for worlds in placements {
+            for (inst, world) in self.instances.iter().zip(worlds) {
                 let (a, b) = mesh_bounds[inst.mesh as usize];
                 if a.x > b.x {
                     continue;
@@ -504,7 +509,9 @@ impl Asset {
         }
 
         let camera_node = order.iter().map(|&(n, _)| n).find(|&n| self.nodes[n].camera.is_some());
-        let (lo, hi) = scene.world_bounds();
+        let first_placement: Vec<Mat4> =
+            std::iter::once(Mat4::IDENTITY).chain(dynamic_nodes.iter().map(|&n| world0[n])).collect();
+        let (lo, hi) = scene.bounds_of(std::iter::once(&first_placement[..]));
         let auto = camera::auto_camera(lo, hi);
         if camera_node.is_none() && matches!(spec.camera, CameraOverride::None) {
             self.warn(format!(

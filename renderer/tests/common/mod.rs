@@ -1,0 +1,230 @@
+//! Helpers shared by the renderer's GPU tests: a device per test, small glTF files written on the fly,
+//! whole-image renders, and image comparisons that leave actual/diff PNGs behind on failure.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+
+use gridlight_renderer::{Gpu, PixelBatch, PixelRef, Renderer, Scene};
+use serde_json::{Value, json};
+
+/// A device for one test; fails (never skips) with instructions when there is no adapter.
+pub fn gpu() -> Gpu {
+    match Gpu::new() {
+        Ok(g) => {
+            eprintln!("adapter: {}", g.describe());
+            g
+        }
+        Err(e) => panic!("{e}"),
+    }
+}
+
+/// Where tests leave their images.
+pub fn output_dir(test: &str) -> PathBuf {
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join("renders").join(test);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// The shared data folder beside the checkout, when it exists.
+pub fn shared() -> Option<PathBuf> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared");
+    p.is_dir().then(|| p.canonicalize().unwrap())
+}
+
+/// Mean radiance of every pixel of frame `frame` (row-major), rendered with `spp` samples.
+pub fn render_frame(gpu: &Gpu, scene: &Scene, frame: u32, spp: u32) -> Vec<[f32; 3]> {
+    let (w, h) = (scene.settings.width, scene.settings.height);
+    let mut r = Renderer::new(&gpu.device, &gpu.queue, scene).expect("renderer");
+    let pixels: Vec<PixelRef> = (0..h).flat_map(|y| (0..w).map(move |x| PixelRef { frame, x, y })).collect();
+    let res = r.render(&PixelBatch { pixels, first_sample: 0, spp }).expect("render");
+    assert_eq!(res.work.nonfinite, 0, "non-finite samples");
+    res.sums.iter().zip(&res.counts).map(|(s, &n)| s.map(|c| c / n.max(1) as f32)).collect()
+}
+
+pub fn rmse(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
+    let s: f64 = a.iter().zip(b).flat_map(|(x, y)| (0..3).map(move |c| (x[c] as f64 - y[c] as f64).powi(2))).sum();
+    (s / (a.len() * 3) as f64).sqrt()
+}
+
+pub fn channel_means(a: &[[f32; 3]]) -> [f64; 3] {
+    let mut m = [0.0; 3];
+    for p in a {
+        for c in 0..3 {
+            m[c] += p[c] as f64;
+        }
+    }
+    m.map(|v| v / a.len() as f64)
+}
+
+/// Writes actual, expected and |difference| PNGs for a failed comparison and returns the folder.
+pub fn write_failure_images(test: &str, w: u32, h: u32, actual: &[[f32; 3]], expected: &[[f32; 3]], exposure: f32) -> PathBuf {
+    let d = output_dir(test);
+    let diff: Vec<[f32; 3]> =
+        actual.iter().zip(expected).map(|(a, e)| [0, 1, 2].map(|c| (a[c] - e[c]).abs() * 4.0)).collect();
+    let out = gridlight_renderer::exr_out::write_png;
+    out(&d.join("actual.png"), w, h, actual, exposure).unwrap();
+    out(&d.join("expected.png"), w, h, expected, exposure).unwrap();
+    out(&d.join("diff_x4.png"), w, h, &diff, exposure).unwrap();
+    d
+}
+
+/// A tiny glTF writer for test scenes: meshes with an embedded base64 buffer.
+#[derive(Default)]
+pub struct GltfBuilder {
+    buffer: Vec<u8>,
+    views: Vec<Value>,
+    accessors: Vec<Value>,
+    meshes: Vec<Value>,
+    pub materials: Vec<Value>,
+    pub nodes: Vec<Value>,
+    pub cameras: Vec<Value>,
+    pub lights: Vec<Value>,
+    pub extra: serde_json::Map<String, Value>,
+}
+
+impl GltfBuilder {
+    fn view(&mut self, bytes: &[u8]) -> usize {
+        while self.buffer.len() % 4 != 0 {
+            self.buffer.push(0);
+        }
+        self.views.push(json!({"buffer": 0, "byteOffset": self.buffer.len(), "byteLength": bytes.len()}));
+        self.buffer.extend_from_slice(bytes);
+        self.views.len() - 1
+    }
+
+    fn accessor(&mut self, bytes: &[u8], component: u32, count: usize, ty: &str, minmax: Option<(Value, Value)>) -> usize {
+        let v = self.view(bytes);
+        let mut a = json!({"bufferView": v, "componentType": component, "count": count, "type": ty});
+        if let Some((lo, hi)) = minmax {
+            a["min"] = lo;
+            a["max"] = hi;
+        }
+        self.accessors.push(a);
+        self.accessors.len() - 1
+    }
+
+    /// Adds a mesh (one primitive) and a node showing it; returns the node index.
+    pub fn mesh(&mut self, positions: &[[f32; 3]], normals: Option<&[[f32; 3]]>, indices: &[u32], material: Option<usize>) -> usize {
+        let mut lo = [f32::INFINITY; 3];
+        let mut hi = [f32::NEG_INFINITY; 3];
+        for p in positions {
+            for c in 0..3 {
+                lo[c] = lo[c].min(p[c]);
+                hi[c] = hi[c].max(p[c]);
+            }
+        }
+        let pos = self.accessor(bytemuck::cast_slice(positions), 5126, positions.len(), "VEC3", Some((json!(lo), json!(hi))));
+        let mut attrs = json!({"POSITION": pos});
+        if let Some(n) = normals {
+            attrs["NORMAL"] = json!(self.accessor(bytemuck::cast_slice(n), 5126, n.len(), "VEC3", None));
+        }
+        let idx = self.accessor(bytemuck::cast_slice(indices), 5125, indices.len(), "SCALAR", None);
+        let mut prim = json!({"attributes": attrs, "indices": idx});
+        if let Some(m) = material {
+            prim["material"] = json!(m);
+        }
+        self.meshes.push(json!({"primitives": [prim]}));
+        self.nodes.push(json!({"mesh": self.meshes.len() - 1}));
+        self.nodes.len() - 1
+    }
+
+    pub fn material(&mut self, base: [f32; 3], emissive: [f32; 3]) -> usize {
+        let em_max = emissive.iter().cloned().fold(0.0f32, f32::max);
+        let mut m = json!({
+            "pbrMetallicRoughness": {"baseColorFactor": [base[0], base[1], base[2], 1.0], "metallicFactor": 0.0, "roughnessFactor": 1.0},
+        });
+        if em_max > 0.0 {
+            m["emissiveFactor"] = json!(emissive.map(|e| e / em_max));
+            m["extensions"] = json!({"KHR_materials_emissive_strength": {"emissiveStrength": em_max}});
+        }
+        self.materials.push(m);
+        self.materials.len() - 1
+    }
+
+    pub fn to_json(&self) -> Value {
+        use base64_engine::encode;
+        let mut root = json!({
+            "asset": {"version": "2.0"},
+            "extensionsUsed": ["KHR_materials_emissive_strength", "KHR_lights_punctual"],
+            "scene": 0,
+            "scenes": [{"nodes": (0..self.nodes.len()).collect::<Vec<_>>()}],
+            "nodes": self.nodes,
+            "meshes": self.meshes,
+            "materials": self.materials,
+            "accessors": self.accessors,
+            "bufferViews": self.views,
+            "buffers": [{"byteLength": self.buffer.len(), "uri": format!("data:application/octet-stream;base64,{}", encode(&self.buffer))}],
+        });
+        if !self.cameras.is_empty() {
+            root["cameras"] = json!(self.cameras);
+        }
+        if !self.lights.is_empty() {
+            root["extensions"] = json!({"KHR_lights_punctual": {"lights": self.lights}});
+        }
+        for (k, v) in &self.extra {
+            root[k] = v.clone();
+        }
+        root
+    }
+
+    pub fn write(&self, dir: &Path, name: &str) -> PathBuf {
+        std::fs::create_dir_all(dir).unwrap();
+        let p = dir.join(name);
+        std::fs::write(&p, serde_json::to_vec_pretty(&self.to_json()).unwrap()).unwrap();
+        p
+    }
+}
+
+/// Flat-shaded UV sphere (no shared vertices), counter-clockwise seen from outside (or inside).
+pub fn sphere(radius: f32, rings: u32, segments: u32, inward: bool) -> (Vec<[f32; 3]>, Vec<u32>) {
+    let point = |r: u32, s: u32| {
+        let th = std::f32::consts::PI * r as f32 / rings as f32;
+        let ph = 2.0 * std::f32::consts::PI * s as f32 / segments as f32;
+        [radius * th.sin() * ph.cos(), radius * th.cos(), radius * th.sin() * ph.sin()]
+    };
+    let mut pos = Vec::new();
+    let mut idx = Vec::new();
+    for r in 0..rings {
+        for s in 0..segments {
+            let (a, b, c, d) = (point(r, s), point(r + 1, s), point(r + 1, s + 1), point(r, s + 1));
+            for tri in [[a, c, b], [a, d, c]] {
+                let area = {
+                    let e1 = [tri[1][0] - tri[0][0], tri[1][1] - tri[0][1], tri[1][2] - tri[0][2]];
+                    let e2 = [tri[2][0] - tri[0][0], tri[2][1] - tri[0][1], tri[2][2] - tri[0][2]];
+                    let cx = e1[1] * e2[2] - e1[2] * e2[1];
+                    let cy = e1[2] * e2[0] - e1[0] * e2[2];
+                    let cz = e1[0] * e2[1] - e1[1] * e2[0];
+                    cx * cx + cy * cy + cz * cz
+                };
+                if area < 1e-12 {
+                    continue; // the poles' degenerate triangles
+                }
+                let base = pos.len() as u32;
+                let t = if inward { [tri[0], tri[2], tri[1]] } else { tri };
+                pos.extend_from_slice(&t);
+                idx.extend_from_slice(&[base, base + 1, base + 2]);
+            }
+        }
+    }
+    (pos, idx)
+}
+
+mod base64_engine {
+    const ALPHABET: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+
+    pub fn encode(data: &[u8]) -> String {
+        let mut out = String::with_capacity(data.len().div_ceil(3) * 4);
+        for chunk in data.chunks(3) {
+            let b = [chunk[0], *chunk.get(1).unwrap_or(&0), *chunk.get(2).unwrap_or(&0)];
+            let n = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
+            for i in 0..4 {
+                if i <= chunk.len() {
+                    out.push(ALPHABET[(n >> (18 - 6 * i) & 63) as usize] as char);
+                } else {
+                    out.push('=');
+                }
+            }
+        }
+        out
+    }
+}
