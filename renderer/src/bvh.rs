@@ -19,7 +19,10 @@ pub struct Aabb {
 }
 
 impl Aabb {
-    pub const EMPTY: Aabb = Aabb { lo: Vec3::splat(f32::INFINITY), hi: Vec3::splat(f32::NEG_INFINITY) };
+    pub const EMPTY: Aabb = Aabb {
+        lo: Vec3::splat(f32::INFINITY),
+        hi: Vec3::splat(f32::NEG_INFINITY),
+    };
 
     pub fn grow(&mut self, o: &Aabb) {
         self.lo = self.lo.min(o.lo);
@@ -51,8 +54,16 @@ pub struct Bvh {
 }
 
 enum Tmp {
-    Leaf { bounds: Aabb, first: u32, count: u32 },
-    Inner { bounds: Aabb, left: usize, right: usize },
+    Leaf {
+        bounds: Aabb,
+        first: u32,
+        count: u32,
+    },
+    Inner {
+        bounds: Aabb,
+        left: usize,
+        right: usize,
+    },
 }
 
 /// Builds a tree over `prims` with at most `max_leaf` primitives per leaf (where SAH allows).
@@ -63,7 +74,11 @@ pub fn build(prims: &[Aabb], max_leaf: usize) -> Bvh {
     let mut order: Vec<u32> = (0..prims.len() as u32).collect();
     let mut tmp: Vec<Tmp> = Vec::with_capacity(prims.len() * 2 / max_leaf.max(1) + 1);
     // Explicit stack of (range start, range end, slot in tmp to fill); slot usize::MAX = the root.
-    tmp.push(Tmp::Leaf { bounds: Aabb::EMPTY, first: 0, count: 0 });
+    tmp.push(Tmp::Leaf {
+        bounds: Aabb::EMPTY,
+        first: 0,
+        count: 0,
+    });
     let mut stack = vec![(0usize, prims.len(), 0usize)];
     while let Some((start, end, slot)) = stack.pop() {
         let idx = &mut order[start..end];
@@ -74,7 +89,11 @@ pub fn build(prims: &[Aabb], max_leaf: usize) -> Bvh {
             cb.grow_point(centres[i as usize]);
         }
         let n = idx.len();
-        let split = if n <= 1 { None } else { find_split(prims, &centres, idx, &bounds, &cb) };
+        let split = if n <= 1 {
+            None
+        } else {
+            find_split(prims, &centres, idx, &bounds, &cb)
+        };
         let leaf_cost = n as f32;
         let mid = match split {
             Some((axis, pos, cost)) if cost < leaf_cost || n > max_leaf => {
@@ -88,22 +107,49 @@ pub fn build(prims: &[Aabb], max_leaf: usize) -> Bvh {
             _ => None,
         };
         match mid {
-            None => tmp[slot] = Tmp::Leaf { bounds, first: start as u32, count: n as u32 },
+            None => {
+                tmp[slot] = Tmp::Leaf {
+                    bounds,
+                    first: start as u32,
+                    count: n as u32,
+                }
+            }
             Some(m) => {
                 let left = tmp.len();
-                tmp.push(Tmp::Leaf { bounds: Aabb::EMPTY, first: 0, count: 0 });
-                tmp.push(Tmp::Leaf { bounds: Aabb::EMPTY, first: 0, count: 0 });
-                tmp[slot] = Tmp::Inner { bounds, left, right: left + 1 };
+                tmp.push(Tmp::Leaf {
+                    bounds: Aabb::EMPTY,
+                    first: 0,
+                    count: 0,
+                });
+                tmp.push(Tmp::Leaf {
+                    bounds: Aabb::EMPTY,
+                    first: 0,
+                    count: 0,
+                });
+                tmp[slot] = Tmp::Inner {
+                    bounds,
+                    left,
+                    right: left + 1,
+                };
                 stack.push((start + m, end, left + 1));
                 stack.push((start, start + m, left));
             }
         }
     }
-    Bvh { nodes: flatten(&tmp), order }
+    Bvh {
+        nodes: flatten(&tmp),
+        order,
+    }
 }
 
 /// Best SAH split over three axes: (axis, centroid position, cost in primitive-test units).
-fn find_split(prims: &[Aabb], centres: &[Vec3], idx: &[u32], bounds: &Aabb, cb: &Aabb) -> Option<(usize, f32, f32)> {
+fn find_split(
+    prims: &[Aabb],
+    centres: &[Vec3],
+    idx: &[u32],
+    bounds: &Aabb,
+    cb: &Aabb,
+) -> Option<(usize, f32, f32)> {
     let parent_area = bounds.half_area().max(f32::MIN_POSITIVE);
     let mut best: Option<(usize, f32, f32)> = None;
     for axis in 0..3 {
@@ -138,7 +184,9 @@ fn find_split(prims: &[Aabb], centres: &[Vec3], idx: &[u32], bounds: &Aabb, cb: 
                 continue;
             }
             let cost = TRAVERSAL_COST
-                + (left.half_area() * left_count as f32 + right_area[b + 1] * right_count[b + 1] as f32) / parent_area;
+                + (left.half_area() * left_count as f32
+                    + right_area[b + 1] * right_count[b + 1] as f32)
+                    / parent_area;
             if best.is_none_or(|(_, _, c)| cost < c) {
                 best = Some((axis, lo + (b + 1) as f32 / scale, cost));
             }
@@ -160,7 +208,11 @@ fn partition(idx: &mut [u32], pred: impl Fn(u32) -> bool) -> usize {
 
 fn child_ref(tmp: &[Tmp], t: usize, gpu_index: &[u32]) -> (Aabb, u32, u32) {
     match tmp[t] {
-        Tmp::Leaf { bounds, first, count } => (bounds, first, count),
+        Tmp::Leaf {
+            bounds,
+            first,
+            count,
+        } => (bounds, first, count),
         Tmp::Inner { bounds, .. } => (bounds, gpu_index[t], 0),
     }
 }
@@ -194,15 +246,20 @@ fn flatten(tmp: &[Tmp]) -> Vec<GpuBvhNode> {
         // split in two, or repeated when it holds one primitive (testing it twice changes nothing).
         let (bounds, first, count) = child_ref(tmp, 0, &gpu_index);
         let half = (count / 2).max(1);
-        let b = if count > 1 { (bounds, first + half, count - half) } else { (bounds, first, count) };
+        let b = if count > 1 {
+            (bounds, first + half, count - half)
+        } else {
+            (bounds, first, count)
+        };
         return vec![node((bounds, first, half), b)];
     }
     interior
         .iter()
         .map(|&t| match tmp[t] {
-            Tmp::Inner { left, right, .. } => {
-                node(child_ref(tmp, left, &gpu_index), child_ref(tmp, right, &gpu_index))
-            }
+            Tmp::Inner { left, right, .. } => node(
+                child_ref(tmp, left, &gpu_index),
+                child_ref(tmp, right, &gpu_index),
+            ),
             Tmp::Leaf { .. } => unreachable!(),
         })
         .collect()
@@ -210,18 +267,34 @@ fn flatten(tmp: &[Tmp]) -> Vec<GpuBvhNode> {
 
 /// Sum of the SAH costs of every node (for tests and build reports).
 pub fn sah_cost(bvh: &Bvh) -> f32 {
-    let area = |lo: [f32; 3], hi: [f32; 3]| Aabb { lo: lo.into(), hi: hi.into() }.half_area();
+    let area = |lo: [f32; 3], hi: [f32; 3]| {
+        Aabb {
+            lo: lo.into(),
+            hi: hi.into(),
+        }
+        .half_area()
+    };
     let n0 = &bvh.nodes[0];
     let root = {
-        let mut b = Aabb { lo: n0.a_lo.into(), hi: n0.a_hi.into() };
-        b.grow(&Aabb { lo: n0.b_lo.into(), hi: n0.b_hi.into() });
+        let mut b = Aabb {
+            lo: n0.a_lo.into(),
+            hi: n0.a_hi.into(),
+        };
+        b.grow(&Aabb {
+            lo: n0.b_lo.into(),
+            hi: n0.b_hi.into(),
+        });
         b.half_area().max(f32::MIN_POSITIVE)
     };
     let mut cost = 0.0;
     for n in &bvh.nodes {
         for (lo, hi, count) in [(n.a_lo, n.a_hi, n.a_count), (n.b_lo, n.b_hi, n.b_count)] {
             let a = area(lo, hi) / root;
-            cost += if count > 0 { a * count as f32 } else { a * TRAVERSAL_COST };
+            cost += if count > 0 {
+                a * count as f32
+            } else {
+                a * TRAVERSAL_COST
+            };
         }
     }
     cost
@@ -236,8 +309,15 @@ mod tests {
         (0..n)
             .map(|i| {
                 let h = (i as u32).wrapping_mul(2654435761);
-                let p = Vec3::new((h & 1023) as f32, ((h >> 10) & 1023) as f32, ((h >> 20) & 1023) as f32);
-                Aabb { lo: p, hi: p + Vec3::splat(1.0 + (i % 7) as f32) }
+                let p = Vec3::new(
+                    (h & 1023) as f32,
+                    ((h >> 10) & 1023) as f32,
+                    ((h >> 20) & 1023) as f32,
+                );
+                Aabb {
+                    lo: p,
+                    hi: p + Vec3::splat(1.0 + (i % 7) as f32),
+                }
             })
             .collect()
     }
@@ -249,8 +329,14 @@ mod tests {
         let mut stack = vec![0u32];
         while let Some(i) = stack.pop() {
             let n = &bvh.nodes[i as usize];
-            for (lo, hi, child, count) in [(n.a_lo, n.a_hi, n.a_child, n.a_count), (n.b_lo, n.b_hi, n.b_child, n.b_count)] {
-                let b = Aabb { lo: lo.into(), hi: hi.into() };
+            for (lo, hi, child, count) in [
+                (n.a_lo, n.a_hi, n.a_child, n.a_count),
+                (n.b_lo, n.b_hi, n.b_child, n.b_count),
+            ] {
+                let b = Aabb {
+                    lo: lo.into(),
+                    hi: hi.into(),
+                };
                 if count == 0 {
                     stack.push(child);
                     continue;
@@ -263,7 +349,10 @@ mod tests {
             }
         }
         let lone = prims.len() == 1 && seen[0] == 2;
-        assert!(lone || seen.iter().all(|&s| s == 1), "each primitive in exactly one leaf: {seen:?}");
+        assert!(
+            lone || seen.iter().all(|&s| s == 1),
+            "each primitive in exactly one leaf: {seen:?}"
+        );
     }
 
     #[test]
@@ -277,7 +366,13 @@ mod tests {
 
     #[test]
     fn coincident_primitives_still_split() {
-        let prims = vec![Aabb { lo: Vec3::ZERO, hi: Vec3::ONE }; 100];
+        let prims = vec![
+            Aabb {
+                lo: Vec3::ZERO,
+                hi: Vec3::ONE
+            };
+            100
+        ];
         let bvh = build(&prims, 4);
         check(&bvh, &prims);
         assert!(bvh.nodes.len() > 1);
@@ -288,6 +383,10 @@ mod tests {
         // A SAH tree over scattered boxes costs far less than testing every box.
         let prims = boxes(4096);
         let bvh = build(&prims, 4);
-        assert!(sah_cost(&bvh) < 4096.0 * 0.05, "SAH cost {}", sah_cost(&bvh));
+        assert!(
+            sah_cost(&bvh) < 4096.0 * 0.05,
+            "SAH cost {}",
+            sah_cost(&bvh)
+        );
     }
 }

@@ -36,7 +36,9 @@ impl Gpu {
         }
         let desc_backends = desc.backends;
         let instance = wgpu::Instance::new(desc);
-        let wanted = std::env::var("GRIDLIGHT_ADAPTER").ok().map(|s| s.to_lowercase());
+        let wanted = std::env::var("GRIDLIGHT_ADAPTER")
+            .ok()
+            .map(|s| s.to_lowercase());
         let adapters = pollster::block_on(instance.enumerate_adapters(desc_backends));
         let rank = |a: &wgpu::Adapter| match a.get_info().device_type {
             wgpu::DeviceType::DiscreteGpu => 0,
@@ -47,7 +49,11 @@ impl Gpu {
         };
         let mut candidates: Vec<wgpu::Adapter> = adapters
             .into_iter()
-            .filter(|a| wanted.as_ref().is_none_or(|w| a.get_info().name.to_lowercase().contains(w)))
+            .filter(|a| {
+                wanted
+                    .as_ref()
+                    .is_none_or(|w| a.get_info().name.to_lowercase().contains(w))
+            })
             .collect();
         candidates.sort_by_key(rank);
         let adapter = candidates.into_iter().next().ok_or_else(|| {
@@ -63,12 +69,22 @@ impl Gpu {
             required_limits: adapter.limits(),
             ..Default::default()
         }))
-        .map_err(|source| GpuError::Device { adapter: info.name.clone(), source })?;
-        Ok(Gpu { device, queue, info })
+        .map_err(|source| GpuError::Device {
+            adapter: info.name.clone(),
+            source,
+        })?;
+        Ok(Gpu {
+            device,
+            queue,
+            info,
+        })
     }
 
     /// "name (backend, driver)" for logs and test output.
     pub fn describe(&self) -> String {
-        format!("{} ({:?}, {} {})", self.info.name, self.info.backend, self.info.driver, self.info.driver_info)
+        format!(
+            "{} ({:?}, {} {})",
+            self.info.name, self.info.backend, self.info.driver, self.info.driver_info
+        )
     }
 }

@@ -59,11 +59,27 @@ pub struct BatchResult {
 pub enum RenderError {
     #[error(transparent)]
     Upload(#[from] upload::UploadError),
-    #[error("{what} needs {bytes} bytes, more than this adapter's {limit}-byte storage buffer limit")]
-    TooLarge { what: &'static str, bytes: u64, limit: u64 },
-    #[error("pixel {index} of the batch ({pixel:?}) is outside frames {frames:?} or the {width}x{height} image")]
-    PixelOutOfRange { index: usize, pixel: PixelRef, frames: std::ops::Range<u32>, width: u32, height: u32 },
-    #[error("a batch needs at least one sample per pixel and its sample indices must fit in 32 bits")]
+    #[error(
+        "{what} needs {bytes} bytes, more than this adapter's {limit}-byte storage buffer limit"
+    )]
+    TooLarge {
+        what: &'static str,
+        bytes: u64,
+        limit: u64,
+    },
+    #[error(
+        "pixel {index} of the batch ({pixel:?}) is outside frames {frames:?} or the {width}x{height} image"
+    )]
+    PixelOutOfRange {
+        index: usize,
+        pixel: PixelRef,
+        frames: std::ops::Range<u32>,
+        width: u32,
+        height: u32,
+    },
+    #[error(
+        "a batch needs at least one sample per pixel and its sample indices must fit in 32 bits"
+    )]
     BadSamples,
     #[error("the GPU failed: {0}")]
     Device(String),
@@ -82,20 +98,40 @@ pub struct RendererOptions {
 
 impl Default for RendererOptions {
     fn default() -> Self {
-        RendererOptions { wave_paths: 1 << 18, chunk_pixels: 1 << 20, profile: false }
+        RendererOptions {
+            wave_paths: 1 << 18,
+            chunk_pixels: 1 << 20,
+            profile: false,
+        }
     }
 }
 
 impl RendererOptions {
     /// A CPU adapter gains little from huge waves and pays in memory; a GPU wants many paths in flight.
     pub fn for_adapter(info: &wgpu::AdapterInfo) -> Self {
-        let wave_paths = if info.device_type == wgpu::DeviceType::Cpu { 1 << 18 } else { 1 << 21 };
-        RendererOptions { wave_paths, chunk_pixels: 1 << 20, profile: false }
+        let wave_paths = if info.device_type == wgpu::DeviceType::Cpu {
+            1 << 18
+        } else {
+            1 << 21
+        };
+        RendererOptions {
+            wave_paths,
+            chunk_pixels: 1 << 20,
+            profile: false,
+        }
     }
 }
 
-const STAGE_NAMES: [&str; 8] =
-    ["generate", "intersect", "escaped", "shade", "shadow", "accumulate", "prepare", "total"];
+const STAGE_NAMES: [&str; 8] = [
+    "generate",
+    "intersect",
+    "escaped",
+    "shade",
+    "shadow",
+    "accumulate",
+    "prepare",
+    "total",
+];
 
 struct Pipelines {
     generate: wgpu::ComputePipeline,
@@ -143,7 +179,10 @@ pub struct Renderer {
 
 impl std::fmt::Debug for Renderer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Renderer").field("options", &self.options).field("frames", &self.frames).finish_non_exhaustive()
+        f.debug_struct("Renderer")
+            .field("options", &self.options)
+            .field("frames", &self.frames)
+            .finish_non_exhaustive()
     }
 }
 
@@ -164,13 +203,21 @@ fn uniform_entry(binding: u32) -> wgpu::BindGroupLayoutEntry {
     wgpu::BindGroupLayoutEntry {
         binding,
         visibility: wgpu::ShaderStages::COMPUTE,
-        ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Uniform, has_dynamic_offset: false, min_binding_size: None },
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Uniform,
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
         count: None,
     }
 }
 
 impl Renderer {
-    pub fn new(device: &wgpu::Device, queue: &wgpu::Queue, scene: &Scene) -> Result<Renderer, RenderError> {
+    pub fn new(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        scene: &Scene,
+    ) -> Result<Renderer, RenderError> {
         Self::with_options(device, queue, scene, RendererOptions::default())
     }
 
@@ -189,7 +236,8 @@ impl Renderer {
         // The ray queue holds two halves of wave_paths entries; keep it inside one binding, and the
         // dispatch inside the workgroup-count limit.
         let max_wave = (max_binding / (2 * size_of::<GpuRayWork>() as u64))
-            .min(limits.max_compute_workgroups_per_dimension as u64 * WORKGROUP as u64) as u32;
+            .min(limits.max_compute_workgroups_per_dimension as u64 * WORKGROUP as u64)
+            as u32;
         let mut options = options;
         options.wave_paths = options.wave_paths.clamp(WORKGROUP, max_wave);
         options.chunk_pixels = options
@@ -198,22 +246,27 @@ impl Renderer {
             .min(limits.max_compute_workgroups_per_dimension * WORKGROUP);
 
         let mut buffers = Vec::new();
-        let mut storage = |what: &'static str, bytes: &[u8], min: usize| -> Result<wgpu::Buffer, RenderError> {
-            let mut data = bytes.to_vec();
-            if data.len() < min {
-                data.resize(min, 0); // bindings may not be empty
-            }
-            if data.len() as u64 > max_binding {
-                return Err(RenderError::TooLarge { what, bytes: data.len() as u64, limit: max_binding });
-            }
-            let buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some(what),
-                contents: &data,
-                usage: wgpu::BufferUsages::STORAGE,
-            });
-            buffers.push(buf.clone());
-            Ok(buf)
-        };
+        let mut storage =
+            |what: &'static str, bytes: &[u8], min: usize| -> Result<wgpu::Buffer, RenderError> {
+                let mut data = bytes.to_vec();
+                if data.len() < min {
+                    data.resize(min, 0); // bindings may not be empty
+                }
+                if data.len() as u64 > max_binding {
+                    return Err(RenderError::TooLarge {
+                        what,
+                        bytes: data.len() as u64,
+                        limit: max_binding,
+                    });
+                }
+                let buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                    label: Some(what),
+                    contents: &data,
+                    usage: wgpu::BufferUsages::STORAGE,
+                });
+                buffers.push(buf.clone());
+                Ok(buf)
+            };
         let a: &SceneArrays = &arrays;
         let scene_buffers = [
             storage("cameras", bytemuck::cast_slice(&a.cameras), 64)?,
@@ -221,7 +274,11 @@ impl Renderer {
             storage("top-level BVH", bytemuck::cast_slice(&a.tlas), 64)?,
             storage("bottom-level BVH", bytemuck::cast_slice(&a.blas), 64)?,
             storage("triangles", bytemuck::cast_slice(&a.tris), 48)?,
-            storage("triangle shading data", bytemuck::cast_slice(&a.tri_info), 16)?,
+            storage(
+                "triangle shading data",
+                bytemuck::cast_slice(&a.tri_info),
+                16,
+            )?,
             storage("vertices", bytemuck::cast_slice(&a.vertices), 32)?,
             storage("materials", bytemuck::cast_slice(&a.materials), 144)?,
             storage("image table", bytemuck::cast_slice(&a.images), 16)?,
@@ -229,16 +286,37 @@ impl Renderer {
             storage("lights", bytemuck::cast_slice(&a.lights), 16)?,
             storage("light alias table", bytemuck::cast_slice(&a.alias), 16)?,
             storage("punctual lights", bytemuck::cast_slice(&a.punctual), 32)?,
-            storage("triangle light ranks", bytemuck::cast_slice(&a.tri_light), 4)?,
+            storage(
+                "triangle light ranks",
+                bytemuck::cast_slice(&a.tri_light),
+                4,
+            )?,
         ];
         let create = |label: &str, size: u64, usage: wgpu::BufferUsages| {
-            device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size, usage, mapped_at_creation: false })
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size,
+                usage,
+                mapped_at_creation: false,
+            })
         };
         let sto = wgpu::BufferUsages::STORAGE;
         let w = options.wave_paths as u64;
-        let pixels_buf = create("pixels", options.chunk_pixels as u64 * 16, sto | wgpu::BufferUsages::COPY_DST);
-        let accum_buf = create("accum", options.chunk_pixels as u64 * 16, sto | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST);
-        let counts_buf = create("queue counts", (N_COUNTS * 4) as u64, sto | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST);
+        let pixels_buf = create(
+            "pixels",
+            options.chunk_pixels as u64 * 16,
+            sto | wgpu::BufferUsages::COPY_DST,
+        );
+        let accum_buf = create(
+            "accum",
+            options.chunk_pixels as u64 * 16,
+            sto | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+        );
+        let counts_buf = create(
+            "queue counts",
+            (N_COUNTS * 4) as u64,
+            sto | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+        );
         let readback = create(
             "readback",
             options.chunk_pixels as u64 * 16 + (N_COUNTS * 4) as u64,
@@ -250,11 +328,20 @@ impl Renderer {
         let misses_buf = create("escaped queue", w * 4, sto);
         let shadows_buf = create("shadow queue", w * 48, sto);
         let indirect_buf = create("indirect args", 48, sto | wgpu::BufferUsages::INDIRECT);
-        let params_buf = create("params", size_of::<GpuParams>() as u64, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST);
+        let params_buf = create(
+            "params",
+            size_of::<GpuParams>() as u64,
+            wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        );
         let bounce_bufs = [0u32, 1].map(|p| {
             device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some("bounce parity"),
-                contents: bytemuck::bytes_of(&GpuBounce { parity: p, pad0: 0, pad1: 0, pad2: 0 }),
+                contents: bytemuck::bytes_of(&GpuBounce {
+                    parity: p,
+                    pad0: 0,
+                    pad1: 0,
+                    pad2: 0,
+                }),
                 usage: wgpu::BufferUsages::UNIFORM,
             })
         });
@@ -275,30 +362,60 @@ impl Renderer {
             label: Some("indirect"),
             entries: &[storage_entry(0, false)],
         });
-        let mut scene_bind: Vec<wgpu::BindGroupEntry> =
-            vec![wgpu::BindGroupEntry { binding: 0, resource: params_buf.as_entire_binding() }];
+        let mut scene_bind: Vec<wgpu::BindGroupEntry> = vec![wgpu::BindGroupEntry {
+            binding: 0,
+            resource: params_buf.as_entire_binding(),
+        }];
         scene_bind.extend(
-            scene_buffers.iter().enumerate().map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32 + 1, resource: b.as_entire_binding() }),
+            scene_buffers
+                .iter()
+                .enumerate()
+                .map(|(i, b)| wgpu::BindGroupEntry {
+                    binding: i as u32 + 1,
+                    resource: b.as_entire_binding(),
+                }),
         );
-        scene_bind.push(wgpu::BindGroupEntry { binding: 15, resource: pixels_buf.as_entire_binding() });
+        scene_bind.push(wgpu::BindGroupEntry {
+            binding: 15,
+            resource: pixels_buf.as_entire_binding(),
+        });
         let scene_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("scene"),
             layout: &scene_layout,
             entries: &scene_bind,
         });
         let wave_groups = [0usize, 1].map(|p| {
-            let bufs = [&bounce_bufs[p], &paths_buf, &rays_buf, &hits_buf, &misses_buf, &shadows_buf, &counts_buf, &accum_buf];
+            let bufs = [
+                &bounce_bufs[p],
+                &paths_buf,
+                &rays_buf,
+                &hits_buf,
+                &misses_buf,
+                &shadows_buf,
+                &counts_buf,
+                &accum_buf,
+            ];
             let entries: Vec<wgpu::BindGroupEntry> = bufs
                 .iter()
                 .enumerate()
-                .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
+                .map(|(i, b)| wgpu::BindGroupEntry {
+                    binding: i as u32,
+                    resource: b.as_entire_binding(),
+                })
                 .collect();
-            device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some("wave"), layout: &wave_layout, entries: &entries })
+            device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("wave"),
+                layout: &wave_layout,
+                entries: &entries,
+            })
         });
         let indirect_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("indirect"),
             layout: &indirect_layout,
-            entries: &[wgpu::BindGroupEntry { binding: 0, resource: indirect_buf.as_entire_binding() }],
+            entries: &[wgpu::BindGroupEntry {
+                binding: 0,
+                resource: indirect_buf.as_entire_binding(),
+            }],
         });
 
         let kernel_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
@@ -308,7 +425,11 @@ impl Renderer {
         });
         let prepare_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some("prepare"),
-            bind_group_layouts: &[Some(&scene_layout), Some(&wave_layout), Some(&indirect_layout)],
+            bind_group_layouts: &[
+                Some(&scene_layout),
+                Some(&wave_layout),
+                Some(&indirect_layout),
+            ],
             immediate_size: 0,
         });
         let module = |file: &str| {
@@ -362,7 +483,9 @@ impl Renderer {
             extent: [a.near, a.diagonal * 4.0, 0.0, 0.0],
             sobol: crate::sobol::shader_table(),
         };
-        let profiler = (options.profile && device.features().contains(wgpu::Features::TIMESTAMP_QUERY)).then(|| {
+        let profiler = (options.profile
+            && device.features().contains(wgpu::Features::TIMESTAMP_QUERY))
+        .then(|| {
             let capacity = 512;
             Profiler {
                 queries: device.create_query_set(&wgpu::QuerySetDescriptor {
@@ -370,8 +493,16 @@ impl Renderer {
                     ty: wgpu::QueryType::Timestamp,
                     count: capacity,
                 }),
-                resolve: create("timestamps", capacity as u64 * 8, wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC),
-                readback: create("timestamps readback", capacity as u64 * 8, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST),
+                resolve: create(
+                    "timestamps",
+                    capacity as u64 * 8,
+                    wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                ),
+                readback: create(
+                    "timestamps readback",
+                    capacity as u64 * 8,
+                    wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                ),
                 period_ns: queue.get_timestamp_period(),
                 capacity,
                 totals: [0.0; STAGE_NAMES.len()],
@@ -379,7 +510,9 @@ impl Renderer {
         });
         if let Some(e) = pollster::block_on(oom.pop()) {
             let _ = pollster::block_on(scope.pop());
-            return Err(RenderError::Device(format!("out of GPU memory while uploading the scene: {e}")));
+            return Err(RenderError::Device(format!(
+                "out of GPU memory while uploading the scene: {e}"
+            )));
         }
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(RenderError::Device(e.to_string()));
@@ -433,19 +566,33 @@ impl Renderer {
             work: WorkCounters::default(),
         };
         // Paths of a chunk are numbered in 32 bits.
-        let chunk = (self.options.chunk_pixels as u64).min(u32::MAX as u64 / batch.spp as u64).max(1) as usize;
+        let chunk = (self.options.chunk_pixels as u64)
+            .min(u32::MAX as u64 / batch.spp as u64)
+            .max(1) as usize;
         for pixels in batch.pixels.chunks(chunk) {
             self.render_chunk(pixels, batch.first_sample, batch.spp, &mut result)?;
         }
         Ok(result)
     }
 
-    fn render_chunk(&mut self, pixels: &[PixelRef], first_sample: u32, spp: u32, out: &mut BatchResult) -> Result<(), RenderError> {
+    fn render_chunk(
+        &mut self,
+        pixels: &[PixelRef],
+        first_sample: u32,
+        spp: u32,
+        out: &mut BatchResult,
+    ) -> Result<(), RenderError> {
         let gpu_pixels: Vec<GpuPixel> = pixels
             .iter()
-            .map(|p| GpuPixel { frame: p.frame - self.frames.start, x: p.x, y: p.y, pad: 0 })
+            .map(|p| GpuPixel {
+                frame: p.frame - self.frames.start,
+                x: p.x,
+                y: p.y,
+                pad: 0,
+            })
             .collect();
-        self.queue.write_buffer(&self.pixels_buf, 0, bytemuck::cast_slice(&gpu_pixels));
+        self.queue
+            .write_buffer(&self.pixels_buf, 0, bytemuck::cast_slice(&gpu_pixels));
         let mut enc = self.device.create_command_encoder(&Default::default());
         enc.clear_buffer(&self.accum_buf, 0, Some(pixels.len() as u64 * 16));
         enc.clear_buffer(&self.counts_buf, 0, None);
@@ -460,7 +607,8 @@ impl Renderer {
             self.params.n_pixels = pixels.len() as u32;
             self.params.wave_base = base as u32;
             self.params.wave_count = count;
-            self.queue.write_buffer(&self.params_buf, 0, bytemuck::bytes_of(&self.params));
+            self.queue
+                .write_buffer(&self.params_buf, 0, bytemuck::bytes_of(&self.params));
             self.record_wave(base, count, spp, pixels.len() as u64)?;
             base += count as u64;
         }
@@ -468,9 +616,19 @@ impl Renderer {
         let accum_bytes = pixels.len() as u64 * 16;
         let mut enc = self.device.create_command_encoder(&Default::default());
         enc.copy_buffer_to_buffer(&self.accum_buf, 0, &self.readback, 0, accum_bytes);
-        enc.copy_buffer_to_buffer(&self.counts_buf, 0, &self.readback, accum_bytes, (N_COUNTS * 4) as u64);
+        enc.copy_buffer_to_buffer(
+            &self.counts_buf,
+            0,
+            &self.readback,
+            accum_bytes,
+            (N_COUNTS * 4) as u64,
+        );
         self.queue.submit([enc.finish()]);
-        let bytes = read_buffer(&self.device, &self.readback, accum_bytes + (N_COUNTS * 4) as u64)?;
+        let bytes = read_buffer(
+            &self.device,
+            &self.readback,
+            accum_bytes + (N_COUNTS * 4) as u64,
+        )?;
         let accum: &[GpuPixelAccum] = bytemuck::cast_slice(&bytes[..accum_bytes as usize]);
         let counts: &[u32] = bytemuck::cast_slice(&bytes[accum_bytes as usize..]);
         out.sums.extend(accum.iter().map(|a| a.sum));
@@ -483,27 +641,82 @@ impl Renderer {
     }
 
     /// Records and submits one wave: generate, `max_depth` bounces, accumulate.
-    fn record_wave(&mut self, base: u64, count: u32, spp: u32, n_pixels: u64) -> Result<(), RenderError> {
+    fn record_wave(
+        &mut self,
+        base: u64,
+        count: u32,
+        spp: u32,
+        n_pixels: u64,
+    ) -> Result<(), RenderError> {
         let groups = |n: u64| n.div_ceil(WORKGROUP as u64) as u32;
         let first_px = base / spp as u64;
         let last_px = ((base + count as u64 - 1) / spp as u64).min(n_pixels - 1);
         let mut enc = self.device.create_command_encoder(&Default::default());
         let mut stages = StageRecorder::new(&mut enc, self.profiler.as_ref());
         let p = &self.pipelines;
-        stages.run(0, &p.generate, &self.scene_group, &self.wave_groups[0], None, Dispatch::Direct(groups(count as u64)));
+        stages.run(
+            0,
+            &p.generate,
+            &self.scene_group,
+            &self.wave_groups[0],
+            None,
+            Dispatch::Direct(groups(count as u64)),
+        );
         for bounce in 0..self.params.max_depth as usize {
             let wave = &self.wave_groups[bounce % 2];
             let ind = Some(&self.indirect_group);
             let scene = &self.scene_group;
-            stages.run(6, &p.prepare_intersect, scene, wave, ind, Dispatch::Direct(1));
-            stages.run(1, &p.intersect, scene, wave, None, Dispatch::Indirect(&self.indirect_buf, 0));
+            stages.run(
+                6,
+                &p.prepare_intersect,
+                scene,
+                wave,
+                ind,
+                Dispatch::Direct(1),
+            );
+            stages.run(
+                1,
+                &p.intersect,
+                scene,
+                wave,
+                None,
+                Dispatch::Indirect(&self.indirect_buf, 0),
+            );
             stages.run(6, &p.prepare_shade, scene, wave, ind, Dispatch::Direct(1));
-            stages.run(2, &p.escaped, scene, wave, None, Dispatch::Indirect(&self.indirect_buf, 24));
-            stages.run(3, &p.shade, scene, wave, None, Dispatch::Indirect(&self.indirect_buf, 12));
+            stages.run(
+                2,
+                &p.escaped,
+                scene,
+                wave,
+                None,
+                Dispatch::Indirect(&self.indirect_buf, 24),
+            );
+            stages.run(
+                3,
+                &p.shade,
+                scene,
+                wave,
+                None,
+                Dispatch::Indirect(&self.indirect_buf, 12),
+            );
             stages.run(6, &p.prepare_shadow, scene, wave, ind, Dispatch::Direct(1));
-            stages.run(4, &p.shadow, scene, wave, None, Dispatch::Indirect(&self.indirect_buf, 36));
+            stages.run(
+                4,
+                &p.shadow,
+                scene,
+                wave,
+                None,
+                Dispatch::Indirect(&self.indirect_buf, 36),
+            );
         }
-        stages.run(5, &p.accumulate, &self.scene_group, &self.wave_groups[0], None, Dispatch::Direct(groups(last_px - first_px + 1)));
+        stages.run(
+            5,
+            &p.accumulate,
+            &self.scene_group,
+            &self.wave_groups[0],
+            None,
+            Dispatch::Direct(groups(last_px - first_px + 1)),
+        );
         let used = stages.finish();
         if let Some(prof) = &self.profiler
             && used.len() > 0
@@ -531,7 +744,11 @@ impl Renderer {
         match &mut self.profiler {
             None => Vec::new(),
             Some(p) => {
-                let out = STAGE_NAMES.iter().zip(p.totals).map(|(n, ns)| (*n, Duration::from_nanos(ns as u64))).collect();
+                let out = STAGE_NAMES
+                    .iter()
+                    .zip(p.totals)
+                    .map(|(n, ns)| (*n, Duration::from_nanos(ns as u64)))
+                    .collect();
                 p.totals = [0.0; STAGE_NAMES.len()];
                 out
             }
@@ -554,7 +771,12 @@ struct StageRecorder<'e> {
 
 impl<'e> StageRecorder<'e> {
     fn new(enc: &'e mut wgpu::CommandEncoder, profiler: Option<&'e Profiler>) -> Self {
-        StageRecorder { enc, pass: None, profiler: profiler.map(|p| (&p.queries, p.capacity)), used: Vec::new() }
+        StageRecorder {
+            enc,
+            pass: None,
+            profiler: profiler.map(|p| (&p.queries, p.capacity)),
+            used: Vec::new(),
+        }
     }
 
     fn run(
@@ -588,7 +810,13 @@ impl<'e> StageRecorder<'e> {
                 } else {
                     None
                 };
-                let pass = self.enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes }).forget_lifetime();
+                let pass = self
+                    .enc
+                    .begin_compute_pass(&wgpu::ComputePassDescriptor {
+                        label: None,
+                        timestamp_writes,
+                    })
+                    .forget_lifetime();
                 self.pass.insert(pass)
             }
         };
@@ -614,18 +842,26 @@ impl<'e> StageRecorder<'e> {
 }
 
 /// Maps `buffer`, copies out its first `len` bytes and unmaps it.
-fn read_buffer(device: &wgpu::Device, buffer: &wgpu::Buffer, len: u64) -> Result<Vec<u8>, RenderError> {
+fn read_buffer(
+    device: &wgpu::Device,
+    buffer: &wgpu::Buffer,
+    len: u64,
+) -> Result<Vec<u8>, RenderError> {
     let slice = buffer.slice(..len);
     let (tx, rx) = std::sync::mpsc::channel();
     slice.map_async(wgpu::MapMode::Read, move |r| {
         let _ = tx.send(r);
     });
-    device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| RenderError::Device(e.to_string()))?;
+    device
+        .poll(wgpu::PollType::wait_indefinitely())
+        .map_err(|e| RenderError::Device(e.to_string()))?;
     rx.recv()
         .map_err(|e| RenderError::Device(e.to_string()))?
         .map_err(|e| RenderError::Device(e.to_string()))?;
-    let out = slice.get_mapped_range().map_err(|e| RenderError::Device(e.to_string()))?.to_vec();
+    let out = slice
+        .get_mapped_range()
+        .map_err(|e| RenderError::Device(e.to_string()))?
+        .to_vec();
     buffer.unmap();
     Ok(out)
 }
-

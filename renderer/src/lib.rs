@@ -26,5 +26,9 @@ pub mod sobol;
 pub mod upload;
 
 pub use gpu::{Gpu, GpuError};
-pub use integrator::{BatchResult, PixelBatch, PixelRef, RenderError, Renderer, RendererOptions, WorkCounters};
-pub use scene::{CameraOverride, LookAt, MaterialMode, RenderSettings, Scene, SceneError, SceneSource, SceneSpec};
+pub use integrator::{
+    BatchResult, PixelBatch, PixelRef, RenderError, Renderer, RendererOptions, WorkCounters,
+};
+pub use scene::{
+    CameraOverride, LookAt, MaterialMode, RenderSettings, Scene, SceneError, SceneSource, SceneSpec,
+};

@@ -5,18 +5,49 @@ pub const COMMON: &str = include_str!("../../shaders/common.wgsl");
 
 /// Stage files, named after the kernels they hold (pbrt-v4's wavefront stages), with their entry points.
 pub const STAGES: &[(&str, &str, &[&str])] = &[
-    ("generate.wgsl", include_str!("../../shaders/generate.wgsl"), &["generate"]),
-    ("intersect.wgsl", include_str!("../../shaders/intersect.wgsl"), &["intersect"]),
-    ("escaped.wgsl", include_str!("../../shaders/escaped.wgsl"), &["escaped"]),
-    ("shade.wgsl", include_str!("../../shaders/shade.wgsl"), &["shade"]),
-    ("shadow.wgsl", include_str!("../../shaders/shadow.wgsl"), &["shadow"]),
-    ("accumulate.wgsl", include_str!("../../shaders/accumulate.wgsl"), &["accumulate"]),
-    ("prepare.wgsl", include_str!("../../shaders/prepare.wgsl"), &["prepare_intersect", "prepare_shade", "prepare_shadow"]),
+    (
+        "generate.wgsl",
+        include_str!("../../shaders/generate.wgsl"),
+        &["generate"],
+    ),
+    (
+        "intersect.wgsl",
+        include_str!("../../shaders/intersect.wgsl"),
+        &["intersect"],
+    ),
+    (
+        "escaped.wgsl",
+        include_str!("../../shaders/escaped.wgsl"),
+        &["escaped"],
+    ),
+    (
+        "shade.wgsl",
+        include_str!("../../shaders/shade.wgsl"),
+        &["shade"],
+    ),
+    (
+        "shadow.wgsl",
+        include_str!("../../shaders/shadow.wgsl"),
+        &["shadow"],
+    ),
+    (
+        "accumulate.wgsl",
+        include_str!("../../shaders/accumulate.wgsl"),
+        &["accumulate"],
+    ),
+    (
+        "prepare.wgsl",
+        include_str!("../../shaders/prepare.wgsl"),
+        &["prepare_intersect", "prepare_shade", "prepare_shadow"],
+    ),
 ];
 
 /// The complete source of the module for stage file `file`.
 pub fn module_source(file: &str) -> String {
-    let (_, src, _) = STAGES.iter().find(|(f, _, _)| *f == file).unwrap_or_else(|| panic!("unknown stage {file}"));
+    let (_, src, _) = STAGES
+        .iter()
+        .find(|(f, _, _)| *f == file)
+        .unwrap_or_else(|| panic!("unknown stage {file}"));
     format!("{COMMON}\n// ---- {file} ----\n{src}")
 }
 
@@ -25,10 +56,14 @@ mod tests {
     use super::*;
 
     fn parse_and_validate(src: &str, name: &str) -> (naga::Module, naga::valid::ModuleInfo) {
-        let module = naga::front::wgsl::parse_str(src).unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(src)));
-        let info = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
-            .validate(&module)
+        let module = naga::front::wgsl::parse_str(src)
             .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(src)));
+        let info = naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::all(),
+        )
+        .validate(&module)
+        .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(src)));
         (module, info)
     }
 
@@ -39,13 +74,19 @@ mod tests {
         for entry in std::fs::read_dir(dir).unwrap() {
             let name = entry.unwrap().file_name().into_string().unwrap();
             if name.ends_with(".wgsl") && name != "common.wgsl" {
-                assert!(STAGES.iter().any(|(f, _, _)| *f == name), "{name} is not listed in STAGES");
+                assert!(
+                    STAGES.iter().any(|(f, _, _)| *f == name),
+                    "{name} is not listed in STAGES"
+                );
             }
         }
         for (file, _, entries) in STAGES {
             let (module, _) = parse_and_validate(&module_source(file), file);
             for e in *entries {
-                assert!(module.entry_points.iter().any(|ep| ep.name == *e), "{file} lacks entry point {e}");
+                assert!(
+                    module.entry_points.iter().any(|ep| ep.name == *e),
+                    "{file} lacks entry point {e}"
+                );
             }
         }
     }
@@ -62,9 +103,14 @@ mod tests {
                 .iter()
                 .find(|(_, t)| t.name.as_deref() == Some(name))
                 .unwrap_or_else(|| panic!("WGSL has no struct {name}"));
-            let naga::TypeInner::Struct { members, span } = &ty.inner else { panic!("{name} is not a struct") };
+            let naga::TypeInner::Struct { members, span } = &ty.inner else {
+                panic!("{name} is not a struct")
+            };
             assert_eq!(*span as usize, size, "size of {name}");
-            assert_eq!(layouter[handle].size as usize, size, "layout size of {name}");
+            assert_eq!(
+                layouter[handle].size as usize, size,
+                "layout size of {name}"
+            );
             assert_eq!(members.len(), fields.len(), "field count of {name}");
             for (m, (field, offset)) in members.iter().zip(&fields) {
                 assert_eq!(m.name.as_deref(), Some(*field), "field order of {name}");

@@ -42,7 +42,9 @@ pub fn shader_table() -> [[u32; 4]; 32] {
 /// Unscrambled Sobol point `index` in dimension `d` (0..4), as 32-bit fixed point.
 pub fn sample(index: u32, d: usize) -> u32 {
     let m = matrices();
-    (0..32).filter(|k| index >> k & 1 == 1).fold(0, |acc, k| acc ^ m[d][k])
+    (0..32)
+        .filter(|k| index >> k & 1 == 1)
+        .fold(0, |acc, k| acc ^ m[d][k])
 }
 
 #[cfg(test)]
@@ -53,10 +55,18 @@ mod tests {
     /// scipy enumerates points in Gray-code order, so its point i is our point gray(i).
     #[test]
     fn matches_scipy_vectors() {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/vectors/sobol3d_unscrambled_first1024.csv");
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../shared/vectors/sobol3d_unscrambled_first1024.csv"
+        );
         let Ok(text) = std::fs::read_to_string(path) else {
             eprintln!("no ../shared/vectors: checking the known first points only");
-            let first = [[0.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.75, 0.25, 0.25], [0.25, 0.75, 0.75]];
+            let first = [
+                [0.0, 0.0, 0.0],
+                [0.5, 0.5, 0.5],
+                [0.75, 0.25, 0.25],
+                [0.25, 0.75, 0.75],
+            ];
             for (i, p) in first.iter().enumerate() {
                 for d in 0..3 {
                     let g = i as u32 ^ (i as u32 >> 1);
@@ -66,12 +76,19 @@ mod tests {
             return;
         };
         let mut n = 0;
-        for line in text.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty()) {
+        for line in text
+            .lines()
+            .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        {
             let v: Vec<f64> = line.split(',').map(|x| x.trim().parse().unwrap()).collect();
             let i = v[0] as u32;
             for d in 0..3 {
                 let got = sample(i ^ (i >> 1), d) as f64 / 2f64.powi(32);
-                assert!((got - v[d + 1]).abs() < 1e-9, "point {i} dim {d}: {got} vs {}", v[d + 1]);
+                assert!(
+                    (got - v[d + 1]).abs() < 1e-9,
+                    "point {i} dim {d}: {got} vs {}",
+                    v[d + 1]
+                );
             }
             n += 1;
         }

@@ -45,12 +45,21 @@ pub struct UploadError {
 
 fn rows(m: Mat4) -> [[f32; 4]; 3] {
     let t = m.transpose();
-    [t.x_axis.to_array(), t.y_axis.to_array(), t.z_axis.to_array()]
+    [
+        t.x_axis.to_array(),
+        t.y_axis.to_array(),
+        t.z_axis.to_array(),
+    ]
 }
 
 fn tex_slot(t: &Option<TexRef>) -> GpuTexSlot {
     match t {
-        None => GpuTexSlot { m0: [1.0, 0.0, 0.0], image: NONE, m1: [0.0, 1.0, 0.0], sampler: 0 },
+        None => GpuTexSlot {
+            m0: [1.0, 0.0, 0.0],
+            image: NONE,
+            m1: [0.0, 1.0, 0.0],
+            sampler: 0,
+        },
         Some(t) => GpuTexSlot {
             m0: t.uv_transform[0],
             image: t.image,
@@ -61,7 +70,11 @@ fn tex_slot(t: &Option<TexRef>) -> GpuTexSlot {
 }
 
 fn srgb_to_linear(c: f32) -> f32 {
-    if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) }
+    if c <= 0.04045 {
+        c / 12.92
+    } else {
+        ((c + 0.055) / 1.055).powf(2.4)
+    }
 }
 
 /// Linear colour of a texture at `uv` (nearest texel), for light power estimates.
@@ -83,7 +96,11 @@ fn texel_linear(img: &Image, t: &TexRef, uv: glam::Vec2) -> Vec3 {
     };
     let (x, y) = (wrap(u, img.width, t.wrap_s), wrap(v, img.height, t.wrap_t));
     let px = img.texels[(y * img.width + x) as usize];
-    Vec3::new(srgb_to_linear((px & 255) as f32 / 255.0), srgb_to_linear((px >> 8 & 255) as f32 / 255.0), srgb_to_linear((px >> 16 & 255) as f32 / 255.0))
+    Vec3::new(
+        srgb_to_linear((px & 255) as f32 / 255.0),
+        srgb_to_linear((px >> 8 & 255) as f32 / 255.0),
+        srgb_to_linear((px >> 16 & 255) as f32 / 255.0),
+    )
 }
 
 fn luminance(c: Vec3) -> f32 {
@@ -97,9 +114,17 @@ pub fn alias_table(weights: &[f32]) -> Vec<GpuAliasEntry> {
     let mut out: Vec<GpuAliasEntry> = weights
         .iter()
         .enumerate()
-        .map(|(i, &w)| GpuAliasEntry { q: 1.0, alias_index: i as u32, pmf: (w as f64 / total) as f32, pad: 0 })
+        .map(|(i, &w)| GpuAliasEntry {
+            q: 1.0,
+            alias_index: i as u32,
+            pmf: (w as f64 / total) as f32,
+            pad: 0,
+        })
         .collect();
-    let mut scaled: Vec<f64> = weights.iter().map(|&w| w as f64 / total * n as f64).collect();
+    let mut scaled: Vec<f64> = weights
+        .iter()
+        .map(|&w| w as f64 / total * n as f64)
+        .collect();
     let (mut small, mut large): (Vec<usize>, Vec<usize>) = (0..n).partition(|&i| scaled[i] < 1.0);
     while let (Some(s), Some(&l)) = (small.pop(), large.last()) {
         out[s].q = scaled[s] as f32;
@@ -130,7 +155,10 @@ fn depth(nodes: &[GpuBvhNode]) -> usize {
 }
 
 pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
-    let err = |problem: String| UploadError { scene: scene.label.clone(), problem };
+    let err = |problem: String| UploadError {
+        scene: scene.label.clone(),
+        problem,
+    };
     let mut a = SceneArrays::default();
 
     // Bottom level: one tree per mesh; triangles are permuted into leaf order, mesh by mesh.
@@ -158,7 +186,10 @@ pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
         }
         let tree = bvh::build(&boxes, 4);
         if depth(&tree.nodes) > MAX_TREE_DEPTH {
-            return Err(err(format!("mesh '{}' gives a BVH deeper than {MAX_TREE_DEPTH}", mesh.name)));
+            return Err(err(format!(
+                "mesh '{}' gives a BVH deeper than {MAX_TREE_DEPTH}",
+                mesh.name
+            )));
         }
         let offset = range.start as u32;
         a.blas.extend(tree.nodes.iter().map(|n| {
@@ -189,7 +220,10 @@ pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
     for &old in &new_order {
         let t = scene.triangles[old as usize];
         let [p0, p1, p2] = t.v.map(|v| scene.positions[v as usize]);
-        let alpha = !matches!(scene.materials[t.material as usize].alpha, AlphaMode::Opaque);
+        let alpha = !matches!(
+            scene.materials[t.material as usize].alpha,
+            AlphaMode::Opaque
+        );
         a.tris.push(GpuTri {
             v0: p0.into(),
             flags: if alpha { TRI_ALPHA } else { 0 },
@@ -198,7 +232,10 @@ pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
             e2: (p2 - p0).into(),
             pad1: 0,
         });
-        a.tri_info.push(GpuTriInfo { v: t.v, material: t.material });
+        a.tri_info.push(GpuTriInfo {
+            v: t.v,
+            material: t.material,
+        });
     }
     a.tri_light = tri_emissive_rank;
     a.vertices = (0..scene.positions.len())
@@ -231,7 +268,12 @@ pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
         });
     }
     for img in &scene.images {
-        a.images.push(GpuImageInfo { offset: a.texels.len() as u32, width: img.width, height: img.height, pad: 0 });
+        a.images.push(GpuImageInfo {
+            offset: a.texels.len() as u32,
+            width: img.width,
+            height: img.height,
+            pad: 0,
+        });
         a.texels.extend_from_slice(&img.texels);
         if a.texels.len() > u32::MAX as usize {
             return Err(err("more than 2^32 texels in all".into()));
@@ -246,7 +288,11 @@ pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
     a.n_instances = scene.instances.len() as u32;
     a.n_punctual = scene.frames.first().map_or(0, |f| f.lights.len() as u32);
     let live: Vec<u32> = (0..scene.instances.len() as u32)
-        .filter(|&i| !scene.meshes[scene.instances[i as usize].mesh as usize].triangles.is_empty())
+        .filter(|&i| {
+            !scene.meshes[scene.instances[i as usize].mesh as usize]
+                .triangles
+                .is_empty()
+        })
         .collect();
     let mut instance_light_base = Vec::new();
     let mut n_tri_lights = 0u32;
@@ -256,7 +302,12 @@ pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
     }
     for f in &scene.frames {
         let c = &f.camera;
-        let (x, y, z, o) = (c.world.x_axis.truncate(), c.world.y_axis.truncate(), c.world.z_axis.truncate(), c.world.w_axis.truncate());
+        let (x, y, z, o) = (
+            c.world.x_axis.truncate(),
+            c.world.y_axis.truncate(),
+            c.world.z_axis.truncate(),
+            c.world.w_axis.truncate(),
+        );
         a.cameras.push(match c.projection {
             Projection::Perspective { yfov } => {
                 let t = (yfov * 0.5).tan();
@@ -290,10 +341,17 @@ pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
         }
         for l in &f.lights {
             a.punctual.push(match *l {
-                PunctualLight::Point { position, intensity } => {
-                    GpuPunctual { pos_or_dir: position.extend(0.0).into(), value: intensity.extend(0.0).into() }
-                }
-                PunctualLight::Directional { direction, irradiance } => GpuPunctual {
+                PunctualLight::Point {
+                    position,
+                    intensity,
+                } => GpuPunctual {
+                    pos_or_dir: position.extend(0.0).into(),
+                    value: intensity.extend(0.0).into(),
+                },
+                PunctualLight::Directional {
+                    direction,
+                    irradiance,
+                } => GpuPunctual {
                     pos_or_dir: direction.normalize().extend(0.0).into(),
                     value: irradiance.extend(0.0).into(),
                 },
@@ -359,21 +417,37 @@ pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
                 let uv = info.v.map(|v| scene.uvs[v as usize]);
                 let img = &scene.images[tex.image as usize];
                 let centre = (uv[0] + uv[1] + uv[2]) / 3.0;
-                e *= (uv.iter().map(|&p| texel_linear(img, tex, p)).sum::<Vec3>() + texel_linear(img, tex, centre)) / 4.0;
+                e *= (uv.iter().map(|&p| texel_linear(img, tex, p)).sum::<Vec3>()
+                    + texel_linear(img, tex, centre))
+                    / 4.0;
             }
-            a.lights.push(GpuLight { kind: LIGHT_TRIANGLE, instance: i as u32, index: k, pad: 0 });
+            a.lights.push(GpuLight {
+                kind: LIGHT_TRIANGLE,
+                instance: i as u32,
+                index: k,
+                pad: 0,
+            });
             weights.push(luminance(e) * area * std::f32::consts::PI);
         }
     }
     let radius = a.diagonal * 0.5;
     for (k, l) in f0.lights.iter().enumerate() {
         let (kind, w) = match *l {
-            PunctualLight::Point { intensity, .. } => (LIGHT_POINT, 4.0 * std::f32::consts::PI * luminance(intensity)),
-            PunctualLight::Directional { irradiance, .. } => {
-                (LIGHT_DIRECTIONAL, std::f32::consts::PI * radius * radius * luminance(irradiance))
-            }
+            PunctualLight::Point { intensity, .. } => (
+                LIGHT_POINT,
+                4.0 * std::f32::consts::PI * luminance(intensity),
+            ),
+            PunctualLight::Directional { irradiance, .. } => (
+                LIGHT_DIRECTIONAL,
+                std::f32::consts::PI * radius * radius * luminance(irradiance),
+            ),
         };
-        a.lights.push(GpuLight { kind, instance: 0, index: k as u32, pad: 0 });
+        a.lights.push(GpuLight {
+            kind,
+            instance: 0,
+            index: k as u32,
+            pad: 0,
+        });
         weights.push(w.max(0.0));
     }
     if weights.iter().any(|&w| w > 0.0) {
@@ -401,7 +475,12 @@ mod tests {
         }
         let total: f64 = w.iter().sum();
         for i in 0..5 {
-            assert!((p[i] - w[i] / total).abs() < 1e-6, "bin {i}: {} vs {}", p[i], w[i] / total);
+            assert!(
+                (p[i] - w[i] / total).abs() < 1e-6,
+                "bin {i}: {} vs {}",
+                p[i],
+                w[i] / total
+            );
             assert!((t[i].pmf as f64 - w[i] / total).abs() < 1e-7);
         }
     }

@@ -9,21 +9,43 @@ use gridlight_renderer::{RenderSettings, Scene, SceneError, SceneSource, SceneSp
 use serde_json::json;
 
 fn load(path: &Path) -> Result<Scene, SceneError> {
-    Scene::build(&SceneSpec::new(SceneSource::File(path.to_path_buf()), 0..2, RenderSettings::default()))
+    Scene::build(&SceneSpec::new(
+        SceneSource::File(path.to_path_buf()),
+        0..2,
+        RenderSettings::default(),
+    ))
 }
 
 fn quad() -> GltfBuilder {
     let mut g = GltfBuilder::default();
     let m = g.material([0.5; 3], [0.0; 3]);
-    g.mesh(&[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]], None, &[0, 1, 2, 0, 2, 3], Some(m));
+    g.mesh(
+        &[
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [1.0, 1.0, 0.0],
+            [0.0, 1.0, 0.0],
+        ],
+        None,
+        &[0, 1, 2, 0, 2, 3],
+        Some(m),
+    );
     g
 }
 
 fn expect_error(path: &Path, needle: &str) {
-    let e = load(path).err().unwrap_or_else(|| panic!("{} loaded but should not", path.display()));
+    let e = load(path)
+        .err()
+        .unwrap_or_else(|| panic!("{} loaded but should not", path.display()));
     let msg = e.to_string();
-    assert!(msg.contains(&path.display().to_string()), "error does not name the file: {msg}");
-    assert!(msg.to_lowercase().contains(needle), "error '{msg}' does not mention '{needle}'");
+    assert!(
+        msg.contains(&path.display().to_string()),
+        "error does not name the file: {msg}"
+    );
+    assert!(
+        msg.to_lowercase().contains(needle),
+        "error '{msg}' does not mention '{needle}'"
+    );
 }
 
 fn dir() -> PathBuf {
@@ -76,21 +98,39 @@ fn no_triangles() {
 #[test]
 fn only_degenerate_triangles() {
     let mut g = GltfBuilder::default();
-    g.mesh(&[[0.0; 3], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]], None, &[0, 1, 2], None);
-    expect_error(&g.write(&dir(), "degenerate.gltf"), "no (non-degenerate) triangles");
+    g.mesh(
+        &[[0.0; 3], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]],
+        None,
+        &[0, 1, 2],
+        None,
+    );
+    expect_error(
+        &g.write(&dir(), "degenerate.gltf"),
+        "no (non-degenerate) triangles",
+    );
 }
 
 #[test]
 fn nan_positions() {
     let mut g = GltfBuilder::default();
-    g.mesh(&[[0.0; 3], [f32::NAN, 0.0, 0.0], [0.0, 1.0, 0.0]], None, &[0, 1, 2], None);
+    g.mesh(
+        &[[0.0; 3], [f32::NAN, 0.0, 0.0], [0.0, 1.0, 0.0]],
+        None,
+        &[0, 1, 2],
+        None,
+    );
     expect_error(&g.write(&dir(), "nan.gltf"), "non-finite");
 }
 
 #[test]
 fn index_out_of_range() {
     let mut g = GltfBuilder::default();
-    g.mesh(&[[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], None, &[0, 1, 7], None);
+    g.mesh(
+        &[[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+        None,
+        &[0, 1, 7],
+        None,
+    );
     expect_error(&g.write(&dir(), "bad_index.gltf"), "out of range");
 }
 
@@ -106,7 +146,11 @@ fn absurd_sizes() {
     let e = Scene::build(&SceneSpec::new(
         SceneSource::Cornell,
         0..1,
-        RenderSettings { width: 1 << 20, height: 4, ..Default::default() },
+        RenderSettings {
+            width: 1 << 20,
+            height: 4,
+            ..Default::default()
+        },
     ))
     .unwrap_err();
     assert!(e.to_string().contains("image size"), "{e}");
@@ -114,18 +158,31 @@ fn absurd_sizes() {
 
 #[test]
 fn unknown_builtin() {
-    assert!(SceneSource::parse("builtin:teapot").unwrap_err().to_string().contains("teapot"));
+    assert!(
+        SceneSource::parse("builtin:teapot")
+            .unwrap_err()
+            .to_string()
+            .contains("teapot")
+    );
 }
 
 #[test]
 fn builtin_cornell_is_the_published_box_with_a_dolly() {
-    let s = Scene::build(&SceneSpec::new(SceneSource::Cornell, 0..48, RenderSettings::default())).unwrap();
+    let s = Scene::build(&SceneSpec::new(
+        SceneSource::Cornell,
+        0..48,
+        RenderSettings::default(),
+    ))
+    .unwrap();
     assert_eq!(s.frame_count(), 48);
     assert_eq!(s.triangles.len(), 2 * (2 + 4 + 1 + 1 + 5 + 5 + 1));
     let eye = |f: usize| s.frames[f].camera.world.w_axis.truncate();
     assert!((eye(0) - glam::Vec3::new(0.278, 0.273, -0.8)).length() < 1e-6);
     assert!(eye(47).z > eye(0).z + 0.25, "the camera dollies in");
-    assert!(s.materials.iter().any(|m| m.emissive[0] > 18.0), "the light has its published radiance");
+    assert!(
+        s.materials.iter().any(|m| m.emissive[0] > 18.0),
+        "the light has its published radiance"
+    );
 }
 
 /// All shared scenes load, with warnings for what is ignored; the 100k-triangle city in seconds.
@@ -151,13 +208,25 @@ fn shared_scenes_load() {
         let s = load(&shared.join("scenes").join(name)).unwrap_or_else(|e| panic!("{e}"));
         let arrays = gridlight_renderer::upload::build(&s).unwrap();
         let secs = t.elapsed().as_secs_f64();
-        eprintln!("{name}: {} triangles, {} instances, {} lights, loaded + BVH in {secs:.2} s; warnings {:?}",
-            s.triangles.len(), s.instances.len(), arrays.lights.len(), s.warnings);
+        eprintln!(
+            "{name}: {} triangles, {} instances, {} lights, loaded + BVH in {secs:.2} s; warnings {:?}",
+            s.triangles.len(),
+            s.instances.len(),
+            arrays.lights.len(),
+            s.warnings
+        );
         assert!(secs < 20.0, "{name} took {secs:.1} s");
     }
     let fox = load(&shared.join("scenes/fox/Fox.glb")).unwrap();
-    assert!(fox.warnings.iter().any(|w| w.contains("skinning")), "skinned meshes warn: {:?}", fox.warnings);
+    assert!(
+        fox.warnings.iter().any(|w| w.contains("skinning")),
+        "skinned meshes warn: {:?}",
+        fox.warnings
+    );
     let boxes = load(&shared.join("scenes/box_animated/BoxAnimated.gltf")).unwrap();
     assert!(boxes.instances.len() > 1, "animated nodes become instances");
-    assert_ne!(boxes.frames[0].instance_world[1], boxes.frames[1].instance_world[1], "and move between frames");
+    assert_ne!(
+        boxes.frames[0].instance_world[1], boxes.frames[1].instance_world[1],
+        "and move between frames"
+    );
 }

@@ -6,7 +6,9 @@ mod common;
 
 use common::*;
 use glam::Vec3;
-use gridlight_renderer::{CameraOverride, LookAt, MaterialMode, RenderSettings, Scene, SceneSource, SceneSpec};
+use gridlight_renderer::{
+    CameraOverride, LookAt, MaterialMode, RenderSettings, Scene, SceneSource, SceneSpec,
+};
 
 struct Reference {
     file: &'static str,
@@ -18,11 +20,46 @@ struct Reference {
 }
 
 const REFERENCES: &[Reference] = &[
-    Reference { file: "cornell_box_128_d8_8192spp.exr", scene: "cornell_box/CornellBox.glb", size: (128, 128), max_depth: 8, lookat: Some(([-278.0, 273.0, 800.0], [-278.0, 273.0, 0.0], 39.3077)), env: 0.0 },
-    Reference { file: "cornell_box_128_d2_4096spp.exr", scene: "cornell_box/CornellBox.glb", size: (128, 128), max_depth: 2, lookat: Some(([-278.0, 273.0, 800.0], [-278.0, 273.0, 0.0], 39.3077)), env: 0.0 },
-    Reference { file: "cornell_box_nvpro_128_d8_4096spp.exr", scene: "cornell_box_nvpro/cornellBox.gltf", size: (128, 128), max_depth: 8, lookat: None, env: 0.0 },
-    Reference { file: "sponza_160x120_env1_d8_4096spp.exr", scene: "sponza_dabrovic/sponza.gltf", size: (160, 120), max_depth: 8, lookat: Some(([-10.0, 2.0, 0.5], [0.0, 3.0, 0.0], 60.0)), env: 1.0 },
-    Reference { file: "damaged_helmet_128_env1_d8_2048spp.exr", scene: "damaged_helmet/DamagedHelmet.gltf", size: (128, 128), max_depth: 8, lookat: Some(([0.0, 0.0, 3.0], [0.0, 0.0, 0.0], 45.0)), env: 1.0 },
+    Reference {
+        file: "cornell_box_128_d8_8192spp.exr",
+        scene: "cornell_box/CornellBox.glb",
+        size: (128, 128),
+        max_depth: 8,
+        lookat: Some(([-278.0, 273.0, 800.0], [-278.0, 273.0, 0.0], 39.3077)),
+        env: 0.0,
+    },
+    Reference {
+        file: "cornell_box_128_d2_4096spp.exr",
+        scene: "cornell_box/CornellBox.glb",
+        size: (128, 128),
+        max_depth: 2,
+        lookat: Some(([-278.0, 273.0, 800.0], [-278.0, 273.0, 0.0], 39.3077)),
+        env: 0.0,
+    },
+    Reference {
+        file: "cornell_box_nvpro_128_d8_4096spp.exr",
+        scene: "cornell_box_nvpro/cornellBox.gltf",
+        size: (128, 128),
+        max_depth: 8,
+        lookat: None,
+        env: 0.0,
+    },
+    Reference {
+        file: "sponza_160x120_env1_d8_4096spp.exr",
+        scene: "sponza_dabrovic/sponza.gltf",
+        size: (160, 120),
+        max_depth: 8,
+        lookat: Some(([-10.0, 2.0, 0.5], [0.0, 3.0, 0.0], 60.0)),
+        env: 1.0,
+    },
+    Reference {
+        file: "damaged_helmet_128_env1_d8_2048spp.exr",
+        scene: "damaged_helmet/DamagedHelmet.gltf",
+        size: (128, 128),
+        max_depth: 8,
+        lookat: Some(([0.0, 0.0, 3.0], [0.0, 0.0, 0.0], 45.0)),
+        env: 1.0,
+    },
 ];
 
 /// The 256-spp RMSE of an independent Mitsuba render, from `noise.md`'s table.
@@ -47,17 +84,29 @@ fn matches_mitsuba_references() {
     let noise_md = std::fs::read_to_string(shared.join("reference/noise.md")).unwrap();
     let mut failures = Vec::new();
     for r in REFERENCES {
-        let reference = gridlight_renderer::exr_out::read_exr(&shared.join("reference").join(r.file)).unwrap();
+        let reference =
+            gridlight_renderer::exr_out::read_exr(&shared.join("reference").join(r.file)).unwrap();
         let expected = reference.rgb().unwrap();
         assert_eq!((reference.width, reference.height), r.size, "{}", r.file);
         let mut spec = SceneSpec::new(
             SceneSource::File(shared.join("scenes").join(r.scene)),
             0..1,
-            RenderSettings { width: r.size.0, height: r.size.1, max_depth: r.max_depth, materials: MaterialMode::Lambert, seed: 0 },
+            RenderSettings {
+                width: r.size.0,
+                height: r.size.1,
+                max_depth: r.max_depth,
+                materials: MaterialMode::Lambert,
+                seed: 0,
+            },
         );
         spec.env = [r.env; 3];
         if let Some((eye, target, yfov)) = r.lookat {
-            spec.camera = CameraOverride::LookAt(LookAt { eye: eye.into(), target: target.into(), up: Vec3::Y, yfov });
+            spec.camera = CameraOverride::LookAt(LookAt {
+                eye: eye.into(),
+                target: target.into(),
+                up: Vec3::Y,
+                yfov,
+            });
         }
         let scene = Scene::build(&spec).unwrap();
         let t = std::time::Instant::now();
@@ -73,7 +122,11 @@ fn matches_mitsuba_references() {
         );
         if e > bound || rel.iter().any(|d| d.abs() > 0.005) {
             let d = write_failure_images(r.file, r.size.0, r.size.1, &actual, &expected, 1.0);
-            failures.push(format!("{}: RMSE {e:.5} > {bound:.5} or means off by {rel:+.4?} (images in {})", r.file, d.display()));
+            failures.push(format!(
+                "{}: RMSE {e:.5} > {bound:.5} or means off by {rel:+.4?} (images in {})",
+                r.file,
+                d.display()
+            ));
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));

@@ -14,14 +14,23 @@ fn transitive_deps() -> BTreeMap<String, BTreeSet<String>> {
         .current_dir(gridlight_tests::workspace_root())
         .output()
         .expect("cargo metadata runs");
-    assert!(out.status.success(), "cargo metadata failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "cargo metadata failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let meta: Value = serde_json::from_slice(&out.stdout).expect("metadata is JSON");
 
     let name_of: BTreeMap<String, String> = meta["packages"]
         .as_array()
         .unwrap()
         .iter()
-        .map(|p| (p["id"].as_str().unwrap().to_owned(), p["name"].as_str().unwrap().to_owned()))
+        .map(|p| {
+            (
+                p["id"].as_str().unwrap().to_owned(),
+                p["name"].as_str().unwrap().to_owned(),
+            )
+        })
         .collect();
     let mut direct: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
     for node in meta["resolve"]["nodes"].as_array().unwrap() {
@@ -31,7 +40,11 @@ fn transitive_deps() -> BTreeMap<String, BTreeSet<String>> {
             .unwrap()
             .iter()
             .filter(|d| {
-                d["dep_kinds"].as_array().unwrap().iter().any(|k| k["kind"].is_null() || k["kind"] == "build")
+                d["dep_kinds"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .any(|k| k["kind"].is_null() || k["kind"] == "build")
             })
             .map(|d| d["pkg"].as_str().unwrap().to_owned())
             .collect();
@@ -59,18 +72,40 @@ fn transitive_deps() -> BTreeMap<String, BTreeSet<String>> {
 #[test]
 fn crate_layers_hold() {
     let deps = transitive_deps();
-    let of = |name: &str| deps.get(name).unwrap_or_else(|| panic!("package {name} is in the workspace"));
+    let of = |name: &str| {
+        deps.get(name)
+            .unwrap_or_else(|| panic!("package {name} is in the workspace"))
+    };
 
     let proto = of("gridlight-proto");
-    for banned in ["wgpu", "egui", "eframe", "gridlight-renderer", "gridlight-master", "gridlight-viewer"] {
-        assert!(!proto.contains(banned), "gridlight-proto must not depend on {banned}");
+    for banned in [
+        "wgpu",
+        "egui",
+        "eframe",
+        "gridlight-renderer",
+        "gridlight-master",
+        "gridlight-viewer",
+    ] {
+        assert!(
+            !proto.contains(banned),
+            "gridlight-proto must not depend on {banned}"
+        );
     }
-    assert!(!of("gridlight-renderer").contains("gridlight-master"), "renderer depends on master");
-    assert!(!of("gridlight-master").contains("gridlight-renderer"), "master depends on renderer");
+    assert!(
+        !of("gridlight-renderer").contains("gridlight-master"),
+        "renderer depends on master"
+    );
+    assert!(
+        !of("gridlight-master").contains("gridlight-renderer"),
+        "master depends on renderer"
+    );
     for name in ["gridlight-renderer", "gridlight-master", "gridlight-proto"] {
         assert!(!of(name).contains("egui"), "{name} must not see egui");
     }
     for dep in ["gridlight-renderer", "gridlight-master"] {
-        assert!(!of("gridlight-viewer").contains(dep), "the viewer talks to the master only through proto");
+        assert!(
+            !of("gridlight-viewer").contains(dep),
+            "the viewer talks to the master only through proto"
+        );
     }
 }

@@ -11,12 +11,16 @@ use clap::{Args, Parser, Subcommand};
 use glam::Vec3;
 use gridlight_renderer::scene::camera::{DEFAULT_YFOV_DEG, parse_floats};
 use gridlight_renderer::{
-    CameraOverride, Gpu, LookAt, MaterialMode, PixelBatch, PixelRef, RenderSettings, Renderer, RendererOptions, Scene,
-    SceneSource, SceneSpec,
+    CameraOverride, Gpu, LookAt, MaterialMode, PixelBatch, PixelRef, RenderSettings, Renderer,
+    RendererOptions, Scene, SceneSource, SceneSpec,
 };
 
 #[derive(Parser)]
-#[command(name = "gridlight-worker", version, about = "gridlight's GPU worker: renders pixels of an animation")]
+#[command(
+    name = "gridlight-worker",
+    version,
+    about = "gridlight's GPU worker: renders pixels of an animation"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -119,7 +123,9 @@ fn parse_rgb(s: &str) -> Result<[f32; 3], String> {
 fn parse_frames(s: &str) -> Result<std::ops::Range<u32>, String> {
     let bad = || format!("'{s}' is not N or A..B");
     let r = match s.split_once("..") {
-        Some((a, b)) => a.trim().parse().map_err(|_| bad())?..b.trim().parse().map_err(|_| bad())?,
+        Some((a, b)) => {
+            a.trim().parse().map_err(|_| bad())?..b.trim().parse().map_err(|_| bad())?
+        }
         None => 0..s.trim().parse().map_err(|_| bad())?,
     };
     if r.is_empty() {
@@ -133,7 +139,9 @@ fn camera_override(a: &SceneArgs) -> Result<CameraOverride> {
     match (&a.lookat, &a.camera_path) {
         (Some(_), Some(_)) => bail!("give --lookat or --camera-path, not both"),
         (Some(l), None) => {
-            let v = parse_floats::<6>(l).map_err(anyhow::Error::msg).context("--lookat")?;
+            let v = parse_floats::<6>(l)
+                .map_err(anyhow::Error::msg)
+                .context("--lookat")?;
             Ok(CameraOverride::LookAt(LookAt {
                 eye: Vec3::new(v[0], v[1], v[2]),
                 target: Vec3::new(v[3], v[4], v[5]),
@@ -141,26 +149,43 @@ fn camera_override(a: &SceneArgs) -> Result<CameraOverride> {
                 yfov: a.yfov,
             }))
         }
-        (None, Some(p)) => CameraOverride::parse_path(p, up, a.yfov).map_err(anyhow::Error::msg).context("--camera-path"),
+        (None, Some(p)) => CameraOverride::parse_path(p, up, a.yfov)
+            .map_err(anyhow::Error::msg)
+            .context("--camera-path"),
         (None, None) => Ok(CameraOverride::None),
     }
 }
 
-fn build_scene(a: &SceneArgs, frames: std::ops::Range<u32>, width: u32, height: u32) -> Result<Scene> {
+fn build_scene(
+    a: &SceneArgs,
+    frames: std::ops::Range<u32>,
+    width: u32,
+    height: u32,
+) -> Result<Scene> {
     let spec = SceneSpec {
         source: SceneSource::parse(&a.scene)?,
         frames,
         fps: a.fps,
         camera: camera_override(a)?,
         env: a.env.unwrap_or([0.0; 3]),
-        settings: RenderSettings { width, height, max_depth: a.max_depth, materials: a.materials, seed: a.seed },
+        settings: RenderSettings {
+            width,
+            height,
+            max_depth: a.max_depth,
+            materials: a.materials,
+            seed: a.seed,
+        },
     };
     let t = Instant::now();
     let scene = Scene::build(&spec)?;
     for w in &scene.warnings {
         eprintln!("warning: {}: {w}", scene.label);
     }
-    tracing::info!(triangles = scene.triangles.len(), seconds = t.elapsed().as_secs_f64(), "scene loaded");
+    tracing::info!(
+        triangles = scene.triangles.len(),
+        seconds = t.elapsed().as_secs_f64(),
+        "scene loaded"
+    );
     Ok(scene)
 }
 
@@ -169,18 +194,27 @@ fn render(args: RenderArgs) -> Result<()> {
         bail!("--spp must be at least 1");
     }
     let scene = build_scene(&args.scene, args.frames.clone(), args.width, args.height)?;
-    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
     let gpu = Gpu::new()?;
     eprintln!("adapter: {}", gpu.describe());
     let t_build = Instant::now();
-    let mut renderer = Renderer::with_options(&gpu.device, &gpu.queue, &scene, RendererOptions::for_adapter(&gpu.info))?;
+    let mut renderer = Renderer::with_options(
+        &gpu.device,
+        &gpu.queue,
+        &scene,
+        RendererOptions::for_adapter(&gpu.info),
+    )?;
     tracing::info!(seconds = t_build.elapsed().as_secs_f64(), "renderer ready");
     let (w, h) = (args.width, args.height);
     let frames: Vec<u32> = args.frames.clone().collect();
-    let bar = indicatif::ProgressBar::new(frames.len() as u64 * w as u64 * h as u64 * args.spp as u64);
+    let bar =
+        indicatif::ProgressBar::new(frames.len() as u64 * w as u64 * h as u64 * args.spp as u64);
     bar.set_style(
-        indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {percent}% frame {msg} ({eta} left)")
-            .expect("valid template"),
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:40}] {percent}% frame {msg} ({eta} left)",
+        )
+        .expect("valid template"),
     );
     let start = Instant::now();
     let mut work = gridlight_renderer::WorkCounters::default();
@@ -188,13 +222,19 @@ fn render(args: RenderArgs) -> Result<()> {
     let spp_step = ((4u64 << 20) / (w as u64 * h as u64)).clamp(1, args.spp as u64) as u32;
     for &frame in &frames {
         bar.set_message(frame.to_string());
-        let pixels: Vec<PixelRef> = (0..h).flat_map(|y| (0..w).map(move |x| PixelRef { frame, x, y })).collect();
+        let pixels: Vec<PixelRef> = (0..h)
+            .flat_map(|y| (0..w).map(move |x| PixelRef { frame, x, y }))
+            .collect();
         let mut sums = vec![[0f32; 3]; pixels.len()];
         let mut counts = vec![0u32; pixels.len()];
         let mut first = 0;
         while first < args.spp {
             let spp = spp_step.min(args.spp - first);
-            let r = renderer.render(&PixelBatch { pixels: pixels.clone(), first_sample: first, spp })?;
+            let r = renderer.render(&PixelBatch {
+                pixels: pixels.clone(),
+                first_sample: first,
+                spp,
+            })?;
             for i in 0..pixels.len() {
                 for c in 0..3 {
                     sums[i][c] += r.sums[i][c];
@@ -209,20 +249,31 @@ fn render(args: RenderArgs) -> Result<()> {
             bar.inc(pixels.len() as u64 * spp as u64);
         }
         let mean = |c: usize| -> Vec<f32> {
-            sums.iter().zip(&counts).map(|(s, &n)| if n > 0 { s[c] / n as f32 } else { 0.0 }).collect()
+            sums.iter()
+                .zip(&counts)
+                .map(|(s, &n)| if n > 0 { s[c] / n as f32 } else { 0.0 })
+                .collect()
         };
         let path = args.out.join(format!("frame_{frame:04}.exr"));
         gridlight_renderer::exr_out::write_exr(
             &path,
             w,
             h,
-            vec![("R", mean(0)), ("G", mean(1)), ("B", mean(2)), ("spp", counts.iter().map(|&n| n as f32).collect())],
+            vec![
+                ("R", mean(0)),
+                ("G", mean(1)),
+                ("B", mean(2)),
+                ("spp", counts.iter().map(|&n| n as f32).collect()),
+            ],
         )?;
     }
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
     if work.nonfinite > 0 {
-        eprintln!("warning: {} non-finite samples were dropped", work.nonfinite);
+        eprintln!(
+            "warning: {} non-finite samples were dropped",
+            work.nonfinite
+        );
     }
     println!(
         "rendered {} frames of {w}x{h} at {} spp to {} in {secs:.2} s: {:.3} M samples/s, {:.3} M rays/s",
@@ -239,7 +290,8 @@ fn find_sponza(explicit: Option<PathBuf>) -> Option<PathBuf> {
     explicit.or_else(|| {
         [
             PathBuf::from("../shared/scenes/sponza_dabrovic/sponza.gltf"),
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/scenes/sponza_dabrovic/sponza.gltf"),
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../../shared/scenes/sponza_dabrovic/sponza.gltf"),
         ]
         .into_iter()
         .find(|p| p.exists())
@@ -289,17 +341,28 @@ fn bench(args: BenchArgs) -> Result<()> {
         let t = Instant::now();
         let mut r = Renderer::with_options(&gpu.device, &gpu.queue, &scene, options)?;
         let setup = t.elapsed().as_secs_f64();
-        let pixels: Vec<PixelRef> =
-            (0..args.height).flat_map(|y| (0..args.width).map(move |x| PixelRef { frame: 0, x, y })).collect();
-        r.render(&PixelBatch { pixels: pixels.clone(), first_sample: 0, spp: 1 })?; // warm-up
+        let pixels: Vec<PixelRef> = (0..args.height)
+            .flat_map(|y| (0..args.width).map(move |x| PixelRef { frame: 0, x, y }))
+            .collect();
+        r.render(&PixelBatch {
+            pixels: pixels.clone(),
+            first_sample: 0,
+            spp: 1,
+        })?; // warm-up
         r.take_profile();
         let t = Instant::now();
-        let res = r.render(&PixelBatch { pixels, first_sample: 0, spp: args.spp })?;
+        let res = r.render(&PixelBatch {
+            pixels,
+            first_sample: 0,
+            spp: args.spp,
+        })?;
         let secs = t.elapsed().as_secs_f64();
         let profile = r.take_profile();
         let rays = res.work.rays + res.work.shadow_rays;
-        let kernels: serde_json::Map<String, serde_json::Value> =
-            profile.iter().map(|(n, d)| (n.to_string(), serde_json::json!(d.as_secs_f64()))).collect();
+        let kernels: serde_json::Map<String, serde_json::Value> = profile
+            .iter()
+            .map(|(n, d)| (n.to_string(), serde_json::json!(d.as_secs_f64())))
+            .collect();
         println!(
             "{}",
             serde_json::json!({
@@ -322,7 +385,10 @@ fn bench(args: BenchArgs) -> Result<()> {
 
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_env("GRIDLIGHT_LOG").unwrap_or_else(|_| "warn".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("GRIDLIGHT_LOG")
+                .unwrap_or_else(|_| "warn".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
@@ -330,8 +396,16 @@ fn main() -> Result<()> {
         Command::Bench(a) => bench(a),
         Command::Preview { input, output, ev } => {
             let img = gridlight_renderer::exr_out::read_exr(&input)?;
-            let rgb = img.rgb().with_context(|| format!("{} has no R, G, B channels", input.display()))?;
-            gridlight_renderer::exr_out::write_png(&output, img.width, img.height, &rgb, ev.exp2())?;
+            let rgb = img
+                .rgb()
+                .with_context(|| format!("{} has no R, G, B channels", input.display()))?;
+            gridlight_renderer::exr_out::write_png(
+                &output,
+                img.width,
+                img.height,
+                &rgb,
+                ev.exp2(),
+            )?;
             Ok(())
         }
     }

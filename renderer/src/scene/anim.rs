@@ -40,7 +40,13 @@ impl Channel {
     pub fn sample(&self, t: f32) -> Vec4 {
         let k = self.times.len();
         let cubic = self.interpolation == Interpolation::CubicSpline;
-        let value = |i: usize| if cubic { self.values[3 * i + 1] } else { self.values[i] };
+        let value = |i: usize| {
+            if cubic {
+                self.values[3 * i + 1]
+            } else {
+                self.values[i]
+            }
+        };
         let out = if k == 1 || t <= self.times[0] {
             value(0)
         } else if t >= self.times[k - 1] {
@@ -69,7 +75,11 @@ impl Channel {
                 }
             }
         };
-        if self.path == Path::Rotation { Vec4::from(Quat::from_vec4(out).normalize()) } else { out }
+        if self.path == Path::Rotation {
+            Vec4::from(Quat::from_vec4(out).normalize())
+        } else {
+            out
+        }
     }
 }
 
@@ -85,7 +95,9 @@ fn slerp_shortest(a: Quat, mut b: Quat, u: f32) -> Quat {
     }
     let th = d.min(1.0).acos();
     let s = th.sin();
-    Quat::from_vec4(Vec4::from(a) * (((1.0 - u) * th).sin() / s) + Vec4::from(b) * ((u * th).sin() / s))
+    Quat::from_vec4(
+        Vec4::from(a) * (((1.0 - u) * th).sin() / s) + Vec4::from(b) * ((u * th).sin() / s),
+    )
 }
 
 /// Local matrices of every node at time `t`.
@@ -129,17 +141,36 @@ pub(crate) fn evaluate(nodes: &[super::Node], channels: &[Channel], t: f32) -> V
 mod tests {
     use super::*;
 
-    fn channel(path: Path, interpolation: Interpolation, times: &[f32], values: &[Vec4]) -> Channel {
-        Channel { node: 0, path, interpolation, times: times.to_vec(), values: values.to_vec() }
+    fn channel(
+        path: Path,
+        interpolation: Interpolation,
+        times: &[f32],
+        values: &[Vec4],
+    ) -> Channel {
+        Channel {
+            node: 0,
+            path,
+            interpolation,
+            times: times.to_vec(),
+            values: values.to_vec(),
+        }
     }
 
     #[test]
     fn linear_step_and_clamping() {
-        let c = channel(Path::Translation, Interpolation::Linear, &[1.0, 3.0], &[Vec4::ZERO, Vec4::splat(2.0)]);
+        let c = channel(
+            Path::Translation,
+            Interpolation::Linear,
+            &[1.0, 3.0],
+            &[Vec4::ZERO, Vec4::splat(2.0)],
+        );
         assert_eq!(c.sample(0.0), Vec4::ZERO);
         assert_eq!(c.sample(2.0), Vec4::ONE);
         assert_eq!(c.sample(5.0), Vec4::splat(2.0));
-        let s = Channel { interpolation: Interpolation::Step, ..c };
+        let s = Channel {
+            interpolation: Interpolation::Step,
+            ..c
+        };
         assert_eq!(s.sample(2.9), Vec4::ZERO);
     }
 
@@ -147,7 +178,12 @@ mod tests {
     fn slerp_takes_the_short_way() {
         let a = Quat::IDENTITY;
         let b = -Quat::from_rotation_y(0.5); // the same rotation, other hemisphere
-        let c = channel(Path::Rotation, Interpolation::Linear, &[0.0, 1.0], &[a.into(), b.into()]);
+        let c = channel(
+            Path::Rotation,
+            Interpolation::Linear,
+            &[0.0, 1.0],
+            &[a.into(), b.into()],
+        );
         let mid = Quat::from_vec4(c.sample(0.5));
         assert!(mid.angle_between(Quat::from_rotation_y(0.25)) < 1e-5);
     }
@@ -155,8 +191,20 @@ mod tests {
     #[test]
     fn cubic_spline_hits_keys_and_follows_tangents() {
         // Keys 0 → 1 over [0, 1] with zero tangents: smoothstep.
-        let v = [Vec4::ZERO, Vec4::ZERO, Vec4::ZERO, Vec4::ZERO, Vec4::ONE, Vec4::ZERO];
-        let c = channel(Path::Translation, Interpolation::CubicSpline, &[0.0, 1.0], &v);
+        let v = [
+            Vec4::ZERO,
+            Vec4::ZERO,
+            Vec4::ZERO,
+            Vec4::ZERO,
+            Vec4::ONE,
+            Vec4::ZERO,
+        ];
+        let c = channel(
+            Path::Translation,
+            Interpolation::CubicSpline,
+            &[0.0, 1.0],
+            &v,
+        );
         assert_eq!(c.sample(1.0), Vec4::ONE);
         assert!((c.sample(0.25).x - (3.0 * 0.0625 - 2.0 * 0.015625)).abs() < 1e-6);
     }

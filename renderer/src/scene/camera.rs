@@ -35,21 +35,33 @@ impl LookAt {
     pub fn camera(&self) -> Result<Camera, String> {
         let f = self.target - self.eye;
         let r = f.cross(self.up);
-        if f.length_squared() == 0.0 || r.length_squared() <= 1e-12 * f.length_squared() * self.up.length_squared() {
+        if f.length_squared() == 0.0
+            || r.length_squared() <= 1e-12 * f.length_squared() * self.up.length_squared()
+        {
             return Err(format!(
                 "camera eye {:?}, target {:?} and up {:?} do not define a view (coincident or parallel)",
                 self.eye, self.target, self.up
             ));
         }
         if !(self.yfov > 0.0 && self.yfov < 180.0) {
-            return Err(format!("yfov {} must be between 0 and 180 degrees", self.yfov));
+            return Err(format!(
+                "yfov {} must be between 0 and 180 degrees",
+                self.yfov
+            ));
         }
         let f = f.normalize();
         let r = r.normalize();
         let u = r.cross(f);
         Ok(Camera {
-            world: Mat4::from_cols(r.extend(0.0), u.extend(0.0), (-f).extend(0.0), self.eye.extend(1.0)),
-            projection: Projection::Perspective { yfov: self.yfov.to_radians() },
+            world: Mat4::from_cols(
+                r.extend(0.0),
+                u.extend(0.0),
+                (-f).extend(0.0),
+                self.eye.extend(1.0),
+            ),
+            projection: Projection::Perspective {
+                yfov: self.yfov.to_radians(),
+            },
         })
     }
 }
@@ -62,7 +74,11 @@ pub enum CameraOverride {
     LookAt(LookAt),
     /// Key (eye, target) pairs visited in order over the frame range, linearly interpolated (the paper's
     /// A→B walk through a scene with no animated camera).
-    Path { keys: Vec<(Vec3, Vec3)>, up: Vec3, yfov: f32 },
+    Path {
+        keys: Vec<(Vec3, Vec3)>,
+        up: Vec3,
+        yfov: f32,
+    },
 }
 
 impl CameraOverride {
@@ -75,13 +91,24 @@ impl CameraOverride {
                 if keys.is_empty() {
                     return Err("camera path has no points".into());
                 }
-                let s = if count > 1 { i as f32 / (count - 1) as f32 } else { 0.0 };
+                let s = if count > 1 {
+                    i as f32 / (count - 1) as f32
+                } else {
+                    0.0
+                };
                 let x = s * (keys.len() - 1) as f32;
                 let j = (x.floor() as usize).min(keys.len() - 1);
                 let u = x - j as f32;
                 let (e0, t0) = keys[j];
                 let (e1, t1) = keys[(j + 1).min(keys.len() - 1)];
-                LookAt { eye: e0.lerp(e1, u), target: t0.lerp(t1, u), up: *up, yfov: *yfov }.camera().map(Some)
+                LookAt {
+                    eye: e0.lerp(e1, u),
+                    target: t0.lerp(t1, u),
+                    up: *up,
+                    yfov: *yfov,
+                }
+                .camera()
+                .map(Some)
             }
         }
     }
@@ -107,11 +134,16 @@ impl CameraOverride {
 pub fn parse_floats<const N: usize>(s: &str) -> Result<[f32; N], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
     if parts.len() != N {
-        return Err(format!("'{s}' needs {N} comma-separated numbers, found {}", parts.len()));
+        return Err(format!(
+            "'{s}' needs {N} comma-separated numbers, found {}",
+            parts.len()
+        ));
     }
     let mut out = [0.0; N];
     for (o, p) in out.iter_mut().zip(parts) {
-        *o = p.parse::<f32>().map_err(|_| format!("'{p}' in '{s}' is not a number"))?;
+        *o = p
+            .parse::<f32>()
+            .map_err(|_| format!("'{p}' in '{s}' is not a number"))?;
         if !o.is_finite() {
             return Err(format!("'{p}' in '{s}' is not finite"));
         }
@@ -125,7 +157,12 @@ pub(crate) fn rigid_part(m: Mat4) -> Mat4 {
     let y0 = m.y_axis.truncate();
     let y = (y0 - y0.dot(z) * z).normalize_or(z.any_orthonormal_vector());
     let x = y.cross(z);
-    Mat4::from_cols(x.extend(0.0), y.extend(0.0), z.extend(0.0), Vec4::from((m.w_axis.truncate(), 1.0)))
+    Mat4::from_cols(
+        x.extend(0.0),
+        y.extend(0.0),
+        z.extend(0.0),
+        Vec4::from((m.w_axis.truncate(), 1.0)),
+    )
 }
 
 /// Looks along −Z at the centre of the bounds from far enough that the bounding sphere fits the default
@@ -134,7 +171,12 @@ pub(crate) fn auto_camera(lo: Vec3, hi: Vec3) -> Camera {
     let c = (lo + hi) * 0.5;
     let r = ((hi - lo).length() * 0.5).max(1e-3);
     let d = r / (DEFAULT_YFOV_DEG.to_radians() * 0.5).sin();
-    LookAt { eye: c + Vec3::new(0.0, 0.0, d), target: c, up: Vec3::Y, yfov: DEFAULT_YFOV_DEG }
-        .camera()
-        .expect("axis-aligned view is well defined")
+    LookAt {
+        eye: c + Vec3::new(0.0, 0.0, d),
+        target: c,
+        up: Vec3::Y,
+        yfov: DEFAULT_YFOV_DEG,
+    }
+    .camera()
+    .expect("axis-aligned view is well defined")
 }

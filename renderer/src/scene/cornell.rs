@@ -20,31 +20,111 @@ const RADIANCE: [f32; 3] = [18.387, 13.9873, 6.75357];
 type Quad = [[f32; 3]; 4];
 
 const Y_CEIL: f32 = 548.8;
-const FLOOR: Quad = [[552.8, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 559.2], [549.6, 0.0, 559.2]];
-const BACK: Quad = [[549.6, 0.0, 559.2], [0.0, 0.0, 559.2], [0.0, 548.8, 559.2], [556.0, 548.8, 559.2]];
-const RIGHT_GREEN: Quad = [[0.0, 0.0, 559.2], [0.0, 0.0, 0.0], [0.0, 548.8, 0.0], [0.0, 548.8, 559.2]];
-const LEFT_RED: Quad = [[552.8, 0.0, 0.0], [549.6, 0.0, 559.2], [556.0, 548.8, 559.2], [556.0, 548.8, 0.0]];
-const LIGHT: Quad = [[343.0, 548.8, 227.0], [343.0, 548.8, 332.0], [213.0, 548.8, 332.0], [213.0, 548.8, 227.0]];
+const FLOOR: Quad = [
+    [552.8, 0.0, 0.0],
+    [0.0, 0.0, 0.0],
+    [0.0, 0.0, 559.2],
+    [549.6, 0.0, 559.2],
+];
+const BACK: Quad = [
+    [549.6, 0.0, 559.2],
+    [0.0, 0.0, 559.2],
+    [0.0, 548.8, 559.2],
+    [556.0, 548.8, 559.2],
+];
+const RIGHT_GREEN: Quad = [
+    [0.0, 0.0, 559.2],
+    [0.0, 0.0, 0.0],
+    [0.0, 548.8, 0.0],
+    [0.0, 548.8, 559.2],
+];
+const LEFT_RED: Quad = [
+    [552.8, 0.0, 0.0],
+    [549.6, 0.0, 559.2],
+    [556.0, 548.8, 559.2],
+    [556.0, 548.8, 0.0],
+];
+const LIGHT: Quad = [
+    [343.0, 548.8, 227.0],
+    [343.0, 548.8, 332.0],
+    [213.0, 548.8, 332.0],
+    [213.0, 548.8, 227.0],
+];
 /// The ceiling around the light's hole, as (x, z) corners.
 const CEILING: [[[f32; 2]; 4]; 4] = [
     [[0.0, 0.0], [213.0, 0.0], [213.0, 559.2], [0.0, 559.2]],
     [[343.0, 0.0], [556.0, 0.0], [556.0, 559.2], [343.0, 559.2]],
     [[213.0, 0.0], [343.0, 0.0], [343.0, 227.0], [213.0, 227.0]],
-    [[213.0, 332.0], [343.0, 332.0], [343.0, 559.2], [213.0, 559.2]],
+    [
+        [213.0, 332.0],
+        [343.0, 332.0],
+        [343.0, 559.2],
+        [213.0, 559.2],
+    ],
 ];
 const SHORT_BLOCK: [Quad; 5] = [
-    [[130.0, 165.0, 65.0], [82.0, 165.0, 225.0], [240.0, 165.0, 272.0], [290.0, 165.0, 114.0]],
-    [[290.0, 0.0, 114.0], [290.0, 165.0, 114.0], [240.0, 165.0, 272.0], [240.0, 0.0, 272.0]],
-    [[130.0, 0.0, 65.0], [130.0, 165.0, 65.0], [290.0, 165.0, 114.0], [290.0, 0.0, 114.0]],
-    [[82.0, 0.0, 225.0], [82.0, 165.0, 225.0], [130.0, 165.0, 65.0], [130.0, 0.0, 65.0]],
-    [[240.0, 0.0, 272.0], [240.0, 165.0, 272.0], [82.0, 165.0, 225.0], [82.0, 0.0, 225.0]],
+    [
+        [130.0, 165.0, 65.0],
+        [82.0, 165.0, 225.0],
+        [240.0, 165.0, 272.0],
+        [290.0, 165.0, 114.0],
+    ],
+    [
+        [290.0, 0.0, 114.0],
+        [290.0, 165.0, 114.0],
+        [240.0, 165.0, 272.0],
+        [240.0, 0.0, 272.0],
+    ],
+    [
+        [130.0, 0.0, 65.0],
+        [130.0, 165.0, 65.0],
+        [290.0, 165.0, 114.0],
+        [290.0, 0.0, 114.0],
+    ],
+    [
+        [82.0, 0.0, 225.0],
+        [82.0, 165.0, 225.0],
+        [130.0, 165.0, 65.0],
+        [130.0, 0.0, 65.0],
+    ],
+    [
+        [240.0, 0.0, 272.0],
+        [240.0, 165.0, 272.0],
+        [82.0, 165.0, 225.0],
+        [82.0, 0.0, 225.0],
+    ],
 ];
 const TALL_BLOCK: [Quad; 5] = [
-    [[423.0, 330.0, 247.0], [265.0, 330.0, 296.0], [314.0, 330.0, 456.0], [472.0, 330.0, 406.0]],
-    [[423.0, 0.0, 247.0], [423.0, 330.0, 247.0], [472.0, 330.0, 406.0], [472.0, 0.0, 406.0]],
-    [[472.0, 0.0, 406.0], [472.0, 330.0, 406.0], [314.0, 330.0, 456.0], [314.0, 0.0, 456.0]],
-    [[314.0, 0.0, 456.0], [314.0, 330.0, 456.0], [265.0, 330.0, 296.0], [265.0, 0.0, 296.0]],
-    [[265.0, 0.0, 296.0], [265.0, 330.0, 296.0], [423.0, 330.0, 247.0], [423.0, 0.0, 247.0]],
+    [
+        [423.0, 330.0, 247.0],
+        [265.0, 330.0, 296.0],
+        [314.0, 330.0, 456.0],
+        [472.0, 330.0, 406.0],
+    ],
+    [
+        [423.0, 0.0, 247.0],
+        [423.0, 330.0, 247.0],
+        [472.0, 330.0, 406.0],
+        [472.0, 0.0, 406.0],
+    ],
+    [
+        [472.0, 0.0, 406.0],
+        [472.0, 330.0, 406.0],
+        [314.0, 330.0, 456.0],
+        [314.0, 0.0, 456.0],
+    ],
+    [
+        [314.0, 0.0, 456.0],
+        [314.0, 330.0, 456.0],
+        [265.0, 330.0, 296.0],
+        [265.0, 0.0, 296.0],
+    ],
+    [
+        [265.0, 0.0, 296.0],
+        [265.0, 330.0, 296.0],
+        [423.0, 330.0, 247.0],
+        [423.0, 0.0, 247.0],
+    ],
 ];
 const ROOM_CENTER: Vec3 = Vec3::new(278.0, 274.4, 279.6);
 
@@ -70,11 +150,21 @@ fn primitive(quads: &[[Vec3; 4]], material: u32) -> Primitive {
         indices.push([b, b + 1, b + 2]);
         indices.push([b, b + 2, b + 3]);
     }
-    Primitive { positions, normals: None, uvs: None, indices, material }
+    Primitive {
+        positions,
+        normals: None,
+        uvs: None,
+        indices,
+        material,
+    }
 }
 
 fn lambert(name: &str, rgb: [f32; 3]) -> Material {
-    Material { name: name.into(), base_color: [rgb[0], rgb[1], rgb[2], 1.0], ..Material::default() }
+    Material {
+        name: name.into(),
+        base_color: [rgb[0], rgb[1], rgb[2], 1.0],
+        ..Material::default()
+    }
 }
 
 pub(crate) fn asset() -> Asset {
@@ -88,23 +178,47 @@ pub(crate) fn asset() -> Asset {
     let block = |faces: &[Quad; 5]| {
         let all: Vec<Vec3> = faces.iter().flat_map(|f| f.map(Vec3::from)).collect();
         let centre = mean(&all);
-        faces.iter().map(|f| orient(f, mean(&f.map(Vec3::from)) - centre)).collect::<Vec<_>>()
+        faces
+            .iter()
+            .map(|f| orient(f, mean(&f.map(Vec3::from)) - centre))
+            .collect::<Vec<_>>()
     };
     let meshes = vec![
         vec![primitive(&walls, 0)],
-        vec![primitive(&[orient(&LEFT_RED, ROOM_CENTER - mean(&LEFT_RED.map(Vec3::from)))], 1)],
-        vec![primitive(&[orient(&RIGHT_GREEN, ROOM_CENTER - mean(&RIGHT_GREEN.map(Vec3::from)))], 2)],
+        vec![primitive(
+            &[orient(
+                &LEFT_RED,
+                ROOM_CENTER - mean(&LEFT_RED.map(Vec3::from)),
+            )],
+            1,
+        )],
+        vec![primitive(
+            &[orient(
+                &RIGHT_GREEN,
+                ROOM_CENTER - mean(&RIGHT_GREEN.map(Vec3::from)),
+            )],
+            2,
+        )],
         vec![primitive(&block(&SHORT_BLOCK), 0)],
         vec![primitive(&block(&TALL_BLOCK), 0)],
         vec![primitive(&[orient(&LIGHT, -Vec3::Y)], 3)],
     ];
     let mut light = lambert("light", WHITE);
     light.emissive = RADIANCE;
-    let materials = vec![lambert("white", WHITE), lambert("red", RED), lambert("green", GREEN), light];
+    let materials = vec![
+        lambert("white", WHITE),
+        lambert("red", RED),
+        lambert("green", GREEN),
+        light,
+    ];
 
     let mut nodes: Vec<Node> = (0..meshes.len())
         .map(|m| Node {
-            local: Local::Trs { t: Vec3::ZERO, r: Quat::IDENTITY, s: Vec3::ONE },
+            local: Local::Trs {
+                t: Vec3::ZERO,
+                r: Quat::IDENTITY,
+                s: Vec3::ONE,
+            },
             children: vec![],
             mesh: Some(m),
             camera: None,
@@ -113,10 +227,16 @@ pub(crate) fn asset() -> Asset {
         .collect();
     let camera = nodes.len();
     nodes.push(Node {
-        local: Local::Trs { t: Vec3::new(0.278, 0.273, -0.8), r: Quat::from_xyzw(0.0, 1.0, 0.0, 0.0), s: Vec3::ONE },
+        local: Local::Trs {
+            t: Vec3::new(0.278, 0.273, -0.8),
+            r: Quat::from_xyzw(0.0, 1.0, 0.0, 0.0),
+            s: Vec3::ONE,
+        },
         children: vec![],
         mesh: None,
-        camera: Some(Projection::Perspective { yfov: 2.0 * (12.5f32 / 35.0).atan() }),
+        camera: Some(Projection::Perspective {
+            yfov: 2.0 * (12.5f32 / 35.0).atan(),
+        }),
         light: None,
     });
     let times = vec![0.0, 1.0, 2.0];
@@ -127,7 +247,9 @@ pub(crate) fn asset() -> Asset {
             path: Path::Translation,
             interpolation: Interpolation::Linear,
             times: times.clone(),
-            values: [-0.8, -0.65, -0.5].map(|z| Vec4::new(0.278, 0.273, z, 0.0)).to_vec(),
+            values: [-0.8, -0.65, -0.5]
+                .map(|z| Vec4::new(0.278, 0.273, z, 0.0))
+                .to_vec(),
         },
         Channel {
             node: camera,

@@ -9,26 +9,41 @@ use gltf::animation::util::ReadOutputs;
 
 use super::anim::{Channel, Interpolation, Local, Path as AnimPath};
 use super::{
-    AlphaMode, Asset, Image, LightDef, MAX_IMAGE_SIDE, MAX_TRIANGLES, Material, Node, Primitive, Projection,
-    SceneError, TexRef, Wrap,
+    AlphaMode, Asset, Image, LightDef, MAX_IMAGE_SIDE, MAX_TRIANGLES, Material, Node, Primitive,
+    Projection, SceneError, TexRef, Wrap,
 };
 
 /// Extensions a file may require that the renderer understands.
-const UNDERSTOOD: &[&str] = &["KHR_materials_emissive_strength", "KHR_lights_punctual", "KHR_texture_transform"];
+const UNDERSTOOD: &[&str] = &[
+    "KHR_materials_emissive_strength",
+    "KHR_lights_punctual",
+    "KHR_texture_transform",
+];
 /// Files larger than this are refused before they are read into memory.
 const MAX_FILE_BYTES: u64 = 4 << 30;
 
 pub(crate) fn load(path: &Path) -> Result<Asset, SceneError> {
-    let gltf_err = |source| SceneError::Gltf { path: path.to_path_buf(), source };
-    let meta = std::fs::metadata(path).map_err(|e| SceneError::invalid(path, format!("cannot open: {e}")))?;
+    let gltf_err = |source| SceneError::Gltf {
+        path: path.to_path_buf(),
+        source,
+    };
+    let meta = std::fs::metadata(path)
+        .map_err(|e| SceneError::invalid(path, format!("cannot open: {e}")))?;
     if meta.len() > MAX_FILE_BYTES {
-        return Err(SceneError::invalid(path, format!("{} bytes is larger than the supported 4 GiB", meta.len())));
+        return Err(SceneError::invalid(
+            path,
+            format!("{} bytes is larger than the supported 4 GiB", meta.len()),
+        ));
     }
-    let bytes = std::fs::read(path).map_err(|e| SceneError::invalid(path, format!("cannot read: {e}")))?;
+    let bytes =
+        std::fs::read(path).map_err(|e| SceneError::invalid(path, format!("cannot read: {e}")))?;
     // Check required extensions before validation, so that a Draco or meshopt file gets a message that
     // says what to do rather than a validation error about accessors it cannot read.
     if let Ok(unvalidated) = gltf::Gltf::from_slice_without_validation(&bytes) {
-        let missing: Vec<&str> = unvalidated.extensions_required().filter(|e| !UNDERSTOOD.contains(e)).collect();
+        let missing: Vec<&str> = unvalidated
+            .extensions_required()
+            .filter(|e| !UNDERSTOOD.contains(e))
+            .collect();
         if !missing.is_empty() {
             return Err(SceneError::invalid(
                 path,
@@ -59,18 +74,30 @@ pub(crate) fn load(path: &Path) -> Result<Asset, SceneError> {
             continue;
         }
         if uri.contains("://") {
-            return Err(SceneError::invalid(path, format!("{kind} {index} refers to '{uri}'; only local files are read")));
+            return Err(SceneError::invalid(
+                path,
+                format!("{kind} {index} refers to '{uri}'; only local files are read"),
+            ));
         }
         let decoded = percent_decode(uri);
         if !base.join(&decoded).is_file() {
-            return Err(SceneError::invalid(path, format!("{kind} {index} '{decoded}' not found next to the file")));
+            return Err(SceneError::invalid(
+                path,
+                format!("{kind} {index} '{decoded}' not found next to the file"),
+            ));
         }
     }
     let buffers = gltf::import_buffers(&document, Some(base), blob).map_err(gltf_err)?;
 
-    let mut asset = Asset { path: path.to_path_buf(), ..Asset::default() };
+    let mut asset = Asset {
+        path: path.to_path_buf(),
+        ..Asset::default()
+    };
     asset.images = load_images(path, &document, base, &buffers)?;
-    asset.materials = document.materials().map(|m| material(&mut asset, &m)).collect();
+    asset.materials = document
+        .materials()
+        .map(|m| material(&mut asset, &m))
+        .collect();
     if let Some(lights) = document.lights() {
         for l in lights {
             let c = Vec3::from(l.color()) * l.intensity();
@@ -92,11 +119,18 @@ pub(crate) fn load(path: &Path) -> Result<Asset, SceneError> {
     for mesh in document.meshes() {
         let mut prims = Vec::new();
         for (pi, p) in mesh.primitives().enumerate() {
-            let where_ = format!("mesh {} ('{}') primitive {pi}", mesh.index(), mesh.name().unwrap_or(""));
+            let where_ = format!(
+                "mesh {} ('{}') primitive {pi}",
+                mesh.index(),
+                mesh.name().unwrap_or("")
+            );
             if let Some(prim) = primitive(&mut asset, &buffers, &p, &where_)? {
                 triangles += prim.indices.len();
                 if triangles > MAX_TRIANGLES {
-                    return Err(SceneError::invalid(path, format!("more than {MAX_TRIANGLES} triangles")));
+                    return Err(SceneError::invalid(
+                        path,
+                        format!("more than {MAX_TRIANGLES} triangles"),
+                    ));
                 }
                 prims.push(prim);
             }
@@ -105,8 +139,14 @@ pub(crate) fn load(path: &Path) -> Result<Asset, SceneError> {
     }
     for n in document.nodes() {
         let local = match n.transform() {
-            gltf::scene::Transform::Matrix { matrix } => Local::Matrix(Mat4::from_cols_array_2d(&matrix)),
-            gltf::scene::Transform::Decomposed { translation, rotation, scale } => Local::Trs {
+            gltf::scene::Transform::Matrix { matrix } => {
+                Local::Matrix(Mat4::from_cols_array_2d(&matrix))
+            }
+            gltf::scene::Transform::Decomposed {
+                translation,
+                rotation,
+                scale,
+            } => Local::Trs {
                 t: translation.into(),
                 r: Quat::from_array(rotation).normalize(),
                 s: scale.into(),
@@ -117,19 +157,29 @@ pub(crate) fn load(path: &Path) -> Result<Asset, SceneError> {
             Local::Trs { t, r, s } => Mat4::from_scale_rotation_translation(s, r, t),
         };
         if !m.is_finite() {
-            return Err(SceneError::invalid(path, format!("node {} has a non-finite transform", n.index())));
+            return Err(SceneError::invalid(
+                path,
+                format!("node {} has a non-finite transform", n.index()),
+            ));
         }
         if n.skin().is_some() {
-            asset.warn("skinning ignored: skinned meshes are drawn in bind pose with the node transform");
+            asset.warn(
+                "skinning ignored: skinned meshes are drawn in bind pose with the node transform",
+            );
         }
         let camera = n.camera().map(|c| match c.projection() {
             gltf::camera::Projection::Perspective(p) => Projection::Perspective { yfov: p.yfov() },
-            gltf::camera::Projection::Orthographic(o) => Projection::Orthographic { ymag: o.ymag() },
+            gltf::camera::Projection::Orthographic(o) => {
+                Projection::Orthographic { ymag: o.ymag() }
+            }
         });
         if let Some(Projection::Perspective { yfov }) = camera
             && !(yfov > 0.0 && yfov < std::f32::consts::PI)
         {
-            return Err(SceneError::invalid(path, format!("camera on node {} has yfov {yfov}", n.index())));
+            return Err(SceneError::invalid(
+                path,
+                format!("camera on node {} has yfov {yfov}", n.index()),
+            ));
         }
         asset.nodes.push(Node {
             local,
@@ -139,7 +189,10 @@ pub(crate) fn load(path: &Path) -> Result<Asset, SceneError> {
             light: n.light().map(|l| l.index()),
         });
     }
-    asset.roots = match document.default_scene().or_else(|| document.scenes().next()) {
+    asset.roots = match document
+        .default_scene()
+        .or_else(|| document.scenes().next())
+    {
         Some(s) => s.nodes().map(|n| n.index()).collect(),
         None => (0..asset.nodes.len()).collect(),
     };
@@ -160,16 +213,32 @@ pub(crate) fn load(path: &Path) -> Result<Asset, SceneError> {
                 gltf::animation::Interpolation::Step => Interpolation::Step,
                 gltf::animation::Interpolation::CubicSpline => Interpolation::CubicSpline,
             };
-            let bad = |what: &str| SceneError::invalid(path, format!("animation {} channel: {what}", a.index()));
-            let times: Vec<f32> = reader.read_inputs().ok_or_else(|| bad("no key times"))?.collect();
-            let values: Vec<Vec4> = match reader.read_outputs().ok_or_else(|| bad("no key values"))? {
-                ReadOutputs::Translations(it) | ReadOutputs::Scales(it) => it.map(|v| Vec3::from(v).extend(0.0)).collect(),
-                ReadOutputs::Rotations(r) => r.into_f32().map(Vec4::from).collect(),
-                ReadOutputs::MorphTargetWeights(_) => continue,
+            let bad = |what: &str| {
+                SceneError::invalid(path, format!("animation {} channel: {what}", a.index()))
             };
-            let per_key = if interpolation == Interpolation::CubicSpline { 3 } else { 1 };
+            let times: Vec<f32> = reader
+                .read_inputs()
+                .ok_or_else(|| bad("no key times"))?
+                .collect();
+            let values: Vec<Vec4> =
+                match reader.read_outputs().ok_or_else(|| bad("no key values"))? {
+                    ReadOutputs::Translations(it) | ReadOutputs::Scales(it) => {
+                        it.map(|v| Vec3::from(v).extend(0.0)).collect()
+                    }
+                    ReadOutputs::Rotations(r) => r.into_f32().map(Vec4::from).collect(),
+                    ReadOutputs::MorphTargetWeights(_) => continue,
+                };
+            let per_key = if interpolation == Interpolation::CubicSpline {
+                3
+            } else {
+                1
+            };
             if times.is_empty() || values.len() != times.len() * per_key {
-                return Err(bad(&format!("{} key times but {} values", times.len(), values.len())));
+                return Err(bad(&format!(
+                    "{} key times but {} values",
+                    times.len(),
+                    values.len()
+                )));
             }
             if times.iter().any(|t| !t.is_finite()) || times.windows(2).any(|w| w[1] < w[0]) {
                 return Err(bad("key times are not finite and increasing"));
@@ -217,18 +286,31 @@ fn load_images(
     let mut out = Vec::new();
     for img in document.images() {
         let name = match img.source() {
-            gltf::image::Source::Uri { uri, .. } if !uri.starts_with("data:") => format!("image {} ('{uri}')", img.index()),
+            gltf::image::Source::Uri { uri, .. } if !uri.starts_with("data:") => {
+                format!("image {} ('{uri}')", img.index())
+            }
             _ => format!("image {}", img.index()),
         };
         let data = gltf::image::Data::from_source(img.source(), Some(base), buffers)
             .map_err(|e| SceneError::invalid(path, format!("{name}: {e}")))?;
-        if data.width == 0 || data.height == 0 || data.width > MAX_IMAGE_SIDE || data.height > MAX_IMAGE_SIDE {
+        if data.width == 0
+            || data.height == 0
+            || data.width > MAX_IMAGE_SIDE
+            || data.height > MAX_IMAGE_SIDE
+        {
             return Err(SceneError::invalid(
                 path,
-                format!("{name} is {}x{}; sides must be 1..={MAX_IMAGE_SIDE}", data.width, data.height),
+                format!(
+                    "{name} is {}x{}; sides must be 1..={MAX_IMAGE_SIDE}",
+                    data.width, data.height
+                ),
             ));
         }
-        out.push(Image { width: data.width, height: data.height, texels: to_rgba8(&data) });
+        out.push(Image {
+            width: data.width,
+            height: data.height,
+            texels: to_rgba8(&data),
+        });
     }
     Ok(out)
 }
@@ -257,7 +339,10 @@ fn to_rgba8(d: &gltf::image::Data) -> Vec<u32> {
                 match bytes_per {
                     1 => b[0] as u32,
                     2 => (u16::from_le_bytes([b[0], b[1]]) >> 8) as u32,
-                    _ => (f32::from_le_bytes([b[0], b[1], b[2], b[3]]).clamp(0.0, 1.0) * 255.0 + 0.5) as u32,
+                    _ => {
+                        (f32::from_le_bytes([b[0], b[1], b[2], b[3]]).clamp(0.0, 1.0) * 255.0 + 0.5)
+                            as u32
+                    }
                 }
             };
             let (r, g, b, a) = match channels {
@@ -322,7 +407,9 @@ fn material(asset: &mut Asset, m: &gltf::Material<'_>) -> Material {
         base_color_tex: pbr.base_color_texture().and_then(|i| tex_ref(asset, i)),
         metallic: pbr.metallic_factor(),
         roughness: pbr.roughness_factor(),
-        metallic_roughness_tex: pbr.metallic_roughness_texture().and_then(|i| tex_ref(asset, i)),
+        metallic_roughness_tex: pbr
+            .metallic_roughness_texture()
+            .and_then(|i| tex_ref(asset, i)),
         emissive: m.emissive_factor().map(|e| e * strength),
         emissive_tex: m.emissive_texture().and_then(|i| tex_ref(asset, i)),
         alpha: match m.alpha_mode() {
@@ -343,8 +430,14 @@ fn primitive(
     use gltf::mesh::Mode;
     let path = asset.path.clone();
     let bad = |what: String| SceneError::invalid(&path, format!("{where_}: {what}"));
-    if !matches!(p.mode(), Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan) {
-        asset.warn(format!("{:?} primitives ignored (only triangles are rendered)", p.mode()));
+    if !matches!(
+        p.mode(),
+        Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan
+    ) {
+        asset.warn(format!(
+            "{:?} primitives ignored (only triangles are rendered)",
+            p.mode()
+        ));
         return Ok(None);
     }
     if p.morph_targets().len() > 0 {
@@ -356,7 +449,10 @@ fn primitive(
     };
     let positions: Vec<Vec3> = positions.map(Vec3::from).collect();
     if let Some(i) = positions.iter().position(|v| !v.is_finite()) {
-        return Err(bad(format!("vertex {i} has a non-finite position {:?}", positions[i])));
+        return Err(bad(format!(
+            "vertex {i} has a non-finite position {:?}",
+            positions[i]
+        )));
     }
     let n = positions.len();
     let normals: Option<Vec<Vec3>> = reader.read_normals().map(|it| it.map(Vec3::from).collect());
@@ -368,11 +464,15 @@ fn primitive(
             return Err(bad("non-finite normals".into()));
         }
     }
-    let uvs: Option<Vec<Vec2>> = reader.read_tex_coords(0).map(|t| t.into_f32().map(Vec2::from).collect());
+    let uvs: Option<Vec<Vec2>> = reader
+        .read_tex_coords(0)
+        .map(|t| t.into_f32().map(Vec2::from).collect());
     if let Some(uv) = &uvs
         && (uv.len() != n || uv.iter().any(|v| !v.is_finite()))
     {
-        return Err(bad("TEXCOORD_0 does not match POSITION or is not finite".into()));
+        return Err(bad(
+            "TEXCOORD_0 does not match POSITION or is not finite".into()
+        ));
     }
     let flat: Vec<u32> = match reader.read_indices() {
         Some(i) => i.into_u32().collect(),
@@ -384,9 +484,17 @@ fn primitive(
     let tris: Vec<[u32; 3]> = match p.mode() {
         Mode::Triangles => flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
         Mode::TriangleStrip => (0..flat.len().saturating_sub(2))
-            .map(|k| if k % 2 == 0 { [flat[k], flat[k + 1], flat[k + 2]] } else { [flat[k], flat[k + 2], flat[k + 1]] })
+            .map(|k| {
+                if k % 2 == 0 {
+                    [flat[k], flat[k + 1], flat[k + 2]]
+                } else {
+                    [flat[k], flat[k + 2], flat[k + 1]]
+                }
+            })
             .collect(),
-        _ => (1..flat.len().saturating_sub(1)).map(|k| [flat[0], flat[k], flat[k + 1]]).collect(),
+        _ => (1..flat.len().saturating_sub(1))
+            .map(|k| [flat[0], flat[k], flat[k + 1]])
+            .collect(),
     };
     let before = tris.len();
     let indices: Vec<[u32; 3]> = tris
@@ -397,11 +505,20 @@ fn primitive(
         })
         .collect();
     if indices.len() < before {
-        asset.warn(format!("{} degenerate (zero-area) triangles skipped", before - indices.len()));
+        asset.warn(format!(
+            "{} degenerate (zero-area) triangles skipped",
+            before - indices.len()
+        ));
     }
     if indices.is_empty() {
         return Ok(None);
     }
     let material = p.material().index().map_or(u32::MAX, |i| i as u32);
-    Ok(Some(Primitive { positions, normals, uvs, indices, material }))
+    Ok(Some(Primitive {
+        positions,
+        normals,
+        uvs,
+        indices,
+        material,
+    }))
 }

@@ -38,7 +38,10 @@ pub enum SceneError {
 
 impl SceneError {
     pub(crate) fn invalid(path: &Path, problem: impl Into<String>) -> Self {
-        SceneError::Invalid { path: path.to_path_buf(), problem: problem.into() }
+        SceneError::Invalid {
+            path: path.to_path_buf(),
+            problem: problem.into(),
+        }
     }
 }
 
@@ -75,7 +78,13 @@ pub struct RenderSettings {
 
 impl Default for RenderSettings {
     fn default() -> Self {
-        RenderSettings { width: 320, height: 240, max_depth: 8, materials: MaterialMode::Pbr, seed: 0 }
+        RenderSettings {
+            width: 320,
+            height: 240,
+            max_depth: 8,
+            materials: MaterialMode::Pbr,
+            seed: 0,
+        }
     }
 }
 
@@ -122,7 +131,14 @@ pub struct SceneSpec {
 
 impl SceneSpec {
     pub fn new(source: SceneSource, frames: Range<u32>, settings: RenderSettings) -> Self {
-        SceneSpec { source, frames, fps: 24.0, camera: CameraOverride::None, env: [0.0; 3], settings }
+        SceneSpec {
+            source,
+            frames,
+            fps: 24.0,
+            camera: CameraOverride::None,
+            env: [0.0; 3],
+            settings,
+        }
     }
 }
 
@@ -294,7 +310,9 @@ impl Scene {
 
     /// The state of absolute frame number `frame`, if it is in the range.
     pub fn frame(&self, frame: u32) -> Option<&FrameState> {
-        frame.checked_sub(self.first_frame).and_then(|i| self.frames.get(i as usize))
+        frame
+            .checked_sub(self.first_frame)
+            .and_then(|i| self.frames.get(i as usize))
     }
 
     /// World-space bounds over every frame (used for directional-light power and ray epsilons).
@@ -347,22 +365,37 @@ fn validate_spec(spec: &SceneSpec) -> Result<(), SceneError> {
     let s = &spec.settings;
     let bad = |m: String| Err(SceneError::Settings(m));
     if spec.frames.is_empty() {
-        return bad(format!("frame range {}..{} is empty", spec.frames.start, spec.frames.end));
+        return bad(format!(
+            "frame range {}..{} is empty",
+            spec.frames.start, spec.frames.end
+        ));
     }
     if spec.frames.end - spec.frames.start > MAX_FRAMES {
-        return bad(format!("{} frames is more than the {MAX_FRAMES} supported", spec.frames.len()));
+        return bad(format!(
+            "{} frames is more than the {MAX_FRAMES} supported",
+            spec.frames.len()
+        ));
     }
     if !(spec.fps.is_finite() && spec.fps > 0.0) {
         return bad(format!("fps must be a positive number, got {}", spec.fps));
     }
     if s.width == 0 || s.height == 0 || s.width > 1 << 15 || s.height > 1 << 15 {
-        return bad(format!("image size {}x{} must be between 1 and 32768 on each side", s.width, s.height));
+        return bad(format!(
+            "image size {}x{} must be between 1 and 32768 on each side",
+            s.width, s.height
+        ));
     }
     if s.max_depth == 0 || s.max_depth > 64 {
-        return bad(format!("max depth {} must be between 1 and 64", s.max_depth));
+        return bad(format!(
+            "max depth {} must be between 1 and 64",
+            s.max_depth
+        ));
     }
     if spec.env.iter().any(|c| !c.is_finite() || *c < 0.0) {
-        return bad(format!("environment radiance {:?} must be finite and non-negative", spec.env));
+        return bad(format!(
+            "environment radiance {:?} must be finite and non-negative",
+            spec.env
+        ));
     }
     Ok(())
 }
@@ -417,7 +450,8 @@ impl Asset {
     /// Nodes in depth-first order from the roots, with their parents (the glTF traversal order).
     fn traversal(&self) -> Vec<(usize, Option<usize>)> {
         let mut out = Vec::new();
-        let mut stack: Vec<(usize, Option<usize>)> = self.roots.iter().rev().map(|&r| (r, None)).collect();
+        let mut stack: Vec<(usize, Option<usize>)> =
+            self.roots.iter().rev().map(|&r| (r, None)).collect();
         let mut seen = vec![false; self.nodes.len()];
         while let Some((n, parent)) = stack.pop() {
             if std::mem::replace(&mut seen[n], true) {
@@ -464,7 +498,10 @@ impl Asset {
             normals: Vec::new(),
             uvs: Vec::new(),
             triangles: Vec::new(),
-            meshes: vec![Mesh { name: "static".into(), triangles: 0..0 }],
+            meshes: vec![Mesh {
+                name: "static".into(),
+                triangles: 0..0,
+            }],
             instances: vec![Instance { mesh: 0 }],
             materials: std::mem::take(&mut self.materials),
             images: std::mem::take(&mut self.images),
@@ -491,7 +528,10 @@ impl Asset {
                 let mesh = *mesh_of_gltf_mesh.entry(m).or_insert_with(|| {
                     let start = scene.triangles.len() as u32;
                     self.append_mesh(&mut scene, m, Mat4::IDENTITY, default_material);
-                    scene.meshes.push(Mesh { name: format!("mesh {m}"), triangles: start..scene.triangles.len() as u32 });
+                    scene.meshes.push(Mesh {
+                        name: format!("mesh {m}"),
+                        triangles: start..scene.triangles.len() as u32,
+                    });
                     scene.meshes.len() as u32 - 1
                 });
                 scene.instances.push(Instance { mesh });
@@ -499,18 +539,28 @@ impl Asset {
             }
         }
         if scene.triangles.is_empty() {
-            return Err(SceneError::invalid(&self.path, "the scene has no (non-degenerate) triangles to render"));
+            return Err(SceneError::invalid(
+                &self.path,
+                "the scene has no (non-degenerate) triangles to render",
+            ));
         }
         if scene.triangles.len() > MAX_TRIANGLES {
             return Err(SceneError::invalid(
                 &self.path,
-                format!("{} triangles is more than the {MAX_TRIANGLES} supported", scene.triangles.len()),
+                format!(
+                    "{} triangles is more than the {MAX_TRIANGLES} supported",
+                    scene.triangles.len()
+                ),
             ));
         }
 
-        let camera_node = order.iter().map(|&(n, _)| n).find(|&n| self.nodes[n].camera.is_some());
-        let first_placement: Vec<Mat4> =
-            std::iter::once(Mat4::IDENTITY).chain(dynamic_nodes.iter().map(|&n| world0[n])).collect();
+        let camera_node = order
+            .iter()
+            .map(|&(n, _)| n)
+            .find(|&n| self.nodes[n].camera.is_some());
+        let first_placement: Vec<Mat4> = std::iter::once(Mat4::IDENTITY)
+            .chain(dynamic_nodes.iter().map(|&n| world0[n]))
+            .collect();
         let (lo, hi) = scene.bounds_of(std::iter::once(&first_placement[..]));
         let auto = camera::auto_camera(lo, hi);
         if camera_node.is_none() && matches!(spec.camera, CameraOverride::None) {
@@ -521,7 +571,9 @@ impl Asset {
         }
         let count = spec.frames.len() as u32;
         for (i, frame) in spec.frames.clone().enumerate() {
-            let world = if self.channels.is_empty() { world0.clone() } else {
+            let world = if self.channels.is_empty() {
+                world0.clone()
+            } else {
                 self.world_matrices(&order, frame as f32 / spec.fps)
             };
             let file_camera = camera_node.map(|n| Camera {
@@ -542,7 +594,10 @@ impl Asset {
                     let def = self.lights[self.nodes[n].light?];
                     let frame = camera::rigid_part(world[n]);
                     Some(match def {
-                        LightDef::Point(i) => PunctualLight::Point { position: frame.w_axis.truncate(), intensity: i },
+                        LightDef::Point(i) => PunctualLight::Point {
+                            position: frame.w_axis.truncate(),
+                            intensity: i,
+                        },
                         LightDef::Directional(e) => PunctualLight::Directional {
                             direction: -frame.z_axis.truncate(),
                             irradiance: e,
@@ -550,7 +605,11 @@ impl Asset {
                     })
                 })
                 .collect();
-            scene.frames.push(FrameState { camera, instance_world, lights });
+            scene.frames.push(FrameState {
+                camera,
+                instance_world,
+                lights,
+            });
         }
         scene.warnings = self.warnings;
         Ok(scene)
@@ -563,19 +622,34 @@ impl Asset {
         let mirrored = world.determinant() < 0.0;
         for p in &self.meshes[m] {
             let base = scene.positions.len() as u32;
-            scene.positions.extend(p.positions.iter().map(|&v| world.transform_point3(v)));
+            scene
+                .positions
+                .extend(p.positions.iter().map(|&v| world.transform_point3(v)));
             match &p.normals {
-                Some(n) => scene.normals.extend(n.iter().map(|&v| (normal_matrix * v).normalize_or_zero())),
-                None => scene.normals.extend(std::iter::repeat_n(Vec3::ZERO, p.positions.len())),
+                Some(n) => scene
+                    .normals
+                    .extend(n.iter().map(|&v| (normal_matrix * v).normalize_or_zero())),
+                None => scene
+                    .normals
+                    .extend(std::iter::repeat_n(Vec3::ZERO, p.positions.len())),
             }
             match &p.uvs {
                 Some(uv) => scene.uvs.extend_from_slice(uv),
-                None => scene.uvs.extend(std::iter::repeat_n(Vec2::ZERO, p.positions.len())),
+                None => scene
+                    .uvs
+                    .extend(std::iter::repeat_n(Vec2::ZERO, p.positions.len())),
             }
-            let material = if (p.material as usize) < scene.materials.len() - 1 { p.material } else { default_material };
+            let material = if (p.material as usize) < scene.materials.len() - 1 {
+                p.material
+            } else {
+                default_material
+            };
             for &[a, b, c] in &p.indices {
                 let v = if mirrored { [a, c, b] } else { [a, b, c] };
-                scene.triangles.push(Triangle { v: v.map(|i| base + i), material });
+                scene.triangles.push(Triangle {
+                    v: v.map(|i| base + i),
+                    material,
+                });
             }
         }
     }

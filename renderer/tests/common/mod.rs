@@ -20,7 +20,9 @@ pub fn gpu() -> Gpu {
 
 /// Where tests leave their images.
 pub fn output_dir(test: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join("renders").join(test);
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join("renders")
+        .join(test);
     std::fs::create_dir_all(&d).unwrap();
     d
 }
@@ -35,14 +37,30 @@ pub fn shared() -> Option<PathBuf> {
 pub fn render_frame(gpu: &Gpu, scene: &Scene, frame: u32, spp: u32) -> Vec<[f32; 3]> {
     let (w, h) = (scene.settings.width, scene.settings.height);
     let mut r = Renderer::new(&gpu.device, &gpu.queue, scene).expect("renderer");
-    let pixels: Vec<PixelRef> = (0..h).flat_map(|y| (0..w).map(move |x| PixelRef { frame, x, y })).collect();
-    let res = r.render(&PixelBatch { pixels, first_sample: 0, spp }).expect("render");
+    let pixels: Vec<PixelRef> = (0..h)
+        .flat_map(|y| (0..w).map(move |x| PixelRef { frame, x, y }))
+        .collect();
+    let res = r
+        .render(&PixelBatch {
+            pixels,
+            first_sample: 0,
+            spp,
+        })
+        .expect("render");
     assert_eq!(res.work.nonfinite, 0, "non-finite samples");
-    res.sums.iter().zip(&res.counts).map(|(s, &n)| s.map(|c| c / n.max(1) as f32)).collect()
+    res.sums
+        .iter()
+        .zip(&res.counts)
+        .map(|(s, &n)| s.map(|c| c / n.max(1) as f32))
+        .collect()
 }
 
 pub fn rmse(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
-    let s: f64 = a.iter().zip(b).flat_map(|(x, y)| (0..3).map(move |c| (x[c] as f64 - y[c] as f64).powi(2))).sum();
+    let s: f64 = a
+        .iter()
+        .zip(b)
+        .flat_map(|(x, y)| (0..3).map(move |c| (x[c] as f64 - y[c] as f64).powi(2)))
+        .sum();
     (s / (a.len() * 3) as f64).sqrt()
 }
 
@@ -57,10 +75,20 @@ pub fn channel_means(a: &[[f32; 3]]) -> [f64; 3] {
 }
 
 /// Writes actual, expected and |difference| PNGs for a failed comparison and returns the folder.
-pub fn write_failure_images(test: &str, w: u32, h: u32, actual: &[[f32; 3]], expected: &[[f32; 3]], exposure: f32) -> PathBuf {
+pub fn write_failure_images(
+    test: &str,
+    w: u32,
+    h: u32,
+    actual: &[[f32; 3]],
+    expected: &[[f32; 3]],
+    exposure: f32,
+) -> PathBuf {
     let d = output_dir(test);
-    let diff: Vec<[f32; 3]> =
-        actual.iter().zip(expected).map(|(a, e)| [0, 1, 2].map(|c| (a[c] - e[c]).abs() * 4.0)).collect();
+    let diff: Vec<[f32; 3]> = actual
+        .iter()
+        .zip(expected)
+        .map(|(a, e)| [0, 1, 2].map(|c| (a[c] - e[c]).abs() * 4.0))
+        .collect();
     let out = gridlight_renderer::exr_out::write_png;
     out(&d.join("actual.png"), w, h, actual, exposure).unwrap();
     out(&d.join("expected.png"), w, h, expected, exposure).unwrap();
@@ -87,14 +115,23 @@ impl GltfBuilder {
         while self.buffer.len() % 4 != 0 {
             self.buffer.push(0);
         }
-        self.views.push(json!({"buffer": 0, "byteOffset": self.buffer.len(), "byteLength": bytes.len()}));
+        self.views
+            .push(json!({"buffer": 0, "byteOffset": self.buffer.len(), "byteLength": bytes.len()}));
         self.buffer.extend_from_slice(bytes);
         self.views.len() - 1
     }
 
-    fn accessor(&mut self, bytes: &[u8], component: u32, count: usize, ty: &str, minmax: Option<(Value, Value)>) -> usize {
+    fn accessor(
+        &mut self,
+        bytes: &[u8],
+        component: u32,
+        count: usize,
+        ty: &str,
+        minmax: Option<(Value, Value)>,
+    ) -> usize {
         let v = self.view(bytes);
-        let mut a = json!({"bufferView": v, "componentType": component, "count": count, "type": ty});
+        let mut a =
+            json!({"bufferView": v, "componentType": component, "count": count, "type": ty});
         if let Some((lo, hi)) = minmax {
             a["min"] = lo;
             a["max"] = hi;
@@ -104,7 +141,13 @@ impl GltfBuilder {
     }
 
     /// Adds a mesh (one primitive) and a node showing it; returns the node index.
-    pub fn mesh(&mut self, positions: &[[f32; 3]], normals: Option<&[[f32; 3]]>, indices: &[u32], material: Option<usize>) -> usize {
+    pub fn mesh(
+        &mut self,
+        positions: &[[f32; 3]],
+        normals: Option<&[[f32; 3]]>,
+        indices: &[u32],
+        material: Option<usize>,
+    ) -> usize {
         let mut lo = [f32::INFINITY; 3];
         let mut hi = [f32::NEG_INFINITY; 3];
         for p in positions {
@@ -113,12 +156,25 @@ impl GltfBuilder {
                 hi[c] = hi[c].max(p[c]);
             }
         }
-        let pos = self.accessor(bytemuck::cast_slice(positions), 5126, positions.len(), "VEC3", Some((json!(lo), json!(hi))));
+        let pos = self.accessor(
+            bytemuck::cast_slice(positions),
+            5126,
+            positions.len(),
+            "VEC3",
+            Some((json!(lo), json!(hi))),
+        );
         let mut attrs = json!({"POSITION": pos});
         if let Some(n) = normals {
-            attrs["NORMAL"] = json!(self.accessor(bytemuck::cast_slice(n), 5126, n.len(), "VEC3", None));
+            attrs["NORMAL"] =
+                json!(self.accessor(bytemuck::cast_slice(n), 5126, n.len(), "VEC3", None));
         }
-        let idx = self.accessor(bytemuck::cast_slice(indices), 5125, indices.len(), "SCALAR", None);
+        let idx = self.accessor(
+            bytemuck::cast_slice(indices),
+            5125,
+            indices.len(),
+            "SCALAR",
+            None,
+        );
         let mut prim = json!({"attributes": attrs, "indices": idx});
         if let Some(m) = material {
             prim["material"] = json!(m);
@@ -135,7 +191,8 @@ impl GltfBuilder {
         });
         if em_max > 0.0 {
             m["emissiveFactor"] = json!(emissive.map(|e| e / em_max));
-            m["extensions"] = json!({"KHR_materials_emissive_strength": {"emissiveStrength": em_max}});
+            m["extensions"] =
+                json!({"KHR_materials_emissive_strength": {"emissiveStrength": em_max}});
         }
         self.materials.push(m);
         self.materials.len() - 1
@@ -180,17 +237,34 @@ pub fn sphere(radius: f32, rings: u32, segments: u32, inward: bool) -> (Vec<[f32
     let point = |r: u32, s: u32| {
         let th = std::f32::consts::PI * r as f32 / rings as f32;
         let ph = 2.0 * std::f32::consts::PI * s as f32 / segments as f32;
-        [radius * th.sin() * ph.cos(), radius * th.cos(), radius * th.sin() * ph.sin()]
+        [
+            radius * th.sin() * ph.cos(),
+            radius * th.cos(),
+            radius * th.sin() * ph.sin(),
+        ]
     };
     let mut pos = Vec::new();
     let mut idx = Vec::new();
     for r in 0..rings {
         for s in 0..segments {
-            let (a, b, c, d) = (point(r, s), point(r + 1, s), point(r + 1, s + 1), point(r, s + 1));
+            let (a, b, c, d) = (
+                point(r, s),
+                point(r + 1, s),
+                point(r + 1, s + 1),
+                point(r, s + 1),
+            );
             for tri in [[a, c, b], [a, d, c]] {
                 let area = {
-                    let e1 = [tri[1][0] - tri[0][0], tri[1][1] - tri[0][1], tri[1][2] - tri[0][2]];
-                    let e2 = [tri[2][0] - tri[0][0], tri[2][1] - tri[0][1], tri[2][2] - tri[0][2]];
+                    let e1 = [
+                        tri[1][0] - tri[0][0],
+                        tri[1][1] - tri[0][1],
+                        tri[1][2] - tri[0][2],
+                    ];
+                    let e2 = [
+                        tri[2][0] - tri[0][0],
+                        tri[2][1] - tri[0][1],
+                        tri[2][2] - tri[0][2],
+                    ];
                     let cx = e1[1] * e2[2] - e1[2] * e2[1];
                     let cy = e1[2] * e2[0] - e1[0] * e2[2];
                     let cz = e1[0] * e2[1] - e1[1] * e2[0];
@@ -200,7 +274,11 @@ pub fn sphere(radius: f32, rings: u32, segments: u32, inward: bool) -> (Vec<[f32
                     continue; // the poles' degenerate triangles
                 }
                 let base = pos.len() as u32;
-                let t = if inward { [tri[0], tri[2], tri[1]] } else { tri };
+                let t = if inward {
+                    [tri[0], tri[2], tri[1]]
+                } else {
+                    tri
+                };
                 pos.extend_from_slice(&t);
                 idx.extend_from_slice(&[base, base + 1, base + 2]);
             }
@@ -215,7 +293,11 @@ mod base64_engine {
     pub fn encode(data: &[u8]) -> String {
         let mut out = String::with_capacity(data.len().div_ceil(3) * 4);
         for chunk in data.chunks(3) {
-            let b = [chunk[0], *chunk.get(1).unwrap_or(&0), *chunk.get(2).unwrap_or(&0)];
+            let b = [
+                chunk[0],
+                *chunk.get(1).unwrap_or(&0),
+                *chunk.get(2).unwrap_or(&0),
+            ];
             let n = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
             for i in 0..4 {
                 if i <= chunk.len() {
