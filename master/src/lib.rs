@@ -1,5 +1,23 @@
 //! The master: it decides which pixels of the animation volume each job refines and keeps every result.
 //!
-//! It will hold the 3-D Sobol volume and its passes, the MQS and ETPF schedulers, the fault models, the
-//! memory-mapped sample store, reconstruction of missing pixels and the outputs (EXR, PNG, summary). The
-//! master-core issue fills it; it never depends on the renderer nor on egui.
+//! Core types:
+//! - [`volume::Volume`]: the W×H×F volume and its quasi-random passes (a 3-D Sobol permutation, shifted
+//!   circularly between passes), walked by [`volume::Walker`].
+//! - [`sched::Scheduler`] with [`sched::Mqs`] (jobs drawn from the whole volume) and [`sched::Etpf`]
+//!   (equal time per frame); jobs sized per worker by [`sched::JobSizer`] and never past the deadline.
+//! - [`clock::Clock`]: wall or virtual time.
+//! - [`fault::FaultInjector`]: the paper's RF/TF rejection models, MT19937-seeded.
+//! - [`store::Store`]: the memory-mapped per-pixel sums and counts with a torn-write-safe header, fed by
+//!   [`store::Ingestor`] (a bounded queue and a named consumer thread).
+//! - [`recon`] and [`output`]: filling unsampled pixels and writing EXR/PNG frames and `summary.json`.
+//!
+//! No network and no GPU here: the control plane (gRPC) and the renderer sit on either side.
+
+pub mod clock;
+pub mod fault;
+pub mod output;
+pub mod recon;
+pub mod run;
+pub mod sched;
+pub mod store;
+pub mod volume;

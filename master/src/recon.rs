@@ -1,0 +1,111 @@
+//! Filling pixels that received no sample: nearest neighbour within the frame (the paper), or a
+//! spatio-temporal variant that first borrows the same pixel from the neighbouring frames.
+
+use std::collections::VecDeque;
+
+use crate::store::FrameSnapshot;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+pub enum Reconstruction {
+    /// Nearest sampled pixel of the same frame (8-connected distance).
+    Nearest,
+    /// The same pixel in the previous/next frame when sampled there, else the nearest in the frame.
+    SpatioTemporal,
+}
+
+/// A frame's final colours and which of them were reconstructed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Reconstructed {
+    pub rgb: Vec<[f32; 3]>,
+    pub filled: Vec<bool>,
+}
+
+/// Reconstructs `cur`; `prev`/`next` are the neighbouring frames when they exist.
+pub fn reconstruct(cur: &FrameSnapshot, prev: Option<&FrameSnapshot>, next: Option<&FrameSnapshot>, how: Reconstruction) -> Reconstructed {
+    let (w, h) = (cur.width as usize, cur.height as usize);
+    let mut rgb = cur.mean.clone();
+    let mut filled = vec![false; w * h];
+    let mut known: Vec<bool> = cur.spp.iter().map(|&s| s > 0).collect();
+    if how == Reconstruction::SpatioTemporal {
+        for i in 0..w * h {
+            if known[i] {
+                continue;
+            }
+            let mut acc = [0f32; 3];
+            let mut n = 0.0;
+            for f in [prev, next].into_iter().flatten() {
+                if f.spp[i] > 0 {
+                    for c in 0..3 {
+                        acc[c] += f.mean[i][c];
+                    }
+                    n += 1.0;
+                }
+            }
+            if n > 0.0 {
+                rgb[i] = acc.map(|v| v / n);
+                filled[i] = true;
+                known[i] = true;
+            }
+        }
+    }
+    // Multi-source breadth-first search: each unknown pixel takes the value of the first known pixel
+    // whose wave reaches it.
+    let mut queue: VecDeque<usize> = (0..w * h).filter(|&i| known[i]).collect();
+    while let Some(i) = queue.pop_front() {
+        let (x, y) = ((i % w) as i64, (i / w) as i64);
+        for dy in -1..=1i64 {
+            for dx in -1..=1i64 {
+                let (nx, ny) = (x + dx, y + dy);
+                if (dx, dy) == (0, 0) || nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                    continue;
+                }
+                let j = ny as usize * w + nx as usize;
+                if !known[j] {
+                    known[j] = true;
+                    filled[j] = true;
+                    rgb[j] = rgb[i];
+                    queue.push_back(j);
+                }
+            }
+        }
+    }
+    // A frame with no sample at all stays black, marked reconstructed.
+    for i in 0..w * h {
+        if !known[i] {
+            filled[i] = true;
+        }
+    }
+    Reconstructed { rgb, filled }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(w: u32, h: u32, samples: &[(usize, [f32; 3])]) -> FrameSnapshot {
+        let mut f = FrameSnapshot { width: w, height: h, mean: vec![[0.0; 3]; (w * h) as usize], spp: vec![0; (w * h) as usize] };
+        for &(i, c) in samples {
+            f.mean[i] = c;
+            f.spp[i] = 4;
+        }
+        f
+    }
+
+    #[test]
+    fn nearest_neighbour_fills_from_the_closest_sample() {
+        let f = frame(5, 1, &[(0, [1.0; 3]), (4, [3.0; 3])]);
+        let r = reconstruct(&f, None, None, Reconstruction::Nearest);
+        assert_eq!(r.rgb.iter().map(|c| c[0]).collect::<Vec<_>>(), vec![1.0, 1.0, 1.0, 3.0, 3.0]);
+        assert_eq!(r.filled, vec![false, true, true, true, false]);
+    }
+
+    #[test]
+    fn spatio_temporal_prefers_the_same_pixel_in_neighbouring_frames() {
+        let cur = frame(3, 1, &[(0, [1.0; 3])]);
+        let prev = frame(3, 1, &[(2, [5.0; 3])]);
+        let next = frame(3, 1, &[(2, [7.0; 3])]);
+        let r = reconstruct(&cur, Some(&prev), Some(&next), Reconstruction::SpatioTemporal);
+        assert_eq!(r.rgb[2], [6.0; 3]);
+        assert_eq!(r.rgb[1], [1.0; 3], "ties go to the in-frame neighbour found first");
+    }
+}

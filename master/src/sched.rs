@@ -1,0 +1,361 @@
+//! Schedulers: which pixels, which samples, for whom, and how many.
+//!
+//! - [`Mqs`] (the paper's method): jobs are consecutive runs of the current pass's Sobol walk over the
+//!   whole volume; pass k renders samples `k·spp .. (k+1)·spp` of every pixel it reaches. A lost job
+//!   costs a few samples everywhere and is never retried.
+//! - [`Etpf`]: the deadline is cut into F equal slices; during slice f only frame f is rendered, split
+//!   quasi-randomly by a 2-D Sobol walk, with passes repeated until the slice ends.
+//!
+//! Both size jobs per worker from its measured rate ([`JobSizer`]) and never hand out a job that the rate
+//! estimate says cannot return before the deadline (or, for ETPF, the slice's end).
+
+use std::collections::HashMap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::volume::{Volume, Voxel, Walker};
+
+pub type WorkerId = u64;
+
+/// A unit of work: pixels (volume indices) and the sample range each of them gets.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Job {
+    pub id: u64,
+    pub worker: WorkerId,
+    /// Linear volume indices (see [`Volume::index`]).
+    pub pixels: Vec<u64>,
+    pub first_sample: u32,
+    pub spp: u32,
+    pub issued_at: f64,
+    /// When the rate estimate expects the result.
+    pub expected_at: f64,
+}
+
+impl Job {
+    pub fn samples(&self) -> u64 {
+        self.pixels.len() as u64 * self.spp as u64
+    }
+}
+
+/// What became of a job.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Outcome {
+    /// Applied to the store; arrived at `at`.
+    Accepted { at: f64 },
+    /// Arrived at `at` and was refused (a fault, or too late).
+    Rejected { at: f64 },
+    /// Never came back (lease expired, worker gone).
+    Lost,
+}
+
+pub trait Scheduler: Send {
+    /// The next job for `worker` at time `now`, or `None` when nothing can finish before the deadline.
+    fn next_job(&mut self, worker: WorkerId, now: f64) -> Option<Job>;
+    /// Tells the scheduler what happened to a job it issued.
+    fn on_outcome(&mut self, job: &Job, outcome: Outcome);
+    /// Passes started so far (MQS: of the whole volume; ETPF: summed over frames).
+    fn passes(&self) -> u64;
+    /// State to persist so that a resumed run never reuses a sample index.
+    fn state(&self) -> SchedulerState;
+}
+
+/// Persisted scheduler progress. On resume every walk restarts at a pass that was never begun, so the
+/// samples of an interrupted pass are simply missing for some pixels — never counted twice.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SchedulerState {
+    /// The next pass that no job has been issued from (per frame for ETPF; one entry for MQS).
+    pub next_pass: Vec<u64>,
+    pub next_job_id: u64,
+}
+
+/// Job sizing from measured rates.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct JobSizing {
+    /// Seconds a job should take on the worker that gets it.
+    pub target_seconds: f64,
+    pub min_pixels: usize,
+    pub max_pixels: usize,
+    /// Results per second the master's ingestion can absorb; jobs grow so that all workers together
+    /// stay below it (the producer–consumer balance).
+    pub max_results_per_second: f64,
+    /// Rate (samples/s) assumed for a worker before its first result.
+    pub initial_rate: f64,
+    /// Jobs must be expected back this many times their estimated duration before the deadline.
+    pub safety: f64,
+}
+
+impl Default for JobSizing {
+    fn default() -> Self {
+        JobSizing {
+            target_seconds: 2.0,
+            min_pixels: 64,
+            max_pixels: 1 << 20,
+            max_results_per_second: 200.0,
+            initial_rate: 50_000.0,
+            safety: 1.25,
+        }
+    }
+}
+
+/// Per-worker rate estimates (samples per second, exponentially weighted) and the job sizes they imply.
+#[derive(Clone, Debug)]
+pub struct JobSizer {
+    pub sizing: JobSizing,
+    rates: HashMap<WorkerId, f64>,
+}
+
+impl JobSizer {
+    pub fn new(sizing: JobSizing) -> Self {
+        JobSizer { sizing, rates: HashMap::new() }
+    }
+
+    pub fn rate(&self, worker: WorkerId) -> f64 {
+        *self.rates.get(&worker).unwrap_or(&self.sizing.initial_rate)
+    }
+
+    /// Records that `samples` took `seconds` on `worker`.
+    pub fn observe(&mut self, worker: WorkerId, samples: u64, seconds: f64) {
+        if seconds <= 0.0 || samples == 0 {
+            return;
+        }
+        let r = samples as f64 / seconds;
+        let e = self.rates.entry(worker).or_insert(r);
+        *e = 0.7 * *e + 0.3 * r;
+    }
+
+    pub fn forget(&mut self, worker: WorkerId) {
+        self.rates.remove(&worker);
+    }
+
+    /// Pixels for a job of `spp` samples per pixel on `worker` that must be back by `limit` (seconds,
+    /// absolute), or 0 when even the smallest job would be late.
+    pub fn pixels_for(&self, worker: WorkerId, spp: u32, now: f64, limit: f64) -> usize {
+        let s = &self.sizing;
+        let rate = self.rate(worker);
+        let total_rate: f64 = self.rates.values().sum::<f64>().max(rate);
+        let per_sample = 1.0 / rate;
+        let wanted = (s.target_seconds * rate / spp as f64) as usize;
+        // Ingestion balance: results/s = total_rate / (pixels · spp) ≤ max_results_per_second.
+        let balance = (total_rate / (s.max_results_per_second * spp as f64)).ceil() as usize;
+        let mut n = wanted.max(balance).clamp(s.min_pixels, s.max_pixels);
+        let time_left = limit - now;
+        let fit = (time_left / (s.safety * per_sample * spp as f64)).floor();
+        if fit < n as f64 {
+            n = fit.max(0.0) as usize;
+        }
+        n
+    }
+
+    pub fn expected_seconds(&self, worker: WorkerId, samples: u64) -> f64 {
+        samples as f64 / self.rate(worker)
+    }
+}
+
+fn finish_job(sizer: &mut JobSizer, job: &Job, outcome: Outcome) {
+    match outcome {
+        Outcome::Accepted { at } | Outcome::Rejected { at } => sizer.observe(job.worker, job.samples(), at - job.issued_at),
+        Outcome::Lost => {}
+    }
+}
+
+/// The paper's Multi-frame Quasi-random Scheduler.
+#[derive(Debug)]
+pub struct Mqs {
+    volume: Volume,
+    spp_per_pass: u32,
+    deadline: f64,
+    sizer: JobSizer,
+    pass: u64,
+    walker: Walker,
+    next_job_id: u64,
+    /// The first pass no job has come from yet (persisted before a pass's first job is issued).
+    next_pass: u64,
+}
+
+impl Mqs {
+    pub fn new(volume: Volume, spp_per_pass: u32, deadline: f64, sizing: JobSizing, state: Option<&SchedulerState>) -> Self {
+        let (pass, next_job_id) = match state {
+            Some(s) => (s.next_pass.first().copied().unwrap_or(0), s.next_job_id),
+            None => (0, 0),
+        };
+        let walker = volume.walker(pass);
+        Mqs { volume, spp_per_pass, deadline, sizer: JobSizer::new(sizing), pass, walker, next_job_id, next_pass: pass }
+    }
+
+    pub fn sizer(&self) -> &JobSizer {
+        &self.sizer
+    }
+
+    /// The pass jobs currently come from.
+    pub fn current_pass(&self) -> u64 {
+        self.pass
+    }
+}
+
+impl Scheduler for Mqs {
+    fn next_job(&mut self, worker: WorkerId, now: f64) -> Option<Job> {
+        let n = self.sizer.pixels_for(worker, self.spp_per_pass, now, self.deadline);
+        if n == 0 || now >= self.deadline {
+            return None;
+        }
+        if self.walker.done(&self.volume) {
+            self.pass += 1;
+            self.walker = self.volume.walker(self.pass);
+        }
+        let first_sample = u32::try_from(self.pass * self.spp_per_pass as u64).ok()?;
+        first_sample.checked_add(self.spp_per_pass)?;
+        let mut pixels = Vec::with_capacity(n);
+        // A job stays inside one pass, so all its pixels share a sample range.
+        while pixels.len() < n {
+            match self.walker.next(&self.volume) {
+                Some(v) => pixels.push(self.volume.index(v)),
+                None => break,
+            }
+        }
+        if pixels.is_empty() {
+            return None;
+        }
+        self.next_pass = self.next_pass.max(self.pass + 1);
+        let id = self.next_job_id;
+        self.next_job_id += 1;
+        let expected = self.sizer.expected_seconds(worker, pixels.len() as u64 * self.spp_per_pass as u64);
+        Some(Job { id, worker, pixels, first_sample, spp: self.spp_per_pass, issued_at: now, expected_at: now + expected })
+    }
+
+    fn on_outcome(&mut self, job: &Job, outcome: Outcome) {
+        finish_job(&mut self.sizer, job, outcome);
+    }
+
+    fn passes(&self) -> u64 {
+        self.next_pass
+    }
+
+    fn state(&self) -> SchedulerState {
+        SchedulerState { next_pass: vec![self.next_pass], next_job_id: self.next_job_id }
+    }
+}
+
+/// Equal Time Per Frame: the deadline in F equal slices, each frame rendered only in its own.
+#[derive(Debug)]
+pub struct Etpf {
+    volume: Volume,
+    /// The 2-D walk of one frame (W×H×1).
+    frame_volume: Volume,
+    spp_per_pass: u32,
+    deadline: f64,
+    sizer: JobSizer,
+    frame: u32,
+    pass: Vec<u64>,
+    next_pass: Vec<u64>,
+    walker: Walker,
+    next_job_id: u64,
+}
+
+impl Etpf {
+    pub fn new(volume: Volume, spp_per_pass: u32, deadline: f64, sizing: JobSizing, state: Option<&SchedulerState>) -> Self {
+        let frame_volume = Volume::new(volume.width, volume.height, 1).expect("a frame of a valid volume is valid");
+        let f = volume.frames as usize;
+        let (next_pass, next_job_id) = match state {
+            Some(s) if s.next_pass.len() == f => (s.next_pass.clone(), s.next_job_id),
+            _ => (vec![0; f], state.map_or(0, |s| s.next_job_id)),
+        };
+        let walker = frame_volume.walker(next_pass[0]);
+        Etpf {
+            volume,
+            frame_volume,
+            spp_per_pass,
+            deadline,
+            sizer: JobSizer::new(sizing),
+            frame: 0,
+            pass: next_pass.clone(),
+            next_pass,
+            walker,
+            next_job_id,
+        }
+    }
+
+    fn slice_of(&self, now: f64) -> u32 {
+        let slice = self.deadline / self.volume.frames as f64;
+        ((now / slice).floor().max(0.0) as u32).min(self.volume.frames - 1)
+    }
+}
+
+impl Scheduler for Etpf {
+    fn next_job(&mut self, worker: WorkerId, now: f64) -> Option<Job> {
+        if now >= self.deadline {
+            return None;
+        }
+        let f = self.slice_of(now);
+        if f != self.frame {
+            self.frame = f;
+            self.pass[f as usize] = self.next_pass[f as usize];
+            self.walker = self.frame_volume.walker(self.pass[f as usize]);
+        }
+        let slice_end = (f + 1) as f64 * self.deadline / self.volume.frames as f64;
+        let n = self.sizer.pixels_for(worker, self.spp_per_pass, now, slice_end.min(self.deadline));
+        if n == 0 {
+            return None;
+        }
+        let fi = f as usize;
+        if self.walker.done(&self.frame_volume) {
+            self.pass[fi] += 1;
+            self.walker = self.frame_volume.walker(self.pass[fi]);
+        }
+        let first_sample = u32::try_from(self.pass[fi] * self.spp_per_pass as u64).ok()?;
+        first_sample.checked_add(self.spp_per_pass)?;
+        let mut pixels = Vec::with_capacity(n);
+        while pixels.len() < n {
+            match self.walker.next(&self.frame_volume) {
+                Some(v) => pixels.push(self.volume.index(Voxel { frame: f, ..v })),
+                None => break,
+            }
+        }
+        self.next_pass[fi] = self.next_pass[fi].max(self.pass[fi] + 1);
+        let id = self.next_job_id;
+        self.next_job_id += 1;
+        let expected = self.sizer.expected_seconds(worker, pixels.len() as u64 * self.spp_per_pass as u64);
+        Some(Job { id, worker, pixels, first_sample, spp: self.spp_per_pass, issued_at: now, expected_at: now + expected })
+    }
+
+    fn on_outcome(&mut self, job: &Job, outcome: Outcome) {
+        finish_job(&mut self.sizer, job, outcome);
+    }
+
+    fn passes(&self) -> u64 {
+        self.next_pass.iter().sum()
+    }
+
+    fn state(&self) -> SchedulerState {
+        SchedulerState { next_pass: self.next_pass.clone(), next_job_id: self.next_job_id }
+    }
+}
+
+/// Which scheduler a run uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+pub enum Method {
+    Mqs,
+    Etpf,
+}
+
+impl Method {
+    pub fn label(&self) -> &'static str {
+        match self {
+            Method::Mqs => "mqs",
+            Method::Etpf => "etpf",
+        }
+    }
+
+    pub fn scheduler(
+        &self,
+        volume: Volume,
+        spp_per_pass: u32,
+        deadline: f64,
+        sizing: JobSizing,
+        state: Option<&SchedulerState>,
+    ) -> Box<dyn Scheduler> {
+        match self {
+            Method::Mqs => Box::new(Mqs::new(volume, spp_per_pass, deadline, sizing, state)),
+            Method::Etpf => Box::new(Etpf::new(volume, spp_per_pass, deadline, sizing, state)),
+        }
+    }
+}

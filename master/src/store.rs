@@ -1,0 +1,513 @@
+//! The out-of-core sample store: one memory-mapped file per run.
+//!
+//! ```text
+//! 0       header slot A (16 KiB)   magic "GRIDLSTR", version, JSON length, JSON, …, FNV-1a checksum
+//! 16 KiB  header slot B (16 KiB)   the same; the valid slot with the higher generation wins
+//! 32 KiB  records                  per pixel, frame-major: RGB sum (f32 × 3), sample count (u32),
+//!                                  luminance sum of squares (f32) — 20 bytes
+//! ```
+//!
+//! A header update goes to the slot the current one is not in, so a write torn by a crash leaves the
+//! previous header intact. Data is flushed before the header that describes it. The header's scheduler
+//! state names the first pass that no job has been issued from and is persisted *before* such a job goes
+//! out, so a resumed run starts at a fresh pass and never reuses a sample index. Counters are recounted
+//! from the records when a run was not closed cleanly, so they always equal what the records hold.
+//!
+//! Ingestion ([`Ingestor`]): network threads hand results to a bounded channel; one named consumer
+//! thread applies them (the paper's producer–consumer split), so a burst blocks producers instead of
+//! growing memory. Resident memory stays bounded: mapped pages are released after every flush.
+
+use std::fs::{File, OpenOptions};
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use memmap2::MmapMut;
+use serde::{Deserialize, Serialize};
+
+use crate::fault::FaultModel;
+use crate::sched::{Method, SchedulerState};
+
+pub const MAGIC: &[u8; 8] = b"GRIDLSTR";
+pub const VERSION: u32 = 1;
+const SLOT: usize = 16 * 1024;
+pub const DATA_OFFSET: u64 = 2 * SLOT as u64;
+
+/// One pixel's accumulated samples.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Record {
+    pub sum: [f32; 3],
+    pub count: u32,
+    /// Σ over results of count · (mean luminance of that result)² — a per-result second moment for
+    /// adaptive sampling.
+    pub lum_sq: f32,
+}
+
+pub const RECORD_SIZE: u64 = size_of::<Record>() as u64;
+
+/// What a run is: fixed when the store is created, checked when it is reopened.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunKeys {
+    pub width: u32,
+    pub height: u32,
+    pub frames: u32,
+    pub first_frame: u32,
+    /// Record order; only "frame-major" exists today.
+    pub layout: String,
+    /// Identifies the scene and render settings (the master hashes them).
+    pub scene_hash: u64,
+    pub method: Method,
+    pub faults: FaultModel,
+    pub seed: u64,
+    pub spp_per_pass: u32,
+}
+
+/// What changes during a run.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RunState {
+    /// Absolute deadline, milliseconds since the Unix epoch.
+    pub deadline_unix_ms: u64,
+    pub started_unix_ms: u64,
+    pub samples_accepted: u64,
+    pub samples_rejected: u64,
+    pub samples_lost: u64,
+    pub scheduler: SchedulerState,
+    /// True once the run was closed after its last change; false while results may be unflushed.
+    pub clean: bool,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct Header {
+    generation: u64,
+    keys: RunKeys,
+    state: RunState,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: not a gridlight store (bad magic)")]
+    Foreign { path: PathBuf },
+    #[error("{path}: store version {found} is not supported (this build reads version {VERSION})")]
+    Version { path: PathBuf, found: u32 },
+    #[error("{path}: both header copies are damaged (torn write or corruption)")]
+    Torn { path: PathBuf },
+    #[error("{path}: {problem}")]
+    Invalid { path: PathBuf, problem: String },
+    #[error("{path}: already exists; resume the run or choose another output folder")]
+    Exists { path: PathBuf },
+    #[error("result for pixel {index} is outside the {len}-pixel volume")]
+    OutOfRange { index: u64, len: u64 },
+}
+
+fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+fn encode_slot(h: &Header) -> Vec<u8> {
+    let json = serde_json::to_vec(h).expect("headers serialise");
+    let mut s = vec![0u8; SLOT];
+    s[..8].copy_from_slice(MAGIC);
+    s[8..12].copy_from_slice(&VERSION.to_le_bytes());
+    s[12..16].copy_from_slice(&(json.len() as u32).to_le_bytes());
+    assert!(json.len() <= SLOT - 24, "header JSON of {} bytes does not fit its slot", json.len());
+    s[16..16 + json.len()].copy_from_slice(&json);
+    let sum = fnv1a(&s[..SLOT - 8]);
+    s[SLOT - 8..].copy_from_slice(&sum.to_le_bytes());
+    s
+}
+
+enum SlotRead {
+    Ok(Header),
+    Foreign,
+    Version(u32),
+    Damaged,
+}
+
+fn decode_slot(s: &[u8]) -> SlotRead {
+    if &s[..8] != MAGIC {
+        return SlotRead::Foreign;
+    }
+    let version = u32::from_le_bytes(s[8..12].try_into().unwrap());
+    let sum = u64::from_le_bytes(s[SLOT - 8..].try_into().unwrap());
+    if fnv1a(&s[..SLOT - 8]) != sum {
+        return SlotRead::Damaged;
+    }
+    if version != VERSION {
+        return SlotRead::Version(version);
+    }
+    let len = u32::from_le_bytes(s[12..16].try_into().unwrap()) as usize;
+    if len > SLOT - 24 {
+        return SlotRead::Damaged;
+    }
+    match serde_json::from_slice(&s[16..16 + len]) {
+        Ok(h) => SlotRead::Ok(h),
+        Err(_) => SlotRead::Damaged,
+    }
+}
+
+/// Mean radiance and sample count of every pixel of one frame (row-major).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FrameSnapshot {
+    pub width: u32,
+    pub height: u32,
+    pub mean: Vec<[f32; 3]>,
+    pub spp: Vec<u32>,
+}
+
+/// Results to add: per pixel (volume index), the sum of its new samples and their number.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ResultBatch {
+    pub pixels: Vec<u64>,
+    pub sums: Vec<[f32; 3]>,
+    pub counts: Vec<u32>,
+}
+
+impl ResultBatch {
+    pub fn samples(&self) -> u64 {
+        self.counts.iter().map(|&c| c as u64).sum()
+    }
+}
+
+/// An open store.
+#[derive(Debug)]
+pub struct Store {
+    path: PathBuf,
+    file: File,
+    map: MmapMut,
+    header: Header,
+    /// Which slot holds the current header.
+    slot: usize,
+    pixels: u64,
+}
+
+impl Store {
+    fn io(path: &Path) -> impl Fn(std::io::Error) -> StoreError + '_ {
+        move |source| StoreError::Io { path: path.to_path_buf(), source }
+    }
+
+    /// Creates a new store (refusing to overwrite one) sized for the volume; the file is sparse.
+    pub fn create(path: &Path, keys: RunKeys, state: RunState) -> Result<Store, StoreError> {
+        let pixels = keys.width as u64 * keys.height as u64 * keys.frames as u64;
+        if pixels == 0 {
+            return Err(StoreError::Invalid { path: path.into(), problem: "empty volume".into() });
+        }
+        let file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .map_err(|e| if e.kind() == std::io::ErrorKind::AlreadyExists {
+                StoreError::Exists { path: path.into() }
+            } else {
+                StoreError::Io { path: path.into(), source: e }
+            })?;
+        let len = DATA_OFFSET + pixels * RECORD_SIZE;
+        file.set_len(len).map_err(Self::io(path))?;
+        // SAFETY: the file is ours (created just now with create_new) and is only resized by us; the
+        // mapping lives as long as the Store that owns the file.
+        let map = unsafe { MmapMut::map_mut(&file) }.map_err(Self::io(path))?;
+        let mut store = Store { path: path.into(), file, map, header: Header { generation: 0, keys, state }, slot: 1, pixels };
+        store.write_header()?;
+        Ok(store)
+    }
+
+    /// Opens an existing store; a foreign, torn or truncated file is refused with the reason.
+    pub fn open(path: &Path) -> Result<Store, StoreError> {
+        let file = OpenOptions::new().read(true).write(true).open(path).map_err(Self::io(path))?;
+        let len = file.metadata().map_err(Self::io(path))?.len();
+        if len < DATA_OFFSET {
+            return Err(StoreError::Invalid { path: path.into(), problem: format!("{len} bytes is too short for a store") });
+        }
+        // SAFETY: as in `create`; a file changed underneath by another process is outside the contract
+        // (the master holds the run's folder).
+        let map = unsafe { MmapMut::map_mut(&file) }.map_err(Self::io(path))?;
+        let reads = [decode_slot(&map[..SLOT]), decode_slot(&map[SLOT..2 * SLOT])];
+        let mut best: Option<(usize, Header)> = None;
+        for (i, r) in reads.iter().enumerate() {
+            if let SlotRead::Ok(h) = r
+                && best.as_ref().is_none_or(|(_, b)| h.generation > b.generation)
+            {
+                best = Some((i, h.clone()));
+            }
+        }
+        let Some((slot, header)) = best else {
+            return Err(match (&reads[0], &reads[1]) {
+                (SlotRead::Foreign, SlotRead::Foreign) => StoreError::Foreign { path: path.into() },
+                (SlotRead::Version(v), _) | (_, SlotRead::Version(v)) => StoreError::Version { path: path.into(), found: *v },
+                _ => StoreError::Torn { path: path.into() },
+            });
+        };
+        let k = &header.keys;
+        let pixels = k.width as u64 * k.height as u64 * k.frames as u64;
+        if len != DATA_OFFSET + pixels * RECORD_SIZE {
+            return Err(StoreError::Invalid {
+                path: path.into(),
+                problem: format!(
+                    "file is {len} bytes but a {}x{}x{} store needs {} (truncated or extended)",
+                    k.width, k.height, k.frames, DATA_OFFSET + pixels * RECORD_SIZE
+                ),
+            });
+        }
+        let mut store = Store { path: path.into(), file, map, header, slot, pixels };
+        if !store.header.state.clean {
+            // Records may be ahead of the last header: count what they hold.
+            store.header.state.samples_accepted = store.records().iter().map(|r| r.count as u64).sum();
+        }
+        Ok(store)
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    pub fn keys(&self) -> &RunKeys {
+        &self.header.keys
+    }
+
+    pub fn state(&self) -> &RunState {
+        &self.header.state
+    }
+
+    pub fn state_mut(&mut self) -> &mut RunState {
+        &mut self.header.state
+    }
+
+    pub fn generation(&self) -> u64 {
+        self.header.generation
+    }
+
+    pub fn pixels(&self) -> u64 {
+        self.pixels
+    }
+
+    pub fn records(&self) -> &[Record] {
+        bytemuck::cast_slice(&self.map[DATA_OFFSET as usize..])
+    }
+
+    fn records_mut(&mut self) -> &mut [Record] {
+        bytemuck::cast_slice_mut(&mut self.map[DATA_OFFSET as usize..])
+    }
+
+    /// Adds a batch of results. Every index is checked first, so a bad batch changes nothing.
+    pub fn apply(&mut self, b: &ResultBatch) -> Result<(), StoreError> {
+        assert_eq!(b.pixels.len(), b.sums.len());
+        assert_eq!(b.pixels.len(), b.counts.len());
+        if let Some(&index) = b.pixels.iter().find(|&&i| i >= self.pixels) {
+            return Err(StoreError::OutOfRange { index, len: self.pixels });
+        }
+        let recs = self.records_mut();
+        for k in 0..b.pixels.len() {
+            let r = &mut recs[b.pixels[k] as usize];
+            let s = b.sums[k];
+            let c = b.counts[k];
+            r.sum[0] += s[0];
+            r.sum[1] += s[1];
+            r.sum[2] += s[2];
+            r.count += c;
+            if c > 0 {
+                let lum = (0.2126 * s[0] + 0.7152 * s[1] + 0.0722 * s[2]) / c as f32;
+                r.lum_sq += c as f32 * lum * lum;
+            }
+        }
+        let st = &mut self.header.state;
+        st.samples_accepted += b.samples();
+        st.clean = false;
+        Ok(())
+    }
+
+    /// Writes the records to disk, then the header (to the other slot), then releases mapped pages.
+    pub fn flush(&mut self) -> Result<(), StoreError> {
+        self.map.flush().map_err(Self::io(&self.path))?;
+        self.write_header()?;
+        self.release_pages();
+        Ok(())
+    }
+
+    /// Flushes and marks the run as cleanly closed.
+    pub fn close(mut self) -> Result<(), StoreError> {
+        self.header.state.clean = true;
+        self.flush()?;
+        self.file.sync_all().map_err(Self::io(&self.path))
+    }
+
+    fn write_header(&mut self) -> Result<(), StoreError> {
+        self.header.generation += 1;
+        let slot = 1 - self.slot;
+        let bytes = encode_slot(&self.header);
+        self.map[slot * SLOT..(slot + 1) * SLOT].copy_from_slice(&bytes);
+        self.map.flush_range(slot * SLOT, SLOT).map_err(Self::io(&self.path))?;
+        self.slot = slot;
+        Ok(())
+    }
+
+    /// Drops this process's mappings of the file's pages; the data stays in the page cache and on disk.
+    fn release_pages(&self) {
+        // SAFETY: MADV_DONTNEED on a shared file mapping only unmaps pages: later reads fault them back
+        // from the page cache or the file, so no data is lost (unlike on private mappings).
+        let _ = unsafe { self.map.unchecked_advise(memmap2::UncheckedAdvice::DontNeed) };
+    }
+
+    /// The current state of frame `frame` (0-based within the run).
+    pub fn snapshot(&self, frame: u32) -> FrameSnapshot {
+        let k = &self.header.keys;
+        let n = (k.width * k.height) as usize;
+        let start = frame as usize * n;
+        let recs = &self.records()[start..start + n];
+        FrameSnapshot {
+            width: k.width,
+            height: k.height,
+            mean: recs.iter().map(|r| if r.count > 0 { r.sum.map(|c| c / r.count as f32) } else { [0.0; 3] }).collect(),
+            spp: recs.iter().map(|r| r.count).collect(),
+        }
+    }
+}
+
+enum Command {
+    Apply(ResultBatch),
+    Snapshot(u32, SyncSender<FrameSnapshot>),
+    State(Box<dyn FnOnce(&mut RunState) + Send>, Option<SyncSender<Result<(), String>>>),
+    Flush(SyncSender<Result<(), String>>),
+}
+
+/// The store behind a bounded queue and a named consumer thread.
+#[derive(Debug)]
+pub struct Ingestor {
+    tx: SyncSender<Command>,
+    thread: Option<JoinHandle<Result<Store, StoreError>>>,
+}
+
+impl std::fmt::Debug for Command {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Command::Apply(_) => "Apply",
+            Command::Snapshot(..) => "Snapshot",
+            Command::State(..) => "State",
+            Command::Flush(_) => "Flush",
+        })
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("the store's ingestion thread has stopped")]
+pub struct IngestorGone;
+
+impl Ingestor {
+    /// Starts the consumer thread; at most `queue` result batches wait, and the store is flushed at
+    /// least every `flush_every`.
+    pub fn start(store: Store, queue: usize, flush_every: Duration) -> Ingestor {
+        let (tx, rx) = sync_channel(queue.max(1));
+        let thread = std::thread::Builder::new()
+            .name("store-ingest".into())
+            .spawn(move || consume(store, rx, flush_every))
+            .expect("spawn the ingestion thread");
+        Ingestor { tx, thread: Some(thread) }
+    }
+
+    /// Queues a batch; blocks while the queue is full (backpressure).
+    pub fn submit(&self, batch: ResultBatch) -> Result<(), IngestorGone> {
+        self.tx.send(Command::Apply(batch)).map_err(|_| IngestorGone)
+    }
+
+    pub fn snapshot(&self, frame: u32) -> Result<FrameSnapshot, IngestorGone> {
+        let (tx, rx) = sync_channel(1);
+        self.tx.send(Command::Snapshot(frame, tx)).map_err(|_| IngestorGone)?;
+        rx.recv().map_err(|_| IngestorGone)
+    }
+
+    /// Changes the run state in order with the results queued before it.
+    pub fn update_state(&self, f: impl FnOnce(&mut RunState) + Send + 'static) -> Result<(), IngestorGone> {
+        self.tx.send(Command::State(Box::new(f), None)).map_err(|_| IngestorGone)
+    }
+
+    /// Changes the run state and makes it durable before returning (e.g. a new pass about to start).
+    pub fn persist_state(&self, f: impl FnOnce(&mut RunState) + Send + 'static) -> Result<Result<(), String>, IngestorGone> {
+        let (tx, rx) = sync_channel(1);
+        self.tx.send(Command::State(Box::new(f), Some(tx))).map_err(|_| IngestorGone)?;
+        rx.recv().map_err(|_| IngestorGone)
+    }
+
+    pub fn flush(&self) -> Result<Result<(), String>, IngestorGone> {
+        let (tx, rx) = sync_channel(1);
+        self.tx.send(Command::Flush(tx)).map_err(|_| IngestorGone)?;
+        rx.recv().map_err(|_| IngestorGone)
+    }
+
+    /// Drains the queue, flushes and returns the store.
+    pub fn finish(mut self) -> Result<Store, StoreError> {
+        let thread = self.thread.take().expect("finish once");
+        drop(self);
+        thread.join().expect("the ingestion thread does not panic")
+    }
+}
+
+impl Drop for Ingestor {
+    fn drop(&mut self) {
+        // Dropping the sender ends the consumer loop once the queue is drained.
+        let (tx, _) = sync_channel(1);
+        drop(std::mem::replace(&mut self.tx, tx));
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn consume(mut store: Store, rx: Receiver<Command>, flush_every: Duration) -> Result<Store, StoreError> {
+    let mut last_flush = Instant::now();
+    let mut dirty = false;
+    loop {
+        let cmd = match rx.recv_timeout(flush_every.saturating_sub(last_flush.elapsed())) {
+            Ok(c) => Some(c),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => None,
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+        };
+        match cmd {
+            Some(Command::Apply(b)) => {
+                // An out-of-range batch was validated away upstream; here it is refused whole.
+                if let Err(e) = store.apply(&b) {
+                    eprintln!("store: batch refused: {e}");
+                }
+                dirty = true;
+            }
+            Some(Command::Snapshot(f, reply)) => {
+                let _ = reply.send(store.snapshot(f));
+            }
+            Some(Command::State(f, reply)) => {
+                f(store.state_mut());
+                dirty = true;
+                if let Some(reply) = reply {
+                    let r = store.flush().map_err(|e| e.to_string());
+                    last_flush = Instant::now();
+                    dirty = false;
+                    let _ = reply.send(r);
+                }
+            }
+            Some(Command::Flush(reply)) => {
+                let r = store.flush().map_err(|e| e.to_string());
+                last_flush = Instant::now();
+                dirty = false;
+                let _ = reply.send(r);
+            }
+            None => {}
+        }
+        if dirty && last_flush.elapsed() >= flush_every {
+            store.flush()?;
+            last_flush = Instant::now();
+            dirty = false;
+        }
+    }
+    store.flush()?;
+    Ok(store)
+}
