@@ -18,13 +18,19 @@ pub struct WallClock {
 
 impl WallClock {
     pub fn new() -> Self {
-        WallClock { start: Instant::now() }
+        WallClock {
+            start: Instant::now(),
+        }
     }
 
     /// A clock whose run started `elapsed` seconds ago (a resumed run).
     pub fn started_ago(elapsed: f64) -> Self {
         let now = Instant::now();
-        WallClock { start: now.checked_sub(std::time::Duration::from_secs_f64(elapsed.max(0.0))).unwrap_or(now) }
+        WallClock {
+            start: now
+                .checked_sub(std::time::Duration::from_secs_f64(elapsed.max(0.0)))
+                .unwrap_or(now),
+        }
     }
 }
 
@@ -48,7 +54,9 @@ pub struct VirtualClock {
 
 impl VirtualClock {
     pub fn new() -> Self {
-        VirtualClock { bits: Arc::new(AtomicU64::new(0f64.to_bits())) }
+        VirtualClock {
+            bits: Arc::new(AtomicU64::new(0f64.to_bits())),
+        }
     }
 
     /// Moves the clock to `t` (never backwards).

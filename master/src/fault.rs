@@ -20,7 +20,9 @@ impl FaultModel {
     /// `nf`, `rf25`, `rf50`, `tf50` (25 % then 75 %), or `rfNN` / `tfAA-BB` for other rates.
     pub fn parse(s: &str) -> Result<FaultModel, String> {
         let pct = |t: &str| -> Result<f64, String> {
-            let v: f64 = t.parse().map_err(|_| format!("'{s}': '{t}' is not a percentage"))?;
+            let v: f64 = t
+                .parse()
+                .map_err(|_| format!("'{s}': '{t}' is not a percentage"))?;
             if !(0.0..=100.0).contains(&v) {
                 return Err(format!("'{s}': {v} % is not between 0 and 100"));
             }
@@ -29,13 +31,21 @@ impl FaultModel {
         let l = s.to_ascii_lowercase();
         match l.as_str() {
             "nf" => Ok(FaultModel::None),
-            "tf50" => Ok(FaultModel::TimeVarying { first: 0.25, second: 0.75 }),
+            "tf50" => Ok(FaultModel::TimeVarying {
+                first: 0.25,
+                second: 0.75,
+            }),
             _ if l.starts_with("rf") => Ok(FaultModel::Random { p: pct(&l[2..])? }),
             _ if l.starts_with("tf") && l.contains('-') => {
                 let (a, b) = l[2..].split_once('-').unwrap();
-                Ok(FaultModel::TimeVarying { first: pct(a)?, second: pct(b)? })
+                Ok(FaultModel::TimeVarying {
+                    first: pct(a)?,
+                    second: pct(b)?,
+                })
             }
-            _ => Err(format!("unknown fault model '{s}' (nf, rf25, rf50, tf50, rfNN, tfAA-BB)")),
+            _ => Err(format!(
+                "unknown fault model '{s}' (nf, rf25, rf50, tf50, rfNN, tfAA-BB)"
+            )),
         }
     }
 
@@ -43,8 +53,12 @@ impl FaultModel {
         match *self {
             FaultModel::None => "nf".into(),
             FaultModel::Random { p } => format!("rf{}", (p * 100.0).round()),
-            FaultModel::TimeVarying { first, second } if first == 0.25 && second == 0.75 => "tf50".into(),
-            FaultModel::TimeVarying { first, second } => format!("tf{}-{}", (first * 100.0).round(), (second * 100.0).round()),
+            FaultModel::TimeVarying { first, second } if first == 0.25 && second == 0.75 => {
+                "tf50".into()
+            }
+            FaultModel::TimeVarying { first, second } => {
+                format!("tf{}-{}", (first * 100.0).round(), (second * 100.0).round())
+            }
         }
     }
 
@@ -74,7 +88,10 @@ pub struct FaultInjector {
 
 impl FaultInjector {
     pub fn new(model: FaultModel, seed: u64) -> Self {
-        FaultInjector { model, rng: Mt::new(seed as u32 ^ (seed >> 32) as u32) }
+        FaultInjector {
+            model,
+            rng: Mt::new(seed as u32 ^ (seed >> 32) as u32),
+        }
     }
 
     pub fn model(&self) -> FaultModel {
@@ -99,8 +116,17 @@ mod tests {
     #[test]
     fn parses_the_papers_models() {
         assert_eq!(FaultModel::parse("nf").unwrap(), FaultModel::None);
-        assert_eq!(FaultModel::parse("RF25").unwrap(), FaultModel::Random { p: 0.25 });
-        assert_eq!(FaultModel::parse("tf50").unwrap(), FaultModel::TimeVarying { first: 0.25, second: 0.75 });
+        assert_eq!(
+            FaultModel::parse("RF25").unwrap(),
+            FaultModel::Random { p: 0.25 }
+        );
+        assert_eq!(
+            FaultModel::parse("tf50").unwrap(),
+            FaultModel::TimeVarying {
+                first: 0.25,
+                second: 0.75
+            }
+        );
         assert!(FaultModel::parse("rf150").is_err());
         assert!(FaultModel::parse("sometimes").is_err());
         assert_eq!(FaultModel::parse("tf50").unwrap().label(), "tf50");
@@ -112,8 +138,14 @@ mod tests {
     fn tf50_rates_by_half() {
         let mut f = FaultInjector::new(FaultModel::parse("tf50").unwrap(), 42);
         let n = 20_000;
-        let first = (0..n).filter(|i| f.reject(*i as f64 / n as f64 * 49.9, 100.0)).count() as f64 / n as f64;
-        let second = (0..n).filter(|i| f.reject(50.0 + *i as f64 / n as f64 * 49.9, 100.0)).count() as f64 / n as f64;
+        let first = (0..n)
+            .filter(|i| f.reject(*i as f64 / n as f64 * 49.9, 100.0))
+            .count() as f64
+            / n as f64;
+        let second = (0..n)
+            .filter(|i| f.reject(50.0 + *i as f64 / n as f64 * 49.9, 100.0))
+            .count() as f64
+            / n as f64;
         assert!((first - 0.25).abs() < 0.015, "first half {first}");
         assert!((second - 0.75).abs() < 0.015, "second half {second}");
         // Same seed, same draws.

@@ -3,7 +3,10 @@
 
 use std::path::Path;
 
-use exr::prelude::{AnyChannel, AnyChannels, Encoding, FlatSamples, Image, Layer, LayerAttributes, SmallVec, WritableImage};
+use exr::prelude::{
+    AnyChannel, AnyChannels, Encoding, FlatSamples, Image, Layer, LayerAttributes, SmallVec,
+    WritableImage,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::recon::Reconstructed;
@@ -42,12 +45,21 @@ pub struct Summary {
 fn tonemap(c: f32) -> u8 {
     // Reinhard, then the sRGB curve.
     let x = (c / (1.0 + c)).clamp(0.0, 1.0);
-    let s = if x <= 0.0031308 { x * 12.92 } else { 1.055 * x.powf(1.0 / 2.4) - 0.055 };
+    let s = if x <= 0.0031308 {
+        x * 12.92
+    } else {
+        1.055 * x.powf(1.0 / 2.4) - 0.055
+    };
     (s * 255.0 + 0.5) as u8
 }
 
 /// Writes `frame_NNNN.exr` and `frame_NNNN.png` for absolute frame number `frame`.
-pub fn write_frame(dir: &Path, frame: u32, snap: &FrameSnapshot, rec: &Reconstructed) -> Result<(), OutputError> {
+pub fn write_frame(
+    dir: &Path,
+    frame: u32,
+    snap: &FrameSnapshot,
+    rec: &Reconstructed,
+) -> Result<(), OutputError> {
     let (w, h) = (snap.width as usize, snap.height as usize);
     let exr_path = dir.join(format!("frame_{frame:04}.exr"));
     let ch = |c: usize| FlatSamples::F32(rec.rgb.iter().map(|p| p[c]).collect());
@@ -55,24 +67,51 @@ pub fn write_frame(dir: &Path, frame: u32, snap: &FrameSnapshot, rec: &Reconstru
         AnyChannel::new("R", ch(0)),
         AnyChannel::new("G", ch(1)),
         AnyChannel::new("B", ch(2)),
-        AnyChannel::new("spp", FlatSamples::F32(snap.spp.iter().zip(&rec.filled).map(|(&s, &f)| if f { 0.0 } else { s as f32 }).collect())),
-        AnyChannel::new("reconstructed", FlatSamples::F32(rec.filled.iter().map(|&f| f as u8 as f32).collect())),
+        AnyChannel::new(
+            "spp",
+            FlatSamples::F32(
+                snap.spp
+                    .iter()
+                    .zip(&rec.filled)
+                    .map(|(&s, &f)| if f { 0.0 } else { s as f32 })
+                    .collect(),
+            ),
+        ),
+        AnyChannel::new(
+            "reconstructed",
+            FlatSamples::F32(rec.filled.iter().map(|&f| f as u8 as f32).collect()),
+        ),
     ]);
-    let layer = Layer::new((w, h), LayerAttributes::named("gridlight"), Encoding::SMALL_FAST_LOSSLESS, AnyChannels::sort(list));
+    let layer = Layer::new(
+        (w, h),
+        LayerAttributes::named("gridlight"),
+        Encoding::SMALL_FAST_LOSSLESS,
+        AnyChannels::sort(list),
+    );
     Image::from_layer(layer)
         .write()
         .to_file(&exr_path)
-        .map_err(|e| OutputError::Write { path: exr_path.display().to_string(), message: e.to_string() })?;
+        .map_err(|e| OutputError::Write {
+            path: exr_path.display().to_string(),
+            message: e.to_string(),
+        })?;
     let png_path = dir.join(format!("frame_{frame:04}.png"));
     let bytes: Vec<u8> = rec.rgb.iter().flat_map(|p| p.map(tonemap)).collect();
     image::RgbImage::from_raw(w as u32, h as u32, bytes)
         .expect("buffer matches size")
         .save(&png_path)
-        .map_err(|e| OutputError::Write { path: png_path.display().to_string(), message: e.to_string() })
+        .map_err(|e| OutputError::Write {
+            path: png_path.display().to_string(),
+            message: e.to_string(),
+        })
 }
 
 pub fn write_summary(dir: &Path, s: &Summary) -> Result<(), OutputError> {
     let p = dir.join("summary.json");
-    std::fs::write(&p, serde_json::to_vec_pretty(s).expect("serialises"))
-        .map_err(|e| OutputError::Write { path: p.display().to_string(), message: e.to_string() })
+    std::fs::write(&p, serde_json::to_vec_pretty(s).expect("serialises")).map_err(|e| {
+        OutputError::Write {
+            path: p.display().to_string(),
+            message: e.to_string(),
+        }
+    })
 }

@@ -5,7 +5,9 @@ use std::collections::VecDeque;
 
 use crate::store::FrameSnapshot;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
 pub enum Reconstruction {
     /// Nearest sampled pixel of the same frame (8-connected distance).
     Nearest,
@@ -21,7 +23,12 @@ pub struct Reconstructed {
 }
 
 /// Reconstructs `cur`; `prev`/`next` are the neighbouring frames when they exist.
-pub fn reconstruct(cur: &FrameSnapshot, prev: Option<&FrameSnapshot>, next: Option<&FrameSnapshot>, how: Reconstruction) -> Reconstructed {
+pub fn reconstruct(
+    cur: &FrameSnapshot,
+    prev: Option<&FrameSnapshot>,
+    next: Option<&FrameSnapshot>,
+    how: Reconstruction,
+) -> Reconstructed {
     let (w, h) = (cur.width as usize, cur.height as usize);
     let mut rgb = cur.mean.clone();
     let mut filled = vec![false; w * h];
@@ -83,7 +90,12 @@ mod tests {
     use super::*;
 
     fn frame(w: u32, h: u32, samples: &[(usize, [f32; 3])]) -> FrameSnapshot {
-        let mut f = FrameSnapshot { width: w, height: h, mean: vec![[0.0; 3]; (w * h) as usize], spp: vec![0; (w * h) as usize] };
+        let mut f = FrameSnapshot {
+            width: w,
+            height: h,
+            mean: vec![[0.0; 3]; (w * h) as usize],
+            spp: vec![0; (w * h) as usize],
+        };
         for &(i, c) in samples {
             f.mean[i] = c;
             f.spp[i] = 4;
@@ -95,7 +107,10 @@ mod tests {
     fn nearest_neighbour_fills_from_the_closest_sample() {
         let f = frame(5, 1, &[(0, [1.0; 3]), (4, [3.0; 3])]);
         let r = reconstruct(&f, None, None, Reconstruction::Nearest);
-        assert_eq!(r.rgb.iter().map(|c| c[0]).collect::<Vec<_>>(), vec![1.0, 1.0, 1.0, 3.0, 3.0]);
+        assert_eq!(
+            r.rgb.iter().map(|c| c[0]).collect::<Vec<_>>(),
+            vec![1.0, 1.0, 1.0, 3.0, 3.0]
+        );
         assert_eq!(r.filled, vec![false, true, true, true, false]);
     }
 
@@ -104,8 +119,16 @@ mod tests {
         let cur = frame(3, 1, &[(0, [1.0; 3])]);
         let prev = frame(3, 1, &[(2, [5.0; 3])]);
         let next = frame(3, 1, &[(2, [7.0; 3])]);
-        let r = reconstruct(&cur, Some(&prev), Some(&next), Reconstruction::SpatioTemporal);
+        let r = reconstruct(
+            &cur,
+            Some(&prev),
+            Some(&next),
+            Reconstruction::SpatioTemporal,
+        );
         assert_eq!(r.rgb[2], [6.0; 3]);
-        assert_eq!(r.rgb[1], [1.0; 3], "ties go to the in-frame neighbour found first");
+        assert_eq!(
+            r.rgb[1], [1.0; 3],
+            "ties go to the in-frame neighbour found first"
+        );
     }
 }

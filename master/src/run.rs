@@ -15,8 +15,16 @@ pub struct RunFacts {
 }
 
 /// Writes every frame (EXR + PNG) and `summary.json` into `dir`; returns the summary.
-pub fn write_outputs(store: &Store, dir: &Path, how: Reconstruction, facts: &RunFacts) -> Result<Summary, OutputError> {
-    std::fs::create_dir_all(dir).map_err(|e| OutputError::Write { path: dir.display().to_string(), message: e.to_string() })?;
+pub fn write_outputs(
+    store: &Store,
+    dir: &Path,
+    how: Reconstruction,
+    facts: &RunFacts,
+) -> Result<Summary, OutputError> {
+    std::fs::create_dir_all(dir).map_err(|e| OutputError::Write {
+        path: dir.display().to_string(),
+        message: e.to_string(),
+    })?;
     let k = store.keys().clone();
     let st = store.state().clone();
     let mut s = Summary {
@@ -49,7 +57,8 @@ pub fn write_outputs(store: &Store, dir: &Path, how: Reconstruction, facts: &Run
         s.min_spp = s.min_spp.min(*cur.spp.iter().min().unwrap());
         s.max_spp = s.max_spp.max(*cur.spp.iter().max().unwrap());
         s.reconstructed_pixels += rec.filled.iter().filter(|&&b| b).count() as u64;
-        s.frame_mean_spp.push(frame_total as f64 / cur.spp.len() as f64);
+        s.frame_mean_spp
+            .push(frame_total as f64 / cur.spp.len() as f64);
         prev = Some(std::mem::replace(&mut cur, next.unwrap_or_default()));
     }
     s.mean_spp = total as f64 / store.pixels() as f64;

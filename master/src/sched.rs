@@ -53,6 +53,8 @@ pub trait Scheduler: Send {
     fn next_job(&mut self, worker: WorkerId, now: f64) -> Option<Job>;
     /// Tells the scheduler what happened to a job it issued.
     fn on_outcome(&mut self, job: &Job, outcome: Outcome);
+    /// When a worker refused a job at `now` should ask again, or `None` when the run has no more work.
+    fn retry_at(&self, now: f64) -> Option<f64>;
     /// Passes started so far (MQS: of the whole volume; ETPF: summed over frames).
     fn passes(&self) -> u64;
     /// State to persist so that a resumed run never reuses a sample index.
@@ -106,7 +108,10 @@ pub struct JobSizer {
 
 impl JobSizer {
     pub fn new(sizing: JobSizing) -> Self {
-        JobSizer { sizing, rates: HashMap::new() }
+        JobSizer {
+            sizing,
+            rates: HashMap::new(),
+        }
     }
 
     pub fn rate(&self, worker: WorkerId) -> f64 {
@@ -132,12 +137,19 @@ impl JobSizer {
     pub fn pixels_for(&self, worker: WorkerId, spp: u32, now: f64, limit: f64) -> usize {
         let s = &self.sizing;
         let rate = self.rate(worker);
+        let probe = !self.rates.contains_key(&worker);
         let total_rate: f64 = self.rates.values().sum::<f64>().max(rate);
         let per_sample = 1.0 / rate;
         let wanted = (s.target_seconds * rate / spp as f64) as usize;
         // Ingestion balance: results/s = total_rate / (pixels · spp) ≤ max_results_per_second.
         let balance = (total_rate / (s.max_results_per_second * spp as f64)).ceil() as usize;
-        let mut n = wanted.max(balance).clamp(s.min_pixels, s.max_pixels);
+        // A worker not measured yet gets a small probe job, so a slow machine cannot overshoot the
+        // deadline with a job sized for the assumed rate.
+        let mut n = if probe {
+            s.min_pixels
+        } else {
+            wanted.max(balance).clamp(s.min_pixels, s.max_pixels)
+        };
         let time_left = limit - now;
         let fit = (time_left / (s.safety * per_sample * spp as f64)).floor();
         if fit < n as f64 {
@@ -153,7 +165,9 @@ impl JobSizer {
 
 fn finish_job(sizer: &mut JobSizer, job: &Job, outcome: Outcome) {
     match outcome {
-        Outcome::Accepted { at } | Outcome::Rejected { at } => sizer.observe(job.worker, job.samples(), at - job.issued_at),
+        Outcome::Accepted { at } | Outcome::Rejected { at } => {
+            sizer.observe(job.worker, job.samples(), at - job.issued_at)
+        }
         Outcome::Lost => {}
     }
 }
@@ -173,13 +187,28 @@ pub struct Mqs {
 }
 
 impl Mqs {
-    pub fn new(volume: Volume, spp_per_pass: u32, deadline: f64, sizing: JobSizing, state: Option<&SchedulerState>) -> Self {
+    pub fn new(
+        volume: Volume,
+        spp_per_pass: u32,
+        deadline: f64,
+        sizing: JobSizing,
+        state: Option<&SchedulerState>,
+    ) -> Self {
         let (pass, next_job_id) = match state {
             Some(s) => (s.next_pass.first().copied().unwrap_or(0), s.next_job_id),
             None => (0, 0),
         };
         let walker = volume.walker(pass);
-        Mqs { volume, spp_per_pass, deadline, sizer: JobSizer::new(sizing), pass, walker, next_job_id, next_pass: pass }
+        Mqs {
+            volume,
+            spp_per_pass,
+            deadline,
+            sizer: JobSizer::new(sizing),
+            pass,
+            walker,
+            next_job_id,
+            next_pass: pass,
+        }
     }
 
     pub fn sizer(&self) -> &JobSizer {
@@ -194,36 +223,55 @@ impl Mqs {
 
 impl Scheduler for Mqs {
     fn next_job(&mut self, worker: WorkerId, now: f64) -> Option<Job> {
-        let n = self.sizer.pixels_for(worker, self.spp_per_pass, now, self.deadline);
+        let n = self
+            .sizer
+            .pixels_for(worker, self.spp_per_pass, now, self.deadline);
         if n == 0 || now >= self.deadline {
             return None;
         }
-        if self.walker.done(&self.volume) {
-            self.pass += 1;
-            self.walker = self.volume.walker(self.pass);
+        // A job stays inside one pass, so all its pixels share a sample range. The rest of a pass may hold
+        // only padding cells, so an empty walk moves on to the next pass.
+        let mut pixels = Vec::with_capacity(n);
+        loop {
+            if self.walker.done(&self.volume) {
+                self.pass += 1;
+                self.walker = self.volume.walker(self.pass);
+            }
+            while pixels.len() < n {
+                match self.walker.next(&self.volume) {
+                    Some(v) => pixels.push(self.volume.index(v)),
+                    None => break,
+                }
+            }
+            if !pixels.is_empty() {
+                break;
+            }
         }
         let first_sample = u32::try_from(self.pass * self.spp_per_pass as u64).ok()?;
         first_sample.checked_add(self.spp_per_pass)?;
-        let mut pixels = Vec::with_capacity(n);
-        // A job stays inside one pass, so all its pixels share a sample range.
-        while pixels.len() < n {
-            match self.walker.next(&self.volume) {
-                Some(v) => pixels.push(self.volume.index(v)),
-                None => break,
-            }
-        }
-        if pixels.is_empty() {
-            return None;
-        }
         self.next_pass = self.next_pass.max(self.pass + 1);
         let id = self.next_job_id;
         self.next_job_id += 1;
-        let expected = self.sizer.expected_seconds(worker, pixels.len() as u64 * self.spp_per_pass as u64);
-        Some(Job { id, worker, pixels, first_sample, spp: self.spp_per_pass, issued_at: now, expected_at: now + expected })
+        let expected = self
+            .sizer
+            .expected_seconds(worker, pixels.len() as u64 * self.spp_per_pass as u64);
+        Some(Job {
+            id,
+            worker,
+            pixels,
+            first_sample,
+            spp: self.spp_per_pass,
+            issued_at: now,
+            expected_at: now + expected,
+        })
     }
 
     fn on_outcome(&mut self, job: &Job, outcome: Outcome) {
         finish_job(&mut self.sizer, job, outcome);
+    }
+
+    fn retry_at(&self, _now: f64) -> Option<f64> {
+        None
     }
 
     fn passes(&self) -> u64 {
@@ -231,7 +279,10 @@ impl Scheduler for Mqs {
     }
 
     fn state(&self) -> SchedulerState {
-        SchedulerState { next_pass: vec![self.next_pass], next_job_id: self.next_job_id }
+        SchedulerState {
+            next_pass: vec![self.next_pass],
+            next_job_id: self.next_job_id,
+        }
     }
 }
 
@@ -252,8 +303,15 @@ pub struct Etpf {
 }
 
 impl Etpf {
-    pub fn new(volume: Volume, spp_per_pass: u32, deadline: f64, sizing: JobSizing, state: Option<&SchedulerState>) -> Self {
-        let frame_volume = Volume::new(volume.width, volume.height, 1).expect("a frame of a valid volume is valid");
+    pub fn new(
+        volume: Volume,
+        spp_per_pass: u32,
+        deadline: f64,
+        sizing: JobSizing,
+        state: Option<&SchedulerState>,
+    ) -> Self {
+        let frame_volume = Volume::new(volume.width, volume.height, 1)
+            .expect("a frame of a valid volume is valid");
         let f = volume.frames as usize;
         let (next_pass, next_job_id) = match state {
             Some(s) if s.next_pass.len() == f => (s.next_pass.clone(), s.next_job_id),
@@ -292,33 +350,57 @@ impl Scheduler for Etpf {
             self.walker = self.frame_volume.walker(self.pass[f as usize]);
         }
         let slice_end = (f + 1) as f64 * self.deadline / self.volume.frames as f64;
-        let n = self.sizer.pixels_for(worker, self.spp_per_pass, now, slice_end.min(self.deadline));
+        let n = self
+            .sizer
+            .pixels_for(worker, self.spp_per_pass, now, slice_end.min(self.deadline));
         if n == 0 {
             return None;
         }
         let fi = f as usize;
-        if self.walker.done(&self.frame_volume) {
-            self.pass[fi] += 1;
-            self.walker = self.frame_volume.walker(self.pass[fi]);
+        let mut pixels = Vec::with_capacity(n);
+        loop {
+            if self.walker.done(&self.frame_volume) {
+                self.pass[fi] += 1;
+                self.walker = self.frame_volume.walker(self.pass[fi]);
+            }
+            while pixels.len() < n {
+                match self.walker.next(&self.frame_volume) {
+                    Some(v) => pixels.push(self.volume.index(Voxel { frame: f, ..v })),
+                    None => break,
+                }
+            }
+            if !pixels.is_empty() {
+                break;
+            }
         }
         let first_sample = u32::try_from(self.pass[fi] * self.spp_per_pass as u64).ok()?;
         first_sample.checked_add(self.spp_per_pass)?;
-        let mut pixels = Vec::with_capacity(n);
-        while pixels.len() < n {
-            match self.walker.next(&self.frame_volume) {
-                Some(v) => pixels.push(self.volume.index(Voxel { frame: f, ..v })),
-                None => break,
-            }
-        }
         self.next_pass[fi] = self.next_pass[fi].max(self.pass[fi] + 1);
         let id = self.next_job_id;
         self.next_job_id += 1;
-        let expected = self.sizer.expected_seconds(worker, pixels.len() as u64 * self.spp_per_pass as u64);
-        Some(Job { id, worker, pixels, first_sample, spp: self.spp_per_pass, issued_at: now, expected_at: now + expected })
+        let expected = self
+            .sizer
+            .expected_seconds(worker, pixels.len() as u64 * self.spp_per_pass as u64);
+        Some(Job {
+            id,
+            worker,
+            pixels,
+            first_sample,
+            spp: self.spp_per_pass,
+            issued_at: now,
+            expected_at: now + expected,
+        })
     }
 
     fn on_outcome(&mut self, job: &Job, outcome: Outcome) {
         finish_job(&mut self.sizer, job, outcome);
+    }
+
+    fn retry_at(&self, now: f64) -> Option<f64> {
+        // The next slice may have room when this one has not.
+        let slice = self.deadline / self.volume.frames as f64;
+        let next = ((now / slice).floor() + 1.0) * slice;
+        (next < self.deadline).then_some(next)
     }
 
     fn passes(&self) -> u64 {
@@ -326,7 +408,10 @@ impl Scheduler for Etpf {
     }
 
     fn state(&self) -> SchedulerState {
-        SchedulerState { next_pass: self.next_pass.clone(), next_job_id: self.next_job_id }
+        SchedulerState {
+            next_pass: self.next_pass.clone(),
+            next_job_id: self.next_job_id,
+        }
     }
 }
 

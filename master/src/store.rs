@@ -122,7 +122,11 @@ fn encode_slot(h: &Header) -> Vec<u8> {
     s[..8].copy_from_slice(MAGIC);
     s[8..12].copy_from_slice(&VERSION.to_le_bytes());
     s[12..16].copy_from_slice(&(json.len() as u32).to_le_bytes());
-    assert!(json.len() <= SLOT - 24, "header JSON of {} bytes does not fit its slot", json.len());
+    assert!(
+        json.len() <= SLOT - 24,
+        "header JSON of {} bytes does not fit its slot",
+        json.len()
+    );
     s[16..16 + json.len()].copy_from_slice(&json);
     let sum = fnv1a(&s[..SLOT - 8]);
     s[SLOT - 8..].copy_from_slice(&sum.to_le_bytes());
@@ -195,41 +199,70 @@ pub struct Store {
 
 impl Store {
     fn io(path: &Path) -> impl Fn(std::io::Error) -> StoreError + '_ {
-        move |source| StoreError::Io { path: path.to_path_buf(), source }
+        move |source| StoreError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
     }
 
     /// Creates a new store (refusing to overwrite one) sized for the volume; the file is sparse.
     pub fn create(path: &Path, keys: RunKeys, state: RunState) -> Result<Store, StoreError> {
         let pixels = keys.width as u64 * keys.height as u64 * keys.frames as u64;
         if pixels == 0 {
-            return Err(StoreError::Invalid { path: path.into(), problem: "empty volume".into() });
+            return Err(StoreError::Invalid {
+                path: path.into(),
+                problem: "empty volume".into(),
+            });
         }
         let file = OpenOptions::new()
             .read(true)
             .write(true)
             .create_new(true)
             .open(path)
-            .map_err(|e| if e.kind() == std::io::ErrorKind::AlreadyExists {
-                StoreError::Exists { path: path.into() }
-            } else {
-                StoreError::Io { path: path.into(), source: e }
+            .map_err(|e| {
+                if e.kind() == std::io::ErrorKind::AlreadyExists {
+                    StoreError::Exists { path: path.into() }
+                } else {
+                    StoreError::Io {
+                        path: path.into(),
+                        source: e,
+                    }
+                }
             })?;
         let len = DATA_OFFSET + pixels * RECORD_SIZE;
         file.set_len(len).map_err(Self::io(path))?;
         // SAFETY: the file is ours (created just now with create_new) and is only resized by us; the
         // mapping lives as long as the Store that owns the file.
         let map = unsafe { MmapMut::map_mut(&file) }.map_err(Self::io(path))?;
-        let mut store = Store { path: path.into(), file, map, header: Header { generation: 0, keys, state }, slot: 1, pixels };
+        let mut store = Store {
+            path: path.into(),
+            file,
+            map,
+            header: Header {
+                generation: 0,
+                keys,
+                state,
+            },
+            slot: 1,
+            pixels,
+        };
         store.write_header()?;
         Ok(store)
     }
 
     /// Opens an existing store; a foreign, torn or truncated file is refused with the reason.
     pub fn open(path: &Path) -> Result<Store, StoreError> {
-        let file = OpenOptions::new().read(true).write(true).open(path).map_err(Self::io(path))?;
+        let file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(path)
+            .map_err(Self::io(path))?;
         let len = file.metadata().map_err(Self::io(path))?.len();
         if len < DATA_OFFSET {
-            return Err(StoreError::Invalid { path: path.into(), problem: format!("{len} bytes is too short for a store") });
+            return Err(StoreError::Invalid {
+                path: path.into(),
+                problem: format!("{len} bytes is too short for a store"),
+            });
         }
         // SAFETY: as in `create`; a file changed underneath by another process is outside the contract
         // (the master holds the run's folder).
@@ -238,7 +271,9 @@ impl Store {
         let mut best: Option<(usize, Header)> = None;
         for (i, r) in reads.iter().enumerate() {
             if let SlotRead::Ok(h) = r
-                && best.as_ref().is_none_or(|(_, b)| h.generation > b.generation)
+                && best
+                    .as_ref()
+                    .is_none_or(|(_, b)| h.generation > b.generation)
             {
                 best = Some((i, h.clone()));
             }
@@ -246,7 +281,10 @@ impl Store {
         let Some((slot, header)) = best else {
             return Err(match (&reads[0], &reads[1]) {
                 (SlotRead::Foreign, SlotRead::Foreign) => StoreError::Foreign { path: path.into() },
-                (SlotRead::Version(v), _) | (_, SlotRead::Version(v)) => StoreError::Version { path: path.into(), found: *v },
+                (SlotRead::Version(v), _) | (_, SlotRead::Version(v)) => StoreError::Version {
+                    path: path.into(),
+                    found: *v,
+                },
                 _ => StoreError::Torn { path: path.into() },
             });
         };
@@ -257,14 +295,25 @@ impl Store {
                 path: path.into(),
                 problem: format!(
                     "file is {len} bytes but a {}x{}x{} store needs {} (truncated or extended)",
-                    k.width, k.height, k.frames, DATA_OFFSET + pixels * RECORD_SIZE
+                    k.width,
+                    k.height,
+                    k.frames,
+                    DATA_OFFSET + pixels * RECORD_SIZE
                 ),
             });
         }
-        let mut store = Store { path: path.into(), file, map, header, slot, pixels };
+        let mut store = Store {
+            path: path.into(),
+            file,
+            map,
+            header,
+            slot,
+            pixels,
+        };
         if !store.header.state.clean {
             // Records may be ahead of the last header: count what they hold.
-            store.header.state.samples_accepted = store.records().iter().map(|r| r.count as u64).sum();
+            store.header.state.samples_accepted =
+                store.records().iter().map(|r| r.count as u64).sum();
         }
         Ok(store)
     }
@@ -306,7 +355,10 @@ impl Store {
         assert_eq!(b.pixels.len(), b.sums.len());
         assert_eq!(b.pixels.len(), b.counts.len());
         if let Some(&index) = b.pixels.iter().find(|&&i| i >= self.pixels) {
-            return Err(StoreError::OutOfRange { index, len: self.pixels });
+            return Err(StoreError::OutOfRange {
+                index,
+                len: self.pixels,
+            });
         }
         let recs = self.records_mut();
         for k in 0..b.pixels.len() {
@@ -348,7 +400,9 @@ impl Store {
         let slot = 1 - self.slot;
         let bytes = encode_slot(&self.header);
         self.map[slot * SLOT..(slot + 1) * SLOT].copy_from_slice(&bytes);
-        self.map.flush_range(slot * SLOT, SLOT).map_err(Self::io(&self.path))?;
+        self.map
+            .flush_range(slot * SLOT, SLOT)
+            .map_err(Self::io(&self.path))?;
         self.slot = slot;
         Ok(())
     }
@@ -357,7 +411,10 @@ impl Store {
     fn release_pages(&self) {
         // SAFETY: MADV_DONTNEED on a shared file mapping only unmaps pages: later reads fault them back
         // from the page cache or the file, so no data is lost (unlike on private mappings).
-        let _ = unsafe { self.map.unchecked_advise(memmap2::UncheckedAdvice::DontNeed) };
+        let _ = unsafe {
+            self.map
+                .unchecked_advise(memmap2::UncheckedAdvice::DontNeed)
+        };
     }
 
     /// The current state of frame `frame` (0-based within the run).
@@ -369,7 +426,16 @@ impl Store {
         FrameSnapshot {
             width: k.width,
             height: k.height,
-            mean: recs.iter().map(|r| if r.count > 0 { r.sum.map(|c| c / r.count as f32) } else { [0.0; 3] }).collect(),
+            mean: recs
+                .iter()
+                .map(|r| {
+                    if r.count > 0 {
+                        r.sum.map(|c| c / r.count as f32)
+                    } else {
+                        [0.0; 3]
+                    }
+                })
+                .collect(),
             spp: recs.iter().map(|r| r.count).collect(),
         }
     }
@@ -378,7 +444,10 @@ impl Store {
 enum Command {
     Apply(ResultBatch),
     Snapshot(u32, SyncSender<FrameSnapshot>),
-    State(Box<dyn FnOnce(&mut RunState) + Send>, Option<SyncSender<Result<(), String>>>),
+    State(
+        Box<dyn FnOnce(&mut RunState) + Send>,
+        Option<SyncSender<Result<(), String>>>,
+    ),
     Flush(SyncSender<Result<(), String>>),
 }
 
@@ -413,29 +482,46 @@ impl Ingestor {
             .name("store-ingest".into())
             .spawn(move || consume(store, rx, flush_every))
             .expect("spawn the ingestion thread");
-        Ingestor { tx, thread: Some(thread) }
+        Ingestor {
+            tx,
+            thread: Some(thread),
+        }
     }
 
     /// Queues a batch; blocks while the queue is full (backpressure).
     pub fn submit(&self, batch: ResultBatch) -> Result<(), IngestorGone> {
-        self.tx.send(Command::Apply(batch)).map_err(|_| IngestorGone)
+        self.tx
+            .send(Command::Apply(batch))
+            .map_err(|_| IngestorGone)
     }
 
     pub fn snapshot(&self, frame: u32) -> Result<FrameSnapshot, IngestorGone> {
         let (tx, rx) = sync_channel(1);
-        self.tx.send(Command::Snapshot(frame, tx)).map_err(|_| IngestorGone)?;
+        self.tx
+            .send(Command::Snapshot(frame, tx))
+            .map_err(|_| IngestorGone)?;
         rx.recv().map_err(|_| IngestorGone)
     }
 
     /// Changes the run state in order with the results queued before it.
-    pub fn update_state(&self, f: impl FnOnce(&mut RunState) + Send + 'static) -> Result<(), IngestorGone> {
-        self.tx.send(Command::State(Box::new(f), None)).map_err(|_| IngestorGone)
+    pub fn update_state(
+        &self,
+        f: impl FnOnce(&mut RunState) + Send + 'static,
+    ) -> Result<(), IngestorGone> {
+        self.tx
+            .send(Command::State(Box::new(f), None))
+            .map_err(|_| IngestorGone)
     }
 
     /// Changes the run state and makes it durable before returning (e.g. a new pass about to start).
-    pub fn persist_state(&self, f: impl FnOnce(&mut RunState) + Send + 'static) -> Result<Result<(), String>, IngestorGone> {
+    pub fn persist_state(
+        &self,
+        f: impl FnOnce(&mut RunState) + Send + 'static,
+    ) -> Result<Result<(), String>, IngestorGone> {
         let (tx, rx) = sync_channel(1);
-        self.tx.send(Command::State(Box::new(f), Some(tx))).map_err(|_| IngestorGone)?;
+        self.tx
+            .send(Command::State(Box::new(f), Some(tx)))
+            .map_err(|_| IngestorGone)?;
         rx.recv().map_err(|_| IngestorGone)
     }
 
@@ -464,7 +550,11 @@ impl Drop for Ingestor {
     }
 }
 
-fn consume(mut store: Store, rx: Receiver<Command>, flush_every: Duration) -> Result<Store, StoreError> {
+fn consume(
+    mut store: Store,
+    rx: Receiver<Command>,
+    flush_every: Duration,
+) -> Result<Store, StoreError> {
     let mut last_flush = Instant::now();
     let mut dirty = false;
     loop {

@@ -126,7 +126,9 @@ impl Volume {
         for j in 0..*bits.iter().max().unwrap() {
             for d in 0..3 {
                 if j < bits[d] {
-                    let mask = (0..m).filter(|&k| sob[d][k as usize] >> (31 - j) & 1 == 1).fold(0u64, |acc, k| acc | 1 << k);
+                    let mask = (0..m)
+                        .filter(|&k| sob[d][k as usize] >> (31 - j) & 1 == 1)
+                        .fold(0u64, |acc, k| acc | 1 << k);
                     rows.push((d, j, mask));
                 }
             }
@@ -134,8 +136,13 @@ impl Volume {
         let mut basis = Vec::new();
         for row in rows.iter_mut() {
             if !insert(&mut basis, row.2) {
-                let fix = (0..m).rev().map(|k| row.2 ^ (1u64 << k)).find(|&c| insert(&mut basis, c));
-                row.2 = fix.expect("a rank-deficient set of rows always has a unit vector outside its span");
+                let fix = (0..m)
+                    .rev()
+                    .map(|k| row.2 ^ (1u64 << k))
+                    .find(|&c| insert(&mut basis, c));
+                row.2 = fix.expect(
+                    "a rank-deficient set of rows always has a unit vector outside its span",
+                );
             }
         }
         let columns = (0..m)
@@ -149,7 +156,14 @@ impl Volume {
                 c
             })
             .collect();
-        Ok(Volume { width, height, frames, bits, m, columns })
+        Ok(Volume {
+            width,
+            height,
+            frames,
+            bits,
+            m,
+            columns,
+        })
     }
 
     /// Pixels in the volume.
@@ -193,7 +207,11 @@ impl Volume {
         let wh = self.width as u64 * self.height as u64;
         let frame = (index / wh) as u32;
         let r = index % wh;
-        Voxel { x: (r % self.width as u64) as u32, y: (r / self.width as u64) as u32, frame }
+        Voxel {
+            x: (r % self.width as u64) as u32,
+            y: (r / self.width as u64) as u32,
+            frame,
+        }
     }
 
     /// Where pass `pass` starts its walk: a golden-ratio sequence of circular offsets.
@@ -207,7 +225,11 @@ impl Volume {
     /// A walker positioned at the start of pass `pass`.
     pub fn walker(&self, pass: u64) -> Walker {
         let start = self.pass_offset(pass);
-        Walker { pos: start, steps: 0, cell: self.cell(start) }
+        Walker {
+            pos: start,
+            steps: 0,
+            cell: self.cell(start),
+        }
     }
 
     /// The number of index bits per axis (log2 of the padded sides).
@@ -229,7 +251,11 @@ pub struct Walker {
 impl Walker {
     /// Rebuilds a walker from a saved (pos, steps).
     pub fn at(volume: &Volume, pos: u64, steps: u64) -> Walker {
-        Walker { pos, steps, cell: volume.cell(pos) }
+        Walker {
+            pos,
+            steps,
+            cell: volume.cell(pos),
+        }
     }
 
     /// Whether the pass has visited every cell.
@@ -253,7 +279,11 @@ impl Walker {
                 }
             }
             if volume.contains(c) {
-                return Some(Voxel { x: c[0], y: c[1], frame: c[2] });
+                return Some(Voxel {
+                    x: c[0],
+                    y: c[1],
+                    frame: c[2],
+                });
             }
         }
         None
@@ -266,17 +296,29 @@ mod tests {
 
     #[test]
     fn first_points_match_scipy() {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/vectors/sobol3d_unscrambled_first1024.csv");
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../shared/vectors/sobol3d_unscrambled_first1024.csv"
+        );
         let text = std::fs::read_to_string(path).unwrap_or_else(|_| {
             eprintln!("no ../shared/vectors: checking the published first points");
-            "0,0,0,0\n1,0.5,0.5,0.5\n2,0.75,0.25,0.25\n3,0.25,0.75,0.75\n4,0.375,0.375,0.625\n".into()
+            "0,0,0,0\n1,0.5,0.5,0.5\n2,0.75,0.25,0.25\n3,0.25,0.75,0.75\n4,0.375,0.375,0.625\n"
+                .into()
         });
         let mut n = 0;
-        for line in text.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty()) {
+        for line in text
+            .lines()
+            .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        {
             let v: Vec<f64> = line.split(',').map(|x| x.trim().parse().unwrap()).collect();
             let p = sobol_point(v[0] as u32);
             for d in 0..3 {
-                assert_eq!(p[d] as f64 / 2f64.powi(32), v[d + 1], "point {} dim {d}", v[0]);
+                assert_eq!(
+                    p[d] as f64 / 2f64.powi(32),
+                    v[d + 1],
+                    "point {} dim {d}",
+                    v[0]
+                );
             }
             n += 1;
         }
@@ -312,9 +354,20 @@ mod tests {
 
     #[test]
     fn every_pass_is_a_permutation() {
-        for (w, h, f) in [(1, 1, 1), (1, 1, 2), (2, 1, 1), (3, 5, 7), (17, 13, 11), (1, 2, 8), (1, 16, 2), (64, 48, 12),
-            (31, 37, 41), (128, 1, 3), (4, 4, 256), (320, 240, 2)]
-        {
+        for (w, h, f) in [
+            (1, 1, 1),
+            (1, 1, 2),
+            (2, 1, 1),
+            (3, 5, 7),
+            (17, 13, 11),
+            (1, 2, 8),
+            (1, 16, 2),
+            (64, 48, 12),
+            (31, 37, 41),
+            (128, 1, 3),
+            (4, 4, 256),
+            (320, 240, 2),
+        ] {
             check_bijection(w, h, f);
         }
         // Every grid shape up to 2^6 per axis, including those where plain Sobol is rank-deficient.
@@ -344,7 +397,11 @@ mod tests {
             let cell = v.cell(before);
             w.next(&v);
             cells.insert(cell);
-            assert_eq!(w.cell, v.cell(w.pos), "incremental stepping agrees with direct evaluation");
+            assert_eq!(
+                w.cell,
+                v.cell(w.pos),
+                "incremental stepping agrees with direct evaluation"
+            );
         }
         assert_eq!(cells.len(), 200_000);
         // Rank: each index bit toggles a distinct, independent combination of coordinate bits.
@@ -370,7 +427,10 @@ mod tests {
             blocks[(p.y / 6 * 8 + p.x / 8) as usize] += 1;
         }
         let (lo, hi) = (blocks.iter().min().unwrap(), blocks.iter().max().unwrap());
-        assert!(*lo > 0 && *hi <= 3 * lo, "spatial spread over 8x8 blocks: {lo}..{hi}");
+        assert!(
+            *lo > 0 && *hi <= 3 * lo,
+            "spatial spread over 8x8 blocks: {lo}..{hi}"
+        );
     }
 
     #[test]

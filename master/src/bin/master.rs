@@ -52,12 +52,27 @@ enum Bench {
 fn peak_rss_mb() -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("VmHWM:")).map(|l| l.to_owned()))
-        .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse::<f64>().ok()))
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .map(|l| l.to_owned())
+        })
+        .and_then(|l| {
+            l.split_whitespace()
+                .nth(1)
+                .and_then(|v| v.parse::<f64>().ok())
+        })
         .map_or(f64::NAN, |kb| kb / 1024.0)
 }
 
-fn bench_store(width: u32, height: u32, frames: u32, seconds: f64, job_pixels: usize, dir: Option<PathBuf>) -> Result<()> {
+fn bench_store(
+    width: u32,
+    height: u32,
+    frames: u32,
+    seconds: f64,
+    job_pixels: usize,
+    dir: Option<PathBuf>,
+) -> Result<()> {
     let volume = Volume::new(width, height, frames)?;
     let dir = dir.unwrap_or_else(std::env::temp_dir);
     let path = dir.join(format!("gridlight-bench-{}.store", std::process::id()));
@@ -73,8 +88,15 @@ fn bench_store(width: u32, height: u32, frames: u32, seconds: f64, job_pixels: u
         seed: 0,
         spp_per_pass: 1,
     };
-    let store = Store::create(&path, keys, RunState { scheduler: SchedulerState::default(), ..RunState::default() })
-        .with_context(|| format!("creating {}", path.display()))?;
+    let store = Store::create(
+        &path,
+        keys,
+        RunState {
+            scheduler: SchedulerState::default(),
+            ..RunState::default()
+        },
+    )
+    .with_context(|| format!("creating {}", path.display()))?;
     let ingest = Ingestor::start(store, 16, Duration::from_secs(5));
     let start = Instant::now();
     let mut walker = volume.walker(0);
@@ -117,8 +139,16 @@ fn bench_store(width: u32, height: u32, frames: u32, seconds: f64, job_pixels: u
 
 fn main() -> Result<()> {
     match Cli::parse().command {
-        Command::Bench { what: Bench::Store { width, height, frames, seconds, job_pixels, dir } } => {
-            bench_store(width, height, frames, seconds, job_pixels, dir)
-        }
+        Command::Bench {
+            what:
+                Bench::Store {
+                    width,
+                    height,
+                    frames,
+                    seconds,
+                    job_pixels,
+                    dir,
+                },
+        } => bench_store(width, height, frames, seconds, job_pixels, dir),
     }
 }

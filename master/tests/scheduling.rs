@@ -1,0 +1,218 @@
+//! Schedulers driven by a deterministic virtual grid (synthetic results of radiance 1): MQS keeps every
+//! pixel of every frame within one pass of every other under NF; ETPF's samples follow its slices; no job
+//! outlives the deadline; faults thin the results as modelled.
+
+use gridlight_master::fault::{FaultInjector, FaultModel};
+use gridlight_master::sched::{JobSizing, Method, Outcome, Scheduler};
+use gridlight_master::volume::Volume;
+
+struct Run {
+    /// spp per pixel (frame-major).
+    spp: Vec<u32>,
+    accepted: u64,
+    rejected: u64,
+    last_arrival: f64,
+    passes: u64,
+}
+
+/// Workers of the given speeds (samples/s) ask for jobs whenever free; results arrive after
+/// samples / speed seconds of virtual time and are accepted unless the fault model rejects them.
+fn simulate(
+    method: Method,
+    volume: &Volume,
+    deadline: f64,
+    speeds: &[f64],
+    faults: FaultModel,
+) -> Run {
+    let sizing = JobSizing {
+        target_seconds: deadline / 50.0,
+        min_pixels: 16,
+        initial_rate: speeds[0],
+        ..JobSizing::default()
+    };
+    let mut s: Box<dyn Scheduler> = method.scheduler(volume.clone(), 1, deadline, sizing, None);
+    let mut inject = FaultInjector::new(faults, 99);
+    let mut free_at: Vec<f64> = vec![0.0; speeds.len()];
+    let mut run = Run {
+        spp: vec![0; volume.len() as usize],
+        accepted: 0,
+        rejected: 0,
+        last_arrival: 0.0,
+        passes: 0,
+    };
+    let mut idle = vec![false; speeds.len()];
+    loop {
+        // The worker that is free first asks next (ties: lowest id) — a discrete-event loop.
+        let Some(w) = (0..speeds.len())
+            .filter(|&w| !idle[w])
+            .min_by(|&a, &b| free_at[a].total_cmp(&free_at[b]).then(a.cmp(&b)))
+        else {
+            break;
+        };
+        let now = free_at[w];
+        let Some(job) = s.next_job(w as u64, now) else {
+            match s.retry_at(now) {
+                Some(t) => free_at[w] = t,
+                None => idle[w] = true,
+            }
+            continue;
+        };
+        let done = now + job.samples() as f64 / speeds[w];
+        free_at[w] = done;
+        run.last_arrival = run.last_arrival.max(done);
+        let outcome = if done > deadline {
+            Outcome::Rejected { at: done }
+        } else if inject.reject(done, deadline) {
+            run.rejected += job.samples();
+            Outcome::Rejected { at: done }
+        } else {
+            for &p in &job.pixels {
+                run.spp[p as usize] += job.spp;
+            }
+            run.accepted += job.samples();
+            Outcome::Accepted { at: done }
+        };
+        s.on_outcome(&job, outcome);
+    }
+    run.passes = s.passes();
+    run
+}
+
+fn frame_mean_spp(v: &Volume, spp: &[u32]) -> Vec<f64> {
+    let n = (v.width * v.height) as usize;
+    spp.chunks(n)
+        .map(|c| c.iter().map(|&x| x as f64).sum::<f64>() / n as f64)
+        .collect()
+}
+
+#[test]
+fn mqs_spp_is_flat_across_the_volume_under_nf() {
+    let v = Volume::new(40, 30, 12).unwrap();
+    let run = simulate(Method::Mqs, &v, 60.0, &[2000.0, 2000.0], FaultModel::None);
+    let (lo, hi) = (
+        *run.spp.iter().min().unwrap(),
+        *run.spp.iter().max().unwrap(),
+    );
+    assert!(
+        hi - lo <= 1,
+        "every pixel within one pass of every other: spp {lo}..{hi}"
+    );
+    assert!(lo >= 10, "the run did real work: min spp {lo}");
+    assert!(
+        run.last_arrival <= 60.0,
+        "no result after the deadline ({})",
+        run.last_arrival
+    );
+    assert_eq!(run.accepted, run.spp.iter().map(|&s| s as u64).sum::<u64>());
+}
+
+#[test]
+fn etpf_samples_follow_the_slices() {
+    let v = Volume::new(40, 30, 12).unwrap();
+    // Equal slices and equal cost: every frame gets about the same spp, all of it inside its slice.
+    let run = simulate(Method::Etpf, &v, 60.0, &[2000.0, 2000.0], FaultModel::None);
+    let means = frame_mean_spp(&v, &run.spp);
+    let avg = means.iter().sum::<f64>() / means.len() as f64;
+    for (f, m) in means.iter().enumerate() {
+        assert!(
+            (m - avg).abs() <= 0.15 * avg,
+            "frame {f}: {m} spp vs average {avg}"
+        );
+    }
+    // Within a frame, passes are complete or one short.
+    let n = (v.width * v.height) as usize;
+    for (f, frame) in run.spp.chunks(n).enumerate() {
+        let (lo, hi) = (frame.iter().min().unwrap(), frame.iter().max().unwrap());
+        assert!(hi - lo <= 1, "frame {f}: spp {lo}..{hi}");
+    }
+}
+
+#[test]
+fn etpf_each_frame_gets_exactly_its_slice() {
+    // One worker: each frame gets what its own slice produced — samples/s × slice length — and no more.
+    let v = Volume::new(16, 16, 4).unwrap();
+    let run = simulate(Method::Etpf, &v, 40.0, &[1000.0], FaultModel::None);
+    let means = frame_mean_spp(&v, &run.spp);
+    let expected = 1000.0 * 10.0 / 256.0; // samples/s × slice / pixels
+    for m in &means {
+        assert!(
+            (m - expected).abs() < 0.2 * expected,
+            "{means:?} vs {expected}"
+        );
+    }
+}
+
+#[test]
+fn jobs_never_outlive_the_deadline_even_with_slow_workers() {
+    let v = Volume::new(64, 64, 8).unwrap();
+    for method in [Method::Mqs, Method::Etpf] {
+        let run = simulate(method, &v, 10.0, &[5000.0, 50.0, 500.0], FaultModel::None);
+        assert!(
+            run.last_arrival <= 10.0,
+            "{method:?}: last result at {}",
+            run.last_arrival
+        );
+    }
+}
+
+#[test]
+fn rf50_halves_the_accepted_samples_and_stays_even() {
+    let v = Volume::new(40, 30, 12).unwrap();
+    let nf = simulate(Method::Mqs, &v, 60.0, &[2000.0, 2000.0], FaultModel::None);
+    let rf = simulate(
+        Method::Mqs,
+        &v,
+        60.0,
+        &[2000.0, 2000.0],
+        FaultModel::Random { p: 0.5 },
+    );
+    let frac = rf.accepted as f64 / (rf.accepted + rf.rejected) as f64;
+    assert!((frac - 0.5).abs() < 0.1, "accepted fraction {frac}");
+    assert!(rf.accepted < nf.accepted);
+    // MQS spreads the loss over all frames: per-frame means stay within 10 % of each other.
+    let means = frame_mean_spp(&v, &rf.spp);
+    let avg = means.iter().sum::<f64>() / means.len() as f64;
+    assert!(
+        means.iter().all(|m| (m - avg).abs() < 0.1 * avg),
+        "{means:?}"
+    );
+}
+
+#[test]
+fn faster_workers_get_larger_jobs() {
+    use gridlight_master::sched::Mqs;
+    let v = Volume::new(64, 64, 8).unwrap();
+    let mut s = Mqs::new(
+        v,
+        1,
+        100.0,
+        JobSizing {
+            initial_rate: 1000.0,
+            min_pixels: 1,
+            ..JobSizing::default()
+        },
+        None,
+    );
+    let a = s.next_job(1, 0.0).unwrap();
+    s.on_outcome(
+        &a,
+        Outcome::Accepted {
+            at: a.samples() as f64 / 10_000.0,
+        },
+    );
+    let b = s.next_job(2, 0.0).unwrap();
+    s.on_outcome(
+        &b,
+        Outcome::Accepted {
+            at: b.samples() as f64 / 100.0,
+        },
+    );
+    let fast = s.next_job(1, 1.0).unwrap();
+    let slow = s.next_job(2, 1.0).unwrap();
+    assert!(
+        fast.pixels.len() >= 20 * slow.pixels.len(),
+        "fast {} vs slow {}",
+        fast.pixels.len(),
+        slow.pixels.len()
+    );
+}

@@ -1,0 +1,361 @@
+//! The memory-mapped store: round trip, resume without double counting, torn and foreign files refused,
+//! bounded queue ingestion, and resident memory far below a large store's size.
+
+use std::time::Duration;
+
+use gridlight_master::fault::FaultModel;
+use gridlight_master::sched::{JobSizing, Method, Mqs, Scheduler, SchedulerState};
+use gridlight_master::store::{Ingestor, ResultBatch, RunKeys, RunState, Store, StoreError};
+use gridlight_master::volume::Volume;
+
+fn keys(w: u32, h: u32, f: u32) -> RunKeys {
+    RunKeys {
+        width: w,
+        height: h,
+        frames: f,
+        first_frame: 0,
+        layout: "frame-major".into(),
+        scene_hash: 0xfeed,
+        method: Method::Mqs,
+        faults: FaultModel::Random { p: 0.25 },
+        seed: 5,
+        spp_per_pass: 2,
+    }
+}
+
+#[test]
+fn round_trip_and_reopen() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("run.store");
+    let mut s = Store::create(
+        &p,
+        keys(4, 3, 2),
+        RunState {
+            deadline_unix_ms: 1234,
+            ..RunState::default()
+        },
+    )
+    .unwrap();
+    s.apply(&ResultBatch {
+        pixels: vec![0, 13, 23],
+        sums: vec![[1.0, 2.0, 3.0], [4.0; 3], [0.5; 3]],
+        counts: vec![2, 4, 1],
+    })
+    .unwrap();
+    s.apply(&ResultBatch {
+        pixels: vec![13],
+        sums: vec![[2.0; 3]],
+        counts: vec![2],
+    })
+    .unwrap();
+    assert!(matches!(
+        s.apply(&ResultBatch {
+            pixels: vec![1, 24],
+            sums: vec![[1.0; 3]; 2],
+            counts: vec![1; 2]
+        }),
+        Err(StoreError::OutOfRange { index: 24, .. })
+    ));
+    s.close().unwrap();
+    let s = Store::open(&p).unwrap();
+    assert_eq!(s.keys(), &keys(4, 3, 2));
+    assert_eq!(s.state().deadline_unix_ms, 1234);
+    assert_eq!(s.state().samples_accepted, 9);
+    let r = s.records();
+    assert_eq!(r[13].count, 6);
+    assert_eq!(r[13].sum, [6.0; 3]);
+    assert_eq!(r[1].count, 0, "a refused batch changes nothing");
+    let snap = s.snapshot(1);
+    assert_eq!(snap.spp[13 - 12], 6);
+    assert_eq!(snap.mean[13 - 12], [1.0; 3]);
+}
+
+#[test]
+fn creating_over_an_existing_store_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("run.store");
+    Store::create(&p, keys(2, 2, 1), RunState::default())
+        .unwrap()
+        .close()
+        .unwrap();
+    assert!(matches!(
+        Store::create(&p, keys(2, 2, 1), RunState::default()),
+        Err(StoreError::Exists { .. })
+    ));
+}
+
+#[test]
+fn torn_foreign_and_truncated_files_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("run.store");
+    let mut s = Store::create(&p, keys(8, 8, 2), RunState::default()).unwrap();
+    s.apply(&ResultBatch {
+        pixels: vec![5],
+        sums: vec![[1.0; 3]],
+        counts: vec![1],
+    })
+    .unwrap();
+    s.close().unwrap();
+    let good = std::fs::read(&p).unwrap();
+
+    // One header copy torn: the other one still opens.
+    let mut one = good.clone();
+    one[16 * 1024 + 100] ^= 0xff;
+    one[100] ^= 0xff;
+    std::fs::write(&p, &one).unwrap();
+    assert!(
+        matches!(Store::open(&p), Err(StoreError::Torn { .. })),
+        "both copies damaged"
+    );
+    let mut half = good.clone();
+    half[16 * 1024 + 100] ^= 0xff; // damage slot B only
+    std::fs::write(&p, &half).unwrap();
+    let reopened = Store::open(&p).expect("slot A survives");
+    assert_eq!(reopened.records()[5].count, 1);
+    drop(reopened);
+
+    let mut foreign = good.clone();
+    foreign[..8].copy_from_slice(b"NOTMINE!");
+    foreign[16 * 1024..16 * 1024 + 8].copy_from_slice(b"NOTMINE!");
+    std::fs::write(&p, &foreign).unwrap();
+    assert!(matches!(Store::open(&p), Err(StoreError::Foreign { .. })));
+
+    std::fs::write(&p, &good[..good.len() - 20]).unwrap();
+    let e = Store::open(&p).unwrap_err();
+    assert!(e.to_string().contains("truncated"), "{e}");
+    std::fs::write(&p, b"short").unwrap();
+    assert!(Store::open(&p).is_err());
+    assert!(Store::open(&dir.path().join("absent.store")).is_err());
+}
+
+/// A run killed mid-pass and resumed: the scheduler restarts at a pass that no job came from, so no pixel
+/// receives a sample index twice, and the counters are recounted from the records.
+#[test]
+fn resume_never_counts_a_sample_twice() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("run.store");
+    let v = Volume::new(10, 10, 3).unwrap();
+    let sizing = JobSizing {
+        min_pixels: 40,
+        max_pixels: 40,
+        initial_rate: 1e6,
+        ..JobSizing::default()
+    };
+    // Which sample indices each pixel has received.
+    let mut seen: Vec<Vec<u32>> = vec![Vec::new(); v.len() as usize];
+    let apply = |seen: &mut Vec<Vec<u32>>, s: &mut Store, job: &gridlight_master::sched::Job| {
+        for &px in &job.pixels {
+            for j in job.first_sample..job.first_sample + job.spp {
+                assert!(
+                    !seen[px as usize].contains(&j),
+                    "pixel {px} got sample {j} twice"
+                );
+                seen[px as usize].push(j);
+            }
+        }
+        let n = job.pixels.len();
+        s.apply(&ResultBatch {
+            pixels: job.pixels.clone(),
+            sums: vec![[1.0; 3]; n],
+            counts: vec![job.spp; n],
+        })
+        .unwrap();
+    };
+    let mut store = Store::create(&p, keys(10, 10, 3), RunState::default()).unwrap();
+    let mut sched = Mqs::new(v.clone(), 2, 1e9, sizing.clone(), None);
+    for k in 0..20 {
+        let job = sched.next_job(0, k as f64).unwrap();
+        // The pass is made durable before its job leaves (what the control plane does).
+        store.state_mut().scheduler = sched.state();
+        store.flush().unwrap();
+        apply(&mut seen, &mut store, &job);
+    }
+    // Crash: the store is dropped without close; the last results may be ahead of the header.
+    drop(store);
+    let mut store = Store::open(&p).unwrap();
+    let total: u64 = seen.iter().map(|s| s.len() as u64).sum();
+    assert_eq!(
+        store.state().samples_accepted,
+        total,
+        "counters recounted from the records"
+    );
+    let state: SchedulerState = store.state().scheduler.clone();
+    let mut sched = Mqs::new(v, 2, 1e9, sizing, Some(&state));
+    for k in 0..20 {
+        let job = sched.next_job(0, k as f64).unwrap();
+        apply(&mut seen, &mut store, &job);
+    }
+    let max = store.records().iter().map(|r| r.count).max().unwrap();
+    assert!(
+        max as u64 <= 2 * sched.passes(),
+        "no pixel above passes × spp per pass"
+    );
+    assert_eq!(
+        store.records().iter().map(|r| r.count as u64).sum::<u64>(),
+        store.state().samples_accepted
+    );
+}
+
+#[test]
+fn ingestion_through_the_bounded_queue() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("run.store");
+    let store = Store::create(&p, keys(16, 16, 4), RunState::default()).unwrap();
+    let ing = Ingestor::start(store, 2, Duration::from_millis(50));
+    let producers: Vec<_> = (0..4)
+        .map(|t| {
+            let pixels: Vec<u64> = (0..1024).filter(|i| i % 4 == t).collect();
+            (pixels.len(), pixels)
+        })
+        .collect();
+    std::thread::scope(|scope| {
+        for (n, pixels) in &producers {
+            let ing = &ing;
+            scope.spawn(move || {
+                for _ in 0..25 {
+                    ing.submit(ResultBatch {
+                        pixels: pixels.clone(),
+                        sums: vec![[0.5; 3]; *n],
+                        counts: vec![1; *n],
+                    })
+                    .unwrap();
+                }
+            });
+        }
+    });
+    let snap = ing.snapshot(3).unwrap();
+    assert!(
+        snap.spp.iter().all(|&s| s == 25),
+        "every queued result applied before the snapshot"
+    );
+    let store = ing.finish().unwrap();
+    assert_eq!(store.state().samples_accepted, 25 * 1024);
+    store.close().unwrap();
+}
+
+fn rss_mb() -> f64 {
+    let s = std::fs::read_to_string("/proc/self/status").unwrap();
+    let l = s.lines().find(|l| l.starts_with("VmRSS:")).unwrap();
+    l.split_whitespace().nth(1).unwrap().parse::<f64>().unwrap() / 1024.0
+}
+
+/// A 1024×768×720 store (11 GB, sparse) fed Sobol-scattered results: resident memory stays far below
+/// the file size because mapped pages are released at every flush.
+#[test]
+fn resident_memory_stays_bounded_on_a_large_store() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("big.store");
+    let v = Volume::new(1024, 768, 720).unwrap();
+    let store = Store::create(&p, keys(1024, 768, 720), RunState::default()).unwrap();
+    let before = rss_mb();
+    let ing = Ingestor::start(store, 4, Duration::from_millis(200));
+    let mut w = v.walker(0);
+    // 40 000 pixels per batch × 12 batches, scattered over every frame: each touches its own page.
+    for _ in 0..12 {
+        let pixels: Vec<u64> = (0..40_000).map(|_| v.index(w.next(&v).unwrap())).collect();
+        let n = pixels.len();
+        ing.submit(ResultBatch {
+            pixels,
+            sums: vec![[1.0; 3]; n],
+            counts: vec![1; n],
+        })
+        .unwrap();
+        ing.flush().unwrap().unwrap();
+    }
+    let store = ing.finish().unwrap();
+    let grown = rss_mb() - before;
+    eprintln!(
+        "store {} MB on disk (sparse), resident growth {grown:.1} MB",
+        (v.len() * 20) >> 20
+    );
+    assert!(grown < 256.0, "resident memory grew by {grown:.1} MB");
+    assert_eq!(store.state().samples_accepted, 480_000);
+}
+
+/// Outputs of a run: EXR frames with the five channels, PNG previews, and a summary whose figures agree
+/// with the store.
+#[test]
+fn outputs_reconstruct_and_summarise() {
+    use gridlight_master::recon::Reconstruction;
+    use gridlight_master::run::{RunFacts, write_outputs};
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("run.store");
+    let mut s = Store::create(&p, keys(8, 6, 3), RunState::default()).unwrap();
+    // Frame 0 fully sampled, frame 1 one pixel, frame 2 nothing.
+    let mut b = ResultBatch::default();
+    for i in 0..48u64 {
+        b.pixels.push(i);
+        b.sums.push([2.0, 1.0, 0.5]);
+        b.counts.push(2);
+    }
+    b.pixels.push(48 + 20);
+    b.sums.push([3.0; 3]);
+    b.counts.push(1);
+    s.apply(&b).unwrap();
+    s.state_mut().samples_rejected = 7;
+    let out = dir.path().join("out");
+    let sum = write_outputs(
+        &s,
+        &out,
+        Reconstruction::Nearest,
+        &RunFacts {
+            deadline_s: 10.0,
+            elapsed_s: 9.5,
+            passes: 2,
+        },
+    )
+    .unwrap();
+    assert_eq!(sum.samples_accepted, 97);
+    assert_eq!(sum.samples_rejected, 7);
+    assert_eq!((sum.min_spp, sum.max_spp), (0, 2));
+    assert_eq!(sum.reconstructed_pixels, 47 + 48);
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    for key in [
+        "deadline_s",
+        "elapsed_s",
+        "frames",
+        "width",
+        "height",
+        "samples_accepted",
+        "samples_rejected",
+        "samples_lost",
+        "passes",
+        "spp_per_pass",
+        "min_spp",
+        "mean_spp",
+        "max_spp",
+        "reconstructed_pixels",
+    ] {
+        assert!(json.get(key).is_some(), "summary.json lacks {key}");
+    }
+    for f in 0..3 {
+        assert!(out.join(format!("frame_{f:04}.png")).is_file());
+        let img =
+            exr::prelude::read_first_flat_layer_from_file(out.join(format!("frame_{f:04}.exr")))
+                .unwrap();
+        let names: Vec<String> = img
+            .layer_data
+            .channel_data
+            .list
+            .iter()
+            .map(|c| c.name.to_string())
+            .collect();
+        for n in ["R", "G", "B", "spp", "reconstructed"] {
+            assert!(
+                names.iter().any(|x| x == n),
+                "frame {f} lacks channel {n}: {names:?}"
+            );
+        }
+    }
+    // Frame 1's single sample fills the whole frame by nearest neighbour.
+    let img = exr::prelude::read_first_flat_layer_from_file(out.join("frame_0001.exr")).unwrap();
+    let r = img
+        .layer_data
+        .channel_data
+        .list
+        .iter()
+        .find(|c| c.name.to_string() == "R")
+        .unwrap();
+    assert!((0..48).all(|i| r.sample_data.value_by_flat_index(i).to_f32() == 3.0));
+}
