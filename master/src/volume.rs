@@ -439,4 +439,32 @@ mod tests {
         let starts: std::collections::HashSet<u64> = (0..16).map(|k| v.pass_offset(k)).collect();
         assert_eq!(starts.len(), 16);
     }
+
+    /// Coverage of one job (a run of consecutive pixels) for the main job's volume, printed for
+    /// docs/ARCHITECTURE.md: frames touched and the spread of pixels over 16×16 image blocks.
+    #[test]
+    fn job_coverage_report() {
+        let v = Volume::new(320, 240, 48).unwrap();
+        for n in [1_000usize, 4_096, 16_384, 65_536] {
+            let mut w = v.walker(0);
+            let mut frames = vec![0u32; 48];
+            let mut blocks = vec![0u32; 20 * 15];
+            for _ in 0..n {
+                let p = w.next(&v).unwrap();
+                frames[p.frame as usize] += 1;
+                blocks[(p.y / 16 * 20 + p.x / 16) as usize] += 1;
+            }
+            let touched = frames.iter().filter(|&&c| c > 0).count();
+            let mean = n as f64 / blocks.len() as f64;
+            let var = blocks.iter().map(|&b| (b as f64 - mean).powi(2)).sum::<f64>() / blocks.len() as f64;
+            let cv = var.sqrt() / mean;
+            eprintln!("job of {n:>6} px: {touched}/48 frames, per-frame {}..{} px, 16x16-block CV {cv:.3}",
+                frames.iter().min().unwrap(), frames.iter().max().unwrap());
+            if n >= 4_096 {
+                assert_eq!(touched, 48, "a job of {n} pixels touches every frame");
+            }
+            // Far more even than independent random sampling, whose CV is 1/sqrt(mean).
+            assert!(cv < 1.0 / mean.sqrt(), "block CV {cv} vs random {}", 1.0 / mean.sqrt());
+        }
+    }
 }

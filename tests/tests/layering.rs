@@ -10,7 +10,7 @@ use serde_json::Value;
 /// Package name → the set of every package it depends on, transitively (normal and build edges).
 fn transitive_deps() -> BTreeMap<String, BTreeSet<String>> {
     let out = Command::new(env!("CARGO"))
-        .args(["metadata", "--format-version", "1", "--locked", "--offline"])
+        .args(["metadata", "--format-version", "1", "--locked"])
         .current_dir(gridlight_tests::workspace_root())
         .output()
         .expect("cargo metadata runs");
