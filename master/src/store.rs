@@ -34,6 +34,12 @@ pub const VERSION: u32 = 1;
 const SLOT: usize = 16 * 1024;
 pub const DATA_OFFSET: u64 = 2 * SLOT as u64;
 
+/// Results land all over the file: without this hint every fault maps (and keeps resident) its
+/// neighbouring pages too, and readahead reads pages nobody asked for.
+fn random_access(map: &MmapMut) {
+    let _ = map.advise(memmap2::Advice::Random);
+}
+
 /// One pixel's accumulated samples.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
@@ -267,6 +273,7 @@ impl Store {
         // SAFETY: as in `create`; a file changed underneath by another process is outside the contract
         // (the master holds the run's folder).
         let map = unsafe { MmapMut::map_mut(&file) }.map_err(Self::io(path))?;
+        random_access(&map);
         let reads = [decode_slot(&map[..SLOT]), decode_slot(&map[SLOT..2 * SLOT])];
         let mut best: Option<(usize, Header)> = None;
         for (i, r) in reads.iter().enumerate() {
@@ -550,6 +557,10 @@ impl Drop for Ingestor {
     }
 }
 
+/// Pixel updates between flushes, at most: each may dirty its own page, so this bounds the mapped pages
+/// (and resident memory) to about 32 Ki × 4 KiB = 128 MiB.
+const MAX_UPDATES_BETWEEN_FLUSHES: usize = 32 * 1024;
+
 fn consume(
     mut store: Store,
     rx: Receiver<Command>,
@@ -557,6 +568,7 @@ fn consume(
 ) -> Result<Store, StoreError> {
     let mut last_flush = Instant::now();
     let mut dirty = false;
+    let mut updates = 0usize;
     loop {
         let cmd = match rx.recv_timeout(flush_every.saturating_sub(last_flush.elapsed())) {
             Ok(c) => Some(c),
@@ -570,6 +582,7 @@ fn consume(
                     eprintln!("store: batch refused: {e}");
                 }
                 dirty = true;
+                updates += b.pixels.len();
             }
             Some(Command::Snapshot(f, reply)) => {
                 let _ = reply.send(store.snapshot(f));
@@ -592,10 +605,12 @@ fn consume(
             }
             None => {}
         }
-        if dirty && last_flush.elapsed() >= flush_every {
+        if dirty && (last_flush.elapsed() >= flush_every || updates >= MAX_UPDATES_BETWEEN_FLUSHES)
+        {
             store.flush()?;
             last_flush = Instant::now();
             dirty = false;
+            updates = 0;
         }
     }
     store.flush()?;

@@ -456,15 +456,26 @@ mod tests {
             }
             let touched = frames.iter().filter(|&&c| c > 0).count();
             let mean = n as f64 / blocks.len() as f64;
-            let var = blocks.iter().map(|&b| (b as f64 - mean).powi(2)).sum::<f64>() / blocks.len() as f64;
+            let var = blocks
+                .iter()
+                .map(|&b| (b as f64 - mean).powi(2))
+                .sum::<f64>()
+                / blocks.len() as f64;
             let cv = var.sqrt() / mean;
-            eprintln!("job of {n:>6} px: {touched}/48 frames, per-frame {}..{} px, 16x16-block CV {cv:.3}",
-                frames.iter().min().unwrap(), frames.iter().max().unwrap());
+            eprintln!(
+                "job of {n:>6} px: {touched}/48 frames, per-frame {}..{} px, 16x16-block CV {cv:.3}",
+                frames.iter().min().unwrap(),
+                frames.iter().max().unwrap()
+            );
             if n >= 4_096 {
                 assert_eq!(touched, 48, "a job of {n} pixels touches every frame");
             }
             // Far more even than independent random sampling, whose CV is 1/sqrt(mean).
-            assert!(cv < 1.0 / mean.sqrt(), "block CV {cv} vs random {}", 1.0 / mean.sqrt());
+            assert!(
+                cv < 1.0 / mean.sqrt(),
+                "block CV {cv} vs random {}",
+                1.0 / mean.sqrt()
+            );
         }
     }
 }
