@@ -569,6 +569,8 @@ fn consume(
     let mut last_flush = Instant::now();
     let mut dirty = false;
     let mut updates = 0usize;
+    // A store that fits the resident budget whole never needs flushing for memory's sake.
+    let budget_bound = store.pixels() * RECORD_SIZE > (MAX_UPDATES_BETWEEN_FLUSHES as u64) * 4096;
     loop {
         let cmd = match rx.recv_timeout(flush_every.saturating_sub(last_flush.elapsed())) {
             Ok(c) => Some(c),
@@ -605,7 +607,9 @@ fn consume(
             }
             None => {}
         }
-        if dirty && (last_flush.elapsed() >= flush_every || updates >= MAX_UPDATES_BETWEEN_FLUSHES)
+        if dirty
+            && (last_flush.elapsed() >= flush_every
+                || (budget_bound && updates >= MAX_UPDATES_BETWEEN_FLUSHES))
         {
             store.flush()?;
             last_flush = Instant::now();
