@@ -172,6 +172,58 @@ fn finish_job(sizer: &mut JobSizer, job: &Job, outcome: Outcome) {
     }
 }
 
+/// Up to `n` pixels (mapped by `index`) from the walk of pass `*pass`. A job stays inside one pass, so
+/// its pixels share a sample range; when the pass is spent — possibly with only padding cells left — the
+/// walk moves on to the next pass.
+fn take_run(
+    volume: &Volume,
+    walker: &mut Walker,
+    pass: &mut u64,
+    n: usize,
+    index: impl Fn(Voxel) -> u64,
+) -> Vec<u64> {
+    let mut pixels = Vec::with_capacity(n);
+    while pixels.is_empty() {
+        if walker.done(volume) {
+            *pass += 1;
+            *walker = volume.walker(*pass);
+        }
+        while pixels.len() < n {
+            match walker.next(volume) {
+                Some(v) => pixels.push(index(v)),
+                None => break,
+            }
+        }
+    }
+    pixels
+}
+
+/// The job for `pixels` of pass `pass`, or `None` when its sample indices would not fit in 32 bits.
+fn make_job(
+    sizer: &JobSizer,
+    next_id: &mut u64,
+    worker: WorkerId,
+    pixels: Vec<u64>,
+    pass: u64,
+    spp: u32,
+    now: f64,
+) -> Option<Job> {
+    let first_sample = u32::try_from(pass * spp as u64).ok()?;
+    first_sample.checked_add(spp)?;
+    let id = *next_id;
+    *next_id += 1;
+    let expected = sizer.expected_seconds(worker, pixels.len() as u64 * spp as u64);
+    Some(Job {
+        id,
+        worker,
+        pixels,
+        first_sample,
+        spp,
+        issued_at: now,
+        expected_at: now + expected,
+    })
+}
+
 /// The paper's Multi-frame Quasi-random Scheduler.
 #[derive(Debug)]
 pub struct Mqs {
@@ -229,41 +281,20 @@ impl Scheduler for Mqs {
         if n == 0 || now >= self.deadline {
             return None;
         }
-        // A job stays inside one pass, so all its pixels share a sample range. The rest of a pass may hold
-        // only padding cells, so an empty walk moves on to the next pass.
-        let mut pixels = Vec::with_capacity(n);
-        loop {
-            if self.walker.done(&self.volume) {
-                self.pass += 1;
-                self.walker = self.volume.walker(self.pass);
-            }
-            while pixels.len() < n {
-                match self.walker.next(&self.volume) {
-                    Some(v) => pixels.push(self.volume.index(v)),
-                    None => break,
-                }
-            }
-            if !pixels.is_empty() {
-                break;
-            }
-        }
-        let first_sample = u32::try_from(self.pass * self.spp_per_pass as u64).ok()?;
-        first_sample.checked_add(self.spp_per_pass)?;
-        self.next_pass = self.next_pass.max(self.pass + 1);
-        let id = self.next_job_id;
-        self.next_job_id += 1;
-        let expected = self
-            .sizer
-            .expected_seconds(worker, pixels.len() as u64 * self.spp_per_pass as u64);
-        Some(Job {
-            id,
+        let pixels = take_run(&self.volume, &mut self.walker, &mut self.pass, n, |v| {
+            self.volume.index(v)
+        });
+        let job = make_job(
+            &self.sizer,
+            &mut self.next_job_id,
             worker,
             pixels,
-            first_sample,
-            spp: self.spp_per_pass,
-            issued_at: now,
-            expected_at: now + expected,
-        })
+            self.pass,
+            self.spp_per_pass,
+            now,
+        )?;
+        self.next_pass = self.next_pass.max(self.pass + 1);
+        Some(job)
     }
 
     fn on_outcome(&mut self, job: &Job, outcome: Outcome) {
@@ -357,39 +388,25 @@ impl Scheduler for Etpf {
             return None;
         }
         let fi = f as usize;
-        let mut pixels = Vec::with_capacity(n);
-        loop {
-            if self.walker.done(&self.frame_volume) {
-                self.pass[fi] += 1;
-                self.walker = self.frame_volume.walker(self.pass[fi]);
-            }
-            while pixels.len() < n {
-                match self.walker.next(&self.frame_volume) {
-                    Some(v) => pixels.push(self.volume.index(Voxel { frame: f, ..v })),
-                    None => break,
-                }
-            }
-            if !pixels.is_empty() {
-                break;
-            }
-        }
-        let first_sample = u32::try_from(self.pass[fi] * self.spp_per_pass as u64).ok()?;
-        first_sample.checked_add(self.spp_per_pass)?;
-        self.next_pass[fi] = self.next_pass[fi].max(self.pass[fi] + 1);
-        let id = self.next_job_id;
-        self.next_job_id += 1;
-        let expected = self
-            .sizer
-            .expected_seconds(worker, pixels.len() as u64 * self.spp_per_pass as u64);
-        Some(Job {
-            id,
+        let volume = &self.volume;
+        let pixels = take_run(
+            &self.frame_volume,
+            &mut self.walker,
+            &mut self.pass[fi],
+            n,
+            |v| volume.index(Voxel { frame: f, ..v }),
+        );
+        let job = make_job(
+            &self.sizer,
+            &mut self.next_job_id,
             worker,
             pixels,
-            first_sample,
-            spp: self.spp_per_pass,
-            issued_at: now,
-            expected_at: now + expected,
-        })
+            self.pass[fi],
+            self.spp_per_pass,
+            now,
+        )?;
+        self.next_pass[fi] = self.next_pass[fi].max(self.pass[fi] + 1);
+        Some(job)
     }
 
     fn on_outcome(&mut self, job: &Job, outcome: Outcome) {
