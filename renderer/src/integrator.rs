@@ -47,6 +47,15 @@ pub struct WorkCounters {
     pub nonfinite: u64,
 }
 
+impl std::ops::AddAssign for WorkCounters {
+    fn add_assign(&mut self, o: WorkCounters) {
+        self.rays += o.rays;
+        self.shadow_rays += o.shadow_rays;
+        self.samples += o.samples;
+        self.nonfinite += o.nonfinite;
+    }
+}
+
 /// Per pixel, in batch order: the sum of its finite samples and how many there were.
 #[derive(Clone, Debug, Default)]
 pub struct BatchResult {
@@ -719,7 +728,7 @@ impl Renderer {
         );
         let used = stages.finish();
         if let Some(prof) = &self.profiler
-            && used.len() > 0
+            && !used.is_empty()
         {
             enc.resolve_query_set(&prof.queries, 0..used.len() as u32 * 2, &prof.resolve, 0);
             enc.copy_buffer_to_buffer(&prof.resolve, 0, &prof.readback, 0, used.len() as u64 * 16);

@@ -222,31 +222,28 @@ fn render(args: RenderArgs) -> Result<()> {
     let spp_step = ((4u64 << 20) / (w as u64 * h as u64)).clamp(1, args.spp as u64) as u32;
     for &frame in &frames {
         bar.set_message(frame.to_string());
-        let pixels: Vec<PixelRef> = (0..h)
-            .flat_map(|y| (0..w).map(move |x| PixelRef { frame, x, y }))
-            .collect();
-        let mut sums = vec![[0f32; 3]; pixels.len()];
-        let mut counts = vec![0u32; pixels.len()];
-        let mut first = 0;
-        while first < args.spp {
-            let spp = spp_step.min(args.spp - first);
-            let r = renderer.render(&PixelBatch {
-                pixels: pixels.clone(),
-                first_sample: first,
-                spp,
-            })?;
-            for i in 0..pixels.len() {
+        let mut batch = PixelBatch {
+            pixels: (0..h)
+                .flat_map(|y| (0..w).map(move |x| PixelRef { frame, x, y }))
+                .collect(),
+            first_sample: 0,
+            spp: 0,
+        };
+        let n = batch.pixels.len();
+        let mut sums = vec![[0f32; 3]; n];
+        let mut counts = vec![0u32; n];
+        while batch.first_sample < args.spp {
+            batch.spp = spp_step.min(args.spp - batch.first_sample);
+            let r = renderer.render(&batch)?;
+            for i in 0..n {
                 for c in 0..3 {
                     sums[i][c] += r.sums[i][c];
                 }
                 counts[i] += r.counts[i];
             }
-            work.rays += r.work.rays;
-            work.shadow_rays += r.work.shadow_rays;
-            work.samples += r.work.samples;
-            work.nonfinite += r.work.nonfinite;
-            first += spp;
-            bar.inc(pixels.len() as u64 * spp as u64);
+            work += r.work;
+            batch.first_sample += batch.spp;
+            bar.inc(n as u64 * batch.spp as u64);
         }
         let mean = |c: usize| -> Vec<f32> {
             sums.iter()
