@@ -11,9 +11,13 @@
 //!   [`store::Ingestor`] (a bounded queue and a named consumer thread).
 //! - [`recon`] and [`output`]: filling unsampled pixels and writing EXR/PNG frames and `summary.json`.
 //!
-//! No network and no GPU here: the control plane (gRPC) and the renderer sit on either side.
+//! - [`control`]: the gRPC control plane — run specs, the coordinator (leases, validation, faults) and
+//!   the server that drives a run to its deadline.
+//!
+//! No GPU here: the renderer sits on the other side of the protocol.
 
 pub mod clock;
+pub mod control;
 pub mod fault;
 pub mod output;
 pub mod recon;

@@ -40,6 +40,9 @@ pub struct Summary {
     pub reconstructed_pixels: u64,
     /// Mean spp per frame, in frame order.
     pub frame_mean_spp: Vec<f64>,
+    /// When the outputs were complete, relative to the deadline (negative: before it).
+    #[serde(default)]
+    pub overshoot_s: f64,
 }
 
 fn tonemap(c: f32) -> u8 {

@@ -59,6 +59,10 @@ pub trait Scheduler: Send {
     fn passes(&self) -> u64;
     /// State to persist so that a resumed run never reuses a sample index.
     fn state(&self) -> SchedulerState;
+    /// The measured rate of `worker` (samples/s).
+    fn worker_rate(&self, worker: WorkerId) -> f64;
+    /// `worker` has left: its rate no longer counts towards the ingestion balance.
+    fn forget(&mut self, worker: WorkerId);
 }
 
 /// Persisted scheduler progress. On resume every walk restarts at a pass that was never begun, so the
@@ -315,6 +319,14 @@ impl Scheduler for Mqs {
             next_job_id: self.next_job_id,
         }
     }
+
+    fn worker_rate(&self, worker: WorkerId) -> f64 {
+        self.sizer.rate(worker)
+    }
+
+    fn forget(&mut self, worker: WorkerId) {
+        self.sizer.forget(worker);
+    }
 }
 
 /// Equal Time Per Frame: the deadline in F equal slices, each frame rendered only in its own.
@@ -429,6 +441,14 @@ impl Scheduler for Etpf {
             next_pass: self.next_pass.clone(),
             next_job_id: self.next_job_id,
         }
+    }
+
+    fn worker_rate(&self, worker: WorkerId) -> f64 {
+        self.sizer.rate(worker)
+    }
+
+    fn forget(&mut self, worker: WorkerId) {
+        self.sizer.forget(worker);
     }
 }
 

@@ -68,6 +68,26 @@ pub struct RunKeys {
     pub faults: FaultModel,
     pub seed: u64,
     pub spp_per_pass: u32,
+    /// What workers render: enough to serve the run again on resume.
+    #[serde(default)]
+    pub scene: SceneKeys,
+}
+
+/// The scene and render settings of a run, as the master serves them to workers.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SceneKeys {
+    /// As given: `builtin:cornell` or a path (re-read on resume, and checked against the hash).
+    pub scene: String,
+    /// SHA-256 of the scene bundle (see `gridlight_proto::bundle`).
+    pub bundle_sha256: String,
+    pub fps: f32,
+    pub max_depth: u32,
+    /// `pbr` or `lambert`.
+    pub materials: String,
+    pub env: [f32; 3],
+    pub camera_path: String,
+    pub up: String,
+    pub yfov: f32,
 }
 
 /// What changes during a run.
@@ -113,7 +133,7 @@ pub enum StoreError {
     OutOfRange { index: u64, len: u64 },
 }
 
-fn fnv1a(bytes: &[u8]) -> u64 {
+pub(crate) fn fnv1a(bytes: &[u8]) -> u64 {
     let mut h = 0xcbf2_9ce4_8422_2325u64;
     for &b in bytes {
         h ^= b as u64;
@@ -395,6 +415,13 @@ impl Store {
         Ok(())
     }
 
+    /// Makes the run state durable without flushing records (the header stays marked unclean, so a
+    /// reopen recounts the records instead of trusting its counters).
+    pub fn write_state(&mut self) -> Result<(), StoreError> {
+        self.header.state.clean = false;
+        self.write_header()
+    }
+
     /// Flushes and marks the run as cleanly closed.
     pub fn close(mut self) -> Result<(), StoreError> {
         self.header.state.clean = true;
@@ -456,6 +483,8 @@ enum Command {
         Option<SyncSender<Result<(), String>>>,
     ),
     Flush(SyncSender<Result<(), String>>),
+    /// Ends the consumer even while other handles exist.
+    Stop,
 }
 
 /// The store behind a bounded queue and a named consumer thread.
@@ -472,6 +501,7 @@ impl std::fmt::Debug for Command {
             Command::Snapshot(..) => "Snapshot",
             Command::State(..) => "State",
             Command::Flush(_) => "Flush",
+            Command::Stop => "Stop",
         })
     }
 }
@@ -495,6 +525,56 @@ impl Ingestor {
         }
     }
 
+    /// A cloneable handle for the threads that feed the store.
+    pub fn handle(&self) -> IngestHandle {
+        IngestHandle {
+            tx: self.tx.clone(),
+        }
+    }
+
+    pub fn submit(&self, batch: ResultBatch) -> Result<(), IngestorGone> {
+        self.handle().submit(batch)
+    }
+
+    pub fn snapshot(&self, frame: u32) -> Result<FrameSnapshot, IngestorGone> {
+        self.handle().snapshot(frame)
+    }
+
+    pub fn update_state(
+        &self,
+        f: impl FnOnce(&mut RunState) + Send + 'static,
+    ) -> Result<(), IngestorGone> {
+        self.handle().update_state(f)
+    }
+
+    pub fn persist_state(
+        &self,
+        f: impl FnOnce(&mut RunState) + Send + 'static,
+    ) -> Result<Result<(), String>, IngestorGone> {
+        self.handle().persist_state(f)
+    }
+
+    pub fn flush(&self) -> Result<Result<(), String>, IngestorGone> {
+        self.handle().flush()
+    }
+
+    /// Drains the queue, flushes and returns the store.
+    pub fn finish(mut self) -> Result<Store, StoreError> {
+        let thread = self.thread.take().expect("finish once");
+        // Handles may still exist (network tasks winding down): stop explicitly.
+        let _ = self.tx.send(Command::Stop);
+        drop(self);
+        thread.join().expect("the ingestion thread does not panic")
+    }
+}
+
+/// What network threads hold: results in, snapshots and state changes in order with them.
+#[derive(Clone, Debug)]
+pub struct IngestHandle {
+    tx: SyncSender<Command>,
+}
+
+impl IngestHandle {
     /// Queues a batch; blocks while the queue is full (backpressure).
     pub fn submit(&self, batch: ResultBatch) -> Result<(), IngestorGone> {
         self.tx
@@ -520,7 +600,8 @@ impl Ingestor {
             .map_err(|_| IngestorGone)
     }
 
-    /// Changes the run state and makes it durable before returning (e.g. a new pass about to start).
+    /// Changes the run state and makes the header durable before returning (e.g. a new pass about to
+    /// start); records queued before it are applied first but not flushed.
     pub fn persist_state(
         &self,
         f: impl FnOnce(&mut RunState) + Send + 'static,
@@ -532,17 +613,11 @@ impl Ingestor {
         rx.recv().map_err(|_| IngestorGone)
     }
 
+    /// Makes records and header durable.
     pub fn flush(&self) -> Result<Result<(), String>, IngestorGone> {
         let (tx, rx) = sync_channel(1);
         self.tx.send(Command::Flush(tx)).map_err(|_| IngestorGone)?;
         rx.recv().map_err(|_| IngestorGone)
-    }
-
-    /// Drains the queue, flushes and returns the store.
-    pub fn finish(mut self) -> Result<Store, StoreError> {
-        let thread = self.thread.take().expect("finish once");
-        drop(self);
-        thread.join().expect("the ingestion thread does not panic")
     }
 }
 
@@ -593,12 +668,12 @@ fn consume(
                 f(store.state_mut());
                 dirty = true;
                 if let Some(reply) = reply {
-                    let r = store.flush().map_err(|e| e.to_string());
-                    last_flush = Instant::now();
-                    dirty = false;
+                    // Only the header must be durable: records are recounted after an unclean stop.
+                    let r = store.write_state().map_err(|e| e.to_string());
                     let _ = reply.send(r);
                 }
             }
+            Some(Command::Stop) => break,
             Some(Command::Flush(reply)) => {
                 let r = store.flush().map_err(|e| e.to_string());
                 last_flush = Instant::now();

@@ -20,6 +20,7 @@ fn keys(w: u32, h: u32, f: u32) -> RunKeys {
         faults: FaultModel::Random { p: 0.25 },
         seed: 5,
         spp_per_pass: 2,
+        scene: Default::default(),
     }
 }
 

@@ -1,6 +1,33 @@
-//! The gRPC contract (package `gridlight.v1`) shared by the master, the workers and the viewer.
+//! The contract between gridlight's processes: the gRPC services of `proto/gridlight.proto`
+//! (package `gridlight.v1`) and the few rules every side must apply the same way.
 //!
-//! This is the only crate the others have in common. It will hold the `.proto` files and the tonic/prost
-//! code generated from them (worker service: register, jobs, results, heartbeats, scene download; monitor
-//! service: progress stream and frame fetches). The control-plane issue fills it; until then it is empty
-//! on purpose, so that nothing depends on a contract that does not exist yet.
+//! - [`v1`]: generated messages, `worker_server`/`worker_client` (register, scene download, get job,
+//!   submit result, heartbeat, leave) and `monitor_server`/`monitor_client` (progress stream, frames).
+//! - [`auth`]: the shared bearer token — read from a file or `GRIDLIGHT_TOKEN`, checked on every RPC.
+//! - [`bundle`]: a scene as one content-addressed blob (SHA-256) of relative files, unpacked by workers
+//!   into their cache without any path from the network reaching outside it.
+//! - [`payload`]: the little-endian packing of per-pixel result sums and counts.
+//!
+//! The master, the workers and the viewer depend on this crate and on nothing of each other.
+
+pub mod auth;
+pub mod bundle;
+pub mod payload;
+
+/// Generated code for package `gridlight.v1`.
+#[allow(missing_debug_implementations, clippy::all)]
+pub mod v1 {
+    tonic::include_proto!("gridlight.v1");
+}
+
+/// Bumped when a change to the protocol would make old workers misbehave.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Largest message either side accepts: a job of [`MAX_JOB_PIXELS`] pixels with its results fits.
+pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
+
+/// The master never hands out larger jobs (and refuses larger results).
+pub const MAX_JOB_PIXELS: usize = 1 << 20;
+
+/// Largest scene chunk served by one `FetchScene`.
+pub const MAX_CHUNK: u32 = 4 << 20;

@@ -1,15 +1,24 @@
-//! `gridlight-master`: the master of a gridlight run. Today: `bench store`, which measures how fast pixel
-//! results are applied to a memory-mapped store through the real ingestion path.
+//! `gridlight-master`: the master of a gridlight run.
+//!
+//! - `serve`: serves a run to remote `gridlight-worker connect` processes until its deadline.
+//! - `run`: `serve` on 127.0.0.1 plus N local workers — the one-command main job.
+//! - `bench store` / `bench grid`: ingestion figures (JSON lines).
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
-use clap::{Parser, Subcommand};
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use gridlight_master::control::coord::Timing;
+use gridlight_master::control::serve::{STORE_FILE, ServeConfig, Server, Shared, TlsFiles};
+use gridlight_master::control::spec::RunArgs;
 use gridlight_master::fault::FaultModel;
+use gridlight_master::output::Summary;
+use gridlight_master::sched::JobSizing;
 use gridlight_master::sched::{Method, SchedulerState};
 use gridlight_master::store::{Ingestor, ResultBatch, RunKeys, RunState, Store};
 use gridlight_master::volume::Volume;
+use gridlight_proto::auth::{TOKEN_ENV, Token};
 
 #[derive(Parser)]
 #[command(name = "gridlight-master", version, about = "gridlight's master")]
@@ -20,11 +29,56 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Serve a run to workers until its deadline, then write the frames and summary.json to --out.
+    Serve(ServeArgs),
+    /// Serve on 127.0.0.1 and start N local workers (gridlight-worker beside this executable).
+    Run(LocalRunArgs),
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
         what: Bench,
     },
+}
+
+#[derive(Args)]
+struct ServeArgs {
+    #[command(flatten)]
+    run: RunArgs,
+    /// A TOML job file with the same keys as the flags (flags override it).
+    #[arg(long)]
+    job: Option<PathBuf>,
+    /// Address to listen on, e.g. 0.0.0.0:7878.
+    #[arg(long)]
+    listen: String,
+    /// File holding the shared token (else GRIDLIGHT_TOKEN).
+    #[arg(long)]
+    token_file: Option<PathBuf>,
+    /// Output folder: run.store, frame_NNNN.exr/.png, summary.json.
+    #[arg(long)]
+    out: PathBuf,
+    /// Continue the run found in --out (keys given again must match it).
+    #[arg(long)]
+    resume: bool,
+    /// TLS certificate (PEM); needs --tls-key.
+    #[arg(long, requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    #[arg(long, requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct LocalRunArgs {
+    #[command(flatten)]
+    run: RunArgs,
+    #[arg(long)]
+    job: Option<PathBuf>,
+    /// Local worker processes.
+    #[arg(long, default_value_t = 2)]
+    workers: u32,
+    #[arg(long, default_value = "out")]
+    out: PathBuf,
+    #[arg(long)]
+    resume: bool,
 }
 
 #[derive(Subcommand)]
@@ -47,6 +101,13 @@ enum Bench {
         #[arg(long)]
         dir: Option<PathBuf>,
     },
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    Ok(tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .thread_name("master-rpc")
+        .build()?)
 }
 
 fn peak_rss_mb() -> f64 {
@@ -87,6 +148,7 @@ fn bench_store(
         faults: FaultModel::None,
         seed: 0,
         spp_per_pass: 1,
+        scene: Default::default(),
     };
     let store = Store::create(
         &path,
@@ -137,8 +199,199 @@ fn bench_store(
     Ok(())
 }
 
+/// The run's spec: a new one from flags over the job file, or the stored one on resume.
+fn resolve(
+    run: RunArgs,
+    job: Option<&PathBuf>,
+    out: &std::path::Path,
+    resume: bool,
+) -> Result<gridlight_master::control::spec::RunSpec> {
+    let args = match job {
+        Some(j) => run.over(RunArgs::from_job_file(j)?),
+        None => run,
+    };
+    if resume {
+        let store = gridlight_master::store::Store::open(&out.join(STORE_FILE))
+            .with_context(|| format!("--resume: cannot open the run in {}", out.display()))?;
+        Ok(args.resume(store.keys())?)
+    } else {
+        if out.join(STORE_FILE).exists() {
+            bail!(
+                "{} already holds a run: pass --resume to continue it, or choose another --out",
+                out.display()
+            );
+        }
+        Ok(args.resolve()?)
+    }
+}
+
+fn progress_bar(deadline_s: f64) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new((deadline_s * 1000.0) as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {msg}").expect("valid template"),
+    );
+    bar
+}
+
+/// Updates the bar from the coordinator until the run is over.
+async fn follow(shared: std::sync::Arc<Shared>, bar: indicatif::ProgressBar) {
+    loop {
+        let p = shared.progress();
+        let mean = if p.frame_mean_spp.is_empty() {
+            0.0
+        } else {
+            p.frame_mean_spp.iter().sum::<f64>() / p.frame_mean_spp.len() as f64
+        };
+        bar.set_position((p.elapsed_s * 1000.0) as u64);
+        bar.set_message(format!(
+            "{:.0} s left · mean {mean:.2} spp · pass {} · {} workers{}",
+            p.time_left_s,
+            p.passes,
+            p.workers.len(),
+            if p.finished {
+                " · writing outputs"
+            } else {
+                ""
+            }
+        ));
+        if p.finished {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+fn report(s: &Summary, out: &std::path::Path) {
+    println!(
+        "{} frames of {}x{} in {}: mean {:.2} spp (min {}, max {}), {} passes, samples accepted {} / rejected {} / lost {}, outputs ready {:+.2} s from the deadline",
+        s.frames,
+        s.width,
+        s.height,
+        out.display(),
+        s.mean_spp,
+        s.min_spp,
+        s.max_spp,
+        s.passes,
+        s.samples_accepted,
+        s.samples_rejected,
+        s.samples_lost,
+        s.overshoot_s
+    );
+}
+
+async fn serve(a: ServeArgs) -> Result<()> {
+    let spec = resolve(a.run, a.job.as_ref(), &a.out, a.resume)?;
+    let token = Token::load(a.token_file.as_deref())?;
+    let listener = tokio::net::TcpListener::bind(&a.listen)
+        .await
+        .with_context(|| format!("cannot listen on {}", a.listen))?;
+    let cfg = ServeConfig {
+        spec,
+        resume: a.resume,
+        out: a.out.clone(),
+        token,
+        tls: a
+            .tls_cert
+            .zip(a.tls_key)
+            .map(|(cert, key)| TlsFiles { cert, key }),
+        timing: Timing::default(),
+        sizing: JobSizing::default(),
+        linger: Duration::from_secs(3),
+    };
+    let server = Server::prepare(cfg, listener)?;
+    eprintln!("serving on {}", server.local_addr()?);
+    let shared = server.shared();
+    let bar = progress_bar(shared.progress().deadline_s);
+    let follower = tokio::spawn(follow(shared, bar.clone()));
+    let summary = server.run().await?;
+    let _ = follower.await;
+    bar.finish_and_clear();
+    report(&summary, &a.out);
+    Ok(())
+}
+
+fn random_token() -> Result<Token> {
+    let mut b = [0u8; 24];
+    getrandom::fill(&mut b).map_err(|e| anyhow::anyhow!("no randomness for a token: {e}"))?;
+    let hex: String = b.iter().map(|x| format!("{x:02x}")).collect();
+    Ok(Token::new(&hex, "generated")?)
+}
+
+async fn local_run(a: LocalRunArgs) -> Result<()> {
+    if a.workers == 0 {
+        bail!("--workers must be at least 1");
+    }
+    let exe = std::env::current_exe()?;
+    let worker_exe =
+        exe.with_file_name(format!("gridlight-worker{}", std::env::consts::EXE_SUFFIX));
+    if !worker_exe.exists() {
+        bail!(
+            "{} not found beside the master: build it with `cargo build --release -p gridlight-renderer`",
+            worker_exe.display()
+        );
+    }
+    let spec = resolve(a.run, a.job.as_ref(), &a.out, a.resume)?;
+    let token = random_token()?;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    let cfg = ServeConfig {
+        spec,
+        resume: a.resume,
+        out: a.out.clone(),
+        token: token.clone(),
+        tls: None,
+        timing: Timing::default(),
+        sizing: JobSizing::default(),
+        linger: Duration::from_secs(3),
+    };
+    let server = Server::prepare(cfg, listener)?;
+    let url = format!("http://{}", server.local_addr()?);
+    let logs = a.out.join("logs");
+    std::fs::create_dir_all(&logs)?;
+    let mut children = Vec::new();
+    for i in 0..a.workers {
+        let log = std::fs::File::create(logs.join(format!("worker-{i}.log")))?;
+        let child = tokio::process::Command::new(&worker_exe)
+            .args(["connect", "--master", &url, "--name", &format!("local-{i}")])
+            .env(TOKEN_ENV, token.secret())
+            .stdin(std::process::Stdio::null())
+            .stdout(log.try_clone()?)
+            .stderr(log)
+            .kill_on_drop(true)
+            .spawn()
+            .with_context(|| format!("cannot start {}", worker_exe.display()))?;
+        children.push(child);
+    }
+    eprintln!(
+        "rendering with {} local workers (logs in {})",
+        a.workers,
+        logs.display()
+    );
+    let shared = server.shared();
+    let bar = progress_bar(shared.progress().deadline_s);
+    let follower = tokio::spawn(follow(shared, bar.clone()));
+    let summary = server.run().await?;
+    let _ = follower.await;
+    bar.finish_and_clear();
+    for (i, mut c) in children.into_iter().enumerate() {
+        match tokio::time::timeout(Duration::from_secs(10), c.wait()).await {
+            Ok(Ok(st)) if st.success() => {}
+            Ok(Ok(st)) => eprintln!(
+                "warning: worker {i} exited with {st}; see {}",
+                logs.join(format!("worker-{i}.log")).display()
+            ),
+            _ => {
+                let _ = c.kill().await;
+            }
+        }
+    }
+    report(&summary, &a.out);
+    Ok(())
+}
+
 fn main() -> Result<()> {
     match Cli::parse().command {
+        Command::Serve(a) => runtime()?.block_on(serve(a)),
+        Command::Run(a) => runtime()?.block_on(local_run(a)),
         Command::Bench {
             what:
                 Bench::Store {

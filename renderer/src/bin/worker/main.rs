@@ -2,6 +2,9 @@
 //!
 //! - `render`: whole frames to `DIR/frame_NNNN.exr` (channels R, G, B = mean radiance, spp).
 //! - `bench`: samples/s and rays/s on `builtin:cornell` and the Sponza stand-in, as JSON lines.
+//! - `connect`: work for a `gridlight-master` until its run is over.
+
+mod connect;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -28,6 +31,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Work for a gridlight master: get jobs, render them, submit the results, until told to stop.
+    Connect(connect::ConnectArgs),
     /// Render whole frames to DIR/frame_NNNN.exr.
     Render(RenderArgs),
     /// Print samples/s and rays/s (JSON lines) on builtin:cornell and the Sponza stand-in.
@@ -389,6 +394,7 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
+        Command::Connect(a) => connect::connect(a),
         Command::Render(a) => render(a),
         Command::Bench(a) => bench(a),
         Command::Preview { input, output, ev } => {

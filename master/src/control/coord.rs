@@ -1,0 +1,514 @@
+//! The coordinator: the master's decisions behind one lock, free of any networking so that every rule
+//! can be tested directly. Workers register, get jobs under a lease, submit results that are checked
+//! against that lease before anything touches the store, and heartbeat; the reaper turns overdue leases
+//! and silent workers into lost jobs (MQS never retries them).
+
+use std::collections::{HashMap, HashSet};
+
+use gridlight_proto::v1;
+
+use crate::clock::Clock;
+use crate::fault::FaultInjector;
+use crate::sched::{Job, Outcome, Scheduler, SchedulerState, WorkerId};
+use crate::store::ResultBatch;
+
+/// Timing rules of the control plane.
+#[derive(Clone, Debug)]
+pub struct Timing {
+    /// How often workers heartbeat.
+    pub heartbeat_interval: f64,
+    /// A worker silent this long is dropped and its jobs are lost.
+    pub heartbeat_timeout: f64,
+    /// A lease lasts the job's expected time × `lease_factor`, and at least `lease_min` seconds.
+    pub lease_factor: f64,
+    pub lease_min: f64,
+}
+
+impl Default for Timing {
+    fn default() -> Self {
+        Timing {
+            heartbeat_interval: 1.0,
+            heartbeat_timeout: 6.0,
+            lease_factor: 4.0,
+            lease_min: 15.0,
+        }
+    }
+}
+
+/// Why a request was refused; each maps to one gRPC status code.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum Refusal {
+    #[error("session {given} is not this master's session (the master restarted): register again")]
+    Session { given: u64 },
+    #[error("worker {0} is not registered (dropped after missing heartbeats?): register again")]
+    UnknownWorker(u64),
+    #[error("job {0} is not outstanding (never issued, or already answered)")]
+    UnknownJob(u64),
+    #[error("job {job} is leased to another worker, not to worker {worker}")]
+    NotYours { job: u64, worker: u64 },
+    #[error("the lease of job {0} has expired; the job was counted as lost")]
+    LeaseExpired(u64),
+    #[error("the run's deadline has passed; no more results are taken")]
+    RunOver,
+    #[error("malformed result for job {job}: {problem}")]
+    Malformed { job: u64, problem: String },
+}
+
+impl Refusal {
+    pub fn status(&self) -> tonic::Status {
+        let m = self.to_string();
+        match self {
+            Refusal::Session { .. } | Refusal::UnknownWorker(_) => {
+                tonic::Status::failed_precondition(m)
+            }
+            Refusal::UnknownJob(_) => tonic::Status::not_found(m),
+            Refusal::NotYours { .. } => tonic::Status::permission_denied(m),
+            Refusal::LeaseExpired(_) | Refusal::RunOver => tonic::Status::deadline_exceeded(m),
+            Refusal::Malformed { .. } => tonic::Status::invalid_argument(m),
+        }
+    }
+}
+
+/// What a worker asking for work gets.
+#[derive(Debug, PartialEq)]
+pub enum Decision {
+    Job { job: Job, lease_ms: u32 },
+    RetryAfterMs(u32),
+    Stop(String),
+}
+
+/// A result that passed every check: what to add to the store.
+#[derive(Debug)]
+pub enum Verdict {
+    Accepted(ResultBatch),
+    /// The fault model rejected it (counted, nothing stored).
+    Rejected,
+}
+
+#[derive(Debug)]
+struct Lease {
+    job: Job,
+    until: f64,
+}
+
+#[derive(Clone, Debug)]
+struct WorkerEntry {
+    name: String,
+    adapter: String,
+    last_seen: f64,
+    jobs_done: u64,
+}
+
+/// Counters of the run so far.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Counters {
+    pub accepted: u64,
+    pub rejected: u64,
+    pub lost: u64,
+}
+
+/// What the reaper found.
+#[derive(Debug, Default)]
+pub struct Reaped {
+    pub lost_jobs: usize,
+    pub dropped_workers: Vec<u64>,
+    /// True on the call that ended the run.
+    pub just_finished: bool,
+}
+
+pub struct Coordinator {
+    session: u64,
+    sched: Box<dyn Scheduler>,
+    clock: Box<dyn Clock>,
+    /// Seconds since the run's start after which no result is taken (the deadline less the time the
+    /// outputs take to write).
+    accept_until: f64,
+    /// The run's deadline (seconds since start): the fault models' time axis.
+    deadline: f64,
+    faults: FaultInjector,
+    timing: Timing,
+    workers: HashMap<WorkerId, WorkerEntry>,
+    next_worker: u64,
+    leases: HashMap<u64, Lease>,
+    expired: HashSet<u64>,
+    persisted: SchedulerState,
+    counters: Counters,
+    /// Accepted samples per frame.
+    frame_samples: Vec<u64>,
+    frame_pixels: u64,
+    finished: bool,
+}
+
+impl std::fmt::Debug for Coordinator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Coordinator")
+            .field("session", &self.session)
+            .field("workers", &self.workers.len())
+            .field("leases", &self.leases.len())
+            .field("counters", &self.counters)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Coordinator {
+    /// `frame_samples` and `counters` carry what a resumed store already holds.
+    pub fn new(
+        session: u64,
+        sched: Box<dyn Scheduler>,
+        clock: Box<dyn Clock>,
+        accept_until: f64,
+        deadline: f64,
+        faults: FaultInjector,
+        timing: Timing,
+        frame_pixels: u64,
+        frame_samples: Vec<u64>,
+        counters: Counters,
+    ) -> Coordinator {
+        let persisted = sched.state();
+        Coordinator {
+            session,
+            sched,
+            clock,
+            accept_until,
+            deadline,
+            faults,
+            timing,
+            workers: HashMap::new(),
+            next_worker: 1,
+            leases: HashMap::new(),
+            expired: HashSet::new(),
+            persisted,
+            counters,
+            frame_samples,
+            frame_pixels,
+            finished: false,
+        }
+    }
+
+    pub fn session(&self) -> u64 {
+        self.session
+    }
+
+    pub fn now(&self) -> f64 {
+        self.clock.now()
+    }
+
+    pub fn finished(&self) -> bool {
+        self.finished
+    }
+
+    pub fn counters(&self) -> Counters {
+        self.counters
+    }
+
+    pub fn passes(&self) -> u64 {
+        self.sched.passes()
+    }
+
+    pub fn timing(&self) -> &Timing {
+        &self.timing
+    }
+
+    pub fn outstanding(&self) -> usize {
+        self.leases.len()
+    }
+
+    pub fn register(&mut self, name: String, adapter: String) -> u64 {
+        let id = self.next_worker;
+        self.next_worker += 1;
+        let now = self.now();
+        self.workers.insert(
+            id,
+            WorkerEntry {
+                name,
+                adapter,
+                last_seen: now,
+                jobs_done: 0,
+            },
+        );
+        id
+    }
+
+    fn check_worker(&mut self, session: u64, worker: u64) -> Result<(), Refusal> {
+        if session != self.session {
+            return Err(Refusal::Session { given: session });
+        }
+        let now = self.now();
+        match self.workers.get_mut(&worker) {
+            Some(w) => {
+                w.last_seen = now;
+                Ok(())
+            }
+            None => Err(Refusal::UnknownWorker(worker)),
+        }
+    }
+
+    /// `Ok(true)`: the run is over, stop.
+    pub fn heartbeat(&mut self, session: u64, worker: u64) -> Result<bool, Refusal> {
+        self.check_worker(session, worker)?;
+        Ok(self.finished)
+    }
+
+    pub fn leave(&mut self, session: u64, worker: u64) -> Result<(), Refusal> {
+        self.check_worker(session, worker)?;
+        self.drop_worker(worker);
+        Ok(())
+    }
+
+    fn drop_worker(&mut self, worker: u64) -> usize {
+        self.workers.remove(&worker);
+        self.sched.forget(worker);
+        let ids: Vec<u64> = self
+            .leases
+            .iter()
+            .filter(|(_, l)| l.job.worker == worker)
+            .map(|(&id, _)| id)
+            .collect();
+        for id in &ids {
+            self.lose(*id);
+        }
+        ids.len()
+    }
+
+    fn lose(&mut self, id: u64) {
+        if let Some(l) = self.leases.remove(&id) {
+            self.counters.lost += l.job.samples();
+            self.sched.on_outcome(&l.job, Outcome::Lost);
+            self.expired.insert(id);
+        }
+    }
+
+    /// The next job for `worker`. When the returned state is `Some`, it names a pass no job had come
+    /// from before: it must be made durable before the job leaves (so a resumed run never reuses it).
+    pub fn get_job(
+        &mut self,
+        session: u64,
+        worker: u64,
+    ) -> Result<(Decision, Option<SchedulerState>), Refusal> {
+        self.check_worker(session, worker)?;
+        let now = self.now();
+        if self.finished || now >= self.accept_until {
+            return Ok((Decision::Stop("the run's deadline has passed".into()), None));
+        }
+        let Some(job) = self.sched.next_job(worker, now) else {
+            let until = self
+                .sched
+                .retry_at(now)
+                .unwrap_or(self.accept_until)
+                .min(self.accept_until);
+            let ms = ((until - now) * 1000.0).clamp(50.0, 1000.0) as u32;
+            return Ok((Decision::RetryAfterMs(ms), None));
+        };
+        let expected = job.expected_at - job.issued_at;
+        let lease = (expected * self.timing.lease_factor).max(self.timing.lease_min);
+        let lease_ms = (lease * 1000.0).min(u32::MAX as f64) as u32;
+        let state = self.sched.state();
+        let persist = (state.next_pass != self.persisted.next_pass).then(|| {
+            self.persisted = state.clone();
+            state
+        });
+        self.leases.insert(
+            job.id,
+            Lease {
+                job: job.clone(),
+                until: now + lease,
+            },
+        );
+        Ok((Decision::Job { job, lease_ms }, persist))
+    }
+
+    /// First half of a submission (cheap, under the lock): is this result for an outstanding lease of
+    /// this worker? Returns the job's pixel count and spp to check the payload against.
+    pub fn precheck(
+        &mut self,
+        session: u64,
+        worker: u64,
+        job_id: u64,
+    ) -> Result<(usize, u32), Refusal> {
+        self.check_worker(session, worker)?;
+        let l = self.lease_of(worker, job_id)?;
+        Ok((l.job.pixels.len(), l.job.spp))
+    }
+
+    fn lease_of(&mut self, worker: u64, job_id: u64) -> Result<&Lease, Refusal> {
+        let now = self.now();
+        if self.finished || now >= self.accept_until {
+            return Err(Refusal::RunOver);
+        }
+        let Some(l) = self.leases.get(&job_id) else {
+            return Err(if self.expired.contains(&job_id) {
+                Refusal::LeaseExpired(job_id)
+            } else {
+                Refusal::UnknownJob(job_id)
+            });
+        };
+        if l.job.worker != worker {
+            return Err(Refusal::NotYours {
+                job: job_id,
+                worker,
+            });
+        }
+        if now > l.until {
+            self.lose(job_id);
+            return Err(Refusal::LeaseExpired(job_id));
+        }
+        Ok(self.leases.get(&job_id).expect("checked above"))
+    }
+
+    /// Second half (under the lock again, after [`check_payload`] passed): the lease is answered. The
+    /// pixels come from the lease, never from the request, so a worker writes only its own pixels.
+    pub fn commit(
+        &mut self,
+        session: u64,
+        worker: u64,
+        job_id: u64,
+        sums: Vec<[f32; 3]>,
+        counts: Vec<u32>,
+    ) -> Result<Verdict, Refusal> {
+        self.check_worker(session, worker)?;
+        self.lease_of(worker, job_id)?;
+        let now = self.now();
+        let l = self.leases.remove(&job_id).expect("lease_of checked it");
+        if let Some(w) = self.workers.get_mut(&worker) {
+            w.jobs_done += 1;
+        }
+        let samples: u64 = counts.iter().map(|&c| c as u64).sum();
+        if self.faults.reject(now, self.deadline) {
+            self.counters.rejected += samples;
+            self.sched.on_outcome(&l.job, Outcome::Rejected { at: now });
+            return Ok(Verdict::Rejected);
+        }
+        self.counters.accepted += samples;
+        for (p, &c) in l.job.pixels.iter().zip(&counts) {
+            self.frame_samples[(p / self.frame_pixels) as usize] += c as u64;
+        }
+        self.sched.on_outcome(&l.job, Outcome::Accepted { at: now });
+        Ok(Verdict::Accepted(ResultBatch {
+            pixels: l.job.pixels,
+            sums,
+            counts,
+        }))
+    }
+
+    /// Drops silent workers, loses overdue leases, and ends the run at its deadline.
+    pub fn reap(&mut self) -> Reaped {
+        let now = self.now();
+        let mut r = Reaped::default();
+        let silent: Vec<u64> = self
+            .workers
+            .iter()
+            .filter(|(_, w)| now - w.last_seen > self.timing.heartbeat_timeout)
+            .map(|(&id, _)| id)
+            .collect();
+        for id in silent {
+            r.lost_jobs += self.drop_worker(id);
+            r.dropped_workers.push(id);
+        }
+        let overdue: Vec<u64> = self
+            .leases
+            .iter()
+            .filter(|(_, l)| now > l.until)
+            .map(|(&id, _)| id)
+            .collect();
+        r.lost_jobs += overdue.len();
+        for id in overdue {
+            self.lose(id);
+        }
+        if !self.finished && now >= self.accept_until {
+            self.finished = true;
+            r.just_finished = true;
+            let ids: Vec<u64> = self.leases.keys().copied().collect();
+            r.lost_jobs += ids.len();
+            for id in ids {
+                self.lose(id);
+            }
+        }
+        r
+    }
+
+    pub fn scheduler_state(&self) -> SchedulerState {
+        self.sched.state()
+    }
+
+    /// Seconds until no more results are taken.
+    pub fn time_left(&self) -> f64 {
+        (self.accept_until - self.now()).max(0.0)
+    }
+
+    pub fn workers_status(&self) -> Vec<v1::WorkerStatus> {
+        let now = self.now();
+        let mut v: Vec<v1::WorkerStatus> = self
+            .workers
+            .iter()
+            .map(|(&id, w)| v1::WorkerStatus {
+                id,
+                name: w.name.clone(),
+                adapter: w.adapter.clone(),
+                rate: self.sched.worker_rate(id),
+                last_seen_s_ago: now - w.last_seen,
+                jobs_done: w.jobs_done,
+            })
+            .collect();
+        v.sort_by_key(|w| w.id);
+        v
+    }
+
+    /// Mean spp of every frame.
+    pub fn frame_mean_spp(&self) -> Vec<f64> {
+        self.frame_samples
+            .iter()
+            .map(|&s| s as f64 / self.frame_pixels as f64)
+            .collect()
+    }
+}
+
+/// The payload checks (outside the lock): lengths, finite non-negative sums, counts as assigned. A
+/// pixel may have fewer samples than `spp` only for samples the renderer dropped as non-finite, and the
+/// shortfall must equal the `nonfinite` it reports.
+pub fn check_payload(
+    job: u64,
+    n: usize,
+    spp: u32,
+    sums: &[u8],
+    counts: &[u8],
+    nonfinite: u64,
+) -> Result<(Vec<[f32; 3]>, Vec<u32>), Refusal> {
+    let bad = |problem: String| Refusal::Malformed { job, problem };
+    let sums = gridlight_proto::payload::unpack_sums(sums, n).ok_or_else(|| {
+        bad(format!(
+            "sums are {} bytes, the job's {n} pixels need {}",
+            sums.len(),
+            n * 12
+        ))
+    })?;
+    let counts = gridlight_proto::payload::unpack_counts(counts, n, spp).ok_or_else(|| {
+        bad(format!(
+            "counts are {} bytes, the job's {n} pixels need 0 or {}",
+            counts.len(),
+            n * 4
+        ))
+    })?;
+    let mut shortfall = 0u64;
+    for (i, (s, &c)) in sums.iter().zip(&counts).enumerate() {
+        if !s.iter().all(|v| v.is_finite() && *v >= 0.0) {
+            return Err(bad(format!(
+                "pixel {i}: sum {s:?} is not finite and non-negative"
+            )));
+        }
+        if c > spp {
+            return Err(bad(format!(
+                "pixel {i}: {c} samples, the job assigned {spp}"
+            )));
+        }
+        if c == 0 && s.iter().any(|v| *v != 0.0) {
+            return Err(bad(format!("pixel {i}: radiance without samples")));
+        }
+        shortfall += (spp - c) as u64;
+    }
+    if shortfall != nonfinite {
+        return Err(bad(format!(
+            "{shortfall} samples missing from the counts but {nonfinite} reported dropped"
+        )));
+    }
+    Ok((sums, counts))
+}

@@ -1,0 +1,593 @@
+//! `gridlight-master serve`: the gRPC services over the coordinator, the store behind its ingestion
+//! thread, and the run's life: start or resume, hand out work until the deadline, write the outputs.
+
+use std::path::PathBuf;
+use std::pin::Pin;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use gridlight_proto::auth::Token;
+use gridlight_proto::v1::{self, monitor_server, worker_server};
+use gridlight_proto::{MAX_CHUNK, MAX_JOB_PIXELS, MAX_MESSAGE_BYTES, PROTOCOL_VERSION};
+use tokio::net::TcpListener;
+use tokio_stream::Stream;
+use tonic::{Request, Response, Status};
+
+use super::coord::{Coordinator, Counters, Decision, Timing, Verdict, check_payload};
+use super::frame::frame_image;
+use super::spec::{RunSpec, ScenePackage};
+use crate::clock::WallClock;
+use crate::fault::FaultInjector;
+use crate::output::Summary;
+use crate::recon::Reconstruction;
+use crate::run::{RunFacts, write_outputs};
+use crate::sched::{JobSizing, SchedulerState};
+use crate::store::{IngestHandle, Ingestor, RunState, Store};
+use crate::volume::Volume;
+
+/// The store's file name inside the output folder.
+pub const STORE_FILE: &str = "run.store";
+
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error(transparent)]
+    Spec(#[from] super::spec::SpecError),
+    #[error(transparent)]
+    Store(#[from] crate::store::StoreError),
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
+    #[error("{0}")]
+    Other(String),
+}
+
+/// TLS material (PEM).
+#[derive(Clone, Debug)]
+pub struct TlsFiles {
+    pub cert: PathBuf,
+    pub key: PathBuf,
+}
+
+/// How to serve a run.
+#[derive(Clone, Debug)]
+pub struct ServeConfig {
+    /// For a new run; on resume only the deadline (extension) is used from it.
+    pub spec: RunSpec,
+    pub resume: bool,
+    pub out: PathBuf,
+    pub token: Token,
+    pub tls: Option<TlsFiles>,
+    pub timing: Timing,
+    pub sizing: JobSizing,
+    /// How long after the outputs are written the master keeps telling workers to stop.
+    pub linger: Duration,
+}
+
+fn unix_ms() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}
+
+/// Shared by the services, the reaper and the progress reporters.
+pub struct Shared {
+    coord: Mutex<Coordinator>,
+    ingest: IngestHandle,
+    scene: ScenePackage,
+    info: v1::SceneInfo,
+    spec: RunSpec,
+    /// Results accepted by the coordinator but not yet queued to the store.
+    in_flight: AtomicUsize,
+}
+
+impl std::fmt::Debug for Shared {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Shared").finish_non_exhaustive()
+    }
+}
+
+impl Shared {
+    fn coord(&self) -> MutexGuard<'_, Coordinator> {
+        // A panic while holding the lock is a bug; keep serving what state there is.
+        self.coord.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// A progress report, as the monitor service streams it.
+    pub fn progress(&self) -> v1::ProgressUpdate {
+        let c = self.coord();
+        let counters = c.counters();
+        let elapsed = c.now();
+        v1::ProgressUpdate {
+            method: self.spec.method.label().into(),
+            faults: self.spec.faults.label(),
+            width: self.spec.width,
+            height: self.spec.height,
+            first_frame: self.spec.frames.start,
+            frames: self.spec.frames.len() as u32,
+            fps: self.spec.fps,
+            elapsed_s: elapsed,
+            deadline_s: self.spec.deadline,
+            time_left_s: c.time_left(),
+            passes: c.passes(),
+            spp_per_pass: self.spec.spp_per_pass,
+            samples_accepted: counters.accepted,
+            samples_rejected: counters.rejected,
+            samples_lost: counters.lost,
+            frame_mean_spp: c.frame_mean_spp(),
+            workers: c.workers_status(),
+            finished: c.finished(),
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+struct WorkerSvc(Arc<Shared>);
+
+type Res<T> = Result<Response<T>, Status>;
+
+#[tonic::async_trait]
+impl worker_server::Worker for WorkerSvc {
+    async fn register(&self, req: Request<v1::RegisterRequest>) -> Res<v1::RegisterReply> {
+        let r = req.into_inner();
+        if r.protocol != PROTOCOL_VERSION {
+            return Err(Status::failed_precondition(format!(
+                "worker speaks protocol {}, this master {PROTOCOL_VERSION}: update the worker",
+                r.protocol
+            )));
+        }
+        let mut c = self.0.coord();
+        if c.finished() {
+            return Err(Status::unavailable("the run is over"));
+        }
+        let clip = |s: String| s.chars().take(200).collect::<String>();
+        let id = c.register(clip(r.name), clip(r.adapter));
+        Ok(Response::new(v1::RegisterReply {
+            session: c.session(),
+            worker_id: id,
+            heartbeat_interval_ms: (c.timing().heartbeat_interval * 1000.0) as u32,
+            scene: Some(self.0.info.clone()),
+        }))
+    }
+
+    async fn fetch_scene(&self, req: Request<v1::FetchSceneRequest>) -> Res<v1::SceneChunk> {
+        let r = req.into_inner();
+        let pkg = &self.0.scene;
+        if r.bundle_sha256 != pkg.sha256 {
+            return Err(Status::not_found(format!(
+                "this master serves scene {}, not {}",
+                pkg.sha256, r.bundle_sha256
+            )));
+        }
+        let len = pkg.bytes.len() as u64;
+        if r.offset > len || r.length > MAX_CHUNK {
+            return Err(Status::out_of_range(format!(
+                "chunk {}+{} outside the {len}-byte bundle (chunks of at most {MAX_CHUNK})",
+                r.offset, r.length
+            )));
+        }
+        let end = (r.offset + r.length as u64).min(len) as usize;
+        Ok(Response::new(v1::SceneChunk {
+            data: bytes::Bytes::copy_from_slice(&pkg.bytes[r.offset as usize..end]),
+        }))
+    }
+
+    async fn get_job(&self, req: Request<v1::GetJobRequest>) -> Res<v1::GetJobReply> {
+        let r = req.into_inner();
+        let mut c = self.0.coord();
+        let (decision, persist) = c.get_job(r.session, r.worker_id).map_err(|e| e.status())?;
+        if let Some(state) = persist {
+            // Durable before the job leaves; the lock is held so no other job of the pass overtakes.
+            persist_scheduler(&self.0.ingest, state)?;
+        }
+        drop(c);
+        use v1::get_job_reply::Reply;
+        let reply = match decision {
+            Decision::Job { job, lease_ms } => Reply::Job(v1::Job {
+                job_id: job.id,
+                lease_ms,
+                pixels: job.pixels,
+                first_sample: job.first_sample,
+                spp: job.spp,
+            }),
+            Decision::RetryAfterMs(ms) => Reply::RetryAfterMs(ms),
+            Decision::Stop(reason) => Reply::Stop(v1::Stop { reason }),
+        };
+        Ok(Response::new(v1::GetJobReply { reply: Some(reply) }))
+    }
+
+    async fn submit_result(
+        &self,
+        req: Request<v1::SubmitResultRequest>,
+    ) -> Res<v1::SubmitResultReply> {
+        let r = req.into_inner();
+        let (n, spp) = self
+            .0
+            .coord()
+            .precheck(r.session, r.worker_id, r.job_id)
+            .map_err(|e| e.status())?;
+        let nonfinite = r.work.as_ref().map_or(0, |w| w.nonfinite);
+        let (sums, counts) = check_payload(r.job_id, n, spp, &r.sums, &r.counts, nonfinite)
+            .map_err(|e| e.status())?;
+        let verdict = {
+            let mut c = self.0.coord();
+            let v = c
+                .commit(r.session, r.worker_id, r.job_id, sums, counts)
+                .map_err(|e| e.status())?;
+            if matches!(v, Verdict::Accepted(_)) {
+                self.0.in_flight.fetch_add(1, Ordering::SeqCst);
+            }
+            v
+        };
+        match verdict {
+            Verdict::Accepted(batch) => {
+                // Blocks while the ingestion queue is full: backpressure on this worker only.
+                let res = tokio::task::block_in_place(|| self.0.ingest.submit(batch));
+                self.0.in_flight.fetch_sub(1, Ordering::SeqCst);
+                res.map_err(|_| Status::unavailable("the store is closing"))?;
+                Ok(Response::new(v1::SubmitResultReply { accepted: true }))
+            }
+            Verdict::Rejected => Ok(Response::new(v1::SubmitResultReply { accepted: false })),
+        }
+    }
+
+    async fn heartbeat(&self, req: Request<v1::HeartbeatRequest>) -> Res<v1::HeartbeatReply> {
+        let r = req.into_inner();
+        let mut c = self.0.coord();
+        Ok(Response::new(match c.heartbeat(r.session, r.worker_id) {
+            Ok(stop) => v1::HeartbeatReply {
+                stop,
+                reregister: false,
+            },
+            Err(_) if c.finished() => v1::HeartbeatReply {
+                stop: true,
+                reregister: false,
+            },
+            Err(_) => v1::HeartbeatReply {
+                stop: false,
+                reregister: true,
+            },
+        }))
+    }
+
+    async fn leave(&self, req: Request<v1::LeaveRequest>) -> Res<v1::LeaveReply> {
+        let r = req.into_inner();
+        self.0
+            .coord()
+            .leave(r.session, r.worker_id)
+            .map_err(|e| e.status())?;
+        Ok(Response::new(v1::LeaveReply {}))
+    }
+}
+
+fn persist_scheduler(ingest: &IngestHandle, state: SchedulerState) -> Result<(), Status> {
+    let r = tokio::task::block_in_place(|| ingest.persist_state(move |s| s.scheduler = state));
+    match r {
+        Ok(Ok(())) => Ok(()),
+        Ok(Err(e)) => Err(Status::internal(format!(
+            "cannot persist the run state: {e}"
+        ))),
+        Err(_) => Err(Status::unavailable("the store is closing")),
+    }
+}
+
+#[derive(Clone, Debug)]
+struct MonitorSvc(Arc<Shared>);
+
+#[tonic::async_trait]
+impl monitor_server::Monitor for MonitorSvc {
+    type ProgressStream = Pin<Box<dyn Stream<Item = Result<v1::ProgressUpdate, Status>> + Send>>;
+
+    async fn progress(&self, req: Request<v1::ProgressRequest>) -> Res<Self::ProgressStream> {
+        let every = Duration::from_millis(req.into_inner().interval_ms.clamp(50, 10_000) as u64);
+        let (tx, rx) = tokio::sync::mpsc::channel(4);
+        let shared = self.0.clone();
+        tokio::spawn(async move {
+            loop {
+                let p = shared.progress();
+                let last = p.finished;
+                if tx.send(Ok(p)).await.is_err() || last {
+                    break;
+                }
+                tokio::time::sleep(every).await;
+            }
+        });
+        Ok(Response::new(Box::pin(
+            tokio_stream::wrappers::ReceiverStream::new(rx),
+        )))
+    }
+
+    async fn get_frame(&self, req: Request<v1::FrameRequest>) -> Res<v1::FrameImage> {
+        let r = req.into_inner();
+        let spec = &self.0.spec;
+        if !spec.frames.contains(&r.frame) {
+            return Err(Status::out_of_range(format!(
+                "frame {} is outside the run's frames {}..{}",
+                r.frame, spec.frames.start, spec.frames.end
+            )));
+        }
+        let format = v1::FrameFormat::try_from(r.format)
+            .map_err(|_| Status::invalid_argument(format!("unknown frame format {}", r.format)))?;
+        if !r.ev.is_finite() || r.ev.abs() > 64.0 {
+            return Err(Status::invalid_argument("ev must be finite, within ±64"));
+        }
+        let ingest = self.0.ingest.clone();
+        let rel = r.frame - spec.frames.start;
+        let snap = tokio::task::spawn_blocking(move || ingest.snapshot(rel))
+            .await
+            .map_err(|e| Status::internal(e.to_string()))?
+            .map_err(|_| Status::unavailable("the run's store is closed"))?;
+        Ok(Response::new(frame_image(
+            r.frame, &snap, r.width, r.height, format, r.ev,
+        )))
+    }
+}
+
+/// A run being served; [`Server::run`] drives it to its end.
+pub struct Server {
+    shared: Arc<Shared>,
+    ingestor: Ingestor,
+    listener: TcpListener,
+    cfg: ServeConfig,
+    /// Seconds since the start at which the deadline falls.
+    deadline_s: f64,
+    /// The run's start (Unix ms), for the summary.
+    start_unix_ms: u64,
+}
+
+impl std::fmt::Debug for Server {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Server").finish_non_exhaustive()
+    }
+}
+
+/// Time the outputs take to write, kept free before the deadline so they are done by it.
+fn finish_reserve(pixels: u64, deadline: f64) -> f64 {
+    (0.2 + pixels as f64 * 150e-9).min(deadline * 0.1)
+}
+
+impl Server {
+    /// Opens (or creates) the run's store and prepares the services; binds nothing new.
+    pub fn prepare(cfg: ServeConfig, listener: TcpListener) -> Result<Server, ServeError> {
+        std::fs::create_dir_all(&cfg.out)
+            .map_err(|e| ServeError::Other(format!("cannot create {}: {e}", cfg.out.display())))?;
+        let path = cfg.out.join(STORE_FILE);
+        let now_ms = unix_ms();
+        let (store, spec, pkg) = if cfg.resume {
+            if !path.exists() {
+                return Err(ServeError::Other(format!(
+                    "--resume: no run in {} (no {STORE_FILE})",
+                    cfg.out.display()
+                )));
+            }
+            let mut store = Store::open(&path)?;
+            let spec = cfg.spec.clone();
+            let pkg = spec.package()?;
+            if pkg.sha256 != store.keys().scene.bundle_sha256 {
+                return Err(ServeError::Other(format!(
+                    "the scene files of {} changed since the run began (bundle {} ≠ {})",
+                    spec.scene,
+                    pkg.sha256,
+                    store.keys().scene.bundle_sha256
+                )));
+            }
+            if spec.deadline > 0.0 {
+                let st = store.state_mut();
+                st.deadline_unix_ms = st
+                    .deadline_unix_ms
+                    .max(now_ms + (spec.deadline * 1000.0) as u64);
+            }
+            (store, spec, pkg)
+        } else {
+            let spec = cfg.spec.clone();
+            let pkg = spec.package()?;
+            let state = RunState {
+                deadline_unix_ms: now_ms + (spec.deadline * 1000.0) as u64,
+                started_unix_ms: now_ms,
+                ..RunState::default()
+            };
+            let store = Store::create(&path, spec.run_keys(&pkg), state)?;
+            (store, spec, pkg)
+        };
+        let mut store = store;
+        let st = store.state().clone();
+        let deadline_s = (st.deadline_unix_ms as f64 - st.started_unix_ms as f64) / 1000.0;
+        let spec = RunSpec {
+            deadline: deadline_s,
+            ..spec
+        };
+        let k = store.keys().clone();
+        let volume = Volume::new(k.width, k.height, k.frames)
+            .map_err(|e| ServeError::Other(e.to_string()))?;
+        let frame_pixels = k.width as u64 * k.height as u64;
+        let frame_samples: Vec<u64> = store
+            .records()
+            .chunks(frame_pixels as usize)
+            .map(|f| f.iter().map(|r| r.count as u64).sum())
+            .collect();
+        let accept_until = deadline_s - finish_reserve(volume.len(), deadline_s);
+        let sizing = JobSizing {
+            max_pixels: cfg.sizing.max_pixels.min(MAX_JOB_PIXELS),
+            ..cfg.sizing.clone()
+        };
+        let sched = k.method.scheduler(
+            volume,
+            k.spp_per_pass,
+            accept_until,
+            sizing,
+            Some(&st.scheduler),
+        );
+        let clock =
+            WallClock::started_ago((now_ms.saturating_sub(st.started_unix_ms)) as f64 / 1000.0);
+        let counters = Counters {
+            accepted: st.samples_accepted,
+            rejected: st.samples_rejected,
+            lost: st.samples_lost,
+        };
+        let mut session_bytes = [0u8; 8];
+        getrandom::fill(&mut session_bytes)
+            .map_err(|e| ServeError::Other(format!("no randomness for the session id: {e}")))?;
+        let coord = Coordinator::new(
+            u64::from_le_bytes(session_bytes),
+            sched,
+            Box::new(clock),
+            accept_until,
+            deadline_s,
+            // A resumed run draws its faults afresh: the stream is seeded by the session too.
+            FaultInjector::new(
+                k.faults,
+                k.seed
+                    ^ if cfg.resume {
+                        u64::from_le_bytes(session_bytes)
+                    } else {
+                        0
+                    },
+            ),
+            cfg.timing.clone(),
+            frame_pixels,
+            frame_samples,
+            counters,
+        );
+        store.write_state()?;
+        let ingestor = Ingestor::start(store, 64, Duration::from_secs(2));
+        let shared = Arc::new(Shared {
+            coord: Mutex::new(coord),
+            ingest: ingestor.handle(),
+            info: spec.scene_info(&pkg),
+            scene: pkg,
+            spec,
+            in_flight: AtomicUsize::new(0),
+        });
+        Ok(Server {
+            shared,
+            ingestor,
+            listener,
+            cfg,
+            deadline_s,
+            start_unix_ms: st.started_unix_ms,
+        })
+    }
+
+    pub fn shared(&self) -> Arc<Shared> {
+        self.shared.clone()
+    }
+
+    pub fn local_addr(&self) -> std::io::Result<std::net::SocketAddr> {
+        self.listener.local_addr()
+    }
+
+    /// Serves until the deadline, then writes the outputs and returns the summary.
+    pub async fn run(self) -> Result<Summary, ServeError> {
+        let Server {
+            shared,
+            ingestor,
+            listener,
+            cfg,
+            deadline_s,
+            start_unix_ms,
+        } = self;
+        let interceptor = cfg.token.server_interceptor();
+        let worker = worker_server::WorkerServer::new(WorkerSvc(shared.clone()))
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES);
+        let monitor = monitor_server::MonitorServer::new(MonitorSvc(shared.clone()))
+            .max_decoding_message_size(1 << 20)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES);
+        let mut builder = tonic::transport::Server::builder()
+            .tcp_nodelay(true)
+            .http2_keepalive_interval(Some(Duration::from_secs(10)));
+        if let Some(tls) = &cfg.tls {
+            let read = |p: &PathBuf| {
+                std::fs::read(p).map_err(|e| ServeError::Other(format!("{}: {e}", p.display())))
+            };
+            let identity = tonic::transport::Identity::from_pem(read(&tls.cert)?, read(&tls.key)?);
+            builder = builder
+                .tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))
+                .map_err(|e| ServeError::Other(format!("TLS: {e}")))?;
+        }
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let router = builder
+            .add_service(tonic::service::interceptor::InterceptedService::new(
+                worker,
+                interceptor.clone(),
+            ))
+            .add_service(tonic::service::interceptor::InterceptedService::new(
+                monitor,
+                interceptor,
+            ));
+        let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
+        let server = tokio::spawn(async move {
+            router
+                .serve_with_incoming_shutdown(incoming, async {
+                    let _ = stop_rx.await;
+                })
+                .await
+        });
+
+        // The reaper: overdue leases and silent workers become lost jobs; the deadline ends the run.
+        let mut last_counters = Counters::default();
+        loop {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+            let (reaped, counters) = {
+                let mut c = shared.coord();
+                (c.reap(), c.counters())
+            };
+            if counters != last_counters {
+                last_counters = counters;
+                let _ = shared.ingest.update_state(move |s| {
+                    s.samples_rejected = counters.rejected;
+                    s.samples_lost = counters.lost;
+                });
+            }
+            if reaped.just_finished {
+                break;
+            }
+            if server.is_finished() {
+                return Err(ServeError::Other(
+                    "the gRPC server stopped unexpectedly".into(),
+                ));
+            }
+        }
+        let stopped_at = unix_ms();
+        // Results the coordinator accepted just before the deadline are queued before the store closes.
+        for _ in 0..200 {
+            if shared.in_flight.load(Ordering::SeqCst) == 0 {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        let counters = shared.coord().counters();
+        let passes = shared.coord().passes();
+        let scheduler = shared.coord().scheduler_state();
+        let _ = shared.ingest.update_state(move |s| {
+            s.samples_rejected = counters.rejected;
+            s.samples_lost = counters.lost;
+            s.scheduler = scheduler;
+        });
+        let out = cfg.out.clone();
+        let summary = tokio::task::spawn_blocking(move || -> Result<Summary, ServeError> {
+            let store = ingestor.finish()?;
+            let mut summary = write_outputs(
+                &store,
+                &out,
+                Reconstruction::SpatioTemporal,
+                &RunFacts {
+                    deadline_s,
+                    elapsed_s: (stopped_at.saturating_sub(start_unix_ms)) as f64 / 1000.0,
+                    passes,
+                },
+            )?;
+            store.close()?;
+            let done = unix_ms();
+            summary.overshoot_s = (done as f64 - start_unix_ms as f64) / 1000.0 - deadline_s;
+            crate::output::write_summary(&out, &summary)?;
+            Ok(summary)
+        })
+        .await
+        .map_err(|e| ServeError::Other(format!("writing outputs: {e}")))??;
+        // Keep answering "stop" for a moment so every live worker hears it and exits cleanly.
+        tokio::time::sleep(cfg.linger).await;
+        let _ = stop_tx.send(());
+        let _ = tokio::time::timeout(Duration::from_secs(5), server).await;
+        Ok(summary)
+    }
+}

@@ -1,0 +1,77 @@
+//! Result payloads: per pixel RGB sums as little-endian `f32 × 3` and sample counts as little-endian
+//! `u32`, both in job order. Raw bytes instead of `repeated float` because a master ingests tens of
+//! millions of them per second and a copy is all a decode should cost.
+
+/// Packs RGB sums.
+pub fn pack_sums(sums: &[[f32; 3]]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(sums.len() * 12);
+    for s in sums {
+        for c in s {
+            out.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    out
+}
+
+/// Packs counts; all equal to `spp` packs to nothing (the wire's "spp each").
+pub fn pack_counts(counts: &[u32], spp: u32) -> Vec<u8> {
+    if counts.iter().all(|&c| c == spp) {
+        return Vec::new();
+    }
+    counts.iter().flat_map(|c| c.to_le_bytes()).collect()
+}
+
+/// Unpacks `n` RGB sums, or `None` when `bytes` is not exactly `12·n` long.
+pub fn unpack_sums(bytes: &[u8], n: usize) -> Option<Vec<[f32; 3]>> {
+    if bytes.len() != n.checked_mul(12)? {
+        return None;
+    }
+    Some(
+        bytes
+            .chunks_exact(12)
+            .map(|c| {
+                let f = |i: usize| f32::from_le_bytes(c[i..i + 4].try_into().unwrap());
+                [f(0), f(4), f(8)]
+            })
+            .collect(),
+    )
+}
+
+/// Unpacks `n` counts (empty bytes: `spp` each), or `None` when the length is neither 0 nor `4·n`.
+pub fn unpack_counts(bytes: &[u8], n: usize, spp: u32) -> Option<Vec<u32>> {
+    if bytes.is_empty() {
+        return Some(vec![spp; n]);
+    }
+    if bytes.len() != n.checked_mul(4)? {
+        return None;
+    }
+    Some(
+        bytes
+            .chunks_exact(4)
+            .map(|c| u32::from_le_bytes(c.try_into().unwrap()))
+            .collect(),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_and_lengths() {
+        let sums = vec![[1.0, -2.5, f32::NAN], [0.0, 3.0, 1e30]];
+        let b = pack_sums(&sums);
+        assert_eq!(b.len(), 24);
+        let back = unpack_sums(&b, 2).unwrap();
+        assert_eq!(back[0][..2], sums[0][..2]);
+        assert!(back[0][2].is_nan());
+        assert_eq!(back[1], sums[1]);
+        assert!(unpack_sums(&b, 3).is_none());
+        assert!(unpack_sums(&b[..23], 2).is_none());
+        assert_eq!(pack_counts(&[4, 4, 4], 4), Vec::<u8>::new());
+        assert_eq!(unpack_counts(&[], 3, 4).unwrap(), vec![4, 4, 4]);
+        let c = pack_counts(&[4, 3], 4);
+        assert_eq!(unpack_counts(&c, 2, 4).unwrap(), vec![4, 3]);
+        assert!(unpack_counts(&c, 3, 4).is_none());
+    }
+}

@@ -1,0 +1,481 @@
+//! `gridlight-worker connect`: a worker of a gridlight master. Registers, downloads the scene by its
+//! content hash (cached across runs), builds it once, then loops get → render → submit until the master
+//! says stop. A master that goes away is waited for with backoff; a restarted master (new session) is
+//! registered with again, reusing the built scene when its hash is unchanged.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow, bail};
+use clap::Args;
+use glam::Vec3;
+use gridlight_proto::auth::Token;
+use gridlight_proto::bundle::{Bundle, sha256_hex};
+use gridlight_proto::v1::{self, worker_client::WorkerClient};
+use gridlight_proto::{MAX_CHUNK, MAX_MESSAGE_BYTES, PROTOCOL_VERSION, payload};
+use gridlight_renderer::scene::camera::parse_floats;
+use gridlight_renderer::{
+    CameraOverride, Gpu, MaterialMode, PixelBatch, PixelRef, RenderSettings, Renderer,
+    RendererOptions, Scene, SceneSource, SceneSpec,
+};
+use tonic::Code;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
+
+#[derive(Args)]
+pub struct ConnectArgs {
+    /// The master's URL, e.g. http://master:7878 (https:// with --tls-ca).
+    #[arg(long)]
+    master: String,
+    /// File holding the shared token (else GRIDLIGHT_TOKEN).
+    #[arg(long)]
+    token_file: Option<PathBuf>,
+    /// CA certificate (PEM) that signed the master's TLS certificate.
+    #[arg(long)]
+    tls_ca: Option<PathBuf>,
+    /// Name shown by the master and viewers [default: host name and process id].
+    #[arg(long)]
+    name: Option<String>,
+    /// Scene cache [default: $GRIDLIGHT_CACHE, else ~/.cache/gridlight].
+    #[arg(long)]
+    cache: Option<PathBuf>,
+    /// Give up after the master has been unreachable this many seconds.
+    #[arg(long, default_value_t = 600.0)]
+    max_wait: f64,
+}
+
+type Client = WorkerClient<InterceptedService<Channel, gridlight_proto::auth::Attach>>;
+
+/// Why a session with the master ended.
+enum End {
+    /// The run is over: exit 0.
+    Stop,
+    /// Register again (master restarted, or this worker was dropped).
+    Reregister,
+    /// The connection broke: reconnect with backoff.
+    Disconnected(String),
+}
+
+fn cache_dir(explicit: Option<PathBuf>) -> PathBuf {
+    explicit
+        .or_else(|| std::env::var_os("GRIDLIGHT_CACHE").map(PathBuf::from))
+        .or_else(|| std::env::var_os("XDG_CACHE_HOME").map(|d| PathBuf::from(d).join("gridlight")))
+        .or_else(|| std::env::var_os("HOME").map(|d| PathBuf::from(d).join(".cache/gridlight")))
+        .unwrap_or_else(|| std::env::temp_dir().join("gridlight-cache"))
+}
+
+fn default_name() -> String {
+    let host = std::fs::read_to_string("/etc/hostname")
+        .ok()
+        .map(|s| s.trim().to_owned())
+        .filter(|s| !s.is_empty())
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .unwrap_or_else(|| "worker".into());
+    format!("{host}:{}", std::process::id())
+}
+
+/// A status the worker cannot get past: the token is wrong.
+fn fatal(s: &tonic::Status) -> Option<anyhow::Error> {
+    (s.code() == Code::Unauthenticated).then(|| {
+        anyhow!(
+            "unauthenticated: the master refused the token ({}); check --token-file / GRIDLIGHT_TOKEN",
+            s.message()
+        )
+    })
+}
+
+struct Built {
+    sha: String,
+    renderer: Renderer,
+    info: v1::SceneInfo,
+}
+
+pub fn connect(args: ConnectArgs) -> Result<()> {
+    let token = Token::load(args.token_file.as_deref())?;
+    let mut endpoint = Endpoint::from_shared(args.master.clone())
+        .with_context(|| format!("--master {}: not a URL", args.master))?
+        .connect_timeout(Duration::from_secs(5))
+        .tcp_nodelay(true)
+        .http2_keep_alive_interval(Duration::from_secs(10));
+    if let Some(ca) = &args.tls_ca {
+        let pem = std::fs::read(ca).with_context(|| format!("cannot read {}", ca.display()))?;
+        endpoint = endpoint
+            .tls_config(ClientTlsConfig::new().ca_certificate(Certificate::from_pem(pem)))
+            .context("TLS configuration")?;
+    }
+    let name = args.name.clone().unwrap_or_else(default_name);
+    let cache = cache_dir(args.cache.clone());
+    let gpu = Gpu::new()?;
+    eprintln!("{name}: adapter {}", gpu.describe());
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .thread_name("worker-rpc")
+        .build()?;
+    rt.block_on(async move {
+        let mut built: Option<Built> = None;
+        let mut backoff = Duration::from_millis(250);
+        let mut unreachable_since: Option<Instant> = None;
+        loop {
+            let channel = match endpoint.connect().await {
+                Ok(c) => c,
+                Err(e) => {
+                    let since = *unreachable_since.get_or_insert_with(Instant::now);
+                    if since.elapsed().as_secs_f64() > args.max_wait {
+                        bail!(
+                            "the master at {} has been unreachable for {:.0} s: {e}",
+                            args.master,
+                            args.max_wait
+                        );
+                    }
+                    eprintln!("{name}: master unreachable ({e}); retrying in {backoff:?}");
+                    tokio::time::sleep(backoff).await;
+                    backoff = (backoff * 2).min(Duration::from_secs(5));
+                    continue;
+                }
+            };
+            let client: Client =
+                WorkerClient::with_interceptor(channel, token.client_interceptor())
+                    .max_decoding_message_size(MAX_MESSAGE_BYTES)
+                    .max_encoding_message_size(MAX_MESSAGE_BYTES);
+            match session(client, &gpu, &name, &cache, &mut built).await {
+                Ok(End::Stop) => {
+                    eprintln!("{name}: the master says the run is over");
+                    return Ok(());
+                }
+                Ok(End::Reregister) => {
+                    unreachable_since = None;
+                    backoff = Duration::from_millis(250);
+                }
+                Ok(End::Disconnected(why)) => {
+                    eprintln!("{name}: lost the master ({why}); reconnecting");
+                    unreachable_since.get_or_insert_with(Instant::now);
+                    tokio::time::sleep(backoff).await;
+                    backoff = (backoff * 2).min(Duration::from_secs(5));
+                }
+                Err(e) => return Err(e),
+            }
+        }
+    })
+}
+
+/// Maps a status to how the session ends (or a fatal error).
+fn ended(s: tonic::Status) -> Result<End> {
+    if let Some(e) = fatal(&s) {
+        return Err(e);
+    }
+    Ok(match s.code() {
+        Code::FailedPrecondition => End::Reregister,
+        _ => End::Disconnected(format!("{}: {}", s.code(), s.message())),
+    })
+}
+
+async fn session(
+    mut client: Client,
+    gpu: &Gpu,
+    name: &str,
+    cache: &Path,
+    built: &mut Option<Built>,
+) -> Result<End> {
+    let reg = match client
+        .register(v1::RegisterRequest {
+            name: name.to_owned(),
+            adapter: gpu.info.name.clone(),
+            backend: format!("{:?}", gpu.info.backend),
+            rate_samples_per_s: 0.0,
+            protocol: PROTOCOL_VERSION,
+        })
+        .await
+    {
+        Ok(r) => r.into_inner(),
+        Err(s) => return ended(s),
+    };
+    let info = reg
+        .scene
+        .ok_or_else(|| anyhow!("the master sent no scene"))?;
+    let (session, worker_id) = (reg.session, reg.worker_id);
+    eprintln!("{name}: registered as worker {worker_id}");
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let rereg = Arc::new(AtomicBool::new(false));
+    let beat = {
+        let mut c = client.clone();
+        let (stop, rereg) = (stop.clone(), rereg.clone());
+        let every = Duration::from_millis(reg.heartbeat_interval_ms.clamp(100, 60_000) as u64);
+        tokio::spawn(async move {
+            loop {
+                tokio::time::sleep(every).await;
+                match c
+                    .heartbeat(v1::HeartbeatRequest { session, worker_id })
+                    .await
+                {
+                    Ok(r) => {
+                        let r = r.into_inner();
+                        if r.stop {
+                            stop.store(true, Ordering::SeqCst);
+                        }
+                        if r.reregister {
+                            rereg.store(true, Ordering::SeqCst);
+                        }
+                    }
+                    Err(_) => {} // the job loop notices a broken connection itself
+                }
+            }
+        })
+    };
+    let _guard = AbortOnDrop(beat);
+
+    if built
+        .as_ref()
+        .is_none_or(|b| b.sha != info.bundle_sha256 || b.info != info)
+    {
+        *built = None;
+        let dir = match fetch_scene(&mut client, &info, cache).await {
+            Ok(d) => d,
+            Err(Fetch::Status(s)) => return ended(s),
+            Err(Fetch::Other(e)) => return Err(e),
+        };
+        let t = Instant::now();
+        let scene = build_scene(&info, &dir)?;
+        for w in &scene.warnings {
+            eprintln!("{name}: warning: {w}");
+        }
+        let mut renderer = tokio::task::block_in_place(|| {
+            Renderer::with_options(
+                &gpu.device,
+                &gpu.queue,
+                &scene,
+                RendererOptions::for_adapter(&gpu.info),
+            )
+        })?;
+        // Compile every pipeline now, not inside the first lease.
+        tokio::task::block_in_place(|| {
+            renderer.render(&PixelBatch {
+                pixels: vec![PixelRef {
+                    frame: info.first_frame,
+                    x: 0,
+                    y: 0,
+                }],
+                first_sample: 0,
+                spp: 1,
+            })
+        })?;
+        eprintln!("{name}: scene ready in {:.1} s", t.elapsed().as_secs_f64());
+        *built = Some(Built {
+            sha: info.bundle_sha256.clone(),
+            renderer,
+            info: info.clone(),
+        });
+    }
+    let b = built.as_mut().expect("built above");
+    let (w, h) = (info.width as u64, info.height as u64);
+    let volume = w * h * info.frame_count as u64;
+    loop {
+        if stop.load(Ordering::SeqCst) {
+            return Ok(End::Stop);
+        }
+        if rereg.load(Ordering::SeqCst) {
+            return Ok(End::Reregister);
+        }
+        let reply = match client
+            .get_job(v1::GetJobRequest { session, worker_id })
+            .await
+        {
+            Ok(r) => r.into_inner(),
+            Err(s) => return ended(s),
+        };
+        let job = match reply.reply {
+            Some(v1::get_job_reply::Reply::Job(j)) => j,
+            Some(v1::get_job_reply::Reply::RetryAfterMs(ms)) => {
+                tokio::time::sleep(Duration::from_millis(ms.min(10_000) as u64)).await;
+                continue;
+            }
+            Some(v1::get_job_reply::Reply::Stop(_)) => return Ok(End::Stop),
+            None => bail!("the master sent an empty reply"),
+        };
+        if let Some(&bad) = job.pixels.iter().find(|&&p| p >= volume) {
+            eprintln!(
+                "{name}: job {} names pixel {bad} outside the volume: skipped",
+                job.job_id
+            );
+            continue;
+        }
+        let batch = PixelBatch {
+            pixels: job
+                .pixels
+                .iter()
+                .map(|&p| PixelRef {
+                    frame: info.first_frame + (p / (w * h)) as u32,
+                    x: (p % w) as u32,
+                    y: (p % (w * h) / w) as u32,
+                })
+                .collect(),
+            first_sample: job.first_sample,
+            spp: job.spp,
+        };
+        let t = Instant::now();
+        let r = tokio::task::block_in_place(|| b.renderer.render(&batch))?;
+        let secs = t.elapsed().as_secs_f64();
+        if stop.load(Ordering::SeqCst) {
+            return Ok(End::Stop);
+        }
+        let req = v1::SubmitResultRequest {
+            session,
+            worker_id,
+            job_id: job.job_id,
+            sums: payload::pack_sums(&r.sums).into(),
+            counts: payload::pack_counts(&r.counts, job.spp).into(),
+            work: Some(v1::WorkCounters {
+                rays: r.work.rays,
+                shadow_rays: r.work.shadow_rays,
+                samples: r.work.samples,
+                nonfinite: r.work.nonfinite,
+            }),
+            render_seconds: secs,
+        };
+        match client.submit_result(req).await {
+            Ok(_) => {}
+            Err(s) => match s.code() {
+                // This job is gone (late, or the run ended); the next one may not be.
+                Code::DeadlineExceeded
+                | Code::NotFound
+                | Code::PermissionDenied
+                | Code::InvalidArgument => {
+                    eprintln!(
+                        "{name}: result of job {} refused: {}",
+                        job.job_id,
+                        s.message()
+                    );
+                }
+                _ => return ended(s),
+            },
+        }
+    }
+}
+
+struct AbortOnDrop(tokio::task::JoinHandle<()>);
+
+impl Drop for AbortOnDrop {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
+}
+
+enum Fetch {
+    Status(tonic::Status),
+    Other(anyhow::Error),
+}
+
+impl From<anyhow::Error> for Fetch {
+    fn from(e: anyhow::Error) -> Self {
+        Fetch::Other(e)
+    }
+}
+
+/// The unpacked scene folder for `info`, downloading and checking the bundle unless it is cached.
+async fn fetch_scene(
+    client: &mut Client,
+    info: &v1::SceneInfo,
+    cache: &Path,
+) -> Result<PathBuf, Fetch> {
+    let sha = &info.bundle_sha256;
+    // The hash names a folder: accept exactly 64 lowercase hex digits and nothing else.
+    if sha.len() != 64
+        || !sha
+            .bytes()
+            .all(|c| c.is_ascii_digit() || (b'a'..=b'f').contains(&c))
+    {
+        return Err(anyhow!("the master sent a malformed scene hash").into());
+    }
+    let dir = cache.join("scenes").join(sha);
+    if dir.join(".complete").exists() {
+        return Ok(dir);
+    }
+    if info.bundle_size > gridlight_proto::bundle::MAX_BUNDLE_BYTES {
+        return Err(anyhow!(
+            "the scene bundle ({} bytes) is larger than this worker accepts",
+            info.bundle_size
+        )
+        .into());
+    }
+    let mut bytes = Vec::with_capacity(info.bundle_size as usize);
+    while (bytes.len() as u64) < info.bundle_size {
+        let chunk = client
+            .fetch_scene(v1::FetchSceneRequest {
+                bundle_sha256: sha.clone(),
+                offset: bytes.len() as u64,
+                length: MAX_CHUNK,
+            })
+            .await
+            .map_err(Fetch::Status)?
+            .into_inner();
+        if chunk.data.is_empty() {
+            return Err(anyhow!("the master sent an empty scene chunk").into());
+        }
+        bytes.extend_from_slice(&chunk.data);
+    }
+    if bytes.len() as u64 != info.bundle_size || sha256_hex(&bytes) != *sha {
+        return Err(
+            anyhow!("the scene bundle does not match its hash (damaged in transit?)").into(),
+        );
+    }
+    let bundle = Bundle::decode(&bytes).map_err(anyhow::Error::from)?;
+    let tmp = cache
+        .join("scenes")
+        .join(format!("{sha}.tmp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+    bundle.unpack_into(&tmp).map_err(anyhow::Error::from)?;
+    std::fs::write(tmp.join(".complete"), b"").context("scene cache")?;
+    if std::fs::rename(&tmp, &dir).is_err() {
+        // Another worker on this machine unpacked it first.
+        let _ = std::fs::remove_dir_all(&tmp);
+        if !dir.join(".complete").exists() {
+            return Err(anyhow!("cannot place the scene in {}", dir.display()).into());
+        }
+    }
+    Ok(dir)
+}
+
+fn build_scene(info: &v1::SceneInfo, dir: &Path) -> Result<Scene> {
+    let source = if info.entry.starts_with("builtin:") {
+        SceneSource::parse(&info.entry)?
+    } else {
+        gridlight_proto::bundle::check_name(&info.entry)?;
+        SceneSource::File(dir.join(&info.entry))
+    };
+    let up = Vec3::from(parse_floats::<3>(&info.up).map_err(anyhow::Error::msg)?);
+    let camera = if info.camera_path.is_empty() {
+        CameraOverride::None
+    } else {
+        CameraOverride::parse_path(&info.camera_path, up, info.yfov).map_err(anyhow::Error::msg)?
+    };
+    let env: [f32; 3] = info.env.as_slice().try_into().map_err(|_| {
+        anyhow!(
+            "the master sent an environment of {} values",
+            info.env.len()
+        )
+    })?;
+    let materials = match info.materials.as_str() {
+        "pbr" => MaterialMode::Pbr,
+        "lambert" => MaterialMode::Lambert,
+        m => bail!("unknown materials '{m}'"),
+    };
+    let spec = SceneSpec {
+        source,
+        frames: info.first_frame..info.first_frame + info.frame_count,
+        fps: info.fps,
+        camera,
+        env,
+        settings: RenderSettings {
+            width: info.width,
+            height: info.height,
+            max_depth: info.max_depth,
+            materials,
+            seed: info.seed,
+        },
+    };
+    Ok(Scene::build(&spec)?)
+}
