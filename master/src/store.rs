@@ -563,7 +563,6 @@ impl Ingestor {
         let thread = self.thread.take().expect("finish once");
         // Handles may still exist (network tasks winding down): stop explicitly.
         let _ = self.tx.send(Command::Stop);
-        drop(self);
         thread.join().expect("the ingestion thread does not panic")
     }
 }
@@ -623,10 +622,9 @@ impl IngestHandle {
 
 impl Drop for Ingestor {
     fn drop(&mut self) {
-        // Dropping the sender ends the consumer loop once the queue is drained.
-        let (tx, _) = sync_channel(1);
-        drop(std::mem::replace(&mut self.tx, tx));
+        // Handles may outlive the ingestor: stop the consumer explicitly once the queue is drained.
         if let Some(t) = self.thread.take() {
+            let _ = self.tx.send(Command::Stop);
             let _ = t.join();
         }
     }
@@ -647,7 +645,13 @@ fn consume(
     // A store that fits the resident budget whole never needs flushing for memory's sake.
     let budget_bound = store.pixels() * RECORD_SIZE > (MAX_UPDATES_BETWEEN_FLUSHES as u64) * 4096;
     loop {
-        let cmd = match rx.recv_timeout(flush_every.saturating_sub(last_flush.elapsed())) {
+        // Nothing dirty: nothing to flush on time, so just wait (a zero timeout would spin).
+        let wait = if dirty {
+            flush_every.saturating_sub(last_flush.elapsed())
+        } else {
+            flush_every
+        };
+        let cmd = match rx.recv_timeout(wait) {
             Ok(c) => Some(c),
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) => None,
             Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,

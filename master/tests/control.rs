@@ -1,0 +1,598 @@
+//! The control plane in-process on 127.0.0.1:0 with hand-written clients (no GPU): the token on every
+//! RPC, every kind of malformed or misdirected result refused with its status and the store untouched,
+//! leases, the deadline, scene download by hash, and a resumed run that never counts a sample twice.
+
+use std::time::Duration;
+
+use gridlight_master::control::coord::Timing;
+use gridlight_master::control::serve::{STORE_FILE, ServeConfig, Server};
+use gridlight_master::control::spec::RunArgs;
+use gridlight_master::sched::JobSizing;
+use gridlight_master::store::Store;
+use gridlight_proto::PROTOCOL_VERSION;
+use gridlight_proto::auth::{Attach, Token};
+use gridlight_proto::bundle::{Bundle, sha256_hex};
+use gridlight_proto::payload::{pack_counts, pack_sums};
+use gridlight_proto::v1::{self, monitor_client::MonitorClient, worker_client::WorkerClient};
+use tonic::Code;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::Channel;
+
+type Worker = WorkerClient<InterceptedService<Channel, Attach>>;
+type Monitor = MonitorClient<InterceptedService<Channel, Attach>>;
+
+struct Running {
+    url: String,
+    out: tempfile::TempDir,
+    task: tokio::task::JoinHandle<
+        Result<gridlight_master::output::Summary, gridlight_master::control::serve::ServeError>,
+    >,
+}
+
+const TOKEN: &str = "test-token-0123456789";
+
+async fn start(
+    args: RunArgs,
+    timing: Timing,
+    out: Option<tempfile::TempDir>,
+    resume: bool,
+) -> Running {
+    let out = out.unwrap_or_else(|| tempfile::tempdir().unwrap());
+    let spec = if resume {
+        let store = Store::open(&out.path().join(STORE_FILE)).unwrap();
+        args.resume(store.keys()).unwrap()
+    } else {
+        args.resolve().unwrap()
+    };
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let cfg = ServeConfig {
+        spec,
+        resume,
+        out: out.path().to_path_buf(),
+        token: Token::new(TOKEN, "test").unwrap(),
+        tls: None,
+        timing,
+        sizing: JobSizing {
+            min_pixels: 16,
+            ..JobSizing::default()
+        },
+        linger: Duration::from_millis(100),
+    };
+    let server = Server::prepare(cfg, listener).unwrap();
+    let url = format!("http://{}", server.local_addr().unwrap());
+    let task = tokio::spawn(server.run());
+    Running { url, out, task }
+}
+
+async fn clients(url: &str, token: &str) -> (Worker, Monitor) {
+    let ch = Channel::from_shared(url.to_owned())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let t = Token::new(token, "test").unwrap();
+    (
+        WorkerClient::with_interceptor(ch.clone(), t.client_interceptor())
+            .max_decoding_message_size(64 << 20)
+            .max_encoding_message_size(64 << 20),
+        MonitorClient::with_interceptor(ch, t.client_interceptor()),
+    )
+}
+
+async fn register(w: &mut Worker) -> (u64, u64, v1::SceneInfo) {
+    let r = w
+        .register(v1::RegisterRequest {
+            name: "test".into(),
+            adapter: "none".into(),
+            backend: "none".into(),
+            rate_samples_per_s: 0.0,
+            protocol: PROTOCOL_VERSION,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    (r.session, r.worker_id, r.scene.unwrap())
+}
+
+async fn job(w: &mut Worker, session: u64, worker_id: u64) -> v1::Job {
+    for _ in 0..100 {
+        match w
+            .get_job(v1::GetJobRequest { session, worker_id })
+            .await
+            .unwrap()
+            .into_inner()
+            .reply
+            .unwrap()
+        {
+            v1::get_job_reply::Reply::Job(j) => return j,
+            v1::get_job_reply::Reply::RetryAfterMs(ms) => {
+                tokio::time::sleep(Duration::from_millis(ms as u64)).await
+            }
+            v1::get_job_reply::Reply::Stop(s) => panic!("stopped: {}", s.reason),
+        }
+    }
+    panic!("no job");
+}
+
+fn result(session: u64, worker_id: u64, j: &v1::Job, value: f32) -> v1::SubmitResultRequest {
+    let n = j.pixels.len();
+    v1::SubmitResultRequest {
+        session,
+        worker_id,
+        job_id: j.job_id,
+        sums: pack_sums(&vec![[value * j.spp as f32; 3]; n]).into(),
+        counts: Vec::new().into(),
+        work: Some(v1::WorkCounters {
+            samples: n as u64 * j.spp as u64,
+            ..Default::default()
+        }),
+        render_seconds: 0.01,
+    }
+}
+
+async fn accepted(m: &mut Monitor) -> u64 {
+    m.progress(v1::ProgressRequest { interval_ms: 50 })
+        .await
+        .unwrap()
+        .into_inner()
+        .message()
+        .await
+        .unwrap()
+        .unwrap()
+        .samples_accepted
+}
+
+async fn spp_map(m: &mut Monitor, frame: u32) -> Vec<f32> {
+    m.get_frame(v1::FrameRequest {
+        frame,
+        width: 0,
+        height: 0,
+        format: v1::FrameFormat::RgbF16 as i32,
+        ev: 0.0,
+    })
+    .await
+    .unwrap()
+    .into_inner()
+    .spp
+}
+
+fn small(deadline: &str) -> RunArgs {
+    RunArgs {
+        frames: Some("0..4".into()),
+        width: Some(16),
+        height: Some(8),
+        deadline: Some(deadline.into()),
+        ..RunArgs::default()
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_rpc_needs_the_token() {
+    let run = start(small("3s"), Timing::default(), None, false).await;
+    for token in ["wrong-token", ""] {
+        let ch = Channel::from_shared(run.url.clone())
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
+        let (mut w, mut m): (WorkerClient<Channel>, MonitorClient<Channel>) = if token.is_empty() {
+            (WorkerClient::new(ch.clone()), MonitorClient::new(ch))
+        } else {
+            let (w, m) = clients(&run.url, token).await;
+            // Same calls through an authenticated-looking but wrong client.
+            let codes = vec![
+                w.clone()
+                    .register(v1::RegisterRequest::default())
+                    .await
+                    .unwrap_err()
+                    .code(),
+                w.clone()
+                    .get_job(v1::GetJobRequest::default())
+                    .await
+                    .unwrap_err()
+                    .code(),
+                w.clone()
+                    .submit_result(v1::SubmitResultRequest::default())
+                    .await
+                    .unwrap_err()
+                    .code(),
+                w.clone()
+                    .heartbeat(v1::HeartbeatRequest::default())
+                    .await
+                    .unwrap_err()
+                    .code(),
+                w.clone()
+                    .leave(v1::LeaveRequest::default())
+                    .await
+                    .unwrap_err()
+                    .code(),
+                w.clone()
+                    .fetch_scene(v1::FetchSceneRequest::default())
+                    .await
+                    .unwrap_err()
+                    .code(),
+                m.clone()
+                    .progress(v1::ProgressRequest::default())
+                    .await
+                    .unwrap_err()
+                    .code(),
+                m.clone()
+                    .get_frame(v1::FrameRequest::default())
+                    .await
+                    .unwrap_err()
+                    .code(),
+            ];
+            assert!(
+                codes.iter().all(|&c| c == Code::Unauthenticated),
+                "{codes:?}"
+            );
+            continue;
+        };
+        let codes = vec![
+            w.register(v1::RegisterRequest::default())
+                .await
+                .unwrap_err()
+                .code(),
+            w.get_job(v1::GetJobRequest::default())
+                .await
+                .unwrap_err()
+                .code(),
+            w.submit_result(v1::SubmitResultRequest::default())
+                .await
+                .unwrap_err()
+                .code(),
+            w.heartbeat(v1::HeartbeatRequest::default())
+                .await
+                .unwrap_err()
+                .code(),
+            w.leave(v1::LeaveRequest::default())
+                .await
+                .unwrap_err()
+                .code(),
+            w.fetch_scene(v1::FetchSceneRequest::default())
+                .await
+                .unwrap_err()
+                .code(),
+            m.progress(v1::ProgressRequest::default())
+                .await
+                .unwrap_err()
+                .code(),
+            m.get_frame(v1::FrameRequest::default())
+                .await
+                .unwrap_err()
+                .code(),
+        ];
+        assert!(
+            codes.iter().all(|&c| c == Code::Unauthenticated),
+            "{codes:?}"
+        );
+    }
+    // The right token works.
+    let (mut w, _) = clients(&run.url, TOKEN).await;
+    register(&mut w).await;
+    let s = run.task.await.unwrap().unwrap();
+    assert_eq!(s.samples_accepted, 0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn malformed_results_are_refused_and_change_nothing() {
+    let run = start(small("8s"), Timing::default(), None, false).await;
+    let (mut w, mut m) = clients(&run.url, TOKEN).await;
+    let (session, me, _) = register(&mut w).await;
+    let (_, other, _) = register(&mut w).await;
+    let j = job(&mut w, session, me).await;
+    assert!(j.spp >= 1 && !j.pixels.is_empty());
+    let n = j.pixels.len();
+    let good = result(session, me, &j, 0.5);
+    let before = (accepted(&mut m).await, spp_map(&mut m, 0).await);
+
+    let mut cases: Vec<(&str, v1::SubmitResultRequest, Code)> = Vec::new();
+    let mut r = good.clone();
+    r.session ^= 1;
+    cases.push(("another session", r, Code::FailedPrecondition));
+    let mut r = good.clone();
+    r.worker_id = 999;
+    cases.push(("unknown worker", r, Code::FailedPrecondition));
+    let mut r = good.clone();
+    r.worker_id = other;
+    cases.push(("another worker's lease", r, Code::PermissionDenied));
+    let mut r = good.clone();
+    r.job_id += 1000;
+    cases.push(("never issued", r, Code::NotFound));
+    let mut r = good.clone();
+    r.sums = pack_sums(&vec![[1.0; 3]; n - 1]).into();
+    cases.push(("too few sums", r, Code::InvalidArgument));
+    let mut r = good.clone();
+    r.sums = pack_sums(&vec![[1.0; 3]; n + 1]).into();
+    cases.push(("too many sums", r, Code::InvalidArgument));
+    let mut r = good.clone();
+    r.sums = vec![0u8; n * 12 + 3].into();
+    cases.push(("ragged sums", r, Code::InvalidArgument));
+    let mut r = good.clone();
+    r.counts = vec![0u8; n * 4 - 4].into();
+    cases.push(("ragged counts", r, Code::InvalidArgument));
+    for (name, bad) in [
+        ("NaN", f32::NAN),
+        ("infinity", f32::INFINITY),
+        ("negative", -1.0),
+    ] {
+        let mut sums = vec![[0.5; 3]; n];
+        sums[n / 2][1] = bad;
+        let mut r = good.clone();
+        r.sums = pack_sums(&sums).into();
+        cases.push((name, r, Code::InvalidArgument));
+    }
+    let mut counts = vec![j.spp; n];
+    counts[0] = j.spp + 1;
+    let mut r = good.clone();
+    r.counts = pack_counts(&counts, j.spp).into();
+    cases.push(("more samples than assigned", r, Code::InvalidArgument));
+    let mut counts = vec![j.spp; n];
+    counts[0] = j.spp - 1;
+    let mut r = good.clone();
+    r.counts = pack_counts(&counts, j.spp).into();
+    cases.push((
+        "fewer samples, none reported dropped",
+        r,
+        Code::InvalidArgument,
+    ));
+    let mut counts = vec![j.spp; n];
+    counts[0] = 0;
+    let mut r = good.clone();
+    r.counts = pack_counts(&counts, j.spp).into();
+    r.work.as_mut().unwrap().nonfinite = j.spp as u64;
+    cases.push(("radiance without samples", r, Code::InvalidArgument));
+
+    for (name, req, code) in cases {
+        let e = w.submit_result(req).await.expect_err(name);
+        assert_eq!(e.code(), code, "{name}: {}", e.message());
+        assert!(!e.message().is_empty());
+    }
+    assert_eq!(
+        (accepted(&mut m).await, spp_map(&mut m, 0).await),
+        before,
+        "the store changed"
+    );
+
+    // The right result is still accepted after all that, exactly once.
+    assert!(
+        w.submit_result(good.clone())
+            .await
+            .unwrap()
+            .into_inner()
+            .accepted
+    );
+    let e = w.submit_result(good).await.unwrap_err();
+    assert_eq!(e.code(), Code::NotFound, "{}", e.message());
+    assert_eq!(accepted(&mut m).await, before.0 + n as u64 * j.spp as u64);
+    // A dropped sample reported as such is fine.
+    let j2 = job(&mut w, session, me).await;
+    let mut r = result(session, me, &j2, 0.25);
+    let mut counts = vec![j2.spp; j2.pixels.len()];
+    counts[0] -= 1;
+    let mut sums = vec![[0.25 * j2.spp as f32; 3]; j2.pixels.len()];
+    sums[0] = [0.25 * counts[0] as f32; 3];
+    r.sums = pack_sums(&sums).into();
+    r.counts = pack_counts(&counts, j2.spp).into();
+    r.work.as_mut().unwrap().nonfinite = 1;
+    assert!(w.submit_result(r).await.unwrap().into_inner().accepted);
+
+    // After the deadline nothing more is taken.
+    let j3 = job(&mut w, session, me).await;
+    let s = run.task.await.unwrap().unwrap();
+    let late = w.submit_result(result(session, me, &j3, 0.5)).await;
+    assert!(late.is_err(), "a result after the deadline was accepted");
+    let expect = (n as u64 + j2.pixels.len() as u64) * j.spp as u64 - 1;
+    assert_eq!(s.samples_accepted, expect);
+    let store = Store::open(&run.out.path().join(STORE_FILE)).unwrap();
+    let total: u64 = store.records().iter().map(|r| r.count as u64).sum();
+    assert_eq!(total, expect);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn leases_expire_and_silent_workers_are_dropped() {
+    let timing = Timing {
+        heartbeat_interval: 0.1,
+        heartbeat_timeout: 0.5,
+        lease_factor: 1.0,
+        lease_min: 0.4,
+    };
+    let run = start(small("6s"), timing, None, false).await;
+    let (mut w, mut m) = clients(&run.url, TOKEN).await;
+    let (session, me, _) = register(&mut w).await;
+    let j = job(&mut w, session, me).await;
+    // Keep heartbeating, but answer after the lease.
+    for _ in 0..8 {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        assert!(
+            !w.heartbeat(v1::HeartbeatRequest {
+                session,
+                worker_id: me
+            })
+            .await
+            .unwrap()
+            .into_inner()
+            .stop
+        );
+    }
+    let e = w
+        .submit_result(result(session, me, &j, 0.5))
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::DeadlineExceeded, "{}", e.message());
+    // Fall silent: dropped, told to register again.
+    let _j = job(&mut w, session, me).await;
+    tokio::time::sleep(Duration::from_millis(900)).await;
+    let hb = w
+        .heartbeat(v1::HeartbeatRequest {
+            session,
+            worker_id: me,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(hb.reregister);
+    let e = w
+        .get_job(v1::GetJobRequest {
+            session,
+            worker_id: me,
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::FailedPrecondition);
+    let p = m
+        .progress(v1::ProgressRequest { interval_ms: 50 })
+        .await
+        .unwrap()
+        .into_inner()
+        .message()
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(p.samples_accepted, 0);
+    assert!(
+        p.samples_lost >= (j.pixels.len() as u64) * j.spp as u64,
+        "lost {}",
+        p.samples_lost
+    );
+    assert!(p.workers.is_empty());
+    let s = run.task.await.unwrap().unwrap();
+    assert_eq!(s.samples_lost, p.samples_lost.max(s.samples_lost));
+    assert!(
+        s.overshoot_s < 0.06,
+        "outputs {:.3} s after the deadline",
+        s.overshoot_s
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn scene_served_by_hash_in_chunks() {
+    let dir = tempfile::tempdir().unwrap();
+    let bin = vec![7u8; 5 << 20]; // larger than one chunk
+    std::fs::write(dir.path().join("m.bin"), &bin).unwrap();
+    let json = format!(
+        r#"{{"asset":{{"version":"2.0"}},"buffers":[{{"uri":"m.bin","byteLength":{}}}]}}"#,
+        bin.len()
+    );
+    std::fs::write(dir.path().join("s.gltf"), &json).unwrap();
+    let args = RunArgs {
+        scene: Some(dir.path().join("s.gltf").display().to_string()),
+        ..small("2s")
+    };
+    let run = start(args, Timing::default(), None, false).await;
+    let (mut w, _) = clients(&run.url, TOKEN).await;
+    let (_, _, info) = register(&mut w).await;
+    assert_eq!(info.entry, "s.gltf");
+    let mut bytes = Vec::new();
+    while (bytes.len() as u64) < info.bundle_size {
+        let c = w
+            .fetch_scene(v1::FetchSceneRequest {
+                bundle_sha256: info.bundle_sha256.clone(),
+                offset: bytes.len() as u64,
+                length: gridlight_proto::MAX_CHUNK,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(c.data.len() <= gridlight_proto::MAX_CHUNK as usize);
+        bytes.extend_from_slice(&c.data);
+    }
+    assert_eq!(sha256_hex(&bytes), info.bundle_sha256);
+    let b = Bundle::decode(&bytes).unwrap();
+    assert_eq!(b.files[1], ("m.bin".to_string(), bin));
+    let e = w
+        .fetch_scene(v1::FetchSceneRequest {
+            bundle_sha256: "00".repeat(32),
+            offset: 0,
+            length: 10,
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::NotFound);
+    let e = w
+        .fetch_scene(v1::FetchSceneRequest {
+            bundle_sha256: info.bundle_sha256.clone(),
+            offset: 0,
+            length: u32::MAX,
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::OutOfRange);
+    run.task.await.unwrap().unwrap();
+}
+
+/// A master that stops mid-run (its task aborted: no outputs, no clean close) and is resumed: workers of
+/// the old session are refused, and no pixel ever holds more samples than the passes handed out allow.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn resumed_run_never_counts_a_sample_twice() {
+    let run = start(small("8s"), Timing::default(), None, false).await;
+    let (mut w, _) = clients(&run.url, TOKEN).await;
+    let (session, me, _) = register(&mut w).await;
+    let mut held = None;
+    for i in 0..40 {
+        let j = job(&mut w, session, me).await;
+        if i == 25 {
+            held = Some(j); // in flight when the master dies
+            break;
+        }
+        assert!(
+            w.submit_result(result(session, me, &j, 1.0))
+                .await
+                .unwrap()
+                .into_inner()
+                .accepted
+        );
+    }
+    run.task.abort();
+    let _ = run.task.await;
+    let out = run.out;
+    // No --deadline: the stored absolute deadline holds.
+    let resumed = start(RunArgs::default(), Timing::default(), Some(out), true).await;
+    let (mut w2, _) = clients(&resumed.url, TOKEN).await;
+    // The old session's result is refused by the new master.
+    let e = w2
+        .submit_result(result(session, me, held.as_ref().unwrap(), 1.0))
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::FailedPrecondition);
+    let (s2, me2, _) = register(&mut w2).await;
+    assert_ne!(s2, session);
+    loop {
+        let r = w2
+            .get_job(v1::GetJobRequest {
+                session: s2,
+                worker_id: me2,
+            })
+            .await;
+        let Ok(r) = r else { break };
+        match r.into_inner().reply.unwrap() {
+            v1::get_job_reply::Reply::Job(j) => {
+                if w2.submit_result(result(s2, me2, &j, 1.0)).await.is_err() {
+                    break;
+                }
+            }
+            v1::get_job_reply::Reply::RetryAfterMs(ms) => {
+                tokio::time::sleep(Duration::from_millis(ms as u64)).await
+            }
+            v1::get_job_reply::Reply::Stop(_) => break,
+        }
+    }
+    let s = resumed.task.await.unwrap().unwrap();
+    let store = Store::open(&resumed.out.path().join(STORE_FILE)).unwrap();
+    let total: u64 = store.records().iter().map(|r| r.count as u64).sum();
+    assert_eq!(total, s.samples_accepted);
+    assert!(s.samples_accepted > 0);
+    let max = store.records().iter().map(|r| r.count).max().unwrap() as u64;
+    assert!(
+        max <= s.passes * s.spp_per_pass as u64,
+        "a pixel has {max} samples after {} passes",
+        s.passes
+    );
+    // Every result carried radiance 1 per sample: sums and counts moved together.
+    assert!(
+        store
+            .records()
+            .iter()
+            .all(|r| r.count == 0 || (r.sum[0] / r.count as f32 - 1.0).abs() < 1e-5)
+    );
+}
