@@ -1,0 +1,388 @@
+//! End to end across processes on lavapipe: `gridlight-master` and `gridlight-worker` binaries render a
+//! 12-frame Cornell animation against a deadline; the outputs are compared with a high-spp render of the
+//! same frames; workers and the master are killed mid-run; a wrong token is refused.
+//!
+//! The tests share the machine's cores, so they run one at a time (a lock), and every figure they check
+//! is a ratio or a count, never a speed.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+const W: u32 = 32;
+const H: u32 = 24;
+const FRAMES: &str = "0..12";
+
+fn bin(name: &str) -> PathBuf {
+    // target/<profile>/deps/grid-… → target/<profile>/<name>
+    let exe = std::env::current_exe().unwrap();
+    let p = exe.parent().unwrap().parent().unwrap().join(name);
+    assert!(
+        p.exists(),
+        "{} not built (cargo test --workspace builds it)",
+        p.display()
+    );
+    p
+}
+
+struct Exr {
+    channels: HashMap<String, Vec<f32>>,
+}
+
+fn read_exr(path: &Path) -> Exr {
+    let image = exr::prelude::read_first_flat_layer_from_file(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let layer = image.layer_data;
+    let n = layer.size.area();
+    Exr {
+        channels: layer
+            .channel_data
+            .list
+            .iter()
+            .map(|c| {
+                let v = (0..n)
+                    .map(|i| c.sample_data.value_by_flat_index(i).to_f32())
+                    .collect();
+                (c.name.to_string(), v)
+            })
+            .collect(),
+    }
+}
+
+fn rmse(a: &Exr, b: &Exr) -> f64 {
+    let mut s = 0.0;
+    let mut n = 0usize;
+    for c in ["R", "G", "B"] {
+        for (x, y) in a.channels[c].iter().zip(&b.channels[c]) {
+            s += ((x - y) as f64).powi(2);
+            n += 1;
+        }
+    }
+    (s / n as f64).sqrt()
+}
+
+fn frame(dir: &Path, f: u32) -> Exr {
+    read_exr(&dir.join(format!("frame_{f:04}.exr")))
+}
+
+fn render(out: &Path, spp: u32, seed: u32) {
+    let st = Command::new(bin("gridlight-worker"))
+        .args([
+            "render",
+            "--frames",
+            FRAMES,
+            "--width",
+            &W.to_string(),
+            "--height",
+            &H.to_string(),
+        ])
+        .args([
+            "--spp",
+            &spp.to_string(),
+            "--seed",
+            &seed.to_string(),
+            "--out",
+        ])
+        .arg(out)
+        .stdout(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(st.success());
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+fn size_args() -> Vec<String> {
+    [
+        "--frames",
+        FRAMES,
+        "--width",
+        &W.to_string(),
+        "--height",
+        &H.to_string(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
+}
+
+/// No pixel holds more samples than the passes handed out allow, and the spp sum equals
+/// `samples_accepted`; every frame is written.
+fn check_counts(dir: &Path) -> serde_json::Value {
+    let s = summary(dir);
+    let passes = s["passes"].as_u64().unwrap();
+    let per_pass = s["spp_per_pass"].as_u64().unwrap();
+    let mut total = 0u64;
+    for f in 0..12 {
+        let e = frame(dir, f);
+        for &spp in &e.channels["spp"] {
+            assert!(
+                spp as u64 <= passes * per_pass,
+                "frame {f}: a pixel has {spp} spp after {passes} passes"
+            );
+            total += spp as u64;
+        }
+        assert!(dir.join(format!("frame_{f:04}.png")).exists());
+    }
+    assert_eq!(
+        total,
+        s["samples_accepted"].as_u64().unwrap(),
+        "spp sum vs samples_accepted"
+    );
+    s
+}
+
+/// Expected RMSE against the reference at `s` spp, from the measured error `e_c` of a uniform render at
+/// `c` spp with an independent seed (the reference's own 256-spp noise adds): e(s) = k·√(1/s + 1/256).
+fn expected(e_c: f64, c: f64, s: f64) -> f64 {
+    let k = e_c / (1.0 / c + 1.0 / 256.0).sqrt();
+    k * (1.0 / s + 1.0 / 256.0).sqrt()
+}
+
+fn pooled(v: &[f64]) -> f64 {
+    (v.iter().map(|e| e * e).sum::<f64>() / v.len() as f64).sqrt()
+}
+
+#[test]
+fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = tempfile::tempdir().unwrap();
+    let reference = tmp.path().join("ref");
+    render(&reference, 256, 1);
+    let deadline = 10.0;
+    for (method, faults) in [("mqs", "nf"), ("etpf", "rf50")] {
+        let out = tmp.path().join(format!("{method}-{faults}"));
+        let t = Instant::now();
+        let st = Command::new(bin("gridlight-master"))
+            .arg("run")
+            .args(size_args())
+            .args([
+                "--method",
+                method,
+                "--faults",
+                faults,
+                "--deadline",
+                "10s",
+                "--workers",
+                "2",
+                "--out",
+            ])
+            .arg(&out)
+            .stdout(Stdio::null())
+            .status()
+            .unwrap();
+        assert!(st.success(), "{method}/{faults}: master failed");
+        let s = check_counts(&out);
+        assert!(t.elapsed().as_secs_f64() < deadline + 20.0);
+        let overshoot = s["overshoot_s"].as_f64().unwrap();
+        assert!(
+            overshoot <= 0.01 * deadline,
+            "{method}: outputs {overshoot:.3} s after the deadline"
+        );
+        let spp: Vec<f64> = s["frame_mean_spp"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        // The calibration: a plain render at the run's mean spp, so the band barely depends on how
+        // fast the error falls with spp (scrambled Sobol beats 1/√s by a margin that varies with s).
+        let c = s["mean_spp"].as_f64().unwrap().round().max(1.0);
+        let dir = tmp.path().join(format!("calib-{method}"));
+        render(&dir, c as u32, 2);
+        let e_c: Vec<f64> = (0..12)
+            .map(|f| rmse(&frame(&dir, f), &frame(&reference, f)))
+            .collect();
+        let got: Vec<f64> = (0..12)
+            .map(|f| rmse(&frame(&out, f), &frame(&reference, f)))
+            .collect();
+        let want: Vec<f64> = (0..12)
+            .map(|f| expected(e_c[f], c, spp[f].max(1.0)))
+            .collect();
+        let ratios: Vec<f64> = got.iter().zip(&want).map(|(g, w)| g / w).collect();
+        let ratio = pooled(&got) / pooled(&want);
+        eprintln!(
+            "{method}/{faults}: mean spp per frame {spp:.1?}, RMSE / expected {ratios:.2?}, pooled {ratio:.3}"
+        );
+        // Without faults every pixel holds the first s samples of its scrambled Sobol sequence, like a
+        // plain render: the pooled RMSE matches within ±30 %, each frame within a factor of two.
+        // Rejected jobs punch holes into those sequences, which costs their stratification: the
+        // error then sits between the QMC figure and plain Monte Carlo's (measured 1.1–1.8×).
+        let (pooled_band, frame_band) = if faults == "nf" {
+            (0.7..1.3, 0.5..2.0)
+        } else {
+            (0.8..2.5, 0.5..3.5)
+        };
+        assert!(
+            pooled_band.contains(&ratio),
+            "{method}/{faults}: pooled RMSE ratio {ratio:.3}"
+        );
+        assert!(
+            ratios.iter().all(|r| frame_band.contains(r)),
+            "{method}/{faults}: {ratios:.2?}"
+        );
+        if faults == "rf50" {
+            let (a, r) = (
+                s["samples_accepted"].as_f64().unwrap(),
+                s["samples_rejected"].as_f64().unwrap(),
+            );
+            let rate = r / (a + r);
+            assert!(
+                (0.4..0.6).contains(&rate),
+                "RF50 rejected {rate:.3} of the samples"
+            );
+        }
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn serve(port: u16, token: &Path, out: &Path, resume: bool, deadline: &str) -> Child {
+    let mut c = Command::new(bin("gridlight-master"));
+    c.arg("serve");
+    if resume {
+        c.arg("--resume");
+    } else {
+        c.args(size_args()).args(["--deadline", deadline]);
+    }
+    c.args(["--listen", &format!("127.0.0.1:{port}"), "--token-file"])
+        .arg(token)
+        .arg("--out")
+        .arg(out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+fn worker(port: u16, token: &Path, log: &Path) -> Child {
+    Command::new(bin("gridlight-worker"))
+        .args([
+            "connect",
+            "--master",
+            &format!("http://127.0.0.1:{port}"),
+            "--token-file",
+        ])
+        .arg(token)
+        .arg("--cache")
+        .arg(log.parent().unwrap().join("cache"))
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(log).unwrap())
+        .spawn()
+        .unwrap()
+}
+
+fn wait(c: &mut Child, limit: Duration) -> std::process::ExitStatus {
+    let t = Instant::now();
+    loop {
+        if let Some(st) = c.try_wait().unwrap() {
+            return st;
+        }
+        if t.elapsed() > limit {
+            let _ = c.kill();
+            panic!("process still running after {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn killed_worker_and_killed_master_lose_nothing_twice() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = tempfile::tempdir().unwrap();
+    let token = tmp.path().join("token");
+    std::fs::write(&token, "e2e-secret-token\n").unwrap();
+    let out = tmp.path().join("out");
+    let port = free_port();
+    let started = Instant::now();
+    let mut master = serve(port, &token, &out, false, "20s");
+    let logs: Vec<PathBuf> = (0..2)
+        .map(|i| tmp.path().join(format!("w{i}.log")))
+        .collect();
+    let mut w0 = worker(port, &token, &logs[0]);
+    let mut w1 = worker(port, &token, &logs[1]);
+    std::thread::sleep(Duration::from_secs(5));
+    w0.kill().unwrap(); // SIGKILL, mid-job
+    w0.wait().unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    master.kill().unwrap(); // SIGKILL: no outputs, store not closed
+    master.wait().unwrap();
+    assert!(!out.join("summary.json").exists());
+    std::thread::sleep(Duration::from_millis(500));
+    let mut master = serve(port, &token, &out, true, "");
+    let st = wait(&mut master, Duration::from_secs(40));
+    assert!(st.success(), "resumed master failed: {st}");
+    let wall = started.elapsed().as_secs_f64();
+    assert!(
+        wait(&mut w1, Duration::from_secs(15)).success(),
+        "the surviving worker did not exit 0"
+    );
+    let s = check_counts(&out);
+    // The deadline is absolute and survived the restart.
+    assert_eq!(s["deadline_s"].as_f64().unwrap(), 20.0);
+    let overshoot = s["overshoot_s"].as_f64().unwrap();
+    assert!(
+        overshoot <= 0.2,
+        "outputs {overshoot:.3} s after the deadline"
+    );
+    assert!(
+        wall < 20.0 + 5.0,
+        "the run took {wall:.1} s for a 20 s deadline"
+    );
+    assert!(s["mean_spp"].as_f64().unwrap() >= 1.0);
+    let log = std::fs::read_to_string(&logs[1]).unwrap();
+    assert!(
+        log.matches("registered as worker").count() >= 2,
+        "the worker did not re-register: {log}"
+    );
+}
+
+#[test]
+fn wrong_or_missing_token_is_refused() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = tempfile::tempdir().unwrap();
+    let (good, bad) = (tmp.path().join("good"), tmp.path().join("bad"));
+    std::fs::write(&good, "the-right-token").unwrap();
+    std::fs::write(&bad, "not-the-right-token").unwrap();
+    let port = free_port();
+    let mut master = serve(port, &good, &tmp.path().join("out"), false, "6s");
+    std::thread::sleep(Duration::from_millis(500));
+    let o = Command::new(bin("gridlight-worker"))
+        .args([
+            "connect",
+            "--master",
+            &format!("http://127.0.0.1:{port}"),
+            "--token-file",
+        ])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("unauthenticated"), "{err}");
+    assert!(
+        !err.contains("the-right-token") && !err.contains("not-the-right-token"),
+        "token printed"
+    );
+    let o = Command::new(bin("gridlight-worker"))
+        .args(["connect", "--master", &format!("http://127.0.0.1:{port}")])
+        .env_remove("GRIDLIGHT_TOKEN")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no token"));
+    assert!(wait(&mut master, Duration::from_secs(20)).success());
+    assert_eq!(summary(&tmp.path().join("out"))["samples_accepted"], 0);
+}
