@@ -43,6 +43,9 @@ pub struct Summary {
     /// When the outputs were complete, relative to the deadline (negative: before it).
     #[serde(default)]
     pub overshoot_s: f64,
+    /// Seconds from the last accepted result to complete outputs.
+    #[serde(default)]
+    pub finish_s: f64,
 }
 
 fn tonemap(c: f32) -> u8 {

@@ -133,6 +133,17 @@ pub enum StoreError {
     OutOfRange { index: u64, len: u64 },
 }
 
+#[inline(always)]
+fn prefetch<T>(r: &T) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch is a hint: it never faults and reads nothing into the program.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch(r as *const T as *const i8, std::arch::x86_64::_MM_HINT_T0);
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = r;
+}
+
 pub(crate) fn fnv1a(bytes: &[u8]) -> u64 {
     let mut h = 0xcbf2_9ce4_8422_2325u64;
     for &b in bytes {
@@ -388,7 +399,13 @@ impl Store {
             });
         }
         let recs = self.records_mut();
+        // Results are scattered over the volume: one cache miss per pixel. Prefetching a few pixels
+        // ahead keeps several misses in flight instead of one.
+        const AHEAD: usize = 12;
         for k in 0..b.pixels.len() {
+            if let Some(&ahead) = b.pixels.get(k + AHEAD) {
+                prefetch(&recs[ahead as usize]);
+            }
             let r = &mut recs[b.pixels[k] as usize];
             let s = b.sums[k];
             let c = b.counts[k];

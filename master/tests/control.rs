@@ -115,7 +115,7 @@ async fn job(w: &mut Worker, session: u64, worker_id: u64) -> v1::Job {
 }
 
 fn result(session: u64, worker_id: u64, j: &v1::Job, value: f32) -> v1::SubmitResultRequest {
-    let n = j.pixels.len();
+    let n = (j.pixels.len() / 4);
     v1::SubmitResultRequest {
         session,
         worker_id,
@@ -282,7 +282,7 @@ async fn malformed_results_are_refused_and_change_nothing() {
     let (_, other, _) = register(&mut w).await;
     let j = job(&mut w, session, me).await;
     assert!(j.spp >= 1 && !j.pixels.is_empty());
-    let n = j.pixels.len();
+    let n = (j.pixels.len() / 4);
     let good = result(session, me, &j, 0.5);
     let before = (accepted(&mut m).await, spp_map(&mut m, 0).await);
 
@@ -368,9 +368,9 @@ async fn malformed_results_are_refused_and_change_nothing() {
     // A dropped sample reported as such is fine.
     let j2 = job(&mut w, session, me).await;
     let mut r = result(session, me, &j2, 0.25);
-    let mut counts = vec![j2.spp; j2.pixels.len()];
+    let mut counts = vec![j2.spp; (j2.pixels.len() / 4)];
     counts[0] -= 1;
-    let mut sums = vec![[0.25 * j2.spp as f32; 3]; j2.pixels.len()];
+    let mut sums = vec![[0.25 * j2.spp as f32; 3]; (j2.pixels.len() / 4)];
     sums[0] = [0.25 * counts[0] as f32; 3];
     r.sums = pack_sums(&sums).into();
     r.counts = pack_counts(&counts, j2.spp).into();
@@ -382,7 +382,7 @@ async fn malformed_results_are_refused_and_change_nothing() {
     let s = run.task.await.unwrap().unwrap();
     let late = w.submit_result(result(session, me, &j3, 0.5)).await;
     assert!(late.is_err(), "a result after the deadline was accepted");
-    let expect = (n as u64 + j2.pixels.len() as u64) * j.spp as u64 - 1;
+    let expect = (n as u64 + (j2.pixels.len() / 4) as u64) * j.spp as u64 - 1;
     assert_eq!(s.samples_accepted, expect);
     let store = Store::open(&run.out.path().join(STORE_FILE)).unwrap();
     let total: u64 = store.records().iter().map(|r| r.count as u64).sum();
@@ -451,7 +451,7 @@ async fn leases_expire_and_silent_workers_are_dropped() {
         .unwrap();
     assert_eq!(p.samples_accepted, 0);
     assert!(
-        p.samples_lost >= (j.pixels.len() as u64) * j.spp as u64,
+        p.samples_lost >= ((j.pixels.len() / 4) as u64) * j.spp as u64,
         "lost {}",
         p.samples_lost
     );

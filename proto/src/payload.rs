@@ -2,6 +2,28 @@
 //! `u32`, both in job order. Raw bytes instead of `repeated float` because a master ingests tens of
 //! millions of them per second and a copy is all a decode should cost.
 
+/// Packs a job's volume indices as little-endian u32 (`None` if one does not fit).
+pub fn pack_indices(pixels: &[u64]) -> Option<Vec<u8>> {
+    let mut out = Vec::with_capacity(pixels.len() * 4);
+    for &p in pixels {
+        out.extend_from_slice(&u32::try_from(p).ok()?.to_le_bytes());
+    }
+    Some(out)
+}
+
+/// Unpacks volume indices, or `None` when the length is not a multiple of 4.
+pub fn unpack_indices(bytes: &[u8]) -> Option<Vec<u64>> {
+    if bytes.len() % 4 != 0 {
+        return None;
+    }
+    Some(
+        bytes
+            .chunks_exact(4)
+            .map(|c| u32::from_le_bytes(c.try_into().unwrap()) as u64)
+            .collect(),
+    )
+}
+
 /// Packs RGB sums.
 pub fn pack_sums(sums: &[[f32; 3]]) -> Vec<u8> {
     let mut out = Vec::with_capacity(sums.len() * 12);
@@ -73,5 +95,9 @@ mod tests {
         let c = pack_counts(&[4, 3], 4);
         assert_eq!(unpack_counts(&c, 2, 4).unwrap(), vec![4, 3]);
         assert!(unpack_counts(&c, 3, 4).is_none());
+        let idx = pack_indices(&[0, 7, u32::MAX as u64]).unwrap();
+        assert_eq!(unpack_indices(&idx).unwrap(), vec![0, 7, u32::MAX as u64]);
+        assert!(pack_indices(&[1 << 32]).is_none());
+        assert!(unpack_indices(&idx[..5]).is_none());
     }
 }

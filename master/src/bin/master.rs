@@ -64,6 +64,9 @@ struct ServeArgs {
     tls_cert: Option<PathBuf>,
     #[arg(long, requires = "tls_cert")]
     tls_key: Option<PathBuf>,
+    /// Largest job handed out, in pixels (benchmarks and memory-tight masters).
+    #[arg(long, hide = true)]
+    max_job_pixels: Option<usize>,
 }
 
 #[derive(Args)]
@@ -100,6 +103,24 @@ enum Bench {
         /// Folder for the (sparse) store file; default: the system temp folder.
         #[arg(long)]
         dir: Option<PathBuf>,
+    },
+    /// Pixel results/s a `serve` child pinned to one core accepts over loopback from synthetic
+    /// workers that answer every job at once (JSON line).
+    Grid {
+        #[arg(long, default_value_t = 64)]
+        workers: u32,
+        /// The run's deadline (seconds).
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+        #[arg(long, default_value_t = 320)]
+        width: u32,
+        #[arg(long, default_value_t = 240)]
+        height: u32,
+        #[arg(long, default_value_t = 48)]
+        frames: u32,
+        /// Largest job, in pixels.
+        #[arg(long, default_value_t = 65536)]
+        job_pixels: usize,
     },
 }
 
@@ -388,6 +409,197 @@ async fn local_run(a: LocalRunArgs) -> Result<()> {
     Ok(())
 }
 
+/// CPU seconds (user + system) a process has used so far.
+fn cpu_seconds(pid: u32) -> Option<f64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the parenthesised command name; utime and stime are the 14th and 15th overall.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0) // USER_HZ is 100 on Linux
+}
+
+fn bench_grid(
+    workers: u32,
+    seconds: f64,
+    width: u32,
+    height: u32,
+    frames: u32,
+    job_pixels: usize,
+) -> Result<()> {
+    use gridlight_proto::v1::{self, worker_client::WorkerClient};
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let taskset = std::path::Path::new("/usr/bin/taskset").exists() && cores >= 2;
+    let dir = tempfile_dir()?;
+    let token = random_token()?;
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let exe = std::env::current_exe()?;
+    let mut cmd = if taskset {
+        let mut c = std::process::Command::new("/usr/bin/taskset");
+        c.args(["-c", "0"]).arg(&exe);
+        c
+    } else {
+        std::process::Command::new(&exe)
+    };
+    cmd.args([
+        "serve",
+        "--frames",
+        &frames.to_string(),
+        "--width",
+        &width.to_string(),
+    ])
+    .args([
+        "--height",
+        &height.to_string(),
+        "--deadline",
+        &format!("{seconds}s"),
+    ])
+    .args([
+        "--listen",
+        &format!("127.0.0.1:{port}"),
+        "--max-job-pixels",
+        &job_pixels.to_string(),
+    ])
+    .arg("--out")
+    .arg(&dir)
+    .env(TOKEN_ENV, token.secret())
+    .stdout(std::process::Stdio::null())
+    .stderr(std::process::Stdio::null());
+    let mut master = cmd.spawn().context("starting the master")?;
+    if taskset {
+        // The synthetic workers stay off the master's core.
+        let _ = std::process::Command::new("/usr/bin/taskset")
+            .args([
+                "-a",
+                "-p",
+                "-c",
+                &format!("1-{}", cores - 1),
+                &std::process::id().to_string(),
+            ])
+            .stdout(std::process::Stdio::null())
+            .status();
+    }
+    let url = format!("http://127.0.0.1:{port}");
+    let rt = runtime()?;
+    let (pixels, elapsed) = rt.block_on(async {
+        // Each synthetic worker has its own connection, as real ones do.
+        let mut channels = Vec::new();
+        for _ in 0..workers {
+            channels.push(loop {
+                match tonic::transport::Endpoint::from_shared(url.clone())?
+                    .tcp_nodelay(true)
+                    .connect()
+                    .await
+                {
+                    Ok(c) => break c,
+                    Err(_) => tokio::time::sleep(Duration::from_millis(50)).await,
+                }
+            });
+        }
+        // One payload, sliced per job: the workers cost the master what real ones would.
+        let sums = bytes::Bytes::from(vec![
+            0u8;
+            job_pixels.max(gridlight_proto::MAX_JOB_PIXELS) * 12
+        ]);
+        let t = Instant::now();
+        let mut tasks = Vec::new();
+        for i in 0..workers {
+            let token = token.clone();
+            let mut c = WorkerClient::with_interceptor(
+                channels.pop().expect("one per worker"),
+                token.client_interceptor(),
+            )
+            .max_decoding_message_size(gridlight_proto::MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(gridlight_proto::MAX_MESSAGE_BYTES);
+            let sums = sums.clone();
+            tasks.push(tokio::spawn(async move {
+                let r = c
+                    .register(v1::RegisterRequest {
+                        name: format!("synthetic-{i}"),
+                        protocol: gridlight_proto::PROTOCOL_VERSION,
+                        ..Default::default()
+                    })
+                    .await?
+                    .into_inner();
+                let mut pixels = 0u64;
+                loop {
+                    let reply = match c
+                        .get_job(v1::GetJobRequest {
+                            session: r.session,
+                            worker_id: r.worker_id,
+                        })
+                        .await
+                    {
+                        Ok(r) => r.into_inner().reply,
+                        Err(_) => break,
+                    };
+                    let job = match reply {
+                        Some(v1::get_job_reply::Reply::Job(j)) => j,
+                        Some(v1::get_job_reply::Reply::RetryAfterMs(ms)) => {
+                            tokio::time::sleep(Duration::from_millis(ms as u64)).await;
+                            continue;
+                        }
+                        _ => break,
+                    };
+                    let n = job.pixels.len() / 4;
+                    let req = v1::SubmitResultRequest {
+                        session: r.session,
+                        worker_id: r.worker_id,
+                        job_id: job.job_id,
+                        sums: sums.slice(..n * 12),
+                        counts: bytes::Bytes::new(),
+                        work: Some(v1::WorkCounters {
+                            samples: n as u64 * job.spp as u64,
+                            ..Default::default()
+                        }),
+                        render_seconds: 0.0,
+                    };
+                    match c.submit_result(req).await {
+                        Ok(_) => pixels += n as u64,
+                        Err(_) => break,
+                    }
+                }
+                anyhow::Ok(pixels)
+            }));
+        }
+        let mut total = 0;
+        for t in tasks {
+            total += t.await??;
+        }
+        anyhow::Ok((total, t.elapsed().as_secs_f64()))
+    })?;
+    let cpu = cpu_seconds(master.id());
+    let st = master.wait()?;
+    if !st.success() {
+        bail!("the master exited with {st}");
+    }
+    let s: Summary = serde_json::from_slice(&std::fs::read(dir.join("summary.json"))?)?;
+    let cpu = cpu.unwrap_or(f64::NAN);
+    std::fs::remove_dir_all(&dir).ok();
+    println!(
+        "{}",
+        serde_json::json!({
+            "bench": "grid", "workers": workers, "width": width, "height": height, "frames": frames,
+            "job_pixels": job_pixels, "deadline_s": seconds, "master_pinned_to_one_core": taskset,
+            "pixel_results_accepted": s.samples_accepted, "pixel_results_sent": pixels,
+            "accepting_s": s.elapsed_s,
+            "px_per_s": s.samples_accepted as f64 / s.elapsed_s,
+            "master_cpu_s": cpu, "master_cores_used": cpu / (s.elapsed_s + s.overshoot_s.max(0.0) + 0.01),
+            "overshoot_s": s.overshoot_s, "finish_s": s.finish_s, "overshoot_pct_of_deadline": 100.0 * s.overshoot_s / seconds,
+            "client_wall_s": elapsed,
+        })
+    );
+    Ok(())
+}
+
+fn tempfile_dir() -> Result<PathBuf> {
+    let d = std::env::temp_dir().join(format!("gridlight-bench-grid-{}", std::process::id()));
+    std::fs::create_dir_all(&d)?;
+    Ok(d)
+}
+
 fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Serve(a) => runtime()?.block_on(serve(a)),
@@ -403,5 +615,16 @@ fn main() -> Result<()> {
                     dir,
                 },
         } => bench_store(width, height, frames, seconds, job_pixels, dir),
+        Command::Bench {
+            what:
+                Bench::Grid {
+                    workers,
+                    seconds,
+                    width,
+                    height,
+                    frames,
+                    job_pixels,
+                },
+        } => bench_grid(workers, seconds, width, height, frames, job_pixels),
     }
 }

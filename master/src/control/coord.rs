@@ -379,8 +379,10 @@ impl Coordinator {
             return Ok(Verdict::Rejected);
         }
         self.counters.accepted += samples;
-        for (p, &c) in l.job.pixels.iter().zip(&counts) {
-            self.frame_samples[(p / self.frame_pixels) as usize] += c as u64;
+        // Volume indices fit u32 (see Volume::new); a 32-bit divide is several times cheaper.
+        let fp = self.frame_pixels as u32;
+        for (&p, &c) in l.job.pixels.iter().zip(&counts) {
+            self.frame_samples[(p as u32 / fp) as usize] += c as u64;
         }
         self.sched.on_outcome(&l.job, Outcome::Accepted { at: now });
         Ok(Verdict::Accepted(ResultBatch {

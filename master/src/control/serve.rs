@@ -185,7 +185,9 @@ impl worker_server::Worker for WorkerSvc {
             Decision::Job { job, lease_ms } => Reply::Job(v1::Job {
                 job_id: job.id,
                 lease_ms,
-                pixels: job.pixels,
+                pixels: gridlight_proto::payload::pack_indices(&job.pixels)
+                    .expect("volumes have at most 2^32 cells")
+                    .into(),
                 first_sample: job.first_sample,
                 spp: job.spp,
             }),
@@ -342,7 +344,8 @@ impl std::fmt::Debug for Server {
 
 /// Time the outputs take to write, kept free before the deadline so they are done by it.
 fn finish_reserve(pixels: u64, deadline: f64) -> f64 {
-    (0.2 + pixels as f64 * 150e-9).min(deadline * 0.1)
+    // Measured: reconstruction, EXR and PNG of 320×240×48 take about 0.5 s on one busy core.
+    (0.3 + pixels as f64 * 300e-9).min(deadline * 0.1)
 }
 
 impl Server {
@@ -579,6 +582,7 @@ impl Server {
             store.close()?;
             let done = unix_ms();
             summary.overshoot_s = (done as f64 - start_unix_ms as f64) / 1000.0 - deadline_s;
+            summary.finish_s = (done.saturating_sub(stopped_at)) as f64 / 1000.0;
             crate::output::write_summary(&out, &summary)?;
             Ok(summary)
         })

@@ -295,7 +295,14 @@ async fn session(
             Some(v1::get_job_reply::Reply::Stop(_)) => return Ok(End::Stop),
             None => bail!("the master sent an empty reply"),
         };
-        if let Some(&bad) = job.pixels.iter().find(|&&p| p >= volume) {
+        let Some(pixels) = payload::unpack_indices(&job.pixels) else {
+            eprintln!(
+                "{name}: job {} has a ragged pixel list: skipped",
+                job.job_id
+            );
+            continue;
+        };
+        if let Some(&bad) = pixels.iter().find(|&&p| p >= volume) {
             eprintln!(
                 "{name}: job {} names pixel {bad} outside the volume: skipped",
                 job.job_id
@@ -303,8 +310,7 @@ async fn session(
             continue;
         }
         let batch = PixelBatch {
-            pixels: job
-                .pixels
+            pixels: pixels
                 .iter()
                 .map(|&p| PixelRef {
                     frame: info.first_frame + (p / (w * h)) as u32,
