@@ -115,7 +115,7 @@ async fn job(w: &mut Worker, session: u64, worker_id: u64) -> v1::Job {
 }
 
 fn result(session: u64, worker_id: u64, j: &v1::Job, value: f32) -> v1::SubmitResultRequest {
-    let n = (j.pixels.len() / 4);
+    let n = j.pixels.len() / 4;
     v1::SubmitResultRequest {
         session,
         worker_id,
@@ -282,7 +282,7 @@ async fn malformed_results_are_refused_and_change_nothing() {
     let (_, other, _) = register(&mut w).await;
     let j = job(&mut w, session, me).await;
     assert!(j.spp >= 1 && !j.pixels.is_empty());
-    let n = (j.pixels.len() / 4);
+    let n = j.pixels.len() / 4;
     let good = result(session, me, &j, 0.5);
     let before = (accepted(&mut m).await, spp_map(&mut m, 0).await);
 
@@ -368,9 +368,9 @@ async fn malformed_results_are_refused_and_change_nothing() {
     // A dropped sample reported as such is fine.
     let j2 = job(&mut w, session, me).await;
     let mut r = result(session, me, &j2, 0.25);
-    let mut counts = vec![j2.spp; (j2.pixels.len() / 4)];
+    let mut counts = vec![j2.spp; j2.pixels.len() / 4];
     counts[0] -= 1;
-    let mut sums = vec![[0.25 * j2.spp as f32; 3]; (j2.pixels.len() / 4)];
+    let mut sums = vec![[0.25 * j2.spp as f32; 3]; j2.pixels.len() / 4];
     sums[0] = [0.25 * counts[0] as f32; 3];
     r.sums = pack_sums(&sums).into();
     r.counts = pack_counts(&counts, j2.spp).into();
@@ -595,4 +595,65 @@ async fn resumed_run_never_counts_a_sample_twice() {
             .iter()
             .all(|r| r.count == 0 || (r.sum[0] / r.count as f32 - 1.0).abs() < 1e-5)
     );
+}
+
+/// TLS end to end: a worker trusting the master's CA registers; a plaintext client gets nowhere.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tls_end_to_end() {
+    let ck = rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let (cert, key) = (dir.path().join("cert.pem"), dir.path().join("key.pem"));
+    std::fs::write(&cert, ck.cert.pem()).unwrap();
+    std::fs::write(&key, ck.signing_key.serialize_pem()).unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let cfg = ServeConfig {
+        spec: small("3s").resolve().unwrap(),
+        resume: false,
+        out: out.path().to_path_buf(),
+        token: Token::new(TOKEN, "test").unwrap(),
+        tls: Some(gridlight_master::control::serve::TlsFiles { cert, key }),
+        timing: Timing::default(),
+        sizing: JobSizing::default(),
+        linger: Duration::from_millis(100),
+    };
+    let task = tokio::spawn(Server::prepare(cfg, listener).unwrap().run());
+    let tls = tonic::transport::ClientTlsConfig::new()
+        .ca_certificate(tonic::transport::Certificate::from_pem(ck.cert.pem()))
+        .domain_name("localhost");
+    let ch = Channel::from_shared(format!("https://127.0.0.1:{port}"))
+        .unwrap()
+        .tls_config(tls)
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let t = Token::new(TOKEN, "test").unwrap();
+    let mut w = WorkerClient::with_interceptor(ch, t.client_interceptor());
+    let (session, id, _) = register(&mut w).await;
+    assert!(job(&mut w, session, id).await.spp >= 1);
+    // Plaintext against the TLS port fails (at connect or at the first call).
+    let plain = async {
+        let ch = Channel::from_shared(format!("http://127.0.0.1:{port}"))
+            .ok()?
+            .connect()
+            .await
+            .ok()?;
+        WorkerClient::with_interceptor(ch, t.client_interceptor())
+            .register(v1::RegisterRequest {
+                protocol: PROTOCOL_VERSION,
+                ..Default::default()
+            })
+            .await
+            .ok()
+    };
+    assert!(
+        tokio::time::timeout(Duration::from_secs(5), plain)
+            .await
+            .ok()
+            .flatten()
+            .is_none()
+    );
+    task.await.unwrap().unwrap();
 }
