@@ -222,6 +222,32 @@ impl ResultBatch {
     }
 }
 
+/// Sample counts of a packed batch.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Counts {
+    /// Every pixel got this many samples (the common case: nothing sent on the wire).
+    Each(u32),
+    PerPixel(Vec<u32>),
+}
+
+/// Results as they come off the wire: RGB sums still packed as little-endian `f32 × 3`, so accepting a
+/// result costs no copy or allocation before the store.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PackedBatch {
+    pub pixels: Vec<u64>,
+    pub sums: bytes::Bytes,
+    pub counts: Counts,
+}
+
+impl PackedBatch {
+    pub fn samples(&self) -> u64 {
+        match &self.counts {
+            Counts::Each(c) => self.pixels.len() as u64 * *c as u64,
+            Counts::PerPixel(v) => v.iter().map(|&c| c as u64).sum(),
+        }
+    }
+}
+
 /// An open store.
 #[derive(Debug)]
 pub struct Store {
@@ -392,7 +418,50 @@ impl Store {
     pub fn apply(&mut self, b: &ResultBatch) -> Result<(), StoreError> {
         assert_eq!(b.pixels.len(), b.sums.len());
         assert_eq!(b.pixels.len(), b.counts.len());
-        if let Some(&index) = b.pixels.iter().find(|&&i| i >= self.pixels) {
+        self.add(&b.pixels, |k| b.sums[k], |k| b.counts[k])?;
+        self.header.state.samples_accepted += b.samples();
+        Ok(())
+    }
+
+    /// Adds a packed batch (see [`PackedBatch`]); lengths and indices are checked first.
+    pub fn apply_packed(&mut self, b: &PackedBatch) -> Result<(), StoreError> {
+        let n = b.pixels.len();
+        let bad = |problem: String| StoreError::Invalid {
+            path: self.path.clone(),
+            problem,
+        };
+        if b.sums.len() != n * 12 {
+            return Err(bad(format!(
+                "{} bytes of sums for {n} pixels",
+                b.sums.len()
+            )));
+        }
+        if let Counts::PerPixel(v) = &b.counts
+            && v.len() != n
+        {
+            return Err(bad(format!("{} counts for {n} pixels", v.len())));
+        }
+        let sums = &b.sums[..];
+        let sum = |k: usize| -> [f32; 3] {
+            let c = &sums[k * 12..k * 12 + 12];
+            let f = |i: usize| f32::from_le_bytes(c[i..i + 4].try_into().unwrap());
+            [f(0), f(4), f(8)]
+        };
+        match &b.counts {
+            Counts::Each(c) => self.add(&b.pixels, sum, |_| *c)?,
+            Counts::PerPixel(v) => self.add(&b.pixels, sum, |k| v[k])?,
+        }
+        self.header.state.samples_accepted += b.samples();
+        Ok(())
+    }
+
+    fn add(
+        &mut self,
+        pixels: &[u64],
+        sum: impl Fn(usize) -> [f32; 3],
+        count: impl Fn(usize) -> u32,
+    ) -> Result<(), StoreError> {
+        if let Some(&index) = pixels.iter().find(|&&i| i >= self.pixels) {
             return Err(StoreError::OutOfRange {
                 index,
                 len: self.pixels,
@@ -401,14 +470,17 @@ impl Store {
         let recs = self.records_mut();
         // Results are scattered over the volume: one cache miss per pixel. Prefetching a few pixels
         // ahead keeps several misses in flight instead of one.
-        const AHEAD: usize = 12;
-        for k in 0..b.pixels.len() {
-            if let Some(&ahead) = b.pixels.get(k + AHEAD) {
-                prefetch(&recs[ahead as usize]);
+        const AHEAD: usize = 24;
+        for k in 0..pixels.len() {
+            if let Some(&ahead) = pixels.get(k + AHEAD) {
+                // A 20-byte record straddles two cache lines a third of the time: fetch both ends.
+                let r = &recs[ahead as usize];
+                prefetch(r);
+                prefetch(&r.lum_sq);
             }
-            let r = &mut recs[b.pixels[k] as usize];
-            let s = b.sums[k];
-            let c = b.counts[k];
+            let r = &mut recs[pixels[k] as usize];
+            let s = sum(k);
+            let c = count(k);
             r.sum[0] += s[0];
             r.sum[1] += s[1];
             r.sum[2] += s[2];
@@ -418,9 +490,7 @@ impl Store {
                 r.lum_sq += c as f32 * lum * lum;
             }
         }
-        let st = &mut self.header.state;
-        st.samples_accepted += b.samples();
-        st.clean = false;
+        self.header.state.clean = false;
         Ok(())
     }
 
@@ -494,6 +564,7 @@ impl Store {
 
 enum Command {
     Apply(ResultBatch),
+    ApplyPacked(PackedBatch),
     Snapshot(u32, SyncSender<FrameSnapshot>),
     State(
         Box<dyn FnOnce(&mut RunState) + Send>,
@@ -515,6 +586,7 @@ impl std::fmt::Debug for Command {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(match self {
             Command::Apply(_) => "Apply",
+            Command::ApplyPacked(_) => "ApplyPacked",
             Command::Snapshot(..) => "Snapshot",
             Command::State(..) => "State",
             Command::Flush(_) => "Flush",
@@ -592,6 +664,13 @@ pub struct IngestHandle {
 
 impl IngestHandle {
     /// Queues a batch; blocks while the queue is full (backpressure).
+    /// Queues a packed batch; blocks while the queue is full (backpressure).
+    pub fn submit_packed(&self, batch: PackedBatch) -> Result<(), IngestorGone> {
+        self.tx
+            .send(Command::ApplyPacked(batch))
+            .map_err(|_| IngestorGone)
+    }
+
     pub fn submit(&self, batch: ResultBatch) -> Result<(), IngestorGone> {
         self.tx
             .send(Command::Apply(batch))
@@ -677,6 +756,13 @@ fn consume(
             Some(Command::Apply(b)) => {
                 // An out-of-range batch was validated away upstream; here it is refused whole.
                 if let Err(e) = store.apply(&b) {
+                    eprintln!("store: batch refused: {e}");
+                }
+                dirty = true;
+                updates += b.pixels.len();
+            }
+            Some(Command::ApplyPacked(b)) => {
+                if let Err(e) = store.apply_packed(&b) {
                     eprintln!("store: batch refused: {e}");
                 }
                 dirty = true;

@@ -10,7 +10,7 @@ use gridlight_proto::v1;
 use crate::clock::Clock;
 use crate::fault::FaultInjector;
 use crate::sched::{Job, Outcome, Scheduler, SchedulerState, WorkerId};
-use crate::store::ResultBatch;
+use crate::store::{Counts, PackedBatch};
 
 /// Timing rules of the control plane.
 #[derive(Clone, Debug)]
@@ -80,7 +80,7 @@ pub enum Decision {
 /// A result that passed every check: what to add to the store.
 #[derive(Debug)]
 pub enum Verdict {
-    Accepted(ResultBatch),
+    Accepted(PackedBatch),
     /// The fault model rejected it (counted, nothing stored).
     Rejected,
 }
@@ -362,8 +362,8 @@ impl Coordinator {
         session: u64,
         worker: u64,
         job_id: u64,
-        sums: Vec<[f32; 3]>,
-        counts: Vec<u32>,
+        sums: bytes::Bytes,
+        counts: Counts,
     ) -> Result<Verdict, Refusal> {
         self.check_worker(session, worker)?;
         self.lease_of(worker, job_id)?;
@@ -372,24 +372,45 @@ impl Coordinator {
         if let Some(w) = self.workers.get_mut(&worker) {
             w.jobs_done += 1;
         }
-        let samples: u64 = counts.iter().map(|&c| c as u64).sum();
-        if self.faults.reject(now, self.deadline) {
+        let samples = match &counts {
+            Counts::Each(c) => l.job.pixels.len() as u64 * *c as u64,
+            Counts::PerPixel(v) => v.iter().map(|&c| c as u64).sum(),
+        };
+        let rejected = self.faults.reject(now, self.deadline);
+        let outcome = if rejected {
+            Outcome::Rejected { at: now }
+        } else {
+            Outcome::Accepted { at: now }
+        };
+        self.sched.on_outcome(&l.job, outcome);
+        if rejected {
             self.counters.rejected += samples;
-            self.sched.on_outcome(&l.job, Outcome::Rejected { at: now });
             return Ok(Verdict::Rejected);
         }
-        self.counters.accepted += samples;
-        // Volume indices fit u32 (see Volume::new); a 32-bit divide is several times cheaper.
-        let fp = self.frame_pixels as u32;
-        for (&p, &c) in l.job.pixels.iter().zip(&counts) {
-            self.frame_samples[(p as u32 / fp) as usize] += c as u64;
-        }
-        self.sched.on_outcome(&l.job, Outcome::Accepted { at: now });
-        Ok(Verdict::Accepted(ResultBatch {
-            pixels: l.job.pixels,
+        let mut l = l;
+        let batch = PackedBatch {
+            pixels: std::mem::take(&mut l.job.pixels),
             sums,
             counts,
-        }))
+        };
+        self.counters.accepted += samples;
+        // frame = index / (W·H) for every pixel: by a multiply instead of a divide (exact for 32-bit
+        // indices, which every volume has: see Volume::new).
+        let m = (1u128 << 64) / self.frame_pixels as u128 + 1;
+        let frame = |p: u64| ((m * p as u128) >> 64) as usize;
+        match &batch.counts {
+            Counts::Each(c) => {
+                for &p in &batch.pixels {
+                    self.frame_samples[frame(p)] += *c as u64;
+                }
+            }
+            Counts::PerPixel(v) => {
+                for (&p, &c) in batch.pixels.iter().zip(v) {
+                    self.frame_samples[frame(p)] += c as u64;
+                }
+            }
+        }
+        Ok(Verdict::Accepted(batch))
     }
 
     /// Drops silent workers, loses overdue leases, and ends the run at its deadline.
@@ -474,43 +495,106 @@ pub fn check_payload(
     sums: &[u8],
     counts: &[u8],
     nonfinite: u64,
-) -> Result<(Vec<[f32; 3]>, Vec<u32>), Refusal> {
+) -> Result<Counts, Refusal> {
     let bad = |problem: String| Refusal::Malformed { job, problem };
-    let sums = gridlight_proto::payload::unpack_sums(sums, n).ok_or_else(|| {
-        bad(format!(
+    if sums.len() != n * 12 {
+        return Err(bad(format!(
             "sums are {} bytes, the job's {n} pixels need {}",
             sums.len(),
             n * 12
-        ))
-    })?;
-    let counts = gridlight_proto::payload::unpack_counts(counts, n, spp).ok_or_else(|| {
-        bad(format!(
-            "counts are {} bytes, the job's {n} pixels need 0 or {}",
-            counts.len(),
-            n * 4
-        ))
-    })?;
-    let mut shortfall = 0u64;
-    for (i, (s, &c)) in sums.iter().zip(&counts).enumerate() {
-        if !s.iter().all(|v| v.is_finite() && *v >= 0.0) {
-            return Err(bad(format!(
-                "pixel {i}: sum {s:?} is not finite and non-negative"
-            )));
-        }
-        if c > spp {
-            return Err(bad(format!(
-                "pixel {i}: {c} samples, the job assigned {spp}"
-            )));
-        }
-        if c == 0 && s.iter().any(|v| *v != 0.0) {
-            return Err(bad(format!("pixel {i}: radiance without samples")));
-        }
-        shortfall += (spp - c) as u64;
+        )));
     }
+    let counts = if counts.is_empty() {
+        Counts::Each(spp)
+    } else {
+        Counts::PerPixel(
+            gridlight_proto::payload::unpack_counts(counts, n, spp).ok_or_else(|| {
+                bad(format!(
+                    "counts are {} bytes, the job's {n} pixels need 0 or {}",
+                    counts.len(),
+                    n * 4
+                ))
+            })?,
+        )
+    };
+    // One branch-free pass over the raw bits (it vectorises): a finite non-negative f32 has bits below
+    // +∞'s 0x7f80_0000, or is −0.
+    let bad_bits = sums.chunks_exact(4).fold(false, |bad, c| {
+        let b = u32::from_le_bytes(c.try_into().unwrap());
+        bad | ((b >= 0x7f80_0000) & (b != 0x8000_0000))
+    });
+    let all_ok = !bad_bits;
+    let sum = |i: usize| -> [f32; 3] {
+        let c = &sums[i * 12..i * 12 + 12];
+        let f = |k: usize| f32::from_le_bytes(c[k..k + 4].try_into().unwrap());
+        [f(0), f(4), f(8)]
+    };
+    if !all_ok {
+        let i = (0..n)
+            .find(|&i| !sum(i).iter().all(|v| v.is_finite() && *v >= 0.0))
+            .expect("a bad value exists");
+        return Err(bad(format!(
+            "pixel {i}: sum {:?} is not finite and non-negative",
+            sum(i)
+        )));
+    }
+    let shortfall = match &counts {
+        Counts::Each(_) => 0,
+        Counts::PerPixel(v) => {
+            let mut shortfall = 0u64;
+            for (i, &c) in v.iter().enumerate() {
+                if c > spp {
+                    return Err(bad(format!(
+                        "pixel {i}: {c} samples, the job assigned {spp}"
+                    )));
+                }
+                if c == 0 && sum(i).iter().any(|v| *v != 0.0) {
+                    return Err(bad(format!("pixel {i}: radiance without samples")));
+                }
+                shortfall += (spp - c) as u64;
+            }
+            shortfall
+        }
+    };
     if shortfall != nonfinite {
         return Err(bad(format!(
             "{shortfall} samples missing from the counts but {nonfinite} reported dropped"
         )));
     }
-    Ok((sums, counts))
+    Ok(counts)
+}
+
+#[cfg(test)]
+mod tests {
+    /// The multiply-shift frame index equals the division for every 32-bit index edge.
+    #[test]
+    fn frame_by_multiplication_is_exact() {
+        for d in [
+            1u64,
+            3,
+            7,
+            320 * 240,
+            1024 * 768,
+            65_535,
+            1 << 20,
+            (1 << 32) - 1,
+        ] {
+            let m = (1u128 << 64) / d as u128 + 1;
+            for p in [
+                0u64,
+                1,
+                d - 1,
+                d,
+                d + 1,
+                5 * d - 1,
+                (1 << 32) - 1,
+                (1 << 32) - d,
+            ]
+            .into_iter()
+            .filter(|&p| p < 1 << 32)
+            {
+                assert_eq!(((m * p as u128) >> 64) as u64, p / d, "{p} / {d}");
+            }
+        }
+    }
 }

@@ -208,8 +208,9 @@ impl worker_server::Worker for WorkerSvc {
             .precheck(r.session, r.worker_id, r.job_id)
             .map_err(|e| e.status())?;
         let nonfinite = r.work.as_ref().map_or(0, |w| w.nonfinite);
-        let (sums, counts) = check_payload(r.job_id, n, spp, &r.sums, &r.counts, nonfinite)
+        let counts = check_payload(r.job_id, n, spp, &r.sums, &r.counts, nonfinite)
             .map_err(|e| e.status())?;
+        let sums = r.sums;
         let verdict = {
             let mut c = self.0.coord();
             let v = c
@@ -223,7 +224,7 @@ impl worker_server::Worker for WorkerSvc {
         match verdict {
             Verdict::Accepted(batch) => {
                 // Blocks while the ingestion queue is full: backpressure on this worker only.
-                let res = tokio::task::block_in_place(|| self.0.ingest.submit(batch));
+                let res = tokio::task::block_in_place(|| self.0.ingest.submit_packed(batch));
                 self.0.in_flight.fetch_sub(1, Ordering::SeqCst);
                 res.map_err(|_| Status::unavailable("the store is closing"))?;
                 Ok(Response::new(v1::SubmitResultReply { accepted: true }))
