@@ -13,7 +13,7 @@ pub fn pack_indices(pixels: &[u64]) -> Option<Vec<u8>> {
 
 /// Unpacks volume indices, or `None` when the length is not a multiple of 4.
 pub fn unpack_indices(bytes: &[u8]) -> Option<Vec<u64>> {
-    if bytes.len() % 4 != 0 {
+    if !bytes.len().is_multiple_of(4) {
         return None;
     }
     Some(

@@ -49,8 +49,8 @@ pub fn frame_image(
                     let i = y * sw + x;
                     s += snap.spp[i] as u64;
                     if snap.spp[i] > 0 {
-                        for c in 0..3 {
-                            acc[c] += snap.mean[i][c];
+                        for (a, m) in acc.iter_mut().zip(snap.mean[i]) {
+                            *a += m;
                         }
                         n += 1;
                     }

@@ -140,7 +140,7 @@ pub fn parse_duration(s: &str) -> Result<f64, SpecError> {
         total += v * unit;
         num.clear();
     }
-    if !num.is_empty() || !(total.is_finite() && total > 0.0) {
+    if !(num.is_empty() && total.is_finite() && total > 0.0) {
         return Err(bad());
     }
     Ok(total)

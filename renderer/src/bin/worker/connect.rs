@@ -207,20 +207,18 @@ async fn session(
         tokio::spawn(async move {
             loop {
                 tokio::time::sleep(every).await;
-                match c
+                // A failed beat needs no action here: the job loop notices a broken connection.
+                if let Ok(r) = c
                     .heartbeat(v1::HeartbeatRequest { session, worker_id })
                     .await
                 {
-                    Ok(r) => {
-                        let r = r.into_inner();
-                        if r.stop {
-                            stop.store(true, Ordering::SeqCst);
-                        }
-                        if r.reregister {
-                            rereg.store(true, Ordering::SeqCst);
-                        }
+                    let r = r.into_inner();
+                    if r.stop {
+                        stop.store(true, Ordering::SeqCst);
                     }
-                    Err(_) => {} // the job loop notices a broken connection itself
+                    if r.reregister {
+                        rereg.store(true, Ordering::SeqCst);
+                    }
                 }
             }
         })
