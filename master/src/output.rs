@@ -48,7 +48,8 @@ pub struct Summary {
     pub finish_s: f64,
 }
 
-fn tonemap(c: f32) -> u8 {
+/// Reinhard then sRGB, to 8 bits: the PNG previews and the monitor's RGBA8 frames.
+pub(crate) fn tonemap(c: f32) -> u8 {
     // Reinhard, then the sRGB curve.
     let x = (c / (1.0 + c)).clamp(0.0, 1.0);
     let s = if x <= 0.0031308 {

@@ -166,110 +166,53 @@ fn small(deadline: &str) -> RunArgs {
     }
 }
 
+/// The status code of every RPC of both services through `interceptor`.
+async fn codes<I>(url: &str, interceptor: I) -> Vec<Code>
+where
+    I: tonic::service::Interceptor + Clone + Send + Sync + 'static,
+{
+    let ch = Channel::from_shared(url.to_owned())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let mut w = WorkerClient::with_interceptor(ch.clone(), interceptor.clone());
+    let mut m = MonitorClient::with_interceptor(ch, interceptor);
+    fn code<T>(r: Result<T, tonic::Status>) -> Code {
+        r.map_or_else(|s| s.code(), |_| Code::Ok)
+    }
+    vec![
+        code(w.register(v1::RegisterRequest::default()).await),
+        code(w.get_job(v1::GetJobRequest::default()).await),
+        code(w.submit_result(v1::SubmitResultRequest::default()).await),
+        code(w.heartbeat(v1::HeartbeatRequest::default()).await),
+        code(w.leave(v1::LeaveRequest::default()).await),
+        code(w.fetch_scene(v1::FetchSceneRequest::default()).await),
+        code(m.progress(v1::ProgressRequest::default()).await),
+        code(m.get_frame(v1::FrameRequest::default()).await),
+    ]
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_rpc_needs_the_token() {
     let run = start(small("3s"), Timing::default(), None, false).await;
-    for token in ["wrong-token", ""] {
-        let ch = Channel::from_shared(run.url.clone())
-            .unwrap()
-            .connect()
-            .await
-            .unwrap();
-        let (mut w, mut m): (WorkerClient<Channel>, MonitorClient<Channel>) = if token.is_empty() {
-            (WorkerClient::new(ch.clone()), MonitorClient::new(ch))
-        } else {
-            let (w, m) = clients(&run.url, token).await;
-            // Same calls through an authenticated-looking but wrong client.
-            let codes = vec![
-                w.clone()
-                    .register(v1::RegisterRequest::default())
-                    .await
-                    .unwrap_err()
-                    .code(),
-                w.clone()
-                    .get_job(v1::GetJobRequest::default())
-                    .await
-                    .unwrap_err()
-                    .code(),
-                w.clone()
-                    .submit_result(v1::SubmitResultRequest::default())
-                    .await
-                    .unwrap_err()
-                    .code(),
-                w.clone()
-                    .heartbeat(v1::HeartbeatRequest::default())
-                    .await
-                    .unwrap_err()
-                    .code(),
-                w.clone()
-                    .leave(v1::LeaveRequest::default())
-                    .await
-                    .unwrap_err()
-                    .code(),
-                w.clone()
-                    .fetch_scene(v1::FetchSceneRequest::default())
-                    .await
-                    .unwrap_err()
-                    .code(),
-                m.clone()
-                    .progress(v1::ProgressRequest::default())
-                    .await
-                    .unwrap_err()
-                    .code(),
-                m.clone()
-                    .get_frame(v1::FrameRequest::default())
-                    .await
-                    .unwrap_err()
-                    .code(),
-            ];
-            assert!(
-                codes.iter().all(|&c| c == Code::Unauthenticated),
-                "{codes:?}"
-            );
-            continue;
-        };
-        let codes = vec![
-            w.register(v1::RegisterRequest::default())
-                .await
-                .unwrap_err()
-                .code(),
-            w.get_job(v1::GetJobRequest::default())
-                .await
-                .unwrap_err()
-                .code(),
-            w.submit_result(v1::SubmitResultRequest::default())
-                .await
-                .unwrap_err()
-                .code(),
-            w.heartbeat(v1::HeartbeatRequest::default())
-                .await
-                .unwrap_err()
-                .code(),
-            w.leave(v1::LeaveRequest::default())
-                .await
-                .unwrap_err()
-                .code(),
-            w.fetch_scene(v1::FetchSceneRequest::default())
-                .await
-                .unwrap_err()
-                .code(),
-            m.progress(v1::ProgressRequest::default())
-                .await
-                .unwrap_err()
-                .code(),
-            m.get_frame(v1::FrameRequest::default())
-                .await
-                .unwrap_err()
-                .code(),
-        ];
-        assert!(
-            codes.iter().all(|&c| c == Code::Unauthenticated),
-            "{codes:?}"
-        );
+    let wrong = Token::new("wrong-token", "test")
+        .unwrap()
+        .client_interceptor();
+    let none = |r: tonic::Request<()>| Ok(r);
+    for got in [codes(&run.url, wrong).await, codes(&run.url, none).await] {
+        assert!(got.iter().all(|&c| c == Code::Unauthenticated), "{got:?}");
     }
-    // The right token works.
-    let (mut w, _) = clients(&run.url, TOKEN).await;
-    register(&mut w).await;
+    // The right token gets past the check (and then meets the handlers' own rules).
+    let right = codes(
+        &run.url,
+        Token::new(TOKEN, "test").unwrap().client_interceptor(),
+    )
+    .await;
+    assert!(
+        right.iter().all(|&c| c != Code::Unauthenticated),
+        "{right:?}"
+    );
     let s = run.task.await.unwrap().unwrap();
     assert_eq!(s.samples_accepted, 0);
 }

@@ -300,34 +300,55 @@ fn report(s: &Summary, out: &std::path::Path) {
     );
 }
 
-async fn serve(a: ServeArgs) -> Result<()> {
-    let spec = resolve(a.run, a.job.as_ref(), &a.out, a.resume)?;
-    let token = Token::load(a.token_file.as_deref())?;
-    let listener = tokio::net::TcpListener::bind(&a.listen)
-        .await
-        .with_context(|| format!("cannot listen on {}", a.listen))?;
-    let cfg = ServeConfig {
+fn config(
+    spec: gridlight_master::control::spec::RunSpec,
+    resume: bool,
+    out: &std::path::Path,
+    token: Token,
+    tls: Option<TlsFiles>,
+    max_job_pixels: Option<usize>,
+) -> ServeConfig {
+    ServeConfig {
         spec,
-        resume: a.resume,
-        out: a.out.clone(),
+        resume,
+        out: out.to_path_buf(),
         token,
-        tls: a
-            .tls_cert
-            .zip(a.tls_key)
-            .map(|(cert, key)| TlsFiles { cert, key }),
+        tls,
         timing: Timing::default(),
-        sizing: JobSizing::default(),
+        sizing: JobSizing {
+            max_pixels: max_job_pixels.unwrap_or(gridlight_proto::MAX_JOB_PIXELS),
+            ..JobSizing::default()
+        },
         linger: Duration::from_secs(3),
-    };
-    let server = Server::prepare(cfg, listener)?;
-    eprintln!("serving on {}", server.local_addr()?);
+    }
+}
+
+/// Runs the served run to its end with a progress bar, and reports.
+async fn drive(server: Server, out: &std::path::Path) -> Result<Summary> {
     let shared = server.shared();
     let bar = progress_bar(shared.progress().deadline_s);
     let follower = tokio::spawn(follow(shared, bar.clone()));
     let summary = server.run().await?;
     let _ = follower.await;
     bar.finish_and_clear();
-    report(&summary, &a.out);
+    report(&summary, out);
+    Ok(summary)
+}
+
+async fn serve(a: ServeArgs) -> Result<()> {
+    let spec = resolve(a.run, a.job.as_ref(), &a.out, a.resume)?;
+    let token = Token::load(a.token_file.as_deref())?;
+    let listener = tokio::net::TcpListener::bind(&a.listen)
+        .await
+        .with_context(|| format!("cannot listen on {}", a.listen))?;
+    let tls = a
+        .tls_cert
+        .zip(a.tls_key)
+        .map(|(cert, key)| TlsFiles { cert, key });
+    let cfg = config(spec, a.resume, &a.out, token, tls, a.max_job_pixels);
+    let server = Server::prepare(cfg, listener)?;
+    eprintln!("serving on {}", server.local_addr()?);
+    drive(server, &a.out).await?;
     Ok(())
 }
 
@@ -354,16 +375,7 @@ async fn local_run(a: LocalRunArgs) -> Result<()> {
     let spec = resolve(a.run, a.job.as_ref(), &a.out, a.resume)?;
     let token = random_token()?;
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
-    let cfg = ServeConfig {
-        spec,
-        resume: a.resume,
-        out: a.out.clone(),
-        token: token.clone(),
-        tls: None,
-        timing: Timing::default(),
-        sizing: JobSizing::default(),
-        linger: Duration::from_secs(3),
-    };
+    let cfg = config(spec, a.resume, &a.out, token.clone(), None, None);
     let server = Server::prepare(cfg, listener)?;
     let url = format!("http://{}", server.local_addr()?);
     let logs = a.out.join("logs");
@@ -387,12 +399,7 @@ async fn local_run(a: LocalRunArgs) -> Result<()> {
         a.workers,
         logs.display()
     );
-    let shared = server.shared();
-    let bar = progress_bar(shared.progress().deadline_s);
-    let follower = tokio::spawn(follow(shared, bar.clone()));
-    let summary = server.run().await?;
-    let _ = follower.await;
-    bar.finish_and_clear();
+    drive(server, &a.out).await?;
     for (i, mut c) in children.into_iter().enumerate() {
         match tokio::time::timeout(Duration::from_secs(10), c.wait()).await {
             Ok(Ok(st)) if st.success() => {}
@@ -405,7 +412,6 @@ async fn local_run(a: LocalRunArgs) -> Result<()> {
             }
         }
     }
-    report(&summary, &a.out);
     Ok(())
 }
 

@@ -3,17 +3,8 @@
 
 use gridlight_proto::v1::{FrameFormat, FrameImage};
 
+use crate::output::tonemap as srgb8;
 use crate::store::FrameSnapshot;
-
-fn srgb8(c: f32) -> u8 {
-    let x = (c / (1.0 + c)).clamp(0.0, 1.0);
-    let s = if x <= 0.0031308 {
-        x * 12.92
-    } else {
-        1.055 * x.powf(1.0 / 2.4) - 0.055
-    };
-    (s * 255.0 + 0.5) as u8
-}
 
 /// `width`/`height` of 0 mean the frame's own; larger than the frame is clamped to it. Each output pixel
 /// averages the radiance of the sampled pixels it covers (unsampled ones do not darken it) and reports
