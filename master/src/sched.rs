@@ -176,43 +176,58 @@ fn finish_job(sizer: &mut JobSizer, job: &Job, outcome: Outcome) {
     }
 }
 
-/// Up to `n` pixels (mapped by `index`) from the walk of pass `*pass`. A job stays inside one pass, so
-/// its pixels share a sample range; when the pass is spent — possibly with only padding cells left — the
-/// walk moves on to the next pass.
+/// Up to `n` pixel-samples' worth of pixels (mapped by `index`) from the walk of pass `*pass`, and the
+/// passes they cover. A job stays inside one pass, so its pixels share a sample range; when the pass is
+/// spent — possibly with only padding cells left — the walk moves on to the next pass. When a fresh pass
+/// starts and `n` is at least two whole passes, the job takes the whole pass `k = n / len` times over
+/// (passes `p .. p + k`, samples `p·spp .. (p + k)·spp`): on a volume smaller than a worker's appetite
+/// that keeps jobs large instead of one round trip per pass, and no pixel gets a pass twice.
 fn take_run(
     volume: &Volume,
     walker: &mut Walker,
     pass: &mut u64,
     n: usize,
     index: impl Fn(Voxel) -> u64,
-) -> Vec<u64> {
-    let mut pixels = Vec::with_capacity(n);
+) -> (Vec<u64>, u64, u64) {
+    let mut pixels = Vec::with_capacity(n.min(volume.len() as usize));
+    let mut first = *pass;
+    let mut passes = 1;
     while pixels.is_empty() {
         if walker.done(volume) {
             *pass += 1;
             *walker = volume.walker(*pass);
         }
-        while pixels.len() < n {
+        first = *pass;
+        let len = volume.len() as usize;
+        passes = if walker.steps == 0 && n >= 2 * len {
+            (n / len) as u64
+        } else {
+            1
+        };
+        let take = if passes > 1 { len } else { n };
+        while pixels.len() < take {
             match walker.next(volume) {
                 Some(v) => pixels.push(index(v)),
                 None => break,
             }
         }
     }
-    pixels
+    *pass = first + passes - 1;
+    (pixels, first, passes)
 }
 
-/// The job for `pixels` of pass `pass`, or `None` when its sample indices would not fit in 32 bits.
+/// The job for `pixels` of passes `pass .. pass + passes`, or `None` when its sample indices would not
+/// fit in 32 bits.
 fn make_job(
     sizer: &JobSizer,
     next_id: &mut u64,
     worker: WorkerId,
-    pixels: Vec<u64>,
-    pass: u64,
-    spp: u32,
+    (pixels, pass, passes): (Vec<u64>, u64, u64),
+    spp_per_pass: u32,
     now: f64,
 ) -> Option<Job> {
-    let first_sample = u32::try_from(pass * spp as u64).ok()?;
+    let first_sample = u32::try_from(pass * spp_per_pass as u64).ok()?;
+    let spp = u32::try_from(passes * spp_per_pass as u64).ok()?;
     first_sample.checked_add(spp)?;
     let id = *next_id;
     *next_id += 1;
@@ -285,15 +300,14 @@ impl Scheduler for Mqs {
         if n == 0 || now >= self.deadline {
             return None;
         }
-        let pixels = take_run(&self.volume, &mut self.walker, &mut self.pass, n, |v| {
+        let run = take_run(&self.volume, &mut self.walker, &mut self.pass, n, |v| {
             self.volume.index(v)
         });
         let job = make_job(
             &self.sizer,
             &mut self.next_job_id,
             worker,
-            pixels,
-            self.pass,
+            run,
             self.spp_per_pass,
             now,
         )?;
@@ -401,7 +415,7 @@ impl Scheduler for Etpf {
         }
         let fi = f as usize;
         let volume = &self.volume;
-        let pixels = take_run(
+        let run = take_run(
             &self.frame_volume,
             &mut self.walker,
             &mut self.pass[fi],
@@ -412,8 +426,7 @@ impl Scheduler for Etpf {
             &self.sizer,
             &mut self.next_job_id,
             worker,
-            pixels,
-            self.pass[fi],
+            run,
             self.spp_per_pass,
             now,
         )?;

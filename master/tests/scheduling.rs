@@ -216,3 +216,42 @@ fn faster_workers_get_larger_jobs() {
         slow.pixels.len()
     );
 }
+
+/// A worker that wants more than the whole volume gets whole passes several times over: each pixel's
+/// sample ranges stay contiguous from 0 and never overlap, and the passes count what was handed out.
+#[test]
+fn volumes_smaller_than_a_job_are_taken_several_passes_at_once() {
+    let v = Volume::new(8, 4, 2).unwrap();
+    let sizing = JobSizing {
+        min_pixels: 4,
+        target_seconds: 1.0,
+        ..JobSizing::default()
+    };
+    for method in [Method::Mqs, Method::Etpf] {
+        let mut s = method.scheduler(v.clone(), 2, 1000.0, sizing.clone(), None);
+        let mut next_sample = vec![0u32; v.len() as usize];
+        let mut multi = 0;
+        let mut now = 0.0;
+        for _ in 0..50 {
+            let job = s.next_job(0, now).expect("a job");
+            assert_eq!(job.spp % 2, 0, "whole passes of 2 spp");
+            multi += (job.spp > 2) as u32;
+            for &p in &job.pixels {
+                assert_eq!(
+                    next_sample[p as usize], job.first_sample,
+                    "{method:?}: pixel {p}"
+                );
+                next_sample[p as usize] += job.spp;
+            }
+            now += 0.001;
+            // Answered at once: the worker looks very fast, so it is offered ever larger jobs.
+            s.on_outcome(&job, Outcome::Accepted { at: now });
+        }
+        assert!(multi > 0, "{method:?}: no job spanned several passes");
+        let handed: u64 = next_sample.iter().map(|&n| n as u64).sum();
+        assert!(
+            handed <= s.passes() * 2 * v.len(),
+            "{method:?}: more samples than passes allow"
+        );
+    }
+}

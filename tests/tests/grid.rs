@@ -199,11 +199,28 @@ fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
         let e_c: Vec<f64> = (0..12)
             .map(|f| rmse(&frame(&dir, f), &frame(&reference, f)))
             .collect();
-        let got: Vec<f64> = (0..12)
-            .map(|f| rmse(&frame(&out, f), &frame(&reference, f)))
+        // A frame whose every job was rejected (ETPF under RF50 can lose a whole slice) is all
+        // reconstruction: no spp to compare with, so it is left out of the band.
+        let sampled: Vec<usize> = (0..12).filter(|&f| spp[f] >= 1.0).collect();
+        if faults == "nf" {
+            assert_eq!(
+                sampled.len(),
+                12,
+                "{method}: a frame got no samples without faults"
+            );
+        }
+        assert!(
+            sampled.len() >= 8,
+            "{method}/{faults}: only {} frames sampled",
+            sampled.len()
+        );
+        let got: Vec<f64> = sampled
+            .iter()
+            .map(|&f| rmse(&frame(&out, f as u32), &frame(&reference, f as u32)))
             .collect();
-        let want: Vec<f64> = (0..12)
-            .map(|f| expected(e_c[f], c, spp[f].max(1.0)))
+        let want: Vec<f64> = sampled
+            .iter()
+            .map(|&f| expected(e_c[f], c, spp[f]))
             .collect();
         let ratios: Vec<f64> = got.iter().zip(&want).map(|(g, w)| g / w).collect();
         let ratio = pooled(&got) / pooled(&want);
