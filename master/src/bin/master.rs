@@ -255,7 +255,12 @@ fn progress_bar(deadline_s: f64) -> indicatif::ProgressBar {
 }
 
 /// Updates the bar from the coordinator until the run is over.
+/// Updates the bar from the coordinator until the run is over. Without a terminal (a service, a batch
+/// system) the bar is hidden, so the same line goes to stderr every 10 s instead.
 async fn follow(shared: std::sync::Arc<Shared>, bar: indicatif::ProgressBar) {
+    use std::io::IsTerminal;
+    let log = !std::io::stderr().is_terminal();
+    let mut last_log = std::time::Instant::now();
     loop {
         let p = shared.progress();
         let mean = if p.frame_mean_spp.is_empty() {
@@ -263,18 +268,26 @@ async fn follow(shared: std::sync::Arc<Shared>, bar: indicatif::ProgressBar) {
         } else {
             p.frame_mean_spp.iter().sum::<f64>() / p.frame_mean_spp.len() as f64
         };
-        bar.set_position((p.elapsed_s * 1000.0) as u64);
-        bar.set_message(format!(
-            "{:.0} s left · mean {mean:.2} spp · pass {} · {} workers{}",
+        let line = format!(
+            "{:.0} s left · mean {mean:.2} spp · pass {} · {} workers · samples accepted {} / rejected {} / lost {}{}",
             p.time_left_s,
             p.passes,
             p.workers.len(),
+            p.samples_accepted,
+            p.samples_rejected,
+            p.samples_lost,
             if p.finished {
                 " · writing outputs"
             } else {
                 ""
             }
-        ));
+        );
+        if log && (last_log.elapsed() >= Duration::from_secs(10) || p.finished) {
+            eprintln!("{line}");
+            last_log = std::time::Instant::now();
+        }
+        bar.set_position((p.elapsed_s * 1000.0) as u64);
+        bar.set_message(line);
         if p.finished {
             break;
         }
