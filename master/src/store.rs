@@ -239,12 +239,28 @@ pub struct PackedBatch {
     pub counts: Counts,
 }
 
-impl PackedBatch {
-    pub fn samples(&self) -> u64 {
-        match &self.counts {
-            Counts::Each(c) => self.pixels.len() as u64 * *c as u64,
+impl Counts {
+    /// Samples over `n` pixels.
+    pub fn total(&self, n: usize) -> u64 {
+        match self {
+            Counts::Each(c) => n as u64 * *c as u64,
             Counts::PerPixel(v) => v.iter().map(|&c| c as u64).sum(),
         }
+    }
+
+    /// The count of pixel `k`.
+    #[inline]
+    pub fn at(&self, k: usize) -> u32 {
+        match self {
+            Counts::Each(c) => *c,
+            Counts::PerPixel(v) => v[k],
+        }
+    }
+}
+
+impl PackedBatch {
+    pub fn samples(&self) -> u64 {
+        self.counts.total(self.pixels.len())
     }
 }
 
@@ -441,12 +457,8 @@ impl Store {
         {
             return Err(bad(format!("{} counts for {n} pixels", v.len())));
         }
-        let sums = &b.sums[..];
-        let sum = |k: usize| -> [f32; 3] {
-            let c = &sums[k * 12..k * 12 + 12];
-            let f = |i: usize| f32::from_le_bytes(c[i..i + 4].try_into().unwrap());
-            [f(0), f(4), f(8)]
-        };
+        let sums: &[u8] = &b.sums;
+        let sum = |k: usize| gridlight_proto::payload::sum_at(sums, k);
         match &b.counts {
             Counts::Each(c) => self.add(&b.pixels, sum, |_| *c)?,
             Counts::PerPixel(v) => self.add(&b.pixels, sum, |k| v[k])?,

@@ -43,20 +43,12 @@ pub fn pack_counts(counts: &[u32], spp: u32) -> Vec<u8> {
     counts.iter().flat_map(|c| c.to_le_bytes()).collect()
 }
 
-/// Unpacks `n` RGB sums, or `None` when `bytes` is not exactly `12·n` long.
-pub fn unpack_sums(bytes: &[u8], n: usize) -> Option<Vec<[f32; 3]>> {
-    if bytes.len() != n.checked_mul(12)? {
-        return None;
-    }
-    Some(
-        bytes
-            .chunks_exact(12)
-            .map(|c| {
-                let f = |i: usize| f32::from_le_bytes(c[i..i + 4].try_into().unwrap());
-                [f(0), f(4), f(8)]
-            })
-            .collect(),
-    )
+/// The RGB sum of pixel `i` in packed sums (the caller checked the length is `12·n`).
+#[inline]
+pub fn sum_at(sums: &[u8], i: usize) -> [f32; 3] {
+    let c = &sums[i * 12..i * 12 + 12];
+    let f = |k: usize| f32::from_le_bytes(c[k..k + 4].try_into().unwrap());
+    [f(0), f(4), f(8)]
 }
 
 /// Unpacks `n` counts (empty bytes: `spp` each), or `None` when the length is neither 0 nor `4·n`.
@@ -84,12 +76,10 @@ mod tests {
         let sums = vec![[1.0, -2.5, f32::NAN], [0.0, 3.0, 1e30]];
         let b = pack_sums(&sums);
         assert_eq!(b.len(), 24);
-        let back = unpack_sums(&b, 2).unwrap();
+        let back = [sum_at(&b, 0), sum_at(&b, 1)];
         assert_eq!(back[0][..2], sums[0][..2]);
         assert!(back[0][2].is_nan());
         assert_eq!(back[1], sums[1]);
-        assert!(unpack_sums(&b, 3).is_none());
-        assert!(unpack_sums(&b[..23], 2).is_none());
         assert_eq!(pack_counts(&[4, 4, 4], 4), Vec::<u8>::new());
         assert_eq!(unpack_counts(&[], 3, 4).unwrap(), vec![4, 4, 4]);
         let c = pack_counts(&[4, 3], 4);

@@ -71,15 +71,8 @@ fn frame(dir: &Path, f: u32) -> Exr {
 
 fn render(out: &Path, spp: u32, seed: u32) {
     let st = Command::new(bin("gridlight-worker"))
-        .args([
-            "render",
-            "--frames",
-            FRAMES,
-            "--width",
-            &W.to_string(),
-            "--height",
-            &H.to_string(),
-        ])
+        .arg("render")
+        .args(size_args())
         .args([
             "--spp",
             &spp.to_string(),

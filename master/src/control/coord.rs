@@ -372,10 +372,7 @@ impl Coordinator {
         if let Some(w) = self.workers.get_mut(&worker) {
             w.jobs_done += 1;
         }
-        let samples = match &counts {
-            Counts::Each(c) => l.job.pixels.len() as u64 * *c as u64,
-            Counts::PerPixel(v) => v.iter().map(|&c| c as u64).sum(),
-        };
+        let samples = counts.total(l.job.pixels.len());
         let rejected = self.faults.reject(now, self.deadline);
         let outcome = if rejected {
             Outcome::Rejected { at: now }
@@ -398,6 +395,7 @@ impl Coordinator {
         // indices, which every volume has: see Volume::new).
         let m = (1u128 << 64) / self.frame_pixels as u128 + 1;
         let frame = |p: u64| ((m * p as u128) >> 64) as usize;
+        // One loop per count kind: the hot case (spp each) has no per-pixel branch.
         match &batch.counts {
             Counts::Each(c) => {
                 for &p in &batch.pixels {
@@ -524,11 +522,7 @@ pub fn check_payload(
         bad | ((b >= 0x7f80_0000) & (b != 0x8000_0000))
     });
     let all_ok = !bad_bits;
-    let sum = |i: usize| -> [f32; 3] {
-        let c = &sums[i * 12..i * 12 + 12];
-        let f = |k: usize| f32::from_le_bytes(c[k..k + 4].try_into().unwrap());
-        [f(0), f(4), f(8)]
-    };
+    let sum = |i: usize| gridlight_proto::payload::sum_at(sums, i);
     if !all_ok {
         let i = (0..n)
             .find(|&i| !sum(i).iter().all(|v| v.is_finite() && *v >= 0.0))

@@ -403,11 +403,16 @@ impl Server {
         let volume = Volume::new(k.width, k.height, k.frames)
             .map_err(|e| ServeError::Other(e.to_string()))?;
         let frame_pixels = k.width as u64 * k.height as u64;
-        let frame_samples: Vec<u64> = store
-            .records()
-            .chunks(frame_pixels as usize)
-            .map(|f| f.iter().map(|r| r.count as u64).sum())
-            .collect();
+        // A new store is empty: scanning it (gigabytes for a long animation) would only find zeros.
+        let frame_samples: Vec<u64> = if cfg.resume {
+            store
+                .records()
+                .chunks(frame_pixels as usize)
+                .map(|f| f.iter().map(|r| r.count as u64).sum())
+                .collect()
+        } else {
+            vec![0; k.frames as usize]
+        };
         let accept_until = deadline_s - finish_reserve(volume.len(), deadline_s);
         let sizing = JobSizing {
             max_pixels: cfg.sizing.max_pixels.min(MAX_JOB_PIXELS),
@@ -559,9 +564,10 @@ impl Server {
             }
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
-        let counters = shared.coord().counters();
-        let passes = shared.coord().passes();
-        let scheduler = shared.coord().scheduler_state();
+        let (counters, passes, scheduler) = {
+            let c = shared.coord();
+            (c.counters(), c.passes(), c.scheduler_state())
+        };
         let _ = shared.ingest.update_state(move |s| {
             s.samples_rejected = counters.rejected;
             s.samples_lost = counters.lost;
