@@ -94,6 +94,9 @@ struct RenderArgs {
     spp: u32,
     #[arg(long)]
     out: PathBuf,
+    /// Also write the work done (seconds, samples, rays; in total and per frame) as JSON to this file.
+    #[arg(long)]
+    stats: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -223,6 +226,7 @@ fn render(args: RenderArgs) -> Result<()> {
     );
     let start = Instant::now();
     let mut work = gridlight_renderer::WorkCounters::default();
+    let mut per_frame = Vec::with_capacity(frames.len());
     // Samples per batch: enough to keep the device busy, small enough for a responsive progress bar.
     let spp_step = ((4u64 << 20) / (w as u64 * h as u64)).clamp(1, args.spp as u64) as u32;
     for &frame in &frames {
@@ -235,6 +239,8 @@ fn render(args: RenderArgs) -> Result<()> {
             spp: 0,
         };
         let n = batch.pixels.len();
+        let frame_start = Instant::now();
+        let mut frame_work = gridlight_renderer::WorkCounters::default();
         let mut sums = vec![[0f32; 3]; n];
         let mut counts = vec![0u32; n];
         while batch.first_sample < args.spp {
@@ -246,10 +252,18 @@ fn render(args: RenderArgs) -> Result<()> {
                 }
                 counts[i] += r.counts[i];
             }
-            work += r.work;
+            frame_work += r.work;
             batch.first_sample += batch.spp;
             bar.inc(n as u64 * batch.spp as u64);
         }
+        work += frame_work;
+        per_frame.push(serde_json::json!({
+            "frame": frame,
+            "seconds": frame_start.elapsed().as_secs_f64(),
+            "samples": frame_work.samples,
+            "rays": frame_work.rays,
+            "shadow_rays": frame_work.shadow_rays,
+        }));
         let mean = |c: usize| -> Vec<f32> {
             sums.iter()
                 .zip(&counts)
@@ -276,6 +290,19 @@ fn render(args: RenderArgs) -> Result<()> {
             "warning: {} non-finite samples were dropped",
             work.nonfinite
         );
+    }
+    if let Some(path) = &args.stats {
+        let stats = serde_json::json!({
+            "seconds": secs,
+            "samples": work.samples,
+            "rays": work.rays,
+            "shadow_rays": work.shadow_rays,
+            "nonfinite": work.nonfinite,
+            "adapter": gpu.describe(),
+            "frames": per_frame,
+        });
+        std::fs::write(path, serde_json::to_vec_pretty(&stats)?)
+            .with_context(|| format!("cannot write {}", path.display()))?;
     }
     println!(
         "rendered {} frames of {w}x{h} at {} spp to {} in {secs:.2} s: {:.3} M samples/s, {:.3} M rays/s",
