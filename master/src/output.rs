@@ -46,6 +46,9 @@ pub struct Summary {
     /// Seconds from the last accepted result to complete outputs.
     #[serde(default)]
     pub finish_s: f64,
+    /// `wall`, or `virtual` for a simulated grid (times in virtual seconds, outputs take none).
+    #[serde(default)]
+    pub clock: String,
 }
 
 /// Reinhard then sRGB, to 8 bits: the PNG previews and the monitor's RGBA8 frames.

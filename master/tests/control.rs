@@ -57,6 +57,7 @@ async fn start(
             ..JobSizing::default()
         },
         linger: Duration::from_millis(100),
+        grid: None,
     };
     let server = Server::prepare(cfg, listener).unwrap();
     let url = format!("http://{}", server.local_addr().unwrap());
@@ -339,6 +340,7 @@ async fn leases_expire_and_silent_workers_are_dropped() {
         heartbeat_timeout: 0.5,
         lease_factor: 1.0,
         lease_min: 0.4,
+        retry_min: 0.05,
     };
     let run = start(small("6s"), timing, None, false).await;
     let (mut w, mut m) = clients(&run.url, TOKEN).await;
@@ -560,6 +562,7 @@ async fn tls_end_to_end() {
         timing: Timing::default(),
         sizing: JobSizing::default(),
         linger: Duration::from_millis(100),
+        grid: None,
     };
     let task = tokio::spawn(Server::prepare(cfg, listener).unwrap().run());
     let tls = tonic::transport::ClientTlsConfig::new()

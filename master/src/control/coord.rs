@@ -22,6 +22,9 @@ pub struct Timing {
     /// A lease lasts the job's expected time × `lease_factor`, and at least `lease_min` seconds.
     pub lease_factor: f64,
     pub lease_min: f64,
+    /// The shortest wait a worker with nothing to do is told (seconds): polling faster only loads the
+    /// master.
+    pub retry_min: f64,
 }
 
 impl Default for Timing {
@@ -31,6 +34,7 @@ impl Default for Timing {
             heartbeat_timeout: 6.0,
             lease_factor: 4.0,
             lease_min: 15.0,
+            retry_min: 0.05,
         }
     }
 }
@@ -72,8 +76,12 @@ impl Refusal {
 /// What a worker asking for work gets.
 #[derive(Debug, PartialEq)]
 pub enum Decision {
-    Job { job: Job, lease_ms: u32 },
-    RetryAfterMs(u32),
+    Job {
+        job: Job,
+        lease_ms: u32,
+    },
+    /// Ask again after this many seconds (a wire reply rounds it to whole milliseconds).
+    RetryAfter(f64),
     Stop(String),
 }
 
@@ -296,8 +304,8 @@ impl Coordinator {
                 .retry_at(now)
                 .unwrap_or(self.accept_until)
                 .min(self.accept_until);
-            let ms = ((until - now) * 1000.0).clamp(50.0, 1000.0) as u32;
-            return Ok((Decision::RetryAfterMs(ms), None));
+            let wait = (until - now).clamp(self.timing.retry_min, 1.0);
+            return Ok((Decision::RetryAfter(wait), None));
         };
         let expected = job.expected_at - job.issued_at;
         let lease = (expected * self.timing.lease_factor).max(self.timing.lease_min);

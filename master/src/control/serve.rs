@@ -17,7 +17,8 @@ use tonic::{Request, Response, Status};
 use super::coord::{Coordinator, Counters, Decision, Timing, Verdict, check_payload};
 use super::frame::frame_image;
 use super::spec::{RunSpec, ScenePackage};
-use crate::clock::WallClock;
+use super::virtual_grid::{REAL_WORKER_ID, VirtualGrid, VirtualGridConfig};
+use crate::clock::{Clock, VirtualClock, WallClock};
 use crate::fault::FaultInjector;
 use crate::output::Summary;
 use crate::recon::Reconstruction;
@@ -61,6 +62,9 @@ pub struct ServeConfig {
     pub sizing: JobSizing,
     /// How long after the outputs are written the master keeps telling workers to stop.
     pub linger: Duration,
+    /// `Some`: the run is a simulated grid in virtual time, served to one real worker process
+    /// (see [`super::virtual_grid`]); `None`: real workers in wall-clock time.
+    pub grid: Option<VirtualGridConfig>,
 }
 
 fn unix_ms() -> u64 {
@@ -72,12 +76,14 @@ fn unix_ms() -> u64 {
 /// Shared by the services, the reaper and the progress reporters.
 pub struct Shared {
     coord: Mutex<Coordinator>,
-    ingest: IngestHandle,
+    pub(crate) ingest: IngestHandle,
     scene: ScenePackage,
     info: v1::SceneInfo,
-    spec: RunSpec,
+    pub(crate) spec: RunSpec,
     /// Results accepted by the coordinator but not yet queued to the store.
     in_flight: AtomicUsize,
+    /// The simulated grid, when the run's clock is virtual.
+    grid: Option<Mutex<VirtualGrid>>,
 }
 
 impl std::fmt::Debug for Shared {
@@ -87,9 +93,25 @@ impl std::fmt::Debug for Shared {
 }
 
 impl Shared {
-    fn coord(&self) -> MutexGuard<'_, Coordinator> {
+    pub(crate) fn coord(&self) -> MutexGuard<'_, Coordinator> {
         // A panic while holding the lock is a bug; keep serving what state there is.
         self.coord.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn grid(&self) -> Option<MutexGuard<'_, VirtualGrid>> {
+        self.grid
+            .as_ref()
+            .map(|g| g.lock().unwrap_or_else(|e| e.into_inner()))
+    }
+
+    /// The store's ingestion handle (snapshots for experiments and monitors).
+    pub fn ingest(&self) -> IngestHandle {
+        self.ingest.clone()
+    }
+
+    /// The run being served.
+    pub fn spec(&self) -> &RunSpec {
+        &self.spec
     }
 
     /// A progress report, as the monitor service streams it.
@@ -135,11 +157,22 @@ impl worker_server::Worker for WorkerSvc {
                 r.protocol
             )));
         }
+        let clip = |s: String| s.chars().take(200).collect::<String>();
+        if let Some(mut g) = self.0.grid() {
+            g.register(&self.0, &clip(r.name), &clip(r.adapter))?;
+            drop(g);
+            let c = self.0.coord();
+            return Ok(Response::new(v1::RegisterReply {
+                session: c.session(),
+                worker_id: REAL_WORKER_ID,
+                heartbeat_interval_ms: (c.timing().heartbeat_interval * 1000.0) as u32,
+                scene: Some(self.0.info.clone()),
+            }));
+        }
         let mut c = self.0.coord();
         if c.finished() {
             return Err(Status::unavailable("the run is over"));
         }
-        let clip = |s: String| s.chars().take(200).collect::<String>();
         let id = c.register(clip(r.name), clip(r.adapter));
         Ok(Response::new(v1::RegisterReply {
             session: c.session(),
@@ -173,6 +206,12 @@ impl worker_server::Worker for WorkerSvc {
 
     async fn get_job(&self, req: Request<v1::GetJobRequest>) -> Res<v1::GetJobReply> {
         let r = req.into_inner();
+        if self.0.grid.is_some() {
+            self.check_real(r.session, r.worker_id)?;
+            let reply =
+                tokio::task::block_in_place(|| self.0.grid().expect("checked").get_job(&self.0))?;
+            return Ok(Response::new(v1::GetJobReply { reply: Some(reply) }));
+        }
         let mut c = self.0.coord();
         let (decision, persist) = c.get_job(r.session, r.worker_id).map_err(|e| e.status())?;
         if let Some(state) = persist {
@@ -191,7 +230,7 @@ impl worker_server::Worker for WorkerSvc {
                 first_sample: job.first_sample,
                 spp: job.spp,
             }),
-            Decision::RetryAfterMs(ms) => Reply::RetryAfterMs(ms),
+            Decision::RetryAfter(s) => Reply::RetryAfterMs((s * 1000.0).ceil() as u32),
             Decision::Stop(reason) => Reply::Stop(v1::Stop { reason }),
         };
         Ok(Response::new(v1::GetJobReply { reply: Some(reply) }))
@@ -202,6 +241,11 @@ impl worker_server::Worker for WorkerSvc {
         req: Request<v1::SubmitResultRequest>,
     ) -> Res<v1::SubmitResultReply> {
         let r = req.into_inner();
+        if self.0.grid.is_some() {
+            self.check_real(r.session, r.worker_id)?;
+            self.0.grid().expect("checked").submit(r)?;
+            return Ok(Response::new(v1::SubmitResultReply { accepted: true }));
+        }
         let (n, spp) = self
             .0
             .coord()
@@ -236,6 +280,13 @@ impl worker_server::Worker for WorkerSvc {
     async fn heartbeat(&self, req: Request<v1::HeartbeatRequest>) -> Res<v1::HeartbeatReply> {
         let r = req.into_inner();
         let mut c = self.0.coord();
+        if self.0.grid.is_some() {
+            // The virtual workers' heartbeats are simulated; the real process only hears "stop".
+            return Ok(Response::new(v1::HeartbeatReply {
+                stop: c.finished(),
+                reregister: r.session != c.session(),
+            }));
+        }
         Ok(Response::new(match c.heartbeat(r.session, r.worker_id) {
             Ok(stop) => v1::HeartbeatReply {
                 stop,
@@ -254,6 +305,9 @@ impl worker_server::Worker for WorkerSvc {
 
     async fn leave(&self, req: Request<v1::LeaveRequest>) -> Res<v1::LeaveReply> {
         let r = req.into_inner();
+        if self.0.grid.is_some() {
+            return Ok(Response::new(v1::LeaveReply {}));
+        }
         self.0
             .coord()
             .leave(r.session, r.worker_id)
@@ -262,7 +316,24 @@ impl worker_server::Worker for WorkerSvc {
     }
 }
 
-fn persist_scheduler(ingest: &IngestHandle, state: SchedulerState) -> Result<(), Status> {
+impl WorkerSvc {
+    /// On a virtual grid: is this the real worker of this session?
+    fn check_real(&self, session: u64, worker: u64) -> Result<(), Status> {
+        let c = self.0.coord();
+        if session != c.session() {
+            return Err(super::coord::Refusal::Session { given: session }.status());
+        }
+        if worker != REAL_WORKER_ID {
+            return Err(super::coord::Refusal::UnknownWorker(worker).status());
+        }
+        Ok(())
+    }
+}
+
+pub(crate) fn persist_scheduler(
+    ingest: &IngestHandle,
+    state: SchedulerState,
+) -> Result<(), Status> {
     let r = tokio::task::block_in_place(|| ingest.persist_state(move |s| s.scheduler = state));
     match r {
         Ok(Ok(())) => Ok(()),
@@ -356,6 +427,11 @@ impl Server {
             .map_err(|e| ServeError::Other(format!("cannot create {}: {e}", cfg.out.display())))?;
         let path = cfg.out.join(STORE_FILE);
         let now_ms = unix_ms();
+        if cfg.resume && cfg.grid.is_some() {
+            return Err(ServeError::Other(
+                "a simulated grid (virtual clock) cannot be resumed".into(),
+            ));
+        }
         let (store, spec, pkg) = if cfg.resume {
             if !path.exists() {
                 return Err(ServeError::Other(format!(
@@ -413,7 +489,12 @@ impl Server {
         } else {
             vec![0; k.frames as usize]
         };
-        let accept_until = deadline_s - finish_reserve(volume.len(), deadline_s);
+        // In virtual time the outputs take no time: results are taken up to the deadline itself.
+        let accept_until = if cfg.grid.is_some() {
+            deadline_s
+        } else {
+            deadline_s - finish_reserve(volume.len(), deadline_s)
+        };
         let sizing = JobSizing {
             max_pixels: cfg.sizing.max_pixels.min(MAX_JOB_PIXELS),
             ..cfg.sizing.clone()
@@ -425,8 +506,14 @@ impl Server {
             sizing,
             Some(&st.scheduler),
         );
-        let clock =
-            WallClock::started_ago((now_ms.saturating_sub(st.started_unix_ms)) as f64 / 1000.0);
+        let virtual_clock = VirtualClock::new();
+        let clock: Box<dyn Clock> = if cfg.grid.is_some() {
+            Box::new(virtual_clock.clone())
+        } else {
+            Box::new(WallClock::started_ago(
+                (now_ms.saturating_sub(st.started_unix_ms)) as f64 / 1000.0,
+            ))
+        };
         let counters = Counters {
             accepted: st.samples_accepted,
             rejected: st.samples_rejected,
@@ -438,7 +525,7 @@ impl Server {
         let coord = Coordinator::new(
             u64::from_le_bytes(session_bytes),
             sched,
-            Box::new(clock),
+            clock,
             accept_until,
             deadline_s,
             // A resumed run draws its faults afresh: the stream is seeded by the session too.
@@ -465,6 +552,10 @@ impl Server {
             scene: pkg,
             spec,
             in_flight: AtomicUsize::new(0),
+            grid: cfg
+                .grid
+                .clone()
+                .map(|g| Mutex::new(VirtualGrid::new(g, virtual_clock, accept_until))),
         });
         Ok(Server {
             shared,
@@ -536,9 +627,10 @@ impl Server {
         let mut last_counters = Counters::default();
         loop {
             tokio::time::sleep(Duration::from_millis(50)).await;
-            let (reaped, counters) = {
+            let (finished, counters) = {
                 let mut c = shared.coord();
-                (c.reap(), c.counters())
+                c.reap();
+                (c.finished(), c.counters())
             };
             if counters != last_counters {
                 last_counters = counters;
@@ -547,7 +639,8 @@ impl Server {
                     s.samples_lost = counters.lost;
                 });
             }
-            if reaped.just_finished {
+            // (On a virtual grid the simulation may be the one that reached the deadline.)
+            if finished {
                 break;
             }
             if server.is_finished() {
@@ -574,6 +667,7 @@ impl Server {
             s.scheduler = scheduler;
         });
         let out = cfg.out.clone();
+        let virtual_time = cfg.grid.is_some().then(|| shared.coord().now());
         let summary = tokio::task::spawn_blocking(move || -> Result<Summary, ServeError> {
             let store = ingestor.finish()?;
             let mut summary = write_outputs(
@@ -582,14 +676,25 @@ impl Server {
                 Reconstruction::SpatioTemporal,
                 &RunFacts {
                     deadline_s,
-                    elapsed_s: (stopped_at.saturating_sub(start_unix_ms)) as f64 / 1000.0,
+                    elapsed_s: virtual_time
+                        .unwrap_or((stopped_at.saturating_sub(start_unix_ms)) as f64 / 1000.0),
                     passes,
                 },
             )?;
             store.close()?;
             let done = unix_ms();
-            summary.overshoot_s = (done as f64 - start_unix_ms as f64) / 1000.0 - deadline_s;
             summary.finish_s = (done.saturating_sub(stopped_at)) as f64 / 1000.0;
+            // In virtual time no result is taken after the deadline and the outputs take none.
+            summary.overshoot_s = match virtual_time {
+                Some(t) => t - deadline_s,
+                None => (done as f64 - start_unix_ms as f64) / 1000.0 - deadline_s,
+            };
+            summary.clock = if virtual_time.is_some() {
+                "virtual"
+            } else {
+                "wall"
+            }
+            .into();
             crate::output::write_summary(&out, &summary)?;
             Ok(summary)
         })

@@ -1,0 +1,363 @@
+//! A grid simulated in virtual time: N virtual workers of given speeds, multiplexed over one real
+//! worker process, driven through the same coordinator, scheduler, fault model and store as a real run.
+//!
+//! The real worker asks for a job; the grid runs the discrete-event simulation up to the moment the
+//! next virtual worker is free, and hands that worker's job to the real process to render. When the
+//! result comes back, its measured work (rays traced, from the renderer's counters) over the virtual
+//! worker's speed says when it *arrives*; it waits in a queue until the simulation reaches that time,
+//! and only then meets the coordinator (lease, deadline, fault draw) and the store. Events happen in
+//! virtual-time order whatever the host does meanwhile, so the same seed gives the same run — the
+//! same jobs, faults, spp maps and RMSE — on a noisy laptop or a quiet server.
+//!
+//! Only one job is rendered at a time: the next event cannot be known before the duration of the job
+//! in flight is. The grid's throughput is therefore the real worker's; the simulated grid may be
+//! any size.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use gridlight_proto::v1;
+use tonic::Status;
+
+use super::coord::{Decision, Verdict, check_payload};
+use super::serve::Shared;
+use crate::clock::{Clock, VirtualClock};
+use crate::store::{Counts, IngestHandle};
+
+/// Called on the store at each probe time (virtual seconds), after every result that arrived
+/// before it is in the store.
+pub type Probe = Arc<dyn Fn(f64, &IngestHandle) + Send + Sync>;
+
+/// The simulated grid.
+#[derive(Clone)]
+pub struct VirtualGridConfig {
+    /// One virtual worker per entry: its speed (1 = the reference worker).
+    pub speeds: Vec<f64>,
+    /// Rays (closest-hit + shadow) a speed-1 worker traces per virtual second.
+    pub rays_per_second: f64,
+    /// Relative cost of each frame of the run (empty: all 1); a job takes its rays × the mean cost of
+    /// its pixels' frames.
+    pub frame_cost: Vec<f64>,
+    /// Every virtual worker leaves at this time (virtual seconds) and never comes back; jobs they hold
+    /// are lost when their heartbeats stop.
+    pub depart_at: Option<f64>,
+    /// Probe times (virtual seconds, ascending).
+    pub probe_at: Vec<f64>,
+    pub probe: Option<Probe>,
+}
+
+impl std::fmt::Debug for VirtualGridConfig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("VirtualGridConfig")
+            .field("speeds", &self.speeds)
+            .field("rays_per_second", &self.rays_per_second)
+            .field("depart_at", &self.depart_at)
+            .field("probes", &self.probe_at.len())
+            .finish_non_exhaustive()
+    }
+}
+
+#[derive(Debug)]
+struct VWorker {
+    /// Its id in the coordinator.
+    id: u64,
+    speed: f64,
+    /// When it next asks for work (virtual seconds); meaningless while busy.
+    free_at: f64,
+    busy: bool,
+    gone: bool,
+}
+
+#[derive(Debug)]
+struct Pending {
+    vw: usize,
+    job_id: u64,
+    sums: bytes::Bytes,
+    counts: Counts,
+}
+
+/// The job the real worker is rendering.
+#[derive(Debug)]
+struct Rendering {
+    job_id: u64,
+    vw: usize,
+    issued_at: f64,
+    /// Mean frame cost of its pixels.
+    cost: f64,
+    pixels: usize,
+    spp: u32,
+}
+
+/// The id the real worker process gets; the coordinator never sees it.
+pub const REAL_WORKER_ID: u64 = u64::MAX - 1;
+
+/// What one event of the simulation was.
+enum Next {
+    Probe(f64),
+    Depart(f64),
+    Arrival(f64),
+    Ask(usize, f64),
+    End(f64),
+}
+
+#[derive(Debug)]
+pub struct VirtualGrid {
+    cfg: VirtualGridConfig,
+    clock: VirtualClock,
+    workers: Vec<VWorker>,
+    /// Results rendered but not yet arrived, by (arrival time bits, sequence): non-negative f64 bits
+    /// order as the numbers do.
+    pending: BTreeMap<(u64, u64), Pending>,
+    seq: u64,
+    rendering: Option<Rendering>,
+    next_probe: usize,
+    departed: bool,
+    /// Seconds after which no result is taken.
+    accept_until: f64,
+}
+
+impl VirtualGrid {
+    pub fn new(cfg: VirtualGridConfig, clock: VirtualClock, accept_until: f64) -> VirtualGrid {
+        VirtualGrid {
+            cfg,
+            clock,
+            workers: Vec::new(),
+            pending: BTreeMap::new(),
+            seq: 0,
+            rendering: None,
+            next_probe: 0,
+            departed: false,
+            accept_until,
+        }
+    }
+
+    /// The real worker registers: the virtual workers join the coordinator (once).
+    pub fn register(&mut self, shared: &Shared, name: &str, adapter: &str) -> Result<(), Status> {
+        let mut c = shared.coord();
+        if c.finished() {
+            return Err(Status::unavailable("the run is over"));
+        }
+        if self.workers.is_empty() {
+            for (i, &speed) in self.cfg.speeds.iter().enumerate() {
+                let id = c.register(
+                    format!("virtual-{i} ×{speed} via {name}"),
+                    adapter.to_string(),
+                );
+                self.workers.push(VWorker {
+                    id,
+                    speed,
+                    free_at: 0.0,
+                    busy: false,
+                    gone: false,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Moves virtual time to `t` under the coordinator's lock: the live virtual workers heartbeat, and
+    /// the reaper runs (overdue leases, silent workers, the deadline).
+    fn advance(&mut self, shared: &Shared, t: f64) {
+        let mut c = shared.coord();
+        self.clock.advance_to(t);
+        let session = c.session();
+        for w in self.workers.iter().filter(|w| !w.gone) {
+            let _ = c.heartbeat(session, w.id);
+        }
+        c.reap();
+    }
+
+    fn next_event(&self) -> Next {
+        let mut best = Next::End(self.accept_until);
+        let mut at = self.accept_until;
+        // Ties go to the earlier kind in this order: probes see the state before anything at their
+        // time, workers leave before they would ask, results arrive before new jobs leave.
+        // (A probe at the deadline itself is taken at the run's deadline as the store rounds it.)
+        if let Some(t) = self.cfg.probe_at.get(self.next_probe).map(|&t| t.min(at))
+            && t <= at
+        {
+            at = t;
+            best = Next::Probe(t);
+        }
+        if let Some(t) = self.cfg.depart_at.filter(|_| !self.departed)
+            && t < at
+        {
+            at = t;
+            best = Next::Depart(t);
+        }
+        if let Some((&(bits, _), _)) = self.pending.first_key_value() {
+            let t = f64::from_bits(bits);
+            if t < at {
+                at = t;
+                best = Next::Arrival(t);
+            }
+        }
+        for (i, w) in self.workers.iter().enumerate() {
+            if !w.busy && !w.gone && w.free_at < at {
+                at = w.free_at;
+                best = Next::Ask(i, w.free_at);
+            }
+        }
+        best
+    }
+
+    /// Runs the simulation until a virtual worker gets a job (returned for the real worker to render)
+    /// or the run ends.
+    pub fn get_job(&mut self, shared: &Shared) -> Result<v1::get_job_reply::Reply, Status> {
+        use v1::get_job_reply::Reply;
+        if let Some(r) = self.rendering.take() {
+            // The real worker asks again without answering (it skipped the job): the virtual worker
+            // is free again; the lease runs out and the job is lost, as on a real grid.
+            self.workers[r.vw].busy = false;
+            self.workers[r.vw].free_at = r.issued_at;
+        }
+        if self.workers.is_empty() {
+            return Err(Status::failed_precondition("register first"));
+        }
+        loop {
+            match self.next_event() {
+                Next::End(t) => {
+                    self.advance(shared, t);
+                    self.pending.clear();
+                    return Ok(Reply::Stop(v1::Stop {
+                        reason: "the run's deadline has passed".into(),
+                    }));
+                }
+                Next::Probe(t) => {
+                    self.advance(shared, t);
+                    self.next_probe += 1;
+                    if let Some(p) = &self.cfg.probe {
+                        p(t, &shared.ingest);
+                    }
+                }
+                Next::Depart(t) => {
+                    self.advance(shared, t);
+                    self.departed = true;
+                    for w in &mut self.workers {
+                        w.gone = true;
+                    }
+                    // What they were rendering never arrives.
+                    self.pending.clear();
+                }
+                Next::Arrival(t) => {
+                    self.advance(shared, t);
+                    let (_, p) = self.pending.pop_first().expect("peeked");
+                    let w = &mut self.workers[p.vw];
+                    w.busy = false;
+                    w.free_at = t;
+                    let id = w.id;
+                    let verdict = {
+                        let mut c = shared.coord();
+                        let session = c.session();
+                        c.commit(session, id, p.job_id, p.sums, p.counts)
+                    };
+                    // A refusal here (lease expired, run over) is the coordinator's to count: the
+                    // job is lost, as a late result on a real grid.
+                    if let Ok(Verdict::Accepted(batch)) = verdict {
+                        shared
+                            .ingest
+                            .submit_packed(batch)
+                            .map_err(|_| Status::unavailable("the store is closing"))?;
+                    }
+                }
+                Next::Ask(i, t) => {
+                    self.advance(shared, t);
+                    let (decision, persist) = {
+                        let mut c = shared.coord();
+                        let session = c.session();
+                        c.get_job(session, self.workers[i].id)
+                            .map_err(|e| e.status())?
+                    };
+                    if let Some(state) = persist {
+                        super::serve::persist_scheduler(&shared.ingest, state)?;
+                    }
+                    match decision {
+                        Decision::Job { job, lease_ms } => {
+                            let frame_pixels = shared.spec.width as u64 * shared.spec.height as u64;
+                            let cost = if self.cfg.frame_cost.is_empty() {
+                                1.0
+                            } else {
+                                job.pixels
+                                    .iter()
+                                    .map(|&p| self.cfg.frame_cost[(p / frame_pixels) as usize])
+                                    .sum::<f64>()
+                                    / job.pixels.len().max(1) as f64
+                            };
+                            self.workers[i].busy = true;
+                            self.rendering = Some(Rendering {
+                                job_id: job.id,
+                                vw: i,
+                                issued_at: t,
+                                cost,
+                                pixels: job.pixels.len(),
+                                spp: job.spp,
+                            });
+                            return Ok(Reply::Job(v1::Job {
+                                job_id: job.id,
+                                lease_ms,
+                                pixels: gridlight_proto::payload::pack_indices(&job.pixels)
+                                    .expect("volumes have at most 2^32 cells")
+                                    .into(),
+                                first_sample: job.first_sample,
+                                spp: job.spp,
+                            }));
+                        }
+                        Decision::RetryAfter(wait) => {
+                            // Never zero: time must move for the simulation to progress.
+                            self.workers[i].free_at = t + wait.max(1e-9);
+                        }
+                        Decision::Stop(_) => self.workers[i].gone = true,
+                    }
+                }
+            }
+        }
+    }
+
+    /// The real worker's result: checked now, queued to arrive when its virtual worker would finish.
+    pub fn submit(&mut self, r: v1::SubmitResultRequest) -> Result<(), Status> {
+        let Some(job) = self.rendering.take_if(|j| j.job_id == r.job_id) else {
+            return Err(Status::not_found(format!(
+                "job {} is not the job being rendered",
+                r.job_id
+            )));
+        };
+        let work = r.work.unwrap_or_default();
+        let counts = match check_payload(
+            r.job_id,
+            job.pixels,
+            job.spp,
+            &r.sums,
+            &r.counts,
+            work.nonfinite,
+        ) {
+            Ok(c) => c,
+            Err(e) => {
+                // Refused: the virtual worker is free again and its lease runs out (lost).
+                let w = &mut self.workers[job.vw];
+                w.busy = false;
+                w.free_at = job.issued_at;
+                return Err(e.status());
+            }
+        };
+        let w = &self.workers[job.vw];
+        let rays = (work.rays + work.shadow_rays) as f64;
+        let duration = rays * job.cost / (self.cfg.rays_per_second * w.speed);
+        let arrival = job.issued_at + duration.max(1e-9);
+        self.seq += 1;
+        self.pending.insert(
+            (arrival.to_bits(), self.seq),
+            Pending {
+                vw: job.vw,
+                job_id: job.job_id,
+                sums: r.sums,
+                counts,
+            },
+        );
+        Ok(())
+    }
+
+    /// Virtual seconds now.
+    pub fn now(&self) -> f64 {
+        self.clock.now()
+    }
+}
