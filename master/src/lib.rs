@@ -14,10 +14,13 @@
 //! - [`control`]: the gRPC control plane — run specs, the coordinator (leases, validation, faults) and
 //!   the server that drives a run to its deadline.
 //!
+//! - [`experiment`]: the paper's comparisons (`gridlight-master experiment`) on real or simulated grids.
+//!
 //! No GPU here: the renderer sits on the other side of the protocol.
 
 pub mod clock;
 pub mod control;
+pub mod experiment;
 pub mod fault;
 pub mod output;
 pub mod recon;

@@ -33,6 +33,9 @@ enum Command {
     Serve(ServeArgs),
     /// Serve on 127.0.0.1 and start N local workers (gridlight-worker beside this executable).
     Run(LocalRunArgs),
+    /// Reproduce the paper's comparisons: every method × fault model against a reference, with tables,
+    /// charts and report.md in --out.
+    Experiment(gridlight_master::experiment::ExperimentArgs),
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -333,6 +336,7 @@ fn config(
             ..JobSizing::default()
         },
         linger: Duration::from_secs(3),
+        grid: None,
     }
 }
 
@@ -613,6 +617,36 @@ fn bench_grid(
     Ok(())
 }
 
+fn experiment(a: gridlight_master::experiment::ExperimentArgs) -> Result<()> {
+    use gridlight_master::experiment;
+    let exe = std::env::current_exe()?;
+    let worker = exe.with_file_name(format!("gridlight-worker{}", std::env::consts::EXE_SUFFIX));
+    // The command as given, for report.md ("regenerate with").
+    let command = std::iter::once("gridlight-master".to_string())
+        .chain(std::env::args().skip(1))
+        .map(|a| {
+            if a.contains([' ', ';', '"', '\'']) {
+                format!("'{a}'")
+            } else {
+                a
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" ");
+    let plan = experiment::Plan::new(a, worker, command)?;
+    let rows = experiment::run(&plan)?;
+    println!(
+        "{}",
+        std::fs::read_to_string(plan.args.out.join("table2.md")).unwrap_or_default()
+    );
+    eprintln!(
+        "{} runs; tables, charts and report.md in {}",
+        rows.len(),
+        plan.args.out.display()
+    );
+    Ok(())
+}
+
 fn tempfile_dir() -> Result<PathBuf> {
     let d = std::env::temp_dir().join(format!("gridlight-bench-grid-{}", std::process::id()));
     std::fs::create_dir_all(&d)?;
@@ -623,6 +657,7 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Serve(a) => runtime()?.block_on(serve(a)),
         Command::Run(a) => runtime()?.block_on(local_run(a)),
+        Command::Experiment(a) => experiment(a),
         Command::Bench {
             what:
                 Bench::Store {

@@ -1,0 +1,122 @@
+//! Error against the reference and the spread of samples: what the tables and charts are made of.
+
+use std::path::Path;
+
+use super::ExperimentError;
+use super::reference::read_channels;
+use crate::recon::{Reconstruction, reconstruct};
+use crate::store::{FrameSnapshot, IngestHandle};
+
+/// RMSE over pixels and the three channels.
+pub fn rmse(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
+    (squared_error(a, b) / (a.len() * 3).max(1) as f64).sqrt()
+}
+
+fn squared_error(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (0..3).map(|c| ((x[c] - y[c]) as f64).powi(2)).sum::<f64>())
+        .sum()
+}
+
+/// RMSE of the whole animation as the store holds it now, reconstructed as the outputs would be;
+/// `None` while no pixel has a sample.
+pub fn store_rmse(ingest: &IngestHandle, reference: &[Vec<[f32; 3]>]) -> Option<f64> {
+    let frames = reference.len() as u32;
+    let snap = |f: u32| -> Option<FrameSnapshot> { ingest.snapshot(f).ok() };
+    let mut prev: Option<FrameSnapshot> = None;
+    let mut cur = snap(0)?;
+    let mut total = 0.0;
+    let mut n = 0usize;
+    let mut any = false;
+    for f in 0..frames {
+        let next = if f + 1 < frames {
+            Some(snap(f + 1)?)
+        } else {
+            None
+        };
+        any |= cur.spp.iter().any(|&s| s > 0);
+        let rec = reconstruct(
+            &cur,
+            prev.as_ref(),
+            next.as_ref(),
+            Reconstruction::SpatioTemporal,
+        );
+        total += squared_error(&rec.rgb, &reference[f as usize]);
+        n += rec.rgb.len() * 3;
+        prev = Some(std::mem::replace(&mut cur, next.unwrap_or_default()));
+    }
+    any.then(|| (total / n.max(1) as f64).sqrt())
+}
+
+/// A finished run's frames as written (reconstructed colour and sample counts).
+#[derive(Clone, Debug, Default)]
+pub struct OutputFrames {
+    pub rgb: Vec<Vec<[f32; 3]>>,
+    pub spp: Vec<Vec<u32>>,
+}
+
+pub fn read_outputs(
+    dir: &Path,
+    frames: std::ops::Range<u32>,
+) -> Result<OutputFrames, ExperimentError> {
+    let mut o = OutputFrames::default();
+    for f in frames {
+        let (_, _, ch) = read_channels(
+            &dir.join(format!("frame_{f:04}.exr")),
+            &["R", "G", "B", "spp"],
+        )?;
+        o.rgb.push(
+            (0..ch[0].len())
+                .map(|i| [ch[0][i], ch[1][i], ch[2][i]])
+                .collect(),
+        );
+        o.spp.push(ch[3].iter().map(|&s| s as u32).collect());
+    }
+    Ok(o)
+}
+
+/// Per frame, how many pixels have each spp (index = spp, up to the run's maximum).
+pub fn spp_histograms(spp: &[Vec<u32>]) -> Vec<Vec<u64>> {
+    let max = spp.iter().flatten().copied().max().unwrap_or(0) as usize;
+    spp.iter()
+        .map(|f| {
+            let mut h = vec![0u64; max + 1];
+            for &s in f {
+                h[s as usize] += 1;
+            }
+            h
+        })
+        .collect()
+}
+
+/// Mean and standard deviation.
+pub fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n;
+    (m, var.sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rmse_of_a_known_difference() {
+        let a = vec![[1.0f32, 1.0, 1.0]; 4];
+        let mut b = a.clone();
+        b[0] = [3.0, 1.0, 1.0];
+        // One channel of twelve off by 2: sqrt(4 / 12).
+        assert!((rmse(&a, &b) - (4.0f64 / 12.0).sqrt()).abs() < 1e-12);
+        assert_eq!(rmse(&a, &a), 0.0);
+    }
+
+    #[test]
+    fn histograms_count_every_pixel_once() {
+        let h = spp_histograms(&[vec![0, 2, 2, 5], vec![1, 1, 1, 1]]);
+        assert_eq!(h[0], vec![1, 0, 2, 0, 0, 1]);
+        assert_eq!(h[1], vec![0, 4, 0, 0, 0, 0]);
+        assert!(h.iter().all(|f| f.iter().sum::<u64>() == 4));
+    }
+}

@@ -1,0 +1,752 @@
+//! `gridlight-master experiment`: the paper's comparisons as one command.
+//!
+//! A reference animation is rendered once by the worker binary at `--reference-spp` and timed
+//! ([`reference`]); then every method × fault combination runs through the real scheduler, store and
+//! renderer — on real local workers (`--clock wall`) or on a simulated grid in virtual time
+//! (`--clock virtual`, [`crate::control::virtual_grid`]) — and is measured against it ([`metrics`]):
+//! per-frame RMSE, spp spread, and RMSE against time from store snapshots during the run. [`report`]
+//! writes the tables and `report.md`, [`plots`] the charts. `--stress` adds the stability table.
+//!
+//! Core types: [`ExperimentArgs`] (the command line), [`Plan`] (resolved), [`RunResult`] (one
+//! combination's measurements).
+
+pub mod metrics;
+pub mod plots;
+pub mod reference;
+pub mod renderers;
+pub mod report;
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use gridlight_proto::auth::{TOKEN_ENV, Token};
+use serde::Serialize;
+
+use crate::control::coord::Timing;
+use crate::control::serve::{ServeConfig, Server};
+use crate::control::spec::{RunArgs, RunSpec};
+use crate::control::virtual_grid::{Probe, VirtualGridConfig};
+use crate::fault::FaultModel;
+use crate::output::Summary;
+use crate::sched::{JobSizing, Method};
+use reference::Reference;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ExperimentError {
+    #[error("{0}")]
+    Invalid(String),
+    #[error("{path}: {message}")]
+    Io { path: String, message: String },
+    #[error("worker: {0}")]
+    Worker(String),
+    #[error(transparent)]
+    Spec(#[from] crate::control::spec::SpecError),
+    #[error(transparent)]
+    Serve(#[from] crate::control::serve::ServeError),
+    #[error("plot: {0}")]
+    Plot(String),
+}
+
+impl ExperimentError {
+    pub fn io(path: &Path, e: std::io::Error) -> ExperimentError {
+        ExperimentError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ClockKind {
+    /// Simulated workers in virtual time: deterministic.
+    Virtual,
+    /// Real local worker processes in wall-clock time.
+    Wall,
+}
+
+/// The command line of `gridlight-master experiment`.
+#[derive(Clone, Debug, clap::Args)]
+pub struct ExperimentArgs {
+    /// A .gltf/.glb file or builtin:cornell.
+    #[arg(long, default_value = "builtin:cornell")]
+    pub scene: String,
+    /// A..B (half-open) or N (0..N).
+    #[arg(long, default_value = "0..24")]
+    pub frames: String,
+    #[arg(long, default_value_t = 64)]
+    pub width: u32,
+    #[arg(long, default_value_t = 48)]
+    pub height: u32,
+    /// Camera path "ox,oy,oz,tx,ty,tz;ox,…" over the frames.
+    #[arg(long, allow_hyphen_values = true)]
+    pub camera_path: Option<String>,
+    /// Uniform environment radiance R,G,B (a sky).
+    #[arg(long)]
+    pub env: Option<String>,
+    /// pbr or lambert.
+    #[arg(long)]
+    pub materials: Option<String>,
+    /// Up vector for --camera-path [default: 0,1,0].
+    #[arg(long, allow_hyphen_values = true)]
+    pub up: Option<String>,
+    /// Vertical field of view (degrees) for --camera-path.
+    #[arg(long)]
+    pub yfov: Option<f32>,
+    /// Maximum path segments [default: 8].
+    #[arg(long)]
+    pub max_depth: Option<u32>,
+    /// Comma-separated: mqs, etpf.
+    #[arg(long, default_value = "mqs,etpf")]
+    pub methods: String,
+    /// Comma-separated fault models: nf, rf25, rf50, tf50 (or rfNN, tfAA-BB).
+    #[arg(long, default_value = "nf,rf25,rf50,tf50")]
+    pub faults: String,
+    #[arg(long, value_enum, default_value_t = ClockKind::Virtual)]
+    pub clock: ClockKind,
+    /// Workers of the grid (virtual workers, or local processes with --clock wall).
+    #[arg(long, default_value_t = 4)]
+    pub workers: usize,
+    /// Speeds of the virtual workers, comma-separated (1 = the reference worker) [default: all 1].
+    #[arg(long)]
+    pub worker_speeds: Option<String>,
+    /// 10% (of the reference's render time, the paper's choice) or a duration (120s, 2m).
+    #[arg(long, default_value = "10%")]
+    pub deadline: String,
+    #[arg(long, default_value_t = 1024)]
+    pub reference_spp: u32,
+    /// Seed of the runs' samples and faults (the reference uses an independent one).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u32,
+    /// Also run the stability scenarios (stress.json/.md).
+    #[arg(long)]
+    pub stress: bool,
+    /// Where references are cached [default: ~/.cache/gridlight/references].
+    #[arg(long)]
+    pub reference_cache: Option<PathBuf>,
+    /// Store snapshots per run for the RMSE-against-time chart.
+    #[arg(long, default_value_t = 16)]
+    pub snapshots: usize,
+    /// Also chart the renderer alone against Mitsuba 3 (RMSE against render time on the Cornell box and
+    /// the Sponza stand-in): the Python of a venv made by ../shared/reference/tool/setup.sh.
+    #[arg(long)]
+    pub versus_mitsuba: Option<PathBuf>,
+    /// The shared scenes and references (for --versus-mitsuba).
+    #[arg(long, default_value = "../shared")]
+    pub shared: PathBuf,
+    /// Sample counts of the renderer comparison.
+    #[arg(long, default_value = "1,4,16,64,256")]
+    pub versus_spp: String,
+    /// Rewrite the tables, charts and report from --out's results.json without running anything.
+    #[arg(long)]
+    pub replot: bool,
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// What varies between the stability scenarios.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Scenario {
+    pub name: String,
+    pub what: String,
+    #[serde(skip)]
+    pub faults: Option<FaultModel>,
+    /// Every worker leaves at this fraction of the deadline.
+    pub depart_at: Option<f64>,
+    /// This frame (index into the run) costs this many times its measured work.
+    pub costly_frame: Option<(usize, f64)>,
+    /// The last worker's speed is multiplied by this.
+    pub slow_last: Option<f64>,
+    /// The deadline is half of what one pass of the whole grid takes.
+    pub half_pass: bool,
+}
+
+/// The resolved experiment.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    pub args: ExperimentArgs,
+    pub command: String,
+    pub base: RunSpec,
+    pub methods: Vec<Method>,
+    pub faults: Vec<FaultModel>,
+    pub speeds: Vec<f64>,
+    pub worker_exe: PathBuf,
+    pub cache: PathBuf,
+}
+
+/// One run's measurements.
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
+pub struct RunResult {
+    pub method: String,
+    pub faults: String,
+    pub scenario: String,
+    pub dir: PathBuf,
+    pub deadline_s: f64,
+    pub avg_rmse: f64,
+    /// RMSE over every pixel of every frame.
+    pub rmse_all: f64,
+    pub frame_rmse: Vec<f64>,
+    pub min_spp: u32,
+    pub mean_spp: f64,
+    pub max_spp: u32,
+    pub frame_mean_spp: Vec<f64>,
+    /// (seconds since the start, whole-animation RMSE) from store snapshots during the run.
+    pub curve: Vec<(f64, f64)>,
+    /// Per frame, pixels per spp (index = spp).
+    pub spp_hist: Vec<Vec<u64>>,
+    pub summary: Summary,
+    /// The spp of every pixel summed equals samples_accepted.
+    pub samples_conserved: bool,
+    /// No pixel holds more samples than the passes handed out.
+    pub within_passes: bool,
+    pub wall_seconds: f64,
+}
+
+fn parse_list<T>(
+    s: &str,
+    what: &str,
+    f: impl Fn(&str) -> Result<T, String>,
+) -> Result<Vec<T>, ExperimentError> {
+    let v: Vec<T> = s
+        .split(',')
+        .map(str::trim)
+        .filter(|p| !p.is_empty())
+        .map(|p| f(p).map_err(|e| ExperimentError::Invalid(format!("{what}: {e}"))))
+        .collect::<Result<_, _>>()?;
+    if v.is_empty() {
+        return Err(ExperimentError::Invalid(format!(
+            "{what}: the list is empty"
+        )));
+    }
+    Ok(v)
+}
+
+/// `10%` → a fraction of the reference time; otherwise a duration in seconds.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Deadline {
+    OfReference(f64),
+    Seconds(f64),
+}
+
+pub fn parse_deadline(s: &str) -> Result<Deadline, ExperimentError> {
+    if let Some(p) = s.trim().strip_suffix('%') {
+        let v: f64 = p
+            .trim()
+            .parse()
+            .map_err(|_| ExperimentError::Invalid(format!("--deadline '{s}': not a percentage")))?;
+        if !(v > 0.0 && v <= 1000.0) {
+            return Err(ExperimentError::Invalid(format!(
+                "--deadline '{s}': the percentage must be in (0, 1000]"
+            )));
+        }
+        return Ok(Deadline::OfReference(v / 100.0));
+    }
+    Ok(Deadline::Seconds(crate::control::spec::parse_duration(s)?))
+}
+
+impl Plan {
+    pub fn new(
+        args: ExperimentArgs,
+        worker_exe: PathBuf,
+        command: String,
+    ) -> Result<Plan, ExperimentError> {
+        let methods = parse_list(&args.methods, "--methods", |m| match m {
+            "mqs" => Ok(Method::Mqs),
+            "etpf" => Ok(Method::Etpf),
+            _ => Err(format!("unknown method '{m}' (mqs, etpf)")),
+        })?;
+        let faults = parse_list(&args.faults, "--faults", FaultModel::parse)?;
+        if args.workers == 0 || args.workers > 4096 {
+            return Err(ExperimentError::Invalid(
+                "--workers must be between 1 and 4096".into(),
+            ));
+        }
+        let speeds = match &args.worker_speeds {
+            None => vec![1.0; args.workers],
+            Some(s) => {
+                if args.clock == ClockKind::Wall {
+                    return Err(ExperimentError::Invalid(
+                        "--worker-speeds needs --clock virtual (real workers run at their own speed)".into(),
+                    ));
+                }
+                let v = parse_list(s, "--worker-speeds", |x| {
+                    x.parse::<f64>()
+                        .ok()
+                        .filter(|v| v.is_finite() && *v > 0.0)
+                        .ok_or_else(|| format!("'{x}' is not a positive speed"))
+                })?;
+                if v.len() != args.workers {
+                    return Err(ExperimentError::Invalid(format!(
+                        "--worker-speeds gives {} speeds for {} workers",
+                        v.len(),
+                        args.workers
+                    )));
+                }
+                v
+            }
+        };
+        if args.stress && args.clock == ClockKind::Wall {
+            return Err(ExperimentError::Invalid(
+                "--stress runs on the simulated grid (--clock virtual): a frame ten times costlier and a worker \
+                 100× slower are properties of the simulated machines"
+                    .into(),
+            ));
+        }
+        if args.reference_spp == 0 {
+            return Err(ExperimentError::Invalid(
+                "--reference-spp must be at least 1".into(),
+            ));
+        }
+        if args.snapshots < 2 {
+            return Err(ExperimentError::Invalid(
+                "--snapshots must be at least 2".into(),
+            ));
+        }
+        parse_deadline(&args.deadline)?;
+        let base = RunArgs {
+            scene: Some(args.scene.clone()),
+            frames: Some(args.frames.clone()),
+            width: Some(args.width),
+            height: Some(args.height),
+            materials: args.materials.clone(),
+            env: args.env.clone(),
+            camera_path: args.camera_path.clone(),
+            up: args.up.clone(),
+            yfov: args.yfov,
+            max_depth: args.max_depth,
+            seed: Some(args.seed),
+            ..RunArgs::default()
+        }
+        .resolve()?;
+        if !worker_exe.exists() {
+            return Err(ExperimentError::Worker(format!(
+                "{} not found beside the master: build it with `cargo build --release --bins`",
+                worker_exe.display()
+            )));
+        }
+        let cache = args.reference_cache.clone().unwrap_or_else(|| {
+            std::env::var_os("XDG_CACHE_HOME")
+                .map(PathBuf::from)
+                .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
+                .unwrap_or_else(std::env::temp_dir)
+                .join("gridlight/references")
+        });
+        Ok(Plan {
+            args,
+            command,
+            base,
+            methods,
+            faults,
+            speeds,
+            worker_exe,
+            cache,
+        })
+    }
+
+    /// The deadline in seconds of a run on the reference worker's clock.
+    pub fn deadline_s(&self, r: &Reference) -> f64 {
+        match parse_deadline(&self.args.deadline).expect("checked in new") {
+            Deadline::OfReference(f) => f * r.stats.seconds,
+            Deadline::Seconds(s) => s,
+        }
+    }
+
+    /// The stability scenarios of `--stress`.
+    pub fn stress_scenarios(&self) -> Vec<Scenario> {
+        let frames = self.base.frames.len();
+        vec![
+            Scenario {
+                name: "rf75".into(),
+                what: "75 % of results rejected".into(),
+                faults: Some(FaultModel::Random { p: 0.75 }),
+                ..Scenario::default()
+            },
+            Scenario {
+                name: "rf90".into(),
+                what: "90 % of results rejected".into(),
+                faults: Some(FaultModel::Random { p: 0.9 }),
+                ..Scenario::default()
+            },
+            Scenario {
+                name: "gone".into(),
+                what: "every worker gone for the second half (TF to 100 %)".into(),
+                depart_at: Some(0.5),
+                ..Scenario::default()
+            },
+            Scenario {
+                name: "costly-frame".into(),
+                what: format!("frame {} ten times costlier than the rest", frames / 2),
+                costly_frame: Some((frames / 2, 10.0)),
+                ..Scenario::default()
+            },
+            Scenario {
+                name: "slow-worker".into(),
+                what: "one worker 100× slower than the others".into(),
+                slow_last: Some(0.01),
+                ..Scenario::default()
+            },
+            Scenario {
+                name: "short-deadline".into(),
+                what: "a deadline of half a pass (most pixels unsampled: reconstruction carries the frames)".into(),
+                half_pass: true,
+                ..Scenario::default()
+            },
+        ]
+    }
+}
+
+/// Runs the whole experiment and writes its outputs; returns the Table 2 rows.
+pub fn run(plan: &Plan) -> Result<Vec<RunResult>, ExperimentError> {
+    let out = &plan.args.out;
+    std::fs::create_dir_all(out).map_err(|e| ExperimentError::io(out, e))?;
+    let pkg = plan.base.package()?;
+    let t = Instant::now();
+    let reference = reference::ensure(
+        &plan.worker_exe,
+        &plan.base,
+        &pkg,
+        plan.args.reference_spp,
+        &plan.cache,
+    )?;
+    eprintln!(
+        "reference: {} spp in {:.1} s ({}), {:.2} M rays/s{}",
+        reference.spp,
+        reference.stats.seconds,
+        reference.dir.display(),
+        reference.stats.rays_per_second() / 1e6,
+        if reference.cached { ", cached" } else { "" }
+    );
+    let _ = t;
+    if plan.args.replot {
+        let path = out.join("results.json");
+        #[derive(serde::Deserialize)]
+        struct Saved {
+            table2: Vec<RunResult>,
+            stress: Vec<RunResult>,
+        }
+        let saved: Saved = serde_json::from_slice(
+            &std::fs::read(&path).map_err(|e| ExperimentError::io(&path, e))?,
+        )
+        .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", path.display())))?;
+        let rpath = out.join("renderers.json");
+        let versus: Vec<renderers::Comparison> = match std::fs::read(&rpath) {
+            Ok(b) => serde_json::from_slice(&b)
+                .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", rpath.display())))?,
+            Err(_) => Vec::new(),
+        };
+        report::write_all(plan, &reference, &saved.table2, &saved.stress, &versus)?;
+        plots::write_all(plan, &reference, &saved.table2, &saved.stress)?;
+        return Ok(saved.table2);
+    }
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| ExperimentError::Invalid(format!("tokio: {e}")))?;
+    let mut results = Vec::new();
+    for &m in &plan.methods {
+        for &f in &plan.faults {
+            let sc = Scenario {
+                name: "table2".into(),
+                ..Scenario::default()
+            };
+            let r = rt.block_on(run_one(plan, &reference, m, f, &sc, &out.join("runs")))?;
+            results.push(r);
+        }
+    }
+    let mut stress = Vec::new();
+    if plan.args.stress {
+        for sc in plan.stress_scenarios() {
+            for &m in &plan.methods {
+                let f = sc.faults.unwrap_or(FaultModel::None);
+                stress.push(rt.block_on(run_one(
+                    plan,
+                    &reference,
+                    m,
+                    f,
+                    &sc,
+                    &out.join("stress"),
+                ))?);
+            }
+        }
+    }
+    let versus = match &plan.args.versus_mitsuba {
+        Some(python) => {
+            let ladder = parse_list(&plan.args.versus_spp, "--versus-spp", |x| {
+                x.parse::<u32>()
+                    .ok()
+                    .filter(|&v| v > 0)
+                    .ok_or_else(|| format!("'{x}' is not a sample count"))
+            })?;
+            renderers::compare(&plan.worker_exe, python, &plan.args.shared, &ladder, out)?
+        }
+        None => Vec::new(),
+    };
+    report::write_all(plan, &reference, &results, &stress, &versus)?;
+    plots::write_all(plan, &reference, &results, &stress)?;
+    Ok(results)
+}
+
+/// Probe times: geometric from 1/64 of the deadline to the deadline.
+fn probe_times(deadline: f64, n: usize) -> Vec<f64> {
+    let lo = deadline / 64.0;
+    (0..n)
+        .map(|i| {
+            if i + 1 == n {
+                deadline // exactly: the last snapshot is the run's final state
+            } else {
+                lo * (deadline / lo).powf(i as f64 / (n - 1) as f64)
+            }
+        })
+        .collect()
+}
+
+async fn run_one(
+    plan: &Plan,
+    reference: &Reference,
+    method: Method,
+    faults: FaultModel,
+    sc: &Scenario,
+    root: &Path,
+) -> Result<RunResult, ExperimentError> {
+    let wall = Instant::now();
+    let label = if sc.name == "table2" {
+        format!("{}-{}", method.label(), faults.label())
+    } else {
+        format!("{}-{}", sc.name, method.label())
+    };
+    let dir = root.join(&label);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).map_err(|e| ExperimentError::io(&dir, e))?;
+    let virt = plan.args.clock == ClockKind::Virtual;
+    let workers = plan.speeds.len();
+    let mut deadline = plan.deadline_s(reference);
+    if sc.half_pass {
+        // Half of one pass of the whole grid: W·H·F samples at the grid's total rate.
+        let pass = plan.base.width as f64 * plan.base.height as f64 * plan.base.frames.len() as f64;
+        let rate = reference.stats.samples_per_second() * plan.speeds.iter().sum::<f64>();
+        deadline = 0.5 * pass / rate;
+    }
+    let spec = RunSpec {
+        method,
+        faults,
+        deadline,
+        ..plan.base.clone()
+    };
+    let curve: Arc<Mutex<Vec<(f64, f64)>>> = Arc::default();
+    let frames = Arc::new(reference.frames.clone());
+    let probe: Probe = {
+        let curve = curve.clone();
+        let frames = frames.clone();
+        Arc::new(move |t, ingest| {
+            if let Some(e) = metrics::store_rmse(ingest, &frames) {
+                curve.lock().unwrap().push((t, e));
+            }
+        })
+    };
+    let probe_at = probe_times(deadline, plan.args.snapshots);
+    let grid = virt.then(|| {
+        let mut speeds = plan.speeds.clone();
+        if let Some(s) = sc.slow_last {
+            *speeds.last_mut().expect("at least one worker") *= s;
+        }
+        let mut frame_cost = Vec::new();
+        if let Some((f, c)) = sc.costly_frame {
+            frame_cost = vec![1.0; plan.base.frames.len()];
+            frame_cost[f] = c;
+        }
+        VirtualGridConfig {
+            speeds,
+            rays_per_second: reference.stats.rays_per_second(),
+            frame_cost,
+            depart_at: sc.depart_at.map(|f| f * deadline),
+            probe_at: probe_at.clone(),
+            probe: Some(probe.clone()),
+        }
+    });
+    // Jobs small against the deadline (the paper's many small jobs), and the control plane's timeouts
+    // in proportion to it on a virtual grid.
+    // ETPF needs jobs well inside a frame's slice, or a slice ends with workers idle or over it.
+    let frames = plan.base.frames.len() as f64;
+    let sizing = JobSizing {
+        target_seconds: (deadline / 40.0).min(deadline / frames / 4.0).min(2.0),
+        initial_rate: reference.stats.samples_per_second(),
+        ..JobSizing::default()
+    };
+    let timing = if virt {
+        Timing {
+            heartbeat_interval: 1.0,
+            heartbeat_timeout: (deadline / 10.0).max(0.01),
+            lease_factor: 4.0,
+            lease_min: deadline / 4.0,
+            // A waiting worker asks again the moment the scheduler has work (ETPF's next slice).
+            retry_min: 0.0,
+        }
+    } else {
+        Timing::default()
+    };
+    let token = random_token()?;
+    let cfg = ServeConfig {
+        spec,
+        resume: false,
+        out: dir.clone(),
+        token: token.clone(),
+        tls: None,
+        timing,
+        sizing,
+        linger: Duration::from_millis(if virt { 200 } else { 1500 }),
+        grid,
+    };
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+        .await
+        .map_err(|e| ExperimentError::Invalid(format!("cannot listen on 127.0.0.1: {e}")))?;
+    let server = Server::prepare(cfg, listener)?;
+    let url = format!(
+        "http://{}",
+        server
+            .local_addr()
+            .map_err(|e| ExperimentError::Invalid(e.to_string()))?
+    );
+    let shared = server.shared();
+    let logs = dir.join("logs");
+    std::fs::create_dir_all(&logs).map_err(|e| ExperimentError::io(&logs, e))?;
+    let real_workers = if virt { 1 } else { workers };
+    let mut children = Vec::new();
+    for i in 0..real_workers {
+        let log_path = logs.join(format!("worker-{i}.log"));
+        let log =
+            std::fs::File::create(&log_path).map_err(|e| ExperimentError::io(&log_path, e))?;
+        let err = log
+            .try_clone()
+            .map_err(|e| ExperimentError::io(&log_path, e))?;
+        let child = tokio::process::Command::new(&plan.worker_exe)
+            .args(["connect", "--master", &url, "--name", &format!("exp-{i}")])
+            .env(TOKEN_ENV, token.secret())
+            .stdin(std::process::Stdio::null())
+            .stdout(log)
+            .stderr(err)
+            .kill_on_drop(true)
+            .spawn()
+            .map_err(|e| ExperimentError::Worker(format!("{}: {e}", plan.worker_exe.display())))?;
+        children.push(child);
+    }
+    // Wall clock: snapshots at the same fractions of the deadline, from a blocking thread.
+    let wall_probe = (!virt).then(|| {
+        let ingest = shared.ingest();
+        let probe = probe.clone();
+        let start = Instant::now();
+        let times: Vec<f64> = probe_at.iter().map(|t| t * 0.97).collect();
+        std::thread::Builder::new()
+            .name("experiment-probe".into())
+            .spawn(move || {
+                for t in times {
+                    let wait = t - start.elapsed().as_secs_f64();
+                    if wait > 0.0 {
+                        std::thread::sleep(Duration::from_secs_f64(wait));
+                    }
+                    probe(start.elapsed().as_secs_f64(), &ingest);
+                }
+            })
+            .expect("spawn a thread")
+    });
+    let bar = indicatif::ProgressBar::new((deadline * 1000.0) as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{prefix:>20} {bar:30} {msg}")
+            .expect("valid template"),
+    );
+    bar.set_prefix(label.clone());
+    let follow = {
+        let shared = shared.clone();
+        let bar = bar.clone();
+        tokio::spawn(async move {
+            loop {
+                let p = shared.progress();
+                let mean =
+                    p.frame_mean_spp.iter().sum::<f64>() / p.frame_mean_spp.len().max(1) as f64;
+                bar.set_position((p.elapsed_s * 1000.0) as u64);
+                bar.set_message(format!(
+                    "{:.2}/{:.2} s{} · mean {mean:.1} spp · rejected {} · lost {}",
+                    p.elapsed_s,
+                    p.deadline_s,
+                    if virt { " virtual" } else { "" },
+                    p.samples_rejected,
+                    p.samples_lost
+                ));
+                if p.finished {
+                    break;
+                }
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+        })
+    };
+    let summary = server.run().await?;
+    let _ = follow.await;
+    bar.finish_and_clear();
+    if let Some(h) = wall_probe {
+        let _ = h.join();
+    }
+    for (i, mut c) in children.into_iter().enumerate() {
+        match tokio::time::timeout(Duration::from_secs(10), c.wait()).await {
+            Ok(Ok(st)) if st.success() => {}
+            Ok(Ok(st)) => eprintln!(
+                "warning: worker {i} of {label} exited with {st}; see {}",
+                logs.join(format!("worker-{i}.log")).display()
+            ),
+            _ => {
+                let _ = c.kill().await;
+            }
+        }
+    }
+    let outputs = metrics::read_outputs(&dir, plan.base.frames.clone())?;
+    let frame_rmse: Vec<f64> = outputs
+        .rgb
+        .iter()
+        .zip(&reference.frames)
+        .map(|(a, b)| metrics::rmse(a, b))
+        .collect();
+    let all_rgb: Vec<[f32; 3]> = outputs.rgb.iter().flatten().copied().collect();
+    let all_ref: Vec<[f32; 3]> = reference.frames.iter().flatten().copied().collect();
+    let spp_sum: u64 = outputs.spp.iter().flatten().map(|&s| s as u64).sum();
+    let cap = summary.passes * summary.spp_per_pass as u64;
+    let max_pixel = outputs.spp.iter().flatten().copied().max().unwrap_or(0) as u64;
+    let mut curve = curve.lock().unwrap().clone();
+    curve.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let r = RunResult {
+        method: method.label().into(),
+        faults: faults.label(),
+        scenario: sc.name.clone(),
+        dir: dir.clone(),
+        deadline_s: deadline,
+        avg_rmse: frame_rmse.iter().sum::<f64>() / frame_rmse.len().max(1) as f64,
+        rmse_all: metrics::rmse(&all_rgb, &all_ref),
+        frame_rmse,
+        min_spp: summary.min_spp,
+        mean_spp: summary.mean_spp,
+        max_spp: summary.max_spp,
+        frame_mean_spp: summary.frame_mean_spp.clone(),
+        curve,
+        spp_hist: metrics::spp_histograms(&outputs.spp),
+        samples_conserved: spp_sum == summary.samples_accepted,
+        within_passes: max_pixel <= cap,
+        summary,
+        wall_seconds: wall.elapsed().as_secs_f64(),
+    };
+    eprintln!(
+        "{label:>20}: avg RMSE {:.5}, spp min {} / mean {:.1} / max {}, rejected {} / lost {} samples ({:.0} s)",
+        r.avg_rmse,
+        r.min_spp,
+        r.mean_spp,
+        r.max_spp,
+        r.summary.samples_rejected,
+        r.summary.samples_lost,
+        r.wall_seconds
+    );
+    Ok(r)
+}
+
+fn random_token() -> Result<Token, ExperimentError> {
+    let mut b = [0u8; 24];
+    getrandom::fill(&mut b).map_err(|e| ExperimentError::Invalid(format!("no randomness: {e}")))?;
+    let hex: String = b.iter().map(|x| format!("{x:02x}")).collect();
+    Token::new(&hex, "generated").map_err(|e| ExperimentError::Invalid(e.to_string()))
+}

@@ -1,0 +1,229 @@
+//! The reference animation: rendered once per scene and settings by the worker binary (the same
+//! renderer as the runs, so the comparison measures scheduling, not renderer bias), timed, and cached.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use serde::{Deserialize, Serialize};
+
+use super::ExperimentError;
+use crate::control::spec::{RunSpec, ScenePackage};
+
+/// What the worker's `render --stats` wrote.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RenderStats {
+    pub seconds: f64,
+    pub samples: u64,
+    pub rays: u64,
+    pub shadow_rays: u64,
+    #[serde(default)]
+    pub adapter: String,
+    pub frames: Vec<FrameStats>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct FrameStats {
+    pub frame: u32,
+    pub seconds: f64,
+    pub samples: u64,
+    pub rays: u64,
+    pub shadow_rays: u64,
+}
+
+impl RenderStats {
+    /// Rays (closest-hit + shadow) per second of the render.
+    pub fn rays_per_second(&self) -> f64 {
+        (self.rays + self.shadow_rays) as f64 / self.seconds.max(1e-9)
+    }
+
+    pub fn samples_per_second(&self) -> f64 {
+        self.samples as f64 / self.seconds.max(1e-9)
+    }
+
+    /// Rays per frame relative to the mean frame: the per-frame cost.
+    pub fn frame_cost(&self) -> Vec<f64> {
+        let rays: Vec<f64> = self
+            .frames
+            .iter()
+            .map(|f| (f.rays + f.shadow_rays) as f64)
+            .collect();
+        let mean = rays.iter().sum::<f64>() / rays.len().max(1) as f64;
+        rays.iter().map(|r| r / mean.max(1.0)).collect()
+    }
+}
+
+/// A loaded reference: linear RGB per frame (row-major) and how it was made.
+#[derive(Clone, Debug)]
+pub struct Reference {
+    pub dir: PathBuf,
+    pub spp: u32,
+    pub seed: u32,
+    pub stats: RenderStats,
+    pub frames: Vec<Vec<[f32; 3]>>,
+    /// True when it came from the cache.
+    pub cached: bool,
+}
+
+/// The reference's seed: independent of the run's, or the run's first samples would be the
+/// reference's too and its error would look smaller than it is.
+pub fn reference_seed(run_seed: u32) -> u32 {
+    run_seed ^ 0x5EED_0001
+}
+
+/// Cache key: everything that changes the picture.
+fn key(spec: &RunSpec, pkg: &ScenePackage, spp: u32, seed: u32) -> String {
+    let k = serde_json::json!({
+        "bundle": pkg.sha256, "entry": pkg.entry, "frames": [spec.frames.start, spec.frames.end],
+        "width": spec.width, "height": spec.height, "max_depth": spec.max_depth,
+        "materials": spec.materials, "env": spec.env, "camera_path": spec.camera_path,
+        "up": spec.up, "yfov": spec.yfov, "fps": spec.fps, "spp": spp, "seed": seed,
+    });
+    gridlight_proto::bundle::sha256_hex(k.to_string().as_bytes())[..24].to_string()
+}
+
+/// The worker's `render` flags for this spec's scene and camera.
+pub fn scene_flags(spec: &RunSpec) -> Vec<String> {
+    let mut a = vec![
+        "--scene".into(),
+        spec.scene.clone(),
+        "--fps".into(),
+        spec.fps.to_string(),
+        "--max-depth".into(),
+        spec.max_depth.to_string(),
+        "--materials".into(),
+        spec.materials.clone(),
+        format!("--up={}", spec.up),
+        "--yfov".into(),
+        spec.yfov.to_string(),
+        "--frames".into(),
+        format!("{}..{}", spec.frames.start, spec.frames.end),
+        "--width".into(),
+        spec.width.to_string(),
+        "--height".into(),
+        spec.height.to_string(),
+    ];
+    if spec.env != [0.0; 3] {
+        a.push("--env".into());
+        a.push(spec.env.map(|c| c.to_string()).join(","));
+    }
+    if !spec.camera_path.is_empty() {
+        a.push(format!("--camera-path={}", spec.camera_path));
+    }
+    a
+}
+
+/// Renders (or finds in `cache`) the reference of `spec` at `spp`.
+pub fn ensure(
+    worker: &Path,
+    spec: &RunSpec,
+    pkg: &ScenePackage,
+    spp: u32,
+    cache: &Path,
+) -> Result<Reference, ExperimentError> {
+    let seed = reference_seed(spec.seed);
+    let dir = cache.join(key(spec, pkg, spp, seed));
+    let stats_path = dir.join("stats.json");
+    let cached = stats_path.exists();
+    if !cached {
+        std::fs::create_dir_all(cache).map_err(|e| ExperimentError::io(cache, e))?;
+        // Rendered into a scratch folder and renamed: an interrupted render never passes for a cached one.
+        let tmp = cache.join(format!(
+            ".partial-{}-{}",
+            key(spec, pkg, spp, seed),
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&tmp);
+        eprintln!(
+            "rendering the reference: {} frames of {}x{} at {spp} spp (cached in {})",
+            spec.frames.len(),
+            spec.width,
+            spec.height,
+            dir.display()
+        );
+        let status = Command::new(worker)
+            .arg("render")
+            .args(scene_flags(spec))
+            .args(["--spp", &spp.to_string(), "--seed", &seed.to_string()])
+            .arg("--out")
+            .arg(&tmp)
+            .arg("--stats")
+            .arg(tmp.join("stats.json"))
+            .status()
+            .map_err(|e| ExperimentError::Worker(format!("{}: {e}", worker.display())))?;
+        if !status.success() {
+            return Err(ExperimentError::Worker(format!(
+                "the reference render failed ({status})"
+            )));
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::rename(&tmp, &dir).map_err(|e| ExperimentError::io(&dir, e))?;
+    }
+    let stats: RenderStats = serde_json::from_slice(
+        &std::fs::read(&stats_path).map_err(|e| ExperimentError::io(&stats_path, e))?,
+    )
+    .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", stats_path.display())))?;
+    let frames = spec
+        .frames
+        .clone()
+        .map(|f| {
+            let p = dir.join(format!("frame_{f:04}.exr"));
+            let img = read_rgb(&p)?;
+            if img.0 != spec.width || img.1 != spec.height {
+                return Err(ExperimentError::Invalid(format!(
+                    "{}: {}x{}, the run is {}x{}",
+                    p.display(),
+                    img.0,
+                    img.1,
+                    spec.width,
+                    spec.height
+                )));
+            }
+            Ok(img.2)
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Reference {
+        dir,
+        spp,
+        seed,
+        stats,
+        frames,
+        cached,
+    })
+}
+
+/// Width, height and the R, G, B channels of an EXR.
+pub fn read_rgb(path: &Path) -> Result<(u32, u32, Vec<[f32; 3]>), ExperimentError> {
+    let ch = read_channels(path, &["R", "G", "B"])?;
+    let rgb = (0..ch.2[0].len())
+        .map(|i| [ch.2[0][i], ch.2[1][i], ch.2[2][i]])
+        .collect();
+    Ok((ch.0, ch.1, rgb))
+}
+
+/// Width, height and the named channels of an EXR's first layer.
+pub fn read_channels(
+    path: &Path,
+    names: &[&str],
+) -> Result<(u32, u32, Vec<Vec<f32>>), ExperimentError> {
+    let image = exr::prelude::read_first_flat_layer_from_file(path)
+        .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", path.display())))?;
+    let layer = image.layer_data;
+    let n = layer.size.area();
+    let mut out = Vec::new();
+    for name in names {
+        let c = layer
+            .channel_data
+            .list
+            .iter()
+            .find(|c| c.name.to_string() == *name)
+            .ok_or_else(|| {
+                ExperimentError::Invalid(format!("{}: no channel {name}", path.display()))
+            })?;
+        out.push(
+            (0..n)
+                .map(|i| c.sample_data.value_by_flat_index(i).to_f32())
+                .collect(),
+        );
+    }
+    Ok((layer.size.width() as u32, layer.size.height() as u32, out))
+}

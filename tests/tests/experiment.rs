@@ -1,0 +1,296 @@
+//! `gridlight-master experiment` end to end on lavapipe, at a toy size: the reference is rendered once
+//! and then found in the cache; every method × fault combination runs on the simulated grid through
+//! the real scheduler, store and renderer; the same command twice gives byte-identical tables; the
+//! stress scenarios complete with their samples accounted for; the charts are real images.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Mutex;
+
+use serde_json::Value;
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let p = exe.parent().unwrap().parent().unwrap().join(name);
+    assert!(p.exists(), "{} not built", p.display());
+    p
+}
+
+const WORKERS: f64 = 2.0;
+const REFERENCE_SPP: f64 = 64.0;
+
+/// Runs the experiment at the toy size; `set` replaces a default flag's value or adds a flag
+/// (`("--stress", "")` for a switch).
+fn experiment(out: &Path, cache: &Path, set: &[(&str, &str)]) -> String {
+    let mut flags: Vec<(&str, &str)> = vec![
+        ("--frames", "0..6"),
+        ("--width", "16"),
+        ("--height", "12"),
+        ("--reference-spp", "64"),
+        ("--workers", "2"),
+        ("--methods", "mqs,etpf"),
+        ("--faults", "nf,rf50,tf50"),
+        ("--deadline", "10%"),
+        ("--seed", "3"),
+    ];
+    for &(k, v) in set {
+        match flags.iter_mut().find(|f| f.0 == k) {
+            Some(f) => f.1 = v,
+            None => flags.push((k, v)),
+        }
+    }
+    let mut cmd = Command::new(bin("gridlight-master"));
+    cmd.arg("experiment");
+    for (k, v) in flags {
+        cmd.arg(k);
+        if !v.is_empty() {
+            cmd.arg(v);
+        }
+    }
+    let o = cmd
+        .arg("--reference-cache")
+        .arg(cache)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(o.status.success(), "experiment failed:\n{stderr}");
+    stderr
+}
+
+fn json(p: &Path) -> Value {
+    serde_json::from_slice(&std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())))
+        .unwrap()
+}
+
+fn row<'a>(rows: &'a [Value], method: &str, faults: &str) -> &'a Value {
+    rows.iter()
+        .find(|r| r["method"] == method && r["faults"] == faults)
+        .unwrap_or_else(|| panic!("no row {method}-{faults}"))
+}
+
+/// A chart: the PNG decodes to a picture with many colours (lines, text, axes), the SVG names what
+/// it shows.
+fn check_chart(dir: &Path, stem: &str, svg_must_name: &str) {
+    let png = image::open(dir.join(format!("{stem}.png")))
+        .unwrap_or_else(|e| panic!("{stem}.png: {e}"))
+        .to_rgb8();
+    let colours: std::collections::HashSet<[u8; 3]> = png.pixels().map(|p| p.0).collect();
+    assert!(
+        colours.len() > 20,
+        "{stem}.png has only {} colours",
+        colours.len()
+    );
+    let svg = std::fs::read_to_string(dir.join(format!("{stem}.svg"))).unwrap();
+    assert!(svg.starts_with("<svg"), "{stem}.svg is not an SVG");
+    assert!(
+        svg.contains(svg_must_name),
+        "{stem}.svg does not name {svg_must_name}"
+    );
+}
+
+#[test]
+fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = tempfile::tempdir().unwrap();
+    let cache = tmp.path().join("cache");
+    let a = tmp.path().join("a");
+    let b = tmp.path().join("b");
+    let first = experiment(&a, &cache, &[]);
+    assert!(first.contains("rendering the reference"), "{first}");
+    let second = experiment(&b, &cache, &[]);
+    assert!(
+        second.contains("cached") && !second.contains("rendering the reference"),
+        "the second run must take the reference from the cache:\n{second}"
+    );
+
+    // Same seed, same reference → the same tables, byte for byte.
+    let ta = std::fs::read(a.join("table2.json")).unwrap();
+    assert_eq!(ta, std::fs::read(b.join("table2.json")).unwrap());
+    assert_eq!(
+        std::fs::read(a.join("table2.csv")).unwrap(),
+        std::fs::read(b.join("table2.csv")).unwrap()
+    );
+
+    let rows: Vec<Value> = serde_json::from_slice(&ta).unwrap();
+    assert_eq!(rows.len(), 6);
+    for r in &rows {
+        let mut keys: Vec<&str> = r.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+        keys.sort_unstable();
+        assert_eq!(
+            keys,
+            [
+                "avg_rmse", "faults", "max_spp", "mean_spp", "method", "min_spp"
+            ]
+        );
+    }
+    // A virtual worker does its share of the reference's work in the deadline: 10 % × 64 spp each.
+    let budget = WORKERS * 0.1 * REFERENCE_SPP;
+    let mqs_nf = row(&rows, "mqs", "nf");
+    let mean = mqs_nf["mean_spp"].as_f64().unwrap();
+    assert!(
+        (mean - budget).abs() <= 0.1 * budget,
+        "MQS-NF mean spp {mean}, budget {budget}"
+    );
+    // MQS without faults: every pixel within one pass of every other.
+    let (lo, hi) = (
+        mqs_nf["min_spp"].as_u64().unwrap(),
+        mqs_nf["max_spp"].as_u64().unwrap(),
+    );
+    assert!(hi - lo <= 1, "MQS-NF spp {lo}..{hi}");
+    // Half the results rejected: about half the samples, and a larger error.
+    let mqs_rf50 = row(&rows, "mqs", "rf50");
+    let ratio = mqs_rf50["mean_spp"].as_f64().unwrap() / mean;
+    assert!(
+        (0.3..=0.7).contains(&ratio),
+        "RF50 keeps {ratio} of NF's samples"
+    );
+    assert!(mqs_rf50["avg_rmse"].as_f64().unwrap() > mqs_nf["avg_rmse"].as_f64().unwrap());
+
+    let results = json(&a.join("results.json"));
+    for r in results["table2"].as_array().unwrap() {
+        assert_eq!(r["samples_conserved"], true, "{}", r["dir"]);
+        assert_eq!(r["within_passes"], true, "{}", r["dir"]);
+        assert_eq!(r["summary"]["clock"], "virtual");
+        // No result is taken after the virtual deadline.
+        assert!(r["summary"]["overshoot_s"].as_f64().unwrap() <= 1e-9);
+        // Snapshots during the run: the error falls from the first to the last.
+        let curve = r["curve"].as_array().unwrap();
+        assert!(curve.len() >= 8, "{} snapshots", curve.len());
+        let e = |i: usize| curve[i][1].as_f64().unwrap();
+        assert!(e(curve.len() - 1) < e(0), "{}: RMSE did not fall", r["dir"]);
+    }
+    // ETPF under TF50: the frames of the first half have more samples than those of the second.
+    let etpf_tf50 = results["table2"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["method"] == "etpf" && r["faults"] == "tf50")
+        .unwrap();
+    let spp: Vec<f64> = etpf_tf50["frame_mean_spp"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let half = |s: &[f64]| s.iter().sum::<f64>() / s.len() as f64;
+    assert!(
+        half(&spp[..3]) > 1.3 * half(&spp[3..]),
+        "ETPF-TF50 frame spp {spp:?}"
+    );
+
+    for f in ["table2.md", "report.md"] {
+        let t = std::fs::read_to_string(a.join(f)).unwrap();
+        assert!(t.contains("| MQS | NF |"), "{f} lacks the table");
+    }
+    let report = std::fs::read_to_string(a.join("report.md")).unwrap();
+    assert!(report.contains("gridlight-master experiment --frames 0..6"));
+    assert!(report.contains("## Findings"));
+    check_chart(&a, "rmse_per_frame", "MQS-NF");
+    check_chart(&a, "count_vs_spp", "ETPF-TF50");
+    check_chart(&a, "speed_accuracy", "ideal");
+}
+
+#[test]
+fn stress_scenarios_finish_with_their_samples_accounted_for() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("s");
+    experiment(
+        &out,
+        &tmp.path().join("cache"),
+        &[("--stress", ""), ("--faults", "nf")],
+    );
+    let rows = json(&out.join("stress.json"));
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 12, "6 scenarios × 2 methods");
+    for r in rows {
+        assert_eq!(r["samples_conserved"], true, "{r}");
+        assert_eq!(r["within_passes"], true, "{r}");
+        assert!(r["overshoot_s"].as_f64().unwrap() <= 1e-9, "{r}");
+    }
+    let get = |sc: &str, m: &str| {
+        rows.iter()
+            .find(|r| r["scenario"] == sc && r["method"] == m)
+            .unwrap_or_else(|| panic!("no {sc}/{m}"))
+    };
+    // Every worker gone at half time: MQS has refined every frame, ETPF has frames with nothing.
+    assert_eq!(get("gone", "mqs")["frames_without_samples"], 0);
+    assert!(
+        get("gone", "etpf")["frames_without_samples"]
+            .as_u64()
+            .unwrap()
+            >= 2
+    );
+    assert!(
+        get("gone", "mqs")["avg_rmse"].as_f64().unwrap()
+            < get("gone", "etpf")["avg_rmse"].as_f64().unwrap()
+    );
+    // Half a pass: most pixels reconstructed, yet every frame has an image.
+    let short = get("short-deadline", "mqs");
+    assert!(short["mean_spp"].as_f64().unwrap() < 1.0, "{short}");
+    assert!(short["reconstructed_pixels"].as_u64().unwrap() > 0);
+    assert!(short["avg_rmse"].as_f64().unwrap().is_finite());
+    let md = std::fs::read_to_string(out.join("stress.md")).unwrap();
+    assert!(md.contains("| gone | MQS |") && md.contains("| slow-worker | ETPF |"));
+}
+
+#[test]
+fn bad_experiment_arguments_are_refused_clearly() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (args, says) in [
+        (vec!["--methods", "mqs,fifo"], "unknown method 'fifo'"),
+        (vec!["--faults", "rf150"], "between 0 and 100"),
+        (vec!["--deadline", "0%"], "percentage"),
+        (
+            vec!["--workers", "2", "--worker-speeds", "1"],
+            "1 speeds for 2 workers",
+        ),
+        (
+            vec!["--clock", "wall", "--stress"],
+            "--stress runs on the simulated grid",
+        ),
+    ] {
+        let o = Command::new(bin("gridlight-master"))
+            .arg("experiment")
+            .args(&args)
+            .arg("--out")
+            .arg(tmp.path().join("x"))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?} accepted");
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn the_wall_clock_grid_runs_real_workers_to_the_deadline() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("w");
+    experiment(
+        &out,
+        &tmp.path().join("cache"),
+        &[
+            ("--clock", "wall"),
+            ("--methods", "mqs"),
+            ("--faults", "nf"),
+            ("--deadline", "8s"),
+        ],
+    );
+    let results = json(&out.join("results.json"));
+    let r = &results["table2"][0];
+    assert_eq!(r["summary"]["clock"], "wall");
+    assert_eq!(r["samples_conserved"], true);
+    assert_eq!(r["within_passes"], true);
+    // The outputs are ready by the deadline, give or take 1 % of it.
+    let over = r["summary"]["overshoot_s"].as_f64().unwrap();
+    assert!(over <= 0.08, "outputs {over} s after the deadline");
+    let rows = json(&out.join("table2.json"));
+    assert_eq!(rows.as_array().unwrap().len(), 1);
+    check_chart(&out, "speed_accuracy", "MQS-NF");
+}
