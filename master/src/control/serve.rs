@@ -614,7 +614,15 @@ impl Server {
                 monitor,
                 interceptor,
             ));
-        let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
+        // The builder's tcp_nodelay applies only to sockets tonic accepts itself: without it here,
+        // Nagle's algorithm holds each small reply until the client's delayed ACK (~40 ms a round trip).
+        use tokio_stream::StreamExt as _;
+        let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener).map(|s| {
+            if let Ok(s) = &s {
+                let _ = s.set_nodelay(true);
+            }
+            s
+        });
         let server = tokio::spawn(async move {
             router
                 .serve_with_incoming_shutdown(incoming, async {
