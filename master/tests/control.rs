@@ -603,3 +603,130 @@ async fn tls_end_to_end() {
     );
     task.await.unwrap().unwrap();
 }
+
+/// A virtual grid served to one synthetic "real worker" whose every sample costs `rays_per_sample`
+/// rays; returns the summary once the run is over.
+async fn virtual_run(
+    args: RunArgs,
+    grid: gridlight_master::control::virtual_grid::VirtualGridConfig,
+    rays_per_sample: u64,
+) -> gridlight_master::output::Summary {
+    let out = tempfile::tempdir().unwrap();
+    let deadline = 2.0;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let cfg = ServeConfig {
+        spec: args.resolve().unwrap(),
+        resume: false,
+        out: out.path().to_path_buf(),
+        token: Token::new(TOKEN, "test").unwrap(),
+        tls: None,
+        timing: Timing {
+            heartbeat_interval: 1.0,
+            heartbeat_timeout: deadline / 10.0,
+            lease_factor: 4.0,
+            lease_min: deadline / 4.0,
+            retry_min: 0.0,
+        },
+        sizing: JobSizing {
+            min_pixels: 16,
+            target_seconds: deadline / 40.0,
+            initial_rate: 1e5,
+            ..JobSizing::default()
+        },
+        linger: Duration::from_millis(100),
+        grid: Some(grid),
+    };
+    let server = Server::prepare(cfg, listener).unwrap();
+    let url = format!("http://{}", server.local_addr().unwrap());
+    let task = tokio::spawn(server.run());
+    let (mut w, _) = clients(&url, TOKEN).await;
+    let (session, worker_id, _) = register(&mut w).await;
+    loop {
+        let reply = w
+            .get_job(v1::GetJobRequest { session, worker_id })
+            .await
+            .unwrap()
+            .into_inner()
+            .reply
+            .unwrap();
+        let j = match reply {
+            v1::get_job_reply::Reply::Job(j) => j,
+            v1::get_job_reply::Reply::Stop(_) => break,
+            v1::get_job_reply::Reply::RetryAfterMs(ms) => {
+                panic!("a virtual grid never waits ({ms} ms)")
+            }
+        };
+        let mut r = result(session, worker_id, &j, 1.0);
+        let samples = r.work.as_ref().unwrap().samples;
+        r.work.as_mut().unwrap().rays = samples * rays_per_sample;
+        w.submit_result(r).await.unwrap();
+    }
+    task.await.unwrap().unwrap()
+}
+
+fn grid(speeds: Vec<f64>) -> gridlight_master::control::virtual_grid::VirtualGridConfig {
+    gridlight_master::control::virtual_grid::VirtualGridConfig {
+        speeds,
+        rays_per_second: 1e6,
+        frame_cost: Vec::new(),
+        depart_at: None,
+        probe_at: Vec::new(),
+        probe: None,
+    }
+}
+
+/// Virtual time is work over speed: four speed-1 workers at 10⁶ rays/s and 10 rays per sample do
+/// 4 × 10⁵ samples per virtual second, whatever the host's speed; the same run twice is the same run.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_virtual_grid_advances_by_work_over_speed() {
+    let args = RunArgs {
+        deadline: Some("2s".into()),
+        ..small("2s")
+    };
+    let a = virtual_run(args.clone(), grid(vec![1.0; 4]), 10).await;
+    let expected = 4.0 * 1e5 * 2.0;
+    let got = a.samples_accepted as f64;
+    assert!(
+        (got - expected).abs() <= 0.05 * expected,
+        "{got} samples accepted, {expected} expected"
+    );
+    assert_eq!(a.clock, "virtual");
+    assert!(a.overshoot_s <= 1e-9, "{}", a.overshoot_s);
+    let b = virtual_run(args.clone(), grid(vec![1.0; 4]), 10).await;
+    assert_eq!(a.samples_accepted, b.samples_accepted);
+    assert_eq!(a.frame_mean_spp, b.frame_mean_spp);
+    assert_eq!(a.passes, b.passes);
+
+    // Half the speed on two of the workers: three quarters of the work.
+    let slow = virtual_run(args.clone(), grid(vec![1.0, 1.0, 0.5, 0.5]), 10).await;
+    let q = slow.samples_accepted as f64 / got;
+    assert!(
+        (0.7..=0.8).contains(&q),
+        "speeds 1,1,0.5,0.5 did {q} of the work"
+    );
+
+    // Every worker gone at half time: about half the work, the rest of their jobs lost.
+    let mut g = grid(vec![1.0; 4]);
+    g.depart_at = Some(1.0);
+    let gone = virtual_run(args.clone(), g, 10).await;
+    let q = gone.samples_accepted as f64 / got;
+    assert!(
+        (0.4..=0.55).contains(&q),
+        "departure at T/2 kept {q} of the work"
+    );
+    assert!(
+        gone.samples_lost > 0,
+        "the jobs in flight at the departure are lost"
+    );
+
+    // A frame ten times costlier takes a larger share of the time, so fewer samples in all.
+    let mut g = grid(vec![1.0; 4]);
+    g.frame_cost = vec![1.0, 10.0, 1.0, 1.0];
+    let costly = virtual_run(args, g, 10).await;
+    // MQS spreads samples evenly: total work = samples × mean cost (13/4) → ≈ 1/3.25 of the samples.
+    let q = costly.samples_accepted as f64 / got;
+    assert!(
+        (0.25..=0.36).contains(&q),
+        "a 10× frame kept {q} of the samples"
+    );
+}

@@ -268,8 +268,13 @@ impl VirtualGrid {
                         c.get_job(session, self.workers[i].id)
                             .map_err(|e| e.status())?
                     };
+                    // A simulated run is never resumed: the new pass needs no durable header (a
+                    // flush per pass would make the small volumes of experiments crawl).
                     if let Some(state) = persist {
-                        super::serve::persist_scheduler(&shared.ingest, state)?;
+                        shared
+                            .ingest
+                            .update_state(move |s| s.scheduler = state)
+                            .map_err(|_| Status::unavailable("the store is closing"))?;
                     }
                     match decision {
                         Decision::Job { job, lease_ms } => {
