@@ -566,10 +566,17 @@ async fn run_one(
     });
     // Jobs small against the deadline (the paper's many small jobs), and the control plane's timeouts
     // in proportion to it on a virtual grid.
-    // ETPF needs jobs well inside a frame's slice, or a slice ends with workers idle or over it.
+    // Many jobs per pass, as on the paper's large volumes: a fault then hits a small part of the
+    // animation, not a whole pass of every pixel. ETPF also needs jobs well inside a frame's slice, or
+    // a slice ends with workers idle or over it.
     let frames = plan.base.frames.len() as f64;
+    let pass_seconds = plan.base.width as f64 * plan.base.height as f64 * frames
+        / reference.stats.samples_per_second();
     let sizing = JobSizing {
-        target_seconds: (deadline / 40.0).min(deadline / frames / 4.0).min(2.0),
+        target_seconds: (deadline / 40.0)
+            .min(deadline / frames / 4.0)
+            .min(pass_seconds / 16.0)
+            .min(2.0),
         initial_rate: reference.stats.samples_per_second(),
         ..JobSizing::default()
     };
@@ -679,7 +686,27 @@ async fn run_one(
             }
         })
     };
-    let summary = server.run().await?;
+    let run = server.run();
+    tokio::pin!(run);
+    let summary = if virt {
+        // The simulation moves only when the real worker asks for work: if it dies, say so rather
+        // than wait forever.
+        tokio::select! {
+            s = &mut run => s?,
+            st = children[0].wait() => match st {
+                Ok(st) if st.success() => run.await?,
+                st => {
+                    bar.finish_and_clear();
+                    return Err(ExperimentError::Worker(format!(
+                        "the worker rendering the simulated grid of {label} exited ({st:?}) before the run ended; see {}",
+                        logs.join("worker-0.log").display()
+                    )));
+                }
+            }
+        }
+    } else {
+        run.await?
+    };
     let _ = follow.await;
     bar.finish_and_clear();
     if let Some(h) = wall_probe {

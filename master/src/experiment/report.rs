@@ -129,6 +129,21 @@ fn halves_ratio(r: &RunResult) -> f64 {
     m(a) / m(b).max(1e-12)
 }
 
+/// The whole-animation RMSE a run had when its mean spp was `spp`, interpolated log–log along its
+/// snapshots (its spp grows in proportion to time: a busy grid without faults).
+fn rmse_at_spp(r: &RunResult, spp: f64) -> Option<f64> {
+    let t_end = r.curve.last()?.0;
+    let at = |t: f64| r.mean_spp * t / t_end;
+    let pts: Vec<(f64, f64)> = r.curve.iter().map(|&(t, e)| (at(t).ln(), e.ln())).collect();
+    let x = spp.ln();
+    pts.windows(2)
+        .find(|w| w[0].0 <= x && x <= w[1].0)
+        .map(|w| {
+            let f = (x - w[0].0) / (w[1].0 - w[0].0).max(1e-12);
+            (w[0].1 + f * (w[1].1 - w[0].1)).exp()
+        })
+}
+
 /// The paper's claims, each with this run's numbers and whether it holds.
 pub fn findings(runs: &[RunResult]) -> Vec<(String, Option<bool>, String)> {
     let mut v = Vec::new();
@@ -173,6 +188,26 @@ pub fn findings(runs: &[RunResult]) -> Vec<(String, Option<bool>, String)> {
                     seq[0].avg_rmse, seq[1].avg_rmse, seq[2].avg_rmse
                 ),
             ));
+        }
+    }
+    // Sample loss alone would cost RF50 about √2; the rest is the per-pixel sequence losing its
+    // stratification (see the README's notes on holes).
+    if let Some(nf) = find(runs, "mqs", "nf") {
+        for f in ["rf25", "rf50", "tf50"] {
+            let Some(r) = find(runs, "mqs", f) else {
+                continue;
+            };
+            if let Some(at) = rmse_at_spp(nf, r.mean_spp) {
+                let q = r.rmse_all / at;
+                v.push((
+                    format!("MQS-{} costs only its lost samples", f.to_uppercase()),
+                    Some(q <= 1.15),
+                    format!(
+                        "at {:.1} mean spp its RMSE is {:.5}; MQS-NF had {at:.5} when it reached the same spp: ×{q:.2}",
+                        r.mean_spp, r.rmse_all
+                    ),
+                ));
+            }
         }
     }
     if let Some(m) = find(runs, "mqs", "nf") {
