@@ -23,6 +23,8 @@ pub enum TokenError {
     Unprintable(String),
     #[error("no token: pass --token-file FILE or set {TOKEN_ENV}")]
     Missing,
+    #[error("no randomness for a token: {0}")]
+    NoRandomness(String),
 }
 
 /// A token, kept out of `Debug` output.
@@ -46,6 +48,14 @@ impl Token {
             return Err(TokenError::Unprintable(from.into()));
         }
         Ok(Token(t.into()))
+    }
+
+    /// A fresh 192-bit token (hex) for a master and the workers it starts itself.
+    pub fn random() -> Result<Token, TokenError> {
+        let mut b = [0u8; 24];
+        getrandom::fill(&mut b).map_err(|e| TokenError::NoRandomness(e.to_string()))?;
+        let hex: String = b.iter().map(|x| format!("{x:02x}")).collect();
+        Ok(Token(hex.into()))
     }
 
     /// From `file` if given, else from `GRIDLIGHT_TOKEN`.
@@ -124,6 +134,16 @@ fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn random_tokens_are_long_printable_and_distinct() {
+        let (a, b) = (Token::random().unwrap(), Token::random().unwrap());
+        assert_eq!(a.secret().len(), 48);
+        assert!(a.secret().bytes().all(|c| c.is_ascii_hexdigit()));
+        assert_ne!(a.secret(), b.secret());
+        // It passes the same checks as a token from a file.
+        assert!(Token::new(a.secret(), "test").is_ok());
+    }
 
     #[test]
     fn interceptor_checks_the_token() {

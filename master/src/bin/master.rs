@@ -369,13 +369,6 @@ async fn serve(a: ServeArgs) -> Result<()> {
     Ok(())
 }
 
-fn random_token() -> Result<Token> {
-    let mut b = [0u8; 24];
-    getrandom::fill(&mut b).map_err(|e| anyhow::anyhow!("no randomness for a token: {e}"))?;
-    let hex: String = b.iter().map(|x| format!("{x:02x}")).collect();
-    Ok(Token::new(&hex, "generated")?)
-}
-
 async fn local_run(a: LocalRunArgs) -> Result<()> {
     if a.workers == 0 {
         bail!("--workers must be at least 1");
@@ -390,7 +383,7 @@ async fn local_run(a: LocalRunArgs) -> Result<()> {
         );
     }
     let spec = resolve(a.run, a.job.as_ref(), &a.out, a.resume)?;
-    let token = random_token()?;
+    let token = Token::random()?;
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
     let cfg = config(spec, a.resume, &a.out, token.clone(), None, None);
     let server = Server::prepare(cfg, listener)?;
@@ -454,7 +447,7 @@ fn bench_grid(
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let taskset = std::path::Path::new("/usr/bin/taskset").exists() && cores >= 2;
     let dir = tempfile_dir()?;
-    let token = random_token()?;
+    let token = Token::random()?;
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port();
@@ -623,7 +616,8 @@ fn experiment(a: gridlight_master::experiment::ExperimentArgs) -> Result<()> {
     let worker = exe.with_file_name(format!("gridlight-worker{}", std::env::consts::EXE_SUFFIX));
     // The command as given, for report.md ("regenerate with").
     let command = std::iter::once("gridlight-master".to_string())
-        .chain(std::env::args().skip(1))
+        // --replot redraws what this same command measured: the report names the command itself.
+        .chain(std::env::args().skip(1).filter(|a| a != "--replot"))
         .map(|a| {
             if a.contains([' ', ';', '"', '\'']) {
                 format!("'{a}'")

@@ -221,15 +221,7 @@ impl worker_server::Worker for WorkerSvc {
         drop(c);
         use v1::get_job_reply::Reply;
         let reply = match decision {
-            Decision::Job { job, lease_ms } => Reply::Job(v1::Job {
-                job_id: job.id,
-                lease_ms,
-                pixels: gridlight_proto::payload::pack_indices(&job.pixels)
-                    .expect("volumes have at most 2^32 cells")
-                    .into(),
-                first_sample: job.first_sample,
-                spp: job.spp,
-            }),
+            Decision::Job { job, lease_ms } => Reply::Job(wire_job(&job, lease_ms)),
             Decision::RetryAfter(s) => Reply::RetryAfterMs((s * 1000.0).ceil() as u32),
             Decision::Stop(reason) => Reply::Stop(v1::Stop { reason }),
         };
@@ -327,6 +319,19 @@ impl WorkerSvc {
             return Err(super::coord::Refusal::UnknownWorker(worker).status());
         }
         Ok(())
+    }
+}
+
+/// A job as it goes on the wire.
+pub(crate) fn wire_job(job: &crate::sched::Job, lease_ms: u32) -> v1::Job {
+    v1::Job {
+        job_id: job.id,
+        lease_ms,
+        pixels: gridlight_proto::payload::pack_indices(&job.pixels)
+            .expect("volumes have at most 2^32 cells")
+            .into(),
+        first_sample: job.first_sample,
+        spp: job.spp,
     }
 }
 

@@ -297,15 +297,7 @@ impl VirtualGrid {
                                 pixels: job.pixels.len(),
                                 spp: job.spp,
                             });
-                            return Ok(Reply::Job(v1::Job {
-                                job_id: job.id,
-                                lease_ms,
-                                pixels: gridlight_proto::payload::pack_indices(&job.pixels)
-                                    .expect("volumes have at most 2^32 cells")
-                                    .into(),
-                                first_sample: job.first_sample,
-                                spp: job.spp,
-                            }));
+                            return Ok(Reply::Job(super::serve::wire_job(&job, lease_ms)));
                         }
                         Decision::RetryAfter(wait) => {
                             // Never zero: time must move for the simulation to progress.

@@ -592,7 +592,7 @@ async fn run_one(
     } else {
         Timing::default()
     };
-    let token = random_token()?;
+    let token = Token::random().map_err(|e| ExperimentError::Invalid(e.to_string()))?;
     let cfg = ServeConfig {
         spec,
         resume: false,
@@ -769,11 +769,4 @@ async fn run_one(
         r.wall_seconds
     );
     Ok(r)
-}
-
-fn random_token() -> Result<Token, ExperimentError> {
-    let mut b = [0u8; 24];
-    getrandom::fill(&mut b).map_err(|e| ExperimentError::Invalid(format!("no randomness: {e}")))?;
-    let hex: String = b.iter().map(|x| format!("{x:02x}")).collect();
-    Token::new(&hex, "generated").map_err(|e| ExperimentError::Invalid(e.to_string()))
 }
