@@ -144,18 +144,37 @@ fn rmse_at_spp(r: &RunResult, spp: f64) -> Option<f64> {
         })
 }
 
-/// The paper's claims, each with this run's numbers and whether it holds.
-pub fn findings(runs: &[RunResult]) -> Vec<(String, Option<bool>, String)> {
+/// The paper's claims, each with this run's numbers and whether it holds. `cost_ratio`: the
+/// costliest frame's work over the cheapest's, from the reference.
+pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<(String, Option<bool>, String)> {
     let mut v = Vec::new();
     let pair =
         |a: (&str, &str), b: (&str, &str)| Some((find(runs, a.0, a.1)?, find(runs, b.0, b.1)?));
     if let Some((m, e)) = pair(("mqs", "nf"), ("etpf", "nf")) {
         let q = m.avg_rmse / e.avg_rmse;
-        v.push((
-            "MQS-NF ≈ ETPF-NF".into(),
-            Some((0.9..=1.1).contains(&q)),
-            format!("MQS-NF / ETPF-NF = {q:.3} (≈: within 10 %)"),
-        ));
+        let worst = |r: &RunResult| r.frame_rmse.iter().copied().fold(0.0, f64::max);
+        if cost_ratio < 1.5 {
+            v.push((
+                "MQS-NF ≈ ETPF-NF where the per-frame cost is constant".into(),
+                Some((0.9..=1.1).contains(&q)),
+                format!(
+                    "MQS-NF / ETPF-NF = {q:.3} (≈: within 10 %; frame costs vary {cost_ratio:.2}×)"
+                ),
+            ));
+        } else {
+            v.push((
+                "MQS-NF below ETPF-NF where the per-frame cost varies".into(),
+                Some(q < 0.95),
+                format!(
+                    "frame costs vary {cost_ratio:.2}×: MQS-NF / ETPF-NF = {q:.3} on the average, worst frame {:.5} against {:.5}; ETPF's frames got {:.0}–{:.0} spp, MQS's {:.0}",
+                    worst(m),
+                    worst(e),
+                    e.frame_mean_spp.iter().copied().fold(f64::MAX, f64::min),
+                    e.frame_mean_spp.iter().copied().fold(0.0, f64::max),
+                    m.mean_spp
+                ),
+            ));
+        }
     }
     if let Some((m, e)) = pair(("mqs", "tf50"), ("etpf", "tf50")) {
         let q = m.avg_rmse / e.avg_rmse;
@@ -400,7 +419,7 @@ pub fn write_all(
     );
     let _ = writeln!(r, "## Table 2\n\n{}", md_table2(&rows));
     let _ = writeln!(r, "## Findings\n");
-    for (claim, holds, numbers) in findings(runs) {
+    for (claim, holds, numbers) in findings(runs, cmax / cmin.max(1e-12)) {
         let mark = match holds {
             Some(true) => "holds",
             Some(false) => "**does not hold**",
