@@ -401,7 +401,6 @@ pub fn run(plan: &Plan) -> Result<Vec<RunResult>, ExperimentError> {
     let out = &plan.args.out;
     std::fs::create_dir_all(out).map_err(|e| ExperimentError::io(out, e))?;
     let pkg = plan.base.package()?;
-    let t = Instant::now();
     let reference = reference::ensure(
         &plan.worker_exe,
         &plan.base,
@@ -417,7 +416,6 @@ pub fn run(plan: &Plan) -> Result<Vec<RunResult>, ExperimentError> {
         reference.stats.rays_per_second() / 1e6,
         if reference.cached { ", cached" } else { "" }
     );
-    let _ = t;
     if plan.args.replot {
         let path = out.join("results.json");
         #[derive(serde::Deserialize)]

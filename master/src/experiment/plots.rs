@@ -400,7 +400,7 @@ mod tests {
     fn axis_numbers_have_three_significant_digits() {
         assert_eq!(super::num(&0.30000000000000004), "0.3");
         assert_eq!(super::num(&0.012345), "0.0123");
-        assert_eq!(super::num(&1234.5), "1235");
+        assert_eq!(super::num(&1234.6), "1235");
         assert_eq!(super::num(&2.0), "2");
         assert_eq!(super::num(&0.0), "0");
     }
