@@ -20,19 +20,21 @@ fn bin(name: &str) -> PathBuf {
 
 const WORKERS: f64 = 2.0;
 const REFERENCE_SPP: f64 = 64.0;
+/// Of the reference's time: enough jobs per frame for the fault models' statistics to show.
+const DEADLINE: f64 = 0.5;
 
 /// Runs the experiment at the toy size; `set` replaces a default flag's value or adds a flag
 /// (`("--stress", "")` for a switch).
 fn experiment(out: &Path, cache: &Path, set: &[(&str, &str)]) -> String {
     let mut flags: Vec<(&str, &str)> = vec![
         ("--frames", "0..6"),
-        ("--width", "16"),
-        ("--height", "12"),
+        ("--width", "32"),
+        ("--height", "24"),
         ("--reference-spp", "64"),
         ("--workers", "2"),
         ("--methods", "mqs,etpf"),
         ("--faults", "nf,rf50,tf50"),
-        ("--deadline", "10%"),
+        ("--deadline", "50%"),
         ("--seed", "3"),
     ];
     for &(k, v) in set {
@@ -127,8 +129,8 @@ fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
             ]
         );
     }
-    // A virtual worker does its share of the reference's work in the deadline: 10 % × 64 spp each.
-    let budget = WORKERS * 0.1 * REFERENCE_SPP;
+    // A virtual worker does its share of the reference's work in the deadline: 50 % × 64 spp each.
+    let budget = WORKERS * DEADLINE * REFERENCE_SPP;
     let mqs_nf = row(&rows, "mqs", "nf");
     let mean = mqs_nf["mean_spp"].as_f64().unwrap();
     assert!(
