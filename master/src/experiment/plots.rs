@@ -38,6 +38,19 @@ fn num(v: &f64) -> String {
     }
 }
 
+/// The legend box every line chart uses.
+fn legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+) -> DrawResult<DB> {
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font((SANS, 13))
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+}
+
 type DrawResult<DB> = Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;
 
 /// Draws the same chart into `<stem>.svg` and `<stem>.png`.
@@ -144,14 +157,7 @@ fn rmse_per_frame<DB: DrawingBackend>(
             .label(label(r))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font((SANS, 13))
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()?;
-    Ok(())
+    legend(&mut chart)
 }
 
 /// Viridis-like: dark blue → green → yellow.
@@ -315,14 +321,7 @@ fn speed_accuracy<DB: DrawingBackend>(
             .label("ideal 1/√t")
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK));
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font((SANS, 13))
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()?;
-    Ok(())
+    legend(&mut chart)
 }
 
 /// An RMSE-against-time chart as `<stem>.svg` and `<stem>.png`.
