@@ -2,4 +2,12 @@
 //! master's monitor service (`gridlight-proto`) or opens finished outputs, with a frame scrubber, exposure,
 //! tonemapping, spp heatmaps and per-frame error plots.
 //!
-//! The viewer issue fills it. It depends only on `gridlight-proto`, never on the renderer or the master.
+//! It depends only on `gridlight-proto`, never on the renderer or the master.
+//!
+//! - [`view`]: what is shown, as functions of the data and testable without a window — tonemapping
+//!   ([`view::tonemap`]), the spp heatmap ([`view::SppScale`]), a frame's count-vs-spp histogram
+//!   ([`view::spp_histogram`]) and the frame scrubber ([`view::Timeline`]).
+//!
+//! The window itself comes with the viewer issue.
+
+pub mod view;
