@@ -7,7 +7,9 @@
 //! - [`view`]: what is shown, as functions of the data and testable without a window — tonemapping
 //!   ([`view::tonemap`]), the spp heatmap ([`view::SppScale`]), a frame's count-vs-spp histogram
 //!   ([`view::spp_histogram`]) and the frame scrubber ([`view::Timeline`]).
+//! - [`outputs::Outputs`]: a finished run's `summary.json` and `frame_NNNN.exr` (`--open DIR`).
 //!
 //! The window itself comes with the viewer issue.
 
+pub mod outputs;
 pub mod view;
