@@ -8,11 +8,14 @@
 //!   ([`view::tonemap`]), the spp heatmap ([`view::SppScale`]), a frame's count-vs-spp histogram
 //!   ([`view::spp_histogram`]) and the frame scrubber ([`view::Timeline`]).
 //! - [`outputs::Outputs`]: a finished run's `summary.json` and `frame_NNNN.exr` (`--open DIR`).
+//! - [`frame`]: the monitor's frames decoded for display, request sizes, |error| and RMSE against a
+//!   reference.
 //! - [`live::Live`]: a live run through the monitor service, on a background thread with bounded
 //!   channels, reconnecting when the connection is lost.
 //!
 //! The window itself comes with the viewer issue.
 
+pub mod frame;
 pub mod live;
 pub mod outputs;
 pub mod view;
