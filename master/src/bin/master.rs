@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use gridlight_master::control::coord::Timing;
+use gridlight_master::control::local::{self, LocalWorkers};
 use gridlight_master::control::serve::{STORE_FILE, ServeConfig, Server, Shared, TlsFiles};
 use gridlight_master::control::spec::RunArgs;
 use gridlight_master::fault::FaultModel;
@@ -373,15 +374,7 @@ async fn local_run(a: LocalRunArgs) -> Result<()> {
     if a.workers == 0 {
         bail!("--workers must be at least 1");
     }
-    let exe = std::env::current_exe()?;
-    let worker_exe =
-        exe.with_file_name(format!("gridlight-worker{}", std::env::consts::EXE_SUFFIX));
-    if !worker_exe.exists() {
-        bail!(
-            "{} not found beside the master: build it with `cargo build --release -p gridlight-renderer`",
-            worker_exe.display()
-        );
-    }
+    let worker_exe = local::worker_beside_master().map_err(anyhow::Error::msg)?;
     let spec = resolve(a.run, a.job.as_ref(), &a.out, a.resume)?;
     let token = Token::random()?;
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
@@ -389,39 +382,21 @@ async fn local_run(a: LocalRunArgs) -> Result<()> {
     let server = Server::prepare(cfg, listener)?;
     let url = format!("http://{}", server.local_addr()?);
     let logs = a.out.join("logs");
-    std::fs::create_dir_all(&logs)?;
-    let mut children = Vec::new();
-    for i in 0..a.workers {
-        let log = std::fs::File::create(logs.join(format!("worker-{i}.log")))?;
-        let child = tokio::process::Command::new(&worker_exe)
-            .args(["connect", "--master", &url, "--name", &format!("local-{i}")])
-            .env(TOKEN_ENV, token.secret())
-            .stdin(std::process::Stdio::null())
-            .stdout(log.try_clone()?)
-            .stderr(log)
-            .kill_on_drop(true)
-            .spawn()
-            .with_context(|| format!("cannot start {}", worker_exe.display()))?;
-        children.push(child);
-    }
+    let workers = LocalWorkers::spawn(
+        &worker_exe,
+        &url,
+        &token,
+        &logs,
+        a.workers as usize,
+        "local",
+    )?;
     eprintln!(
         "rendering with {} local workers (logs in {})",
         a.workers,
         logs.display()
     );
     drive(server, &a.out).await?;
-    for (i, mut c) in children.into_iter().enumerate() {
-        match tokio::time::timeout(Duration::from_secs(10), c.wait()).await {
-            Ok(Ok(st)) if st.success() => {}
-            Ok(Ok(st)) => eprintln!(
-                "warning: worker {i} exited with {st}; see {}",
-                logs.join(format!("worker-{i}.log")).display()
-            ),
-            _ => {
-                let _ = c.kill().await;
-            }
-        }
-    }
+    workers.wait("the run").await;
     Ok(())
 }
 
@@ -612,8 +587,7 @@ fn bench_grid(
 
 fn experiment(a: gridlight_master::experiment::ExperimentArgs) -> Result<()> {
     use gridlight_master::experiment;
-    let exe = std::env::current_exe()?;
-    let worker = exe.with_file_name(format!("gridlight-worker{}", std::env::consts::EXE_SUFFIX));
+    let worker = local::worker_beside_master().map_err(anyhow::Error::msg)?;
     // The command as given, for report.md ("regenerate with").
     let command = std::iter::once("gridlight-master".to_string())
         // --replot redraws what this same command measured: the report names the command itself.

@@ -20,10 +20,11 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use gridlight_proto::auth::{TOKEN_ENV, Token};
+use gridlight_proto::auth::Token;
 use serde::Serialize;
 
 use crate::control::coord::Timing;
+use crate::control::local::LocalWorkers;
 use crate::control::serve::{ServeConfig, Server};
 use crate::control::spec::{RunArgs, RunSpec};
 use crate::control::virtual_grid::{Probe, VirtualGridConfig};
@@ -614,27 +615,10 @@ async fn run_one(
     );
     let shared = server.shared();
     let logs = dir.join("logs");
-    std::fs::create_dir_all(&logs).map_err(|e| ExperimentError::io(&logs, e))?;
     let real_workers = if virt { 1 } else { workers };
-    let mut children = Vec::new();
-    for i in 0..real_workers {
-        let log_path = logs.join(format!("worker-{i}.log"));
-        let log =
-            std::fs::File::create(&log_path).map_err(|e| ExperimentError::io(&log_path, e))?;
-        let err = log
-            .try_clone()
-            .map_err(|e| ExperimentError::io(&log_path, e))?;
-        let child = tokio::process::Command::new(&plan.worker_exe)
-            .args(["connect", "--master", &url, "--name", &format!("exp-{i}")])
-            .env(TOKEN_ENV, token.secret())
-            .stdin(std::process::Stdio::null())
-            .stdout(log)
-            .stderr(err)
-            .kill_on_drop(true)
-            .spawn()
-            .map_err(|e| ExperimentError::Worker(format!("{}: {e}", plan.worker_exe.display())))?;
-        children.push(child);
-    }
+    let mut children =
+        LocalWorkers::spawn(&plan.worker_exe, &url, &token, &logs, real_workers, "exp")
+            .map_err(|e| ExperimentError::Worker(e.to_string()))?;
     // Wall clock: snapshots at the same fractions of the deadline, from a blocking thread.
     let wall_probe = (!virt).then(|| {
         let ingest = shared.ingest();
@@ -691,13 +675,13 @@ async fn run_one(
         // than wait forever.
         tokio::select! {
             s = &mut run => s?,
-            st = children[0].wait() => match st {
+            st = children.child(0).wait() => match st {
                 Ok(st) if st.success() => run.await?,
                 st => {
                     bar.finish_and_clear();
                     return Err(ExperimentError::Worker(format!(
                         "the worker rendering the simulated grid of {label} exited ({st:?}) before the run ended; see {}",
-                        logs.join("worker-0.log").display()
+                        children.log(0).display()
                     )));
                 }
             }
@@ -710,18 +694,7 @@ async fn run_one(
     if let Some(h) = wall_probe {
         let _ = h.join();
     }
-    for (i, mut c) in children.into_iter().enumerate() {
-        match tokio::time::timeout(Duration::from_secs(10), c.wait()).await {
-            Ok(Ok(st)) if st.success() => {}
-            Ok(Ok(st)) => eprintln!(
-                "warning: worker {i} of {label} exited with {st}; see {}",
-                logs.join(format!("worker-{i}.log")).display()
-            ),
-            _ => {
-                let _ = c.kill().await;
-            }
-        }
-    }
+    children.wait(&label).await;
     let outputs = metrics::read_outputs(&dir, plan.base.frames.clone())?;
     let frame_rmse: Vec<f64> = outputs
         .rgb
