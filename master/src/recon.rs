@@ -22,6 +22,33 @@ pub struct Reconstructed {
     pub filled: Vec<bool>,
 }
 
+/// Reconstructs frames `0..frames` in order, each with its neighbours, holding three snapshots at a
+/// time: `snapshot(f)` supplies frame `f`, `each(f, snapshot, reconstruction)` receives it. Stops at the
+/// first error of either.
+pub fn each_frame<E>(
+    frames: u32,
+    how: Reconstruction,
+    mut snapshot: impl FnMut(u32) -> Result<FrameSnapshot, E>,
+    mut each: impl FnMut(u32, &FrameSnapshot, &Reconstructed) -> Result<(), E>,
+) -> Result<(), E> {
+    if frames == 0 {
+        return Ok(());
+    }
+    let mut prev: Option<FrameSnapshot> = None;
+    let mut cur = snapshot(0)?;
+    for f in 0..frames {
+        let next = if f + 1 < frames {
+            Some(snapshot(f + 1)?)
+        } else {
+            None
+        };
+        let rec = reconstruct(&cur, prev.as_ref(), next.as_ref(), how);
+        each(f, &cur, &rec)?;
+        prev = Some(std::mem::replace(&mut cur, next.unwrap_or_default()));
+    }
+    Ok(())
+}
+
 /// Reconstructs `cur`; `prev`/`next` are the neighbouring frames when they exist.
 pub fn reconstruct(
     cur: &FrameSnapshot,

@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use crate::output::{self, OutputError, Summary};
-use crate::recon::{Reconstruction, reconstruct};
+use crate::recon::{Reconstruction, each_frame};
 use crate::store::Store;
 
 /// Facts about the run that the store does not hold.
@@ -46,21 +46,22 @@ pub fn write_outputs(
         ..Summary::default()
     };
     let mut total = 0u64;
-    let mut prev = None;
-    let mut cur = store.snapshot(0);
-    for f in 0..k.frames {
-        let next = (f + 1 < k.frames).then(|| store.snapshot(f + 1));
-        let rec = reconstruct(&cur, prev.as_ref(), next.as_ref(), how);
-        output::write_frame(dir, k.first_frame + f, &cur, &rec)?;
-        let frame_total: u64 = cur.spp.iter().map(|&c| c as u64).sum();
-        total += frame_total;
-        s.min_spp = s.min_spp.min(*cur.spp.iter().min().unwrap());
-        s.max_spp = s.max_spp.max(*cur.spp.iter().max().unwrap());
-        s.reconstructed_pixels += rec.filled.iter().filter(|&&b| b).count() as u64;
-        s.frame_mean_spp
-            .push(frame_total as f64 / cur.spp.len() as f64);
-        prev = Some(std::mem::replace(&mut cur, next.unwrap_or_default()));
-    }
+    each_frame(
+        k.frames,
+        how,
+        |f| Ok(store.snapshot(f)),
+        |f, cur, rec| {
+            output::write_frame(dir, k.first_frame + f, cur, rec)?;
+            let frame_total: u64 = cur.spp.iter().map(|&c| c as u64).sum();
+            total += frame_total;
+            s.min_spp = s.min_spp.min(*cur.spp.iter().min().unwrap());
+            s.max_spp = s.max_spp.max(*cur.spp.iter().max().unwrap());
+            s.reconstructed_pixels += rec.filled.iter().filter(|&&b| b).count() as u64;
+            s.frame_mean_spp
+                .push(frame_total as f64 / cur.spp.len() as f64);
+            Ok(())
+        },
+    )?;
     s.mean_spp = total as f64 / store.pixels() as f64;
     output::write_summary(dir, &s)?;
     Ok(s)

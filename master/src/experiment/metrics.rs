@@ -4,8 +4,8 @@ use std::path::Path;
 
 use super::ExperimentError;
 use super::reference::read_channels;
-use crate::recon::{Reconstruction, reconstruct};
-use crate::store::{FrameSnapshot, IngestHandle};
+use crate::recon::{Reconstruction, each_frame};
+use crate::store::IngestHandle;
 
 /// RMSE over pixels and the three channels.
 pub fn rmse(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
@@ -22,30 +22,21 @@ fn squared_error(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
 /// RMSE of the whole animation as the store holds it now, reconstructed as the outputs would be;
 /// `None` while no pixel has a sample.
 pub fn store_rmse(ingest: &IngestHandle, reference: &[Vec<[f32; 3]>]) -> Option<f64> {
-    let frames = reference.len() as u32;
-    let snap = |f: u32| -> Option<FrameSnapshot> { ingest.snapshot(f).ok() };
-    let mut prev: Option<FrameSnapshot> = None;
-    let mut cur = snap(0)?;
     let mut total = 0.0;
     let mut n = 0usize;
     let mut any = false;
-    for f in 0..frames {
-        let next = if f + 1 < frames {
-            Some(snap(f + 1)?)
-        } else {
-            None
-        };
-        any |= cur.spp.iter().any(|&s| s > 0);
-        let rec = reconstruct(
-            &cur,
-            prev.as_ref(),
-            next.as_ref(),
-            Reconstruction::SpatioTemporal,
-        );
-        total += squared_error(&rec.rgb, &reference[f as usize]);
-        n += rec.rgb.len() * 3;
-        prev = Some(std::mem::replace(&mut cur, next.unwrap_or_default()));
-    }
+    each_frame(
+        reference.len() as u32,
+        Reconstruction::SpatioTemporal,
+        |f| ingest.snapshot(f),
+        |f, cur, rec| {
+            any |= cur.spp.iter().any(|&s| s > 0);
+            total += squared_error(&rec.rgb, &reference[f as usize]);
+            n += rec.rgb.len() * 3;
+            Ok(())
+        },
+    )
+    .ok()?;
     any.then(|| (total / n.max(1) as f64).sqrt())
 }
 
