@@ -4,7 +4,10 @@
 set -euo pipefail
 SUDO=""
 [ "$(id -u)" -eq 0 ] || SUDO=sudo
-if dpkg -s mesa-vulkan-drivers >/dev/null 2>&1 && dpkg -s libxkbcommon-x11-0 >/dev/null 2>&1; then
+# The viewer: winit loads the X libraries at run time; its tests draw into Xvfb.
+VIEWER_PKGS="xvfb xauth libx11-6 libx11-xcb1 libxext6 libxrandr2 libxi6 libxcursor1 libxinerama1 libxkbcommon-x11-0"
+# shellcheck disable=SC2086
+if dpkg -s mesa-vulkan-drivers $VIEWER_PKGS >/dev/null 2>&1; then
   exit 0
 fi
 export DEBIAN_FRONTEND=noninteractive
@@ -15,4 +18,5 @@ fi
 $SUDO apt-get update -qq
 # Mesa 25 (backports) runs BVH traversal faster than bookworm's 22.3.
 $SUDO apt-get install -y -qq -t bookworm-backports mesa-vulkan-drivers >/dev/null
-$SUDO apt-get install -y -qq xvfb libxcursor1 libxi6 libxkbcommon-x11-0 >/dev/null
+# shellcheck disable=SC2086
+$SUDO apt-get install -y -qq $VIEWER_PKGS >/dev/null

@@ -49,6 +49,9 @@ pub struct Summary {
     /// `wall`, or `virtual` for a simulated grid (times in virtual seconds, outputs take none).
     #[serde(default)]
     pub clock: String,
+    /// The animation's frame rate.
+    #[serde(default)]
+    pub fps: f32,
 }
 
 /// Reinhard then sRGB, to 8 bits: the PNG previews and the monitor's RGBA8 frames.

@@ -12,6 +12,8 @@ pub struct RunFacts {
     pub deadline_s: f64,
     pub elapsed_s: f64,
     pub passes: u64,
+    /// The animation's frame rate (for players and the viewer's timeline).
+    pub fps: f32,
 }
 
 /// Writes every frame (EXR + PNG) and `summary.json` into `dir`; returns the summary.
@@ -41,6 +43,7 @@ pub fn write_outputs(
         samples_lost: st.samples_lost,
         passes: facts.passes,
         spp_per_pass: k.spp_per_pass,
+        fps: facts.fps,
         min_spp: u32::MAX,
         max_spp: 0,
         ..Summary::default()

@@ -13,8 +13,11 @@
 //! - [`live::Live`]: a live run through the monitor service, on a background thread with bounded
 //!   channels, reconnecting when the connection is lost.
 //!
-//! The window itself comes with the viewer issue.
+//! - [`app::ViewerApp`]: the eframe window (toolbar, image, timeline, panels) over those parts;
+//!   [`files::Files`] reads frame files and sweeps RMSE on a named thread beside it.
 
+pub mod app;
+pub mod files;
 pub mod frame;
 pub mod live;
 pub mod outputs;

@@ -37,6 +37,9 @@ pub struct Summary {
     pub samples_lost: u64,
     #[serde(default)]
     pub frame_mean_spp: Vec<f64>,
+    /// Absent in older outputs (the timeline then plays at 24 fps).
+    #[serde(default)]
+    pub fps: f32,
 }
 
 /// One frame: linear RGB, samples per pixel, and which pixels were reconstructed (row-major).
@@ -99,38 +102,84 @@ impl Outputs {
                 s.first_frame + s.frames
             )));
         }
-        let image =
-            exr::prelude::read_first_flat_layer_from_file(&path).map_err(|e| err(e.to_string()))?;
-        let layer = image.layer_data;
-        let (w, h) = (layer.size.width() as u32, layer.size.height() as u32);
-        if (w, h) != (s.width, s.height) {
-            return Err(err(format!("{w}x{h}, the run is {}x{}", s.width, s.height)));
+        let f = read_exr(&path)?;
+        if (f.width, f.height) != (s.width, s.height) {
+            return Err(err(format!(
+                "{}x{}, the run is {}x{}",
+                f.width, f.height, s.width, s.height
+            )));
         }
-        let n = layer.size.area();
-        let channel = |name: &str| -> Option<Vec<f32>> {
-            let c = layer
-                .channel_data
-                .list
-                .iter()
-                .find(|c| c.name.to_string() == name)?;
-            Some(
-                (0..n)
-                    .map(|i| c.sample_data.value_by_flat_index(i).to_f32())
-                    .collect(),
-            )
-        };
-        let need = |name: &str| channel(name).ok_or_else(|| err(format!("no channel {name}")));
-        let (r, g, b) = (need("R")?, need("G")?, need("B")?);
-        Ok(Frame {
-            width: w,
-            height: h,
-            rgb: (0..n).map(|i| [r[i], g[i], b[i]]).collect(),
-            // Older outputs (or a plain render) may lack these: no samples known, none reconstructed.
-            spp: channel("spp").unwrap_or_else(|| vec![0.0; n]),
-            reconstructed: channel("reconstructed")
-                .map(|v| v.iter().map(|&x| x > 0.5).collect())
-                .unwrap_or_else(|| vec![false; n]),
-        })
+        Ok(f)
+    }
+}
+
+/// Reads an EXR's R, G, B and, where present, `spp` and `reconstructed` channels (absent: 0 and none).
+pub fn read_exr(path: &Path) -> Result<Frame, OutputsError> {
+    let err = |message: String| OutputsError::Frame {
+        path: path.display().to_string(),
+        message,
+    };
+    let image =
+        exr::prelude::read_first_flat_layer_from_file(path).map_err(|e| err(e.to_string()))?;
+    let layer = image.layer_data;
+    let (w, h) = (layer.size.width() as u32, layer.size.height() as u32);
+    let n = layer.size.area();
+    let channel = |name: &str| -> Option<Vec<f32>> {
+        let c = layer
+            .channel_data
+            .list
+            .iter()
+            .find(|c| c.name.to_string() == name)?;
+        Some(
+            (0..n)
+                .map(|i| c.sample_data.value_by_flat_index(i).to_f32())
+                .collect(),
+        )
+    };
+    let need = |name: &str| channel(name).ok_or_else(|| err(format!("no channel {name}")));
+    let (r, g, b) = (need("R")?, need("G")?, need("B")?);
+    Ok(Frame {
+        width: w,
+        height: h,
+        rgb: (0..n).map(|i| [r[i], g[i], b[i]]).collect(),
+        spp: channel("spp").unwrap_or_else(|| vec![0.0; n]),
+        reconstructed: channel("reconstructed")
+            .map(|v| v.iter().map(|&x| x > 0.5).collect())
+            .unwrap_or_else(|| vec![false; n]),
+    })
+}
+
+/// What `--reference` names: a folder of `frame_NNNN.exr` (a high-spp render of every frame, as the
+/// experiments' reference cache or `gridlight-worker render` write it) or one EXR used for every frame
+/// (a still, such as the shared Mitsuba references).
+#[derive(Clone, Debug)]
+pub enum Reference {
+    Frames(PathBuf),
+    Still(std::sync::Arc<Frame>),
+}
+
+impl Reference {
+    pub fn open(path: &Path) -> Result<Reference, OutputsError> {
+        if path.is_dir() {
+            Ok(Reference::Frames(path.to_path_buf()))
+        } else if path.is_file() {
+            Ok(Reference::Still(std::sync::Arc::new(read_exr(path)?)))
+        } else {
+            Err(OutputsError::Read {
+                path: path.display().to_string(),
+                message: "no such folder or EXR file".into(),
+            })
+        }
+    }
+
+    /// The reference of absolute frame `frame`.
+    pub fn frame(&self, frame: u32) -> Result<std::sync::Arc<Frame>, OutputsError> {
+        match self {
+            Reference::Frames(dir) => {
+                read_exr(&dir.join(format!("frame_{frame:04}.exr"))).map(std::sync::Arc::new)
+            }
+            Reference::Still(f) => Ok(f.clone()),
+        }
     }
 }
 

@@ -192,6 +192,80 @@ impl Timeline {
     }
 }
 
+/// Fills the pixels where `empty` is set with the colour of the nearest filled pixel (city-block
+/// distance, two raster sweeps), so a live frame early in the run shows its estimate of every pixel
+/// rather than black holes. The outputs reconstruct across frames too; a live view has one frame only.
+/// Leaves `rgb` as it is when nothing is filled.
+pub fn fill_empty(width: usize, height: usize, rgb: &mut [[f32; 3]], empty: &[bool]) {
+    assert_eq!(rgb.len(), width * height);
+    assert_eq!(empty.len(), width * height);
+    const FAR: u32 = u32::MAX / 2;
+    if empty.iter().all(|&e| e) {
+        return;
+    }
+    // dist and the source pixel each empty pixel copies from.
+    let mut dist: Vec<u32> = empty.iter().map(|&e| if e { FAR } else { 0 }).collect();
+    let mut from: Vec<usize> = (0..rgb.len()).collect();
+    let mut relax = |i: usize, j: usize, dist: &mut Vec<u32>| {
+        if dist[j] + 1 < dist[i] {
+            dist[i] = dist[j] + 1;
+            from[i] = from[j];
+        }
+    };
+    for y in 0..height {
+        for x in 0..width {
+            let i = y * width + x;
+            if x > 0 {
+                relax(i, i - 1, &mut dist);
+            }
+            if y > 0 {
+                relax(i, i - width, &mut dist);
+            }
+        }
+    }
+    for y in (0..height).rev() {
+        for x in (0..width).rev() {
+            let i = y * width + x;
+            if x + 1 < width {
+                relax(i, i + 1, &mut dist);
+            }
+            if y + 1 < height {
+                relax(i, i + width, &mut dist);
+            }
+        }
+    }
+    for i in 0..rgb.len() {
+        if empty[i] {
+            rgb[i] = rgb[from[i]];
+        }
+    }
+}
+
+/// `rgb` (`w`×`h`) box-filtered down to `nw`×`nh` with the same integer pixel ranges the master's
+/// monitor uses, so a reference compares pixel for pixel with a frame fetched at display size.
+pub fn box_down(rgb: &[[f32; 3]], w: usize, h: usize, nw: usize, nh: usize) -> Vec<[f32; 3]> {
+    assert_eq!(rgb.len(), w * h);
+    let (nw, nh) = (nw.clamp(1, w), nh.clamp(1, h));
+    let mut out = vec![[0f32; 3]; nw * nh];
+    for oy in 0..nh {
+        let (y0, y1) = (oy * h / nh, ((oy + 1) * h / nh).max(oy * h / nh + 1));
+        for ox in 0..nw {
+            let (x0, x1) = (ox * w / nw, ((ox + 1) * w / nw).max(ox * w / nw + 1));
+            let mut acc = [0f32; 3];
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    for (a, v) in acc.iter_mut().zip(rgb[y * w + x]) {
+                        *a += v;
+                    }
+                }
+            }
+            let n = ((y1 - y0) * (x1 - x0)) as f32;
+            out[oy * nw + ox] = acc.map(|a| a / n);
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -289,5 +363,38 @@ mod tests {
         assert_eq!(s[0], heat(0.0));
         assert_eq!(s[2], heat(1.0));
         assert_eq!(Timeline::density_strip(&[0.0, 0.0])[1], heat(0.0));
+    }
+    #[test]
+    fn empty_pixels_take_their_nearest_filled_neighbour() {
+        // 5×1: filled at 0 (red) and 4 (blue); 1 is nearer red, 3 nearer blue.
+        let (r, b) = ([1.0, 0.0, 0.0], [0.0, 0.0, 1.0]);
+        let mut rgb = vec![r, [9.0; 3], [9.0; 3], [9.0; 3], b];
+        let empty = [false, true, true, true, false];
+        fill_empty(5, 1, &mut rgb, &empty);
+        assert_eq!(rgb[1], r);
+        assert_eq!(rgb[3], b);
+        assert!(rgb[2] == r || rgb[2] == b);
+        // 2-D: one filled pixel colours the whole frame; filled pixels never change.
+        let mut g = vec![[0.0; 3]; 12];
+        g[7] = [0.5; 3];
+        let mut e = vec![true; 12];
+        e[7] = false;
+        fill_empty(4, 3, &mut g, &e);
+        assert!(g.iter().all(|&c| c == [0.5; 3]));
+        // Nothing filled: left alone.
+        let mut z = vec![[0.25; 3]; 4];
+        fill_empty(2, 2, &mut z, &[true; 4]);
+        assert!(z.iter().all(|&c| c == [0.25; 3]));
+    }
+
+    #[test]
+    fn box_down_averages_whole_blocks_and_keeps_the_mean() {
+        let rgb: Vec<[f32; 3]> = (0..16).map(|i| [i as f32; 3]).collect();
+        let d = box_down(&rgb, 4, 4, 2, 2);
+        assert_eq!(d[0], [(0.0 + 1.0 + 4.0 + 5.0) / 4.0; 3]);
+        assert_eq!(d[3], [(10.0 + 11.0 + 14.0 + 15.0) / 4.0; 3]);
+        assert_eq!(box_down(&rgb, 4, 4, 9, 9), rgb, "never up-sampled");
+        let m = |v: &[[f32; 3]]| v.iter().map(|c| c[0]).sum::<f32>() / v.len() as f32;
+        assert_eq!(m(&d), m(&rgb));
     }
 }

@@ -86,6 +86,9 @@ struct LocalRunArgs {
     out: PathBuf,
     #[arg(long)]
     resume: bool,
+    /// Open gridlight-viewer on the live run (it shows the outputs once they are written).
+    #[arg(long)]
+    view: bool,
 }
 
 #[derive(Subcommand)]
@@ -375,6 +378,11 @@ async fn local_run(a: LocalRunArgs) -> Result<()> {
         bail!("--workers must be at least 1");
     }
     let worker_exe = local::worker_beside_master().map_err(anyhow::Error::msg)?;
+    let viewer_exe = a
+        .view
+        .then(local::viewer_beside_master)
+        .transpose()
+        .map_err(anyhow::Error::msg)?;
     let spec = resolve(a.run, a.job.as_ref(), &a.out, a.resume)?;
     let token = Token::random()?;
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
@@ -395,6 +403,11 @@ async fn local_run(a: LocalRunArgs) -> Result<()> {
         a.workers,
         logs.display()
     );
+    if let Some(v) = &viewer_exe {
+        local::open_viewer(v, &url, &token, &a.out, &logs.join("viewer.log"))
+            .map_err(anyhow::Error::msg)?;
+        eprintln!("viewer opened on {url}");
+    }
     drive(server, &a.out).await?;
     workers.wait("the run").await;
     Ok(())

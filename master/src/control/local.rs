@@ -10,16 +10,57 @@ use tokio::process::Child;
 
 /// The worker executable beside the running master, or a message saying how to build it.
 pub fn worker_beside_master() -> Result<PathBuf, String> {
+    beside_master("gridlight-worker")
+}
+
+/// The viewer to open on a local run: `GRIDLIGHT_VIEWER` if set (any program taking the viewer's
+/// arguments), else `gridlight-viewer` beside the master.
+pub fn viewer_beside_master() -> Result<PathBuf, String> {
+    match std::env::var_os(VIEWER_ENV) {
+        Some(p) => Ok(PathBuf::from(p)),
+        None => beside_master("gridlight-viewer"),
+    }
+}
+
+pub const VIEWER_ENV: &str = "GRIDLIGHT_VIEWER";
+
+fn beside_master(name: &str) -> Result<PathBuf, String> {
     let exe = std::env::current_exe().map_err(|e| format!("cannot find this executable: {e}"))?;
-    let worker = exe.with_file_name(format!("gridlight-worker{}", std::env::consts::EXE_SUFFIX));
-    if worker.exists() {
-        Ok(worker)
+    let p = exe.with_file_name(format!("{name}{}", std::env::consts::EXE_SUFFIX));
+    if p.exists() {
+        Ok(p)
     } else {
         Err(format!(
             "{} not found beside the master: build it with `cargo build --release --bins`",
-            worker.display()
+            p.display()
         ))
     }
+}
+
+/// Opens the viewer on the live run at `url`; it shows the finished outputs in `out` once they are
+/// written. The token goes by environment, never on a command line others can read. The viewer
+/// outlives the run: closing it is the animator's call.
+pub fn open_viewer(
+    viewer: &Path,
+    url: &str,
+    token: &Token,
+    out: &Path,
+    log: &Path,
+) -> Result<std::process::Child, String> {
+    let log_file =
+        std::fs::File::create(log).map_err(|e| format!("cannot create {}: {e}", log.display()))?;
+    let err = log_file
+        .try_clone()
+        .map_err(|e| format!("{}: {e}", log.display()))?;
+    std::process::Command::new(viewer)
+        .args(["--master", url, "--outputs"])
+        .arg(out)
+        .env(TOKEN_ENV, token.secret())
+        .stdin(std::process::Stdio::null())
+        .stdout(log_file)
+        .stderr(err)
+        .spawn()
+        .map_err(|e| format!("cannot start the viewer {}: {e}", viewer.display()))
 }
 
 /// Started workers; killed if dropped before [`LocalWorkers::wait`].

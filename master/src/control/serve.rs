@@ -681,6 +681,7 @@ impl Server {
         });
         let out = cfg.out.clone();
         let virtual_time = cfg.grid.is_some().then(|| shared.coord().now());
+        let spec_fps = shared.spec.fps;
         let summary = tokio::task::spawn_blocking(move || -> Result<Summary, ServeError> {
             let store = ingestor.finish()?;
             let mut summary = write_outputs(
@@ -692,6 +693,7 @@ impl Server {
                     elapsed_s: virtual_time
                         .unwrap_or((stopped_at.saturating_sub(start_unix_ms)) as f64 / 1000.0),
                     passes,
+                    fps: spec_fps,
                 },
             )?;
             store.close()?;

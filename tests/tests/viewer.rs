@@ -1,0 +1,423 @@
+//! The viewer's real window under Xvfb (lavapipe draws it): finished outputs open and `--screenshot`
+//! shows the frame asked for; a live run's frame visibly refines between two screenshots;
+//! `gridlight-master run --view` opens the viewer on its own run. Bad input fails before a window opens.
+//!
+//! Needs `xvfb-run` (scripts/setup.sh installs it). Tests run one at a time: they share two cores
+//! with a worker, and `xvfb-run -a` picks displays racily.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let p = exe.parent().unwrap().parent().unwrap().join(name);
+    assert!(
+        p.exists(),
+        "{} not built (cargo test --workspace builds it)",
+        p.display()
+    );
+    p
+}
+
+fn lock() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// `cmd` under a fresh X server, waited for with a limit.
+fn under_x(cmd: &mut Command, limit: Duration) -> Output {
+    assert!(
+        Path::new("/usr/bin/xvfb-run").exists(),
+        "xvfb-run is missing: run scripts/setup.sh (it installs xvfb)"
+    );
+    let prog = cmd.get_program().to_owned();
+    let args: Vec<_> = cmd.get_args().map(|a| a.to_owned()).collect();
+    let mut x = Command::new("/usr/bin/xvfb-run");
+    x.args(["-a", "-s", "-screen 0 1400x900x24"])
+        .arg(prog)
+        .args(args);
+    for (k, v) in cmd.get_envs() {
+        match v {
+            Some(v) => x.env(k, v),
+            None => x.env_remove(k),
+        };
+    }
+    let child = x
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = child.id();
+    let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let d = done.clone();
+    std::thread::spawn(move || {
+        let t = Instant::now();
+        while t.elapsed() < limit {
+            if d.load(std::sync::atomic::Ordering::SeqCst) {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let _ = Command::new("kill").arg(pid.to_string()).status();
+    });
+    let out = child.wait_with_output().unwrap();
+    done.store(true, std::sync::atomic::Ordering::SeqCst);
+    out
+}
+
+fn run_outputs(out: &Path, frames: &str, w: u32, h: u32, deadline: &str) {
+    let st = Command::new(bin("gridlight-master"))
+        .args(["run", "--frames", frames, "--width", &w.to_string()])
+        .args([
+            "--height",
+            &h.to_string(),
+            "--deadline",
+            deadline,
+            "--workers",
+            "1",
+        ])
+        .arg("--out")
+        .arg(out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(st.success(), "the run failed");
+}
+
+struct Shot {
+    image: image::RgbaImage,
+    meta: serde_json::Value,
+}
+
+impl Shot {
+    fn read(png: &Path) -> Shot {
+        let image = image::open(png)
+            .unwrap_or_else(|e| panic!("{}: {e}", png.display()))
+            .to_rgba8();
+        let meta =
+            serde_json::from_slice(&std::fs::read(png.with_extension("json")).unwrap()).unwrap();
+        Shot { image, meta }
+    }
+
+    /// The frame's image as drawn, cut out of the window and resampled to `w`×`h` luminance.
+    fn frame_luma(&self, w: u32, h: u32) -> Vec<f64> {
+        let r: Vec<f64> = self.meta["image_rect"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        let (x0, y0) = (r[0].ceil() as u32, r[1].ceil() as u32);
+        let (cw, ch) = (
+            (r[2] - r[0]).floor() as u32 - 1,
+            (r[3] - r[1]).floor() as u32 - 1,
+        );
+        assert!(cw > 100 && ch > 75, "image drawn at {cw}x{ch}");
+        let crop = image::imageops::crop_imm(&self.image, x0, y0, cw, ch).to_image();
+        let small = image::imageops::resize(&crop, w, h, image::imageops::FilterType::Triangle);
+        small.pixels().map(luma).collect()
+    }
+}
+
+fn luma(p: &image::Rgba<u8>) -> f64 {
+    0.2126 * p[0] as f64 + 0.7152 * p[1] as f64 + 0.0722 * p[2] as f64
+}
+
+fn correlation(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len() as f64;
+    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+    let cov: f64 = a.iter().zip(b).map(|(x, y)| (x - ma) * (y - mb)).sum();
+    let va: f64 = a.iter().map(|x| (x - ma).powi(2)).sum();
+    let vb: f64 = b.iter().map(|y| (y - mb).powi(2)).sum();
+    cov / (va * vb).sqrt()
+}
+
+fn rms_diff(a: &[f64], b: &[f64]) -> f64 {
+    (a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>() / a.len() as f64).sqrt()
+}
+
+fn distinct_colours(img: &image::RgbaImage) -> usize {
+    let mut s: Vec<[u8; 4]> = img.pixels().map(|p| p.0).collect();
+    s.sort_unstable();
+    s.dedup();
+    s.len()
+}
+
+fn viewer_shot(args: &[&str], shot: &Path) -> Output {
+    let out = under_x(
+        Command::new(bin("gridlight-viewer"))
+            .args(args)
+            .arg("--screenshot")
+            .arg(shot),
+        Duration::from_secs(120),
+    );
+    assert!(
+        out.status.success(),
+        "viewer failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+#[test]
+fn finished_outputs_open_and_the_screenshot_shows_the_frame_asked_for() {
+    let _g = lock();
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("out");
+    run_outputs(&out, "0..4", 64, 48, "6s");
+    let png = d.path().join("shot.png");
+    viewer_shot(&["--open", out.to_str().unwrap(), "--frame", "2"], &png);
+    let s = Shot::read(&png);
+    assert_eq!(s.meta["frame"], 2);
+    assert_eq!(s.meta["source"], "outputs");
+    assert_eq!(s.meta["image_size"], serde_json::json!([64, 48]));
+    let (w, h) = s.image.dimensions();
+    assert!(w >= 1000 && h >= 600, "window {w}x{h}");
+    // A whole window (panels, plots, text, the image): far more than a blank or one-colour window.
+    let n = distinct_colours(&s.image);
+    assert!(n > 300, "only {n} colours in the screenshot");
+    // The picture drawn is frame 2: its structure matches the run's own PNG of that frame (the
+    // viewer tonemaps differently, so compare luminance by correlation, not value).
+    let own = image::open(out.join("frame_0002.png")).unwrap().to_rgba8();
+    let own: Vec<f64> = own.pixels().map(luma).collect();
+    let shown = s.frame_luma(64, 48);
+    let c = correlation(&shown, &own);
+    eprintln!("colours {n}, correlation with frame 2: {c:.3}");
+    assert!(c > 0.9, "the image drawn correlates {c:.3} with frame 2");
+    // Its spp view is another picture of the same frame.
+    let png2 = d.path().join("spp.png");
+    viewer_shot(
+        &[
+            "--open",
+            out.to_str().unwrap(),
+            "--frame",
+            "2",
+            "--view",
+            "spp",
+        ],
+        &png2,
+    );
+    let t = Shot::read(&png2);
+    assert_eq!(t.meta["view"], "spp");
+    let c2 = correlation(&t.frame_luma(64, 48), &own);
+    eprintln!("spp view's correlation with frame 2: {c2:.3}");
+    assert!(
+        c2 < 0.8,
+        "the spp view looks like the colour view ({c2:.3})"
+    );
+}
+
+#[test]
+fn bad_input_is_refused_before_a_window_opens() {
+    let _g = lock();
+    let d = tempfile::tempdir().unwrap();
+    let v = |args: &[&str]| {
+        let o = Command::new(bin("gridlight-viewer"))
+            .args(args)
+            .env_remove("DISPLAY")
+            .env_remove("WAYLAND_DISPLAY")
+            .output()
+            .unwrap();
+        assert!(!o.status.success(), "{args:?} was accepted");
+        String::from_utf8_lossy(&o.stderr).to_string()
+    };
+    let missing = d.path().join("nothing");
+    let e = v(&["--open", missing.to_str().unwrap()]);
+    assert!(e.contains("summary.json"), "{e}");
+    let e = v(&["--master", "127.0.0.1:1"]);
+    assert!(e.contains("expected http://"), "{e}");
+    let e = v(&[
+        "--master",
+        "http://127.0.0.1:1",
+        "--token-file",
+        missing.to_str().unwrap(),
+    ]);
+    assert!(e.contains("nothing"), "{e}");
+    let e = v(&["--open", ".", "--view", "sideways"]);
+    assert!(e.contains("one of colour, spp, mask, error"), "{e}");
+    let e = v(&["--open", ".", "--reference", missing.to_str().unwrap()]);
+    assert!(e.contains("no such folder or EXR"), "{e}");
+    let e = v(&[]);
+    assert!(e.contains("--master") && e.contains("--open"), "{e}");
+}
+
+#[test]
+fn a_frame_outside_the_run_fails_the_screenshot_with_a_message() {
+    let _g = lock();
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("out");
+    run_outputs(&out, "0..2", 32, 24, "3s");
+    let png = d.path().join("shot.png");
+    let o = under_x(
+        Command::new(bin("gridlight-viewer"))
+            .args([
+                "--open",
+                out.to_str().unwrap(),
+                "--frame",
+                "7",
+                "--screenshot",
+            ])
+            .arg(&png),
+        Duration::from_secs(60),
+    );
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("--frame 7 is outside the run's frames 0..2"),
+        "{e}"
+    );
+    assert!(!png.exists());
+}
+
+#[test]
+fn a_live_frame_refines_between_two_screenshots() {
+    let _g = lock();
+    let d = tempfile::tempdir().unwrap();
+    let token = d.path().join("token");
+    std::fs::write(&token, "viewer-test-token-0123456789").unwrap();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let out = d.path().join("out");
+    let (w, h) = (128u32, 96u32);
+    let mut master = Command::new(bin("gridlight-master"))
+        .args(["serve", "--frames", "0..6", "--width", &w.to_string()])
+        .args(["--height", &h.to_string(), "--deadline", "24s"])
+        .args(["--listen", &format!("127.0.0.1:{port}"), "--token-file"])
+        .arg(&token)
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let url = format!("http://127.0.0.1:{port}");
+    let mut worker = Command::new(bin("gridlight-worker"))
+        .args(["connect", "--master", &url, "--token-file"])
+        .arg(&token)
+        .arg("--cache")
+        .arg(d.path().join("cache"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let started = Instant::now();
+    let live = |name: &str| {
+        let png = d.path().join(name);
+        viewer_shot(
+            &[
+                "--master",
+                &url,
+                "--token-file",
+                token.to_str().unwrap(),
+                "--frame",
+                "3",
+            ],
+            &png,
+        );
+        Shot::read(&png)
+    };
+    // Early: a few samples per pixel.
+    while started.elapsed() < Duration::from_secs(4) {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let early = live("early.png");
+    while started.elapsed() < Duration::from_secs(16) {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let late = live("late.png");
+    let st = master.wait().unwrap();
+    let _ = worker.wait();
+    assert!(st.success(), "the master failed");
+    for s in [&early, &late] {
+        assert_eq!(s.meta["source"], "live");
+        assert_eq!(s.meta["frame"], 3);
+        assert_eq!(s.meta["finished"], false, "the run should still be going");
+    }
+    let (e, l) = (
+        early.meta["mean_spp"].as_f64().unwrap(),
+        late.meta["mean_spp"].as_f64().unwrap(),
+    );
+    assert!(e > 0.0 && l > 1.5 * e, "mean spp {e} then {l}");
+    assert!(
+        late.meta["samples_accepted"].as_u64() > early.meta["samples_accepted"].as_u64(),
+        "no samples arrived between the screenshots"
+    );
+    // Refinement, as a picture: the later screenshot's image is nearer the finished frame.
+    let fin = d.path().join("final.png");
+    viewer_shot(&["--open", out.to_str().unwrap(), "--frame", "3"], &fin);
+    let fin = Shot::read(&fin);
+    let (a, b, f) = (
+        early.frame_luma(w, h),
+        late.frame_luma(w, h),
+        fin.frame_luma(w, h),
+    );
+    let (de, dl) = (rms_diff(&a, &f), rms_diff(&b, &f));
+    eprintln!("mean spp {e:.2} then {l:.2}; distance to the finished frame {de:.2} then {dl:.2}");
+    assert!(
+        dl < 0.8 * de,
+        "distance to the finished frame: early {de:.2}, late {dl:.2} (of 255)"
+    );
+}
+
+#[test]
+fn run_with_view_opens_the_viewer_on_its_own_run() {
+    let _g = lock();
+    let d = tempfile::tempdir().unwrap();
+    // GRIDLIGHT_VIEWER stands in a script that records how it was called, then runs the real viewer
+    // with a screenshot so it exits on its own.
+    let script = d.path().join("viewer.sh");
+    let png = d.path().join("view.png");
+    std::fs::write(
+        &script,
+        format!(
+            "#!/bin/sh\necho \"$@\" > {args}\n[ -n \"$GRIDLIGHT_TOKEN\" ] && echo token >> {args}\nexec {viewer} \"$@\" --frame 1 --screenshot {png}\n",
+            args = d.path().join("args").display(),
+            viewer = bin("gridlight-viewer").display(),
+            png = png.display()
+        ),
+    )
+    .unwrap();
+    Command::new("chmod")
+        .arg("+x")
+        .arg(&script)
+        .status()
+        .unwrap();
+    let out = d.path().join("out");
+    let o = under_x(
+        Command::new(bin("gridlight-master"))
+            .args([
+                "run", "--view", "--frames", "0..3", "--width", "48", "--height", "36",
+            ])
+            .args(["--deadline", "10s", "--workers", "1", "--out"])
+            .arg(&out)
+            .env("GRIDLIGHT_VIEWER", &script),
+        Duration::from_secs(90),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let args = std::fs::read_to_string(d.path().join("args")).unwrap();
+    assert!(args.starts_with("--master http://127.0.0.1:"), "{args}");
+    assert!(
+        args.contains(&format!("--outputs {}", out.display())),
+        "{args}"
+    );
+    assert!(
+        args.contains("token"),
+        "the token did not reach the viewer: {args}"
+    );
+    assert!(!args.contains("GRIDLIGHT_TOKEN"));
+    // xvfb-run returns when the master does; the viewer may still be writing.
+    let t = Instant::now();
+    while !png.exists() && t.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let s = Shot::read(&png);
+    assert_eq!(s.meta["frame"], 1);
+    assert!(distinct_colours(&s.image) > 300);
+}
