@@ -303,9 +303,11 @@ fn outputs_reconstruct_and_summarise() {
             deadline_s: 10.0,
             elapsed_s: 9.5,
             passes: 2,
+            fps: 24.0,
         },
     )
     .unwrap();
+    assert_eq!(sum.fps, 24.0);
     assert_eq!(sum.samples_accepted, 97);
     assert_eq!(sum.samples_rejected, 7);
     assert_eq!((sum.min_spp, sum.max_spp), (0, 2));
@@ -327,6 +329,7 @@ fn outputs_reconstruct_and_summarise() {
         "mean_spp",
         "max_spp",
         "reconstructed_pixels",
+        "fps",
     ] {
         assert!(json.get(key).is_some(), "summary.json lacks {key}");
     }

@@ -882,7 +882,13 @@ impl ViewerApp {
         ui.heading("Run");
         match &self.source {
             Source::Live { conn, .. } => {
+                let over = self.run.as_ref().is_some_and(|r| r.finished);
                 let (text, colour) = match conn {
+                    Connection::Lost(_) if over => (
+                        "the run is over and its master has gone: frames as last fetched"
+                            .to_string(),
+                        Color32::LIGHT_BLUE,
+                    ),
                     Connection::Connecting => ("connecting…".to_string(), Color32::YELLOW),
                     Connection::Connected => ("connected".to_string(), Color32::LIGHT_GREEN),
                     Connection::Lost(e) => (
@@ -1338,6 +1344,42 @@ fn percentile(v: &[f32], q: f64) -> f32 {
     }
     s.sort_by(f32::total_cmp);
     s[((s.len() - 1) as f64 * q).round() as usize]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_image_fits_its_area_keeping_its_aspect() {
+        let a = fit(vec2(800.0, 400.0), 4.0 / 3.0);
+        assert!((a - vec2(533.333, 400.0)).length() < 1e-3, "{a:?}");
+        assert_eq!(fit(vec2(300.0, 900.0), 4.0 / 3.0), vec2(300.0, 225.0));
+        assert_eq!(
+            fit(vec2(0.0, 0.0), 2.0),
+            vec2(1.0, 0.5),
+            "never a zero-sized request"
+        );
+    }
+
+    #[test]
+    fn the_error_scale_ignores_non_finite_values() {
+        let v: Vec<f32> = (0..=100)
+            .map(|i| i as f32)
+            .chain([f32::NAN, f32::INFINITY])
+            .collect();
+        assert_eq!(percentile(&v, 0.99), 99.0);
+        assert_eq!(percentile(&v, 0.0), 0.0);
+        assert_eq!(percentile(&[], 0.5), 0.0);
+    }
+
+    #[test]
+    fn views_parse_by_their_labels() {
+        for v in ViewMode::ALL {
+            assert_eq!(ViewMode::parse(v.label()), Some(v));
+        }
+        assert_eq!(ViewMode::parse("Colour"), None);
+    }
 }
 
 fn save_png(path: &Path, img: &ColorImage, meta: &serde_json::Value) -> Result<(), String> {
