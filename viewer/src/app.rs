@@ -976,7 +976,9 @@ impl ViewerApp {
                         ui.label(RichText::new(h).strong());
                     }
                     ui.end_row();
-                    for w in &r.workers {
+                    let mut ws: Vec<&v1::WorkerStatus> = r.workers.iter().collect();
+                    ws.sort_by(|a, b| a.name.cmp(&b.name).then(a.id.cmp(&b.id)));
+                    for w in ws {
                         ui.label(&w.name);
                         ui.label(&w.adapter);
                         ui.label(format!("{:.2}", w.rate / 1e6));
