@@ -11,3 +11,103 @@ pub fn workspace_root() -> PathBuf {
         .expect("tests/ lives inside the workspace")
         .to_path_buf()
 }
+
+use std::collections::HashMap;
+use std::path::Path;
+
+/// A built workspace binary (`cargo test --workspace` builds them all beside the test executables).
+pub fn bin(name: &str) -> PathBuf {
+    // target/<profile>/deps/<test>-… → target/<profile>/<name>
+    let exe = std::env::current_exe().expect("the test executable");
+    let p = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>/deps")
+        .join(name);
+    assert!(
+        p.exists(),
+        "{} not built (cargo test --workspace builds it)",
+        p.display()
+    );
+    p
+}
+
+/// An EXR's channels by name, as f32.
+#[derive(Debug)]
+pub struct Exr {
+    pub channels: HashMap<String, Vec<f32>>,
+}
+
+pub fn read_exr(path: &Path) -> Exr {
+    let image = exr::prelude::read_first_flat_layer_from_file(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let layer = image.layer_data;
+    let n = layer.size.area();
+    Exr {
+        channels: layer
+            .channel_data
+            .list
+            .iter()
+            .map(|c| {
+                let v = (0..n)
+                    .map(|i| c.sample_data.value_by_flat_index(i).to_f32())
+                    .collect();
+                (c.name.to_string(), v)
+            })
+            .collect(),
+    }
+}
+
+/// Absolute frame `f` of the outputs in `dir`.
+pub fn frame(dir: &Path, f: u32) -> Exr {
+    read_exr(&dir.join(format!("frame_{f:04}.exr")))
+}
+
+pub fn summary(dir: &Path) -> serde_json::Value {
+    let p = dir.join("summary.json");
+    serde_json::from_slice(&std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display())))
+        .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+/// The accounting every run must keep: no pixel holds more samples than the passes handed out allow,
+/// the spp sum equals `samples_accepted`, and every frame is written (EXR with its channels, PNG).
+/// Returns the summary.
+pub fn check_counts(dir: &Path) -> serde_json::Value {
+    let s = summary(dir);
+    let passes = s["passes"].as_u64().expect("passes");
+    let per_pass = s["spp_per_pass"].as_u64().expect("spp_per_pass");
+    let first = s["first_frame"].as_u64().expect("first_frame") as u32;
+    let frames = s["frames"].as_u64().expect("frames") as u32;
+    let pixels = (s["width"].as_u64().unwrap() * s["height"].as_u64().unwrap()) as usize;
+    let mut total = 0u64;
+    for f in first..first + frames {
+        let e = frame(dir, f);
+        for c in ["R", "G", "B", "spp", "reconstructed"] {
+            assert_eq!(
+                e.channels.get(c).map(Vec::len),
+                Some(pixels),
+                "frame {f}: channel {c}"
+            );
+        }
+        for c in ["R", "G", "B"] {
+            assert!(
+                e.channels[c].iter().all(|v| v.is_finite() && *v >= 0.0),
+                "frame {f}: a non-finite or negative {c}"
+            );
+        }
+        for &spp in &e.channels["spp"] {
+            assert!(
+                spp as u64 <= passes * per_pass,
+                "frame {f}: a pixel has {spp} spp after {passes} passes"
+            );
+            total += spp as u64;
+        }
+        assert!(dir.join(format!("frame_{f:04}.png")).exists());
+    }
+    assert_eq!(
+        total,
+        s["samples_accepted"].as_u64().unwrap(),
+        "spp sum vs samples_accepted"
+    );
+    s
+}

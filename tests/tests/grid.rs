@@ -5,53 +5,18 @@
 //! The tests share the machine's cores, so they run one at a time (a lock), and every figure they check
 //! is a ratio or a count, never a speed.
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
+
+use gridlight_tests::{Exr, bin, check_counts, frame, summary};
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 const W: u32 = 32;
 const H: u32 = 24;
 const FRAMES: &str = "0..12";
-
-fn bin(name: &str) -> PathBuf {
-    // target/<profile>/deps/grid-… → target/<profile>/<name>
-    let exe = std::env::current_exe().unwrap();
-    let p = exe.parent().unwrap().parent().unwrap().join(name);
-    assert!(
-        p.exists(),
-        "{} not built (cargo test --workspace builds it)",
-        p.display()
-    );
-    p
-}
-
-struct Exr {
-    channels: HashMap<String, Vec<f32>>,
-}
-
-fn read_exr(path: &Path) -> Exr {
-    let image = exr::prelude::read_first_flat_layer_from_file(path)
-        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let layer = image.layer_data;
-    let n = layer.size.area();
-    Exr {
-        channels: layer
-            .channel_data
-            .list
-            .iter()
-            .map(|c| {
-                let v = (0..n)
-                    .map(|i| c.sample_data.value_by_flat_index(i).to_f32())
-                    .collect();
-                (c.name.to_string(), v)
-            })
-            .collect(),
-    }
-}
 
 fn rmse(a: &Exr, b: &Exr) -> f64 {
     let mut s = 0.0;
@@ -63,10 +28,6 @@ fn rmse(a: &Exr, b: &Exr) -> f64 {
         }
     }
     (s / n as f64).sqrt()
-}
-
-fn frame(dir: &Path, f: u32) -> Exr {
-    read_exr(&dir.join(format!("frame_{f:04}.exr")))
 }
 
 fn render(out: &Path, spp: u32, seed: u32) {
@@ -87,10 +48,6 @@ fn render(out: &Path, spp: u32, seed: u32) {
     assert!(st.success());
 }
 
-fn summary(dir: &Path) -> serde_json::Value {
-    serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap()
-}
-
 fn size_args() -> Vec<String> {
     [
         "--frames",
@@ -103,32 +60,6 @@ fn size_args() -> Vec<String> {
     .iter()
     .map(|s| s.to_string())
     .collect()
-}
-
-/// No pixel holds more samples than the passes handed out allow, and the spp sum equals
-/// `samples_accepted`; every frame is written.
-fn check_counts(dir: &Path) -> serde_json::Value {
-    let s = summary(dir);
-    let passes = s["passes"].as_u64().unwrap();
-    let per_pass = s["spp_per_pass"].as_u64().unwrap();
-    let mut total = 0u64;
-    for f in 0..12 {
-        let e = frame(dir, f);
-        for &spp in &e.channels["spp"] {
-            assert!(
-                spp as u64 <= passes * per_pass,
-                "frame {f}: a pixel has {spp} spp after {passes} passes"
-            );
-            total += spp as u64;
-        }
-        assert!(dir.join(format!("frame_{f:04}.png")).exists());
-    }
-    assert_eq!(
-        total,
-        s["samples_accepted"].as_u64().unwrap(),
-        "spp sum vs samples_accepted"
-    );
-    s
 }
 
 /// Expected RMSE against the reference at `s` spp, from the measured error `e_c` of a uniform render at
