@@ -413,6 +413,76 @@ async fn local_run(a: LocalRunArgs) -> Result<()> {
     Ok(())
 }
 
+/// A process's resident set sampled on a named thread: (seconds since start, MB).
+struct RssSampler {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: std::thread::JoinHandle<Vec<(f64, f64)>>,
+}
+
+struct RssSamples {
+    samples: Vec<(f64, f64)>,
+}
+
+fn rss_mb(pid: u32) -> Option<f64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+fn rss_sampler(pid: u32, every: Duration) -> RssSampler {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let s = stop.clone();
+    let thread = std::thread::Builder::new()
+        .name("rss-sampler".into())
+        .spawn(move || {
+            let t = Instant::now();
+            let mut v = Vec::new();
+            while !s.load(std::sync::atomic::Ordering::SeqCst) {
+                if let Some(mb) = rss_mb(pid) {
+                    v.push((t.elapsed().as_secs_f64(), mb));
+                }
+                std::thread::sleep(every);
+            }
+            v
+        })
+        .expect("a thread");
+    RssSampler { stop, thread }
+}
+
+impl RssSampler {
+    fn finish(self) -> RssSamples {
+        self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        RssSamples {
+            samples: self.thread.join().unwrap_or_default(),
+        }
+    }
+}
+
+impl RssSamples {
+    /// The last sample at or before `t` seconds (the first one if none).
+    fn at(&self, t: f64) -> f64 {
+        self.samples
+            .iter()
+            .take_while(|s| s.0 <= t)
+            .last()
+            .or(self.samples.first())
+            .map_or(f64::NAN, |s| s.1)
+    }
+
+    fn max(&self) -> f64 {
+        self.samples.iter().map(|s| s.1).fold(f64::NAN, f64::max)
+    }
+
+    fn max_after(&self, t: f64) -> f64 {
+        self.samples
+            .iter()
+            .filter(|s| s.0 >= t)
+            .map(|s| s.1)
+            .fold(f64::NAN, f64::max)
+    }
+}
+
 /// CPU seconds (user + system) a process has used so far.
 fn cpu_seconds(pid: u32) -> Option<f64> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
@@ -486,8 +556,10 @@ fn bench_grid(
             .status();
     }
     let url = format!("http://127.0.0.1:{port}");
+    // The master's resident memory through the run: it must stay flat however many workers there are.
+    let rss = rss_sampler(master.id(), Duration::from_millis(250));
     let rt = runtime()?;
-    let (pixels, elapsed) = rt.block_on(async {
+    let (pixels, elapsed, registered, errors) = rt.block_on(async {
         // Each synthetic worker has its own connection, as real ones do.
         let mut channels = Vec::new();
         for _ in 0..workers {
@@ -528,6 +600,15 @@ fn bench_grid(
                     .await?
                     .into_inner();
                 let mut pixels = 0u64;
+                // An RPC failing before the deadline is an error; after it, the master is leaving.
+                let error = |e: tonic::Status| {
+                    // DeadlineExceeded is the master saying the run is over (it stops taking results
+                    // a little before the deadline, to write the outputs by it).
+                    (e.code() != tonic::Code::DeadlineExceeded
+                        && t.elapsed().as_secs_f64() < seconds - 0.5)
+                        .then(|| format!("{:?}: {}", e.code(), e.message()))
+                };
+                let mut failed = None;
                 loop {
                     let reply = match c
                         .get_job(v1::GetJobRequest {
@@ -537,7 +618,10 @@ fn bench_grid(
                         .await
                     {
                         Ok(r) => r.into_inner().reply,
-                        Err(_) => break,
+                        Err(e) => {
+                            failed = error(e);
+                            break;
+                        }
                     };
                     let job = match reply {
                         Some(v1::get_job_reply::Reply::Job(j)) => j,
@@ -562,19 +646,30 @@ fn bench_grid(
                     };
                     match c.submit_result(req).await {
                         Ok(_) => pixels += n as u64,
-                        Err(_) => break,
+                        Err(e) => {
+                            failed = error(e);
+                            break;
+                        }
                     }
                 }
-                anyhow::Ok(pixels)
+                anyhow::Ok((pixels, failed))
             }));
         }
-        let mut total = 0;
+        let (mut total, mut registered, mut errors) = (0, 0, Vec::new());
         for t in tasks {
-            total += t.await??;
+            match t.await? {
+                Ok((p, failed)) => {
+                    total += p;
+                    registered += 1;
+                    errors.extend(failed);
+                }
+                Err(e) => errors.push(format!("register: {e}")),
+            }
         }
-        anyhow::Ok((total, t.elapsed().as_secs_f64()))
+        anyhow::Ok((total, t.elapsed().as_secs_f64(), registered, errors))
     })?;
     let cpu = cpu_seconds(master.id());
+    let rss = rss.finish();
     let st = master.wait()?;
     if !st.success() {
         bail!("the master exited with {st}");
@@ -593,6 +688,11 @@ fn bench_grid(
             "master_cpu_s": cpu, "master_cores_used": cpu / (s.elapsed_s + s.overshoot_s.max(0.0) + 0.01),
             "overshoot_s": s.overshoot_s, "finish_s": s.finish_s, "overshoot_pct_of_deadline": 100.0 * s.overshoot_s / seconds,
             "client_wall_s": elapsed,
+            "workers_registered": registered, "errors": errors.len(), "first_error": errors.first(),
+            // After the first quarter every store page has been touched: growth past it is a leak.
+            "rss_mb_at_quarter": rss.at(seconds * 0.25), "rss_mb_max": rss.max(),
+            "rss_mb_end": rss.at(seconds), "rss_growth_mb": rss.max_after(seconds * 0.25) - rss.at(seconds * 0.25),
+            "rss_mb": rss.samples.iter().map(|s| (s.1 * 10.0).round() / 10.0).collect::<Vec<_>>(),
         })
     );
     Ok(())
@@ -634,7 +734,25 @@ fn tempfile_dir() -> Result<PathBuf> {
     Ok(d)
 }
 
+/// glibc gives each thread that allocates its own arena (up to 8 per core). The master's threads pass
+/// job-sized buffers (0.5–0.8 MB) between them, and per-thread arenas keep the freed ones apart: resident
+/// memory crept up ~1 MB/s under 256 workers with no leak behind it (`MALLOC_ARENA_MAX=1` held it flat
+/// at the same ingest rate). Two arenas keep it flat; an environment setting still wins.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn bound_malloc_arenas() {
+    if std::env::var_os("MALLOC_ARENA_MAX").is_none() {
+        // SAFETY: mallopt only sets an allocator parameter; called before any other thread exists.
+        unsafe {
+            libc::mallopt(libc::M_ARENA_MAX, 2);
+        }
+    }
+}
+
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+fn bound_malloc_arenas() {}
+
 fn main() -> Result<()> {
+    bound_malloc_arenas();
     match Cli::parse().command {
         Command::Serve(a) => runtime()?.block_on(serve(a)),
         Command::Run(a) => runtime()?.block_on(local_run(a)),
