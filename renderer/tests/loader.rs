@@ -122,6 +122,17 @@ fn nan_positions() {
     expect_error(&g.write(&dir(), "nan.gltf"), "non-finite");
 }
 
+/// gltf-json 1.4.1 panics validating this (found by the property tests); the loader checks first.
+#[test]
+fn position_accessor_that_does_not_exist() {
+    let mut g = quad();
+    g.extra.insert("accessors".into(), json!([]));
+    expect_error(
+        &g.write(&dir(), "no_position_accessor.gltf"),
+        "position names accessor 0",
+    );
+}
+
 #[test]
 fn index_out_of_range() {
     let mut g = GltfBuilder::default();

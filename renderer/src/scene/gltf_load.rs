@@ -54,6 +54,26 @@ pub(crate) fn load(path: &Path) -> Result<Asset, SceneError> {
                 ),
             ));
         }
+        // gltf-json 1.4.1's validation indexes the POSITION accessor before checking it exists and
+        // panics on a file that names a missing one (found by tests/gltf_properties.rs): check first.
+        let root = unvalidated.document.as_json();
+        for (m, mesh) in root.meshes.iter().enumerate() {
+            for (p, prim) in mesh.primitives.iter().enumerate() {
+                let pos = gltf::json::validation::Checked::Valid(gltf::Semantic::Positions);
+                if let Some(a) = prim.attributes.get(&pos)
+                    && a.value() >= root.accessors.len()
+                {
+                    return Err(SceneError::invalid(
+                        path,
+                        format!(
+                            "mesh {m} primitive {p}: POSITION names accessor {}, the file has {}",
+                            a.value(),
+                            root.accessors.len()
+                        ),
+                    ));
+                }
+            }
+        }
     }
     let gltf::Gltf { document, blob } = gltf::Gltf::from_slice(&bytes).map_err(gltf_err)?;
     drop(bytes);
