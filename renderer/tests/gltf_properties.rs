@@ -8,6 +8,7 @@ mod common;
 use std::path::Path;
 
 use common::GltfBuilder;
+use gridlight_renderer::scene::READER_FAILED;
 use gridlight_renderer::{RenderSettings, Scene, SceneSource, SceneSpec};
 use proptest::prelude::*;
 use serde_json::{Value, json};
@@ -117,16 +118,21 @@ fn check(path: &Path) -> Result<(), TestCaseError> {
                 "a scene with bounds {lo:?}..{hi:?}"
             );
         }
-        Err(e) => prop_assert!(
-            e.to_string().contains(&path.display().to_string()),
-            "the error does not name the file: {e}"
-        ),
+        Err(e) => {
+            let e = e.to_string();
+            prop_assert!(
+                e.contains(&path.display().to_string()),
+                "the error does not name the file: {e}"
+            );
+            // The loader turns a panic inside the gltf crate into an error; here it is still a bug.
+            prop_assert!(!e.contains(READER_FAILED), "the gltf reader panicked: {e}");
+        }
     }
     Ok(())
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(400))]
+    #![proptest_config(ProptestConfig::with_cases(1500))]
 
     #[test]
     fn damaged_gltf_loads_or_fails_cleanly(damages in prop::collection::vec(damage(), 1..4)) {
@@ -165,11 +171,15 @@ proptest! {
     }
 
     #[test]
-    fn arbitrary_glb_bytes_fail_cleanly(mut bytes in prop::collection::vec(any::<u8>(), 0..512), header in any::<bool>()) {
+    fn arbitrary_glb_bytes_fail_cleanly(
+        mut bytes in prop::collection::vec(any::<u8>(), 0..512),
+        header in any::<bool>(),
+        declared in prop_oneof![Just(None), (0u32..600).prop_map(Some)],
+    ) {
         if header && bytes.len() >= 12 {
             bytes[..4].copy_from_slice(b"glTF");
             bytes[4..8].copy_from_slice(&2u32.to_le_bytes());
-            let n = bytes.len() as u32;
+            let n = declared.unwrap_or(bytes.len() as u32);
             bytes[8..12].copy_from_slice(&n.to_le_bytes());
         }
         let dir = tempfile::tempdir().unwrap();

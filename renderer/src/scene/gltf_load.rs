@@ -22,7 +22,29 @@ const UNDERSTOOD: &[&str] = &[
 /// Files larger than this are refused before they are read into memory.
 const MAX_FILE_BYTES: u64 = 4 << 30;
 
+/// What a caught panic's error says (the property tests and fuzz targets treat it as a failure).
+pub const READER_FAILED: &str = "the glTF reader failed on this file";
+
+/// Loads a glTF file. The gltf crate has panicked on malformed files (two such cases are checked
+/// before it now); a panic still left in it must not take a worker down, so it becomes this file's
+/// error.
 pub(crate) fn load(path: &Path) -> Result<Asset, SceneError> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| load_unguarded(path))).unwrap_or_else(
+        |p| {
+            let msg = p
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| p.downcast_ref::<String>().cloned())
+                .unwrap_or_default();
+            Err(SceneError::invalid(
+                path,
+                format!("{READER_FAILED} ({msg}); please report it"),
+            ))
+        },
+    )
+}
+
+fn load_unguarded(path: &Path) -> Result<Asset, SceneError> {
     let gltf_err = |source| SceneError::Gltf {
         path: path.to_path_buf(),
         source,
@@ -37,6 +59,23 @@ pub(crate) fn load(path: &Path) -> Result<Asset, SceneError> {
     }
     let bytes =
         std::fs::read(path).map_err(|e| SceneError::invalid(path, format!("cannot read: {e}")))?;
+    // gltf 1.4.1 subtracts the 12-byte header from a GLB's declared length unchecked (a panic with
+    // overflow checks, a wrapped length without; found by fuzz/gltf_file): check it first.
+    if bytes.starts_with(b"glTF") {
+        let declared = bytes
+            .get(8..12)
+            .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")) as usize);
+        if !declared.is_some_and(|n| (12..=bytes.len()).contains(&n)) {
+            return Err(SceneError::invalid(
+                path,
+                format!(
+                    "GLB header declares {} bytes, the file has {}",
+                    declared.map_or("no length".into(), |n| n.to_string()),
+                    bytes.len()
+                ),
+            ));
+        }
+    }
     // Check required extensions before validation, so that a Draco or meshopt file gets a message that
     // says what to do rather than a validation error about accessors it cannot read.
     if let Ok(unvalidated) = gltf::Gltf::from_slice_without_validation(&bytes) {
@@ -236,6 +275,17 @@ pub(crate) fn load(path: &Path) -> Result<Asset, SceneError> {
             let bad = |what: &str| {
                 SceneError::invalid(path, format!("animation {} channel: {what}", a.index()))
             };
+            {
+                use gltf::accessor::{DataType as D, Dimensions as Dim};
+                let out: (&[D], Dim) = match path_kind {
+                    AnimPath::Rotation => (&[D::F32, D::I8, D::U8, D::I16, D::U16], Dim::Vec4),
+                    _ => (&[D::F32], Dim::Vec3),
+                };
+                check_accessor(&ch.sampler().input(), &[D::F32], Dim::Scalar, &buffers)
+                    .map_err(|e| bad(&format!("key times: {e}")))?;
+                check_accessor(&ch.sampler().output(), out.0, out.1, &buffers)
+                    .map_err(|e| bad(&format!("key values: {e}")))?;
+            }
             let times: Vec<f32> = reader
                 .read_inputs()
                 .ok_or_else(|| bad("no key times"))?
@@ -441,6 +491,58 @@ fn material(asset: &mut Asset, m: &gltf::Material<'_>) -> Material {
     }
 }
 
+/// An accessor the loader reads: of an expected type, non-empty, and every byte it names inside its
+/// buffer view and buffer (sparse parts too), with checked arithmetic.
+fn check_accessor(
+    a: &gltf::Accessor<'_>,
+    types: &[gltf::accessor::DataType],
+    dims: gltf::accessor::Dimensions,
+    buffers: &[gltf::buffer::Data],
+) -> Result<(), String> {
+    if !types.contains(&a.data_type()) || a.dimensions() != dims {
+        return Err(format!(
+            "{:?} {:?}, expected {dims:?} of {types:?}",
+            a.dimensions(),
+            a.data_type()
+        ));
+    }
+    if a.count() == 0 {
+        return Err("no elements".into());
+    }
+    // The byte range [offset, offset + stride·(count−1) + elem) must lie in the view, the view in its buffer.
+    let fits = |view: gltf::buffer::View<'_>, offset: usize, count: usize, elem: usize| {
+        let stride = view.stride().unwrap_or(elem);
+        let end = stride
+            .checked_mul(count - 1)
+            .and_then(|x| x.checked_add(elem))
+            .and_then(|x| x.checked_add(offset));
+        let view_end = view.offset().checked_add(view.length());
+        let buffer = buffers.get(view.buffer().index()).map(|d| d.0.len());
+        match (end, view_end, buffer) {
+            (Some(e), Some(ve), Some(b)) if e <= view.length() && ve <= b && stride >= elem => {
+                Ok(())
+            }
+            _ => Err(format!(
+                "{count} elements of {elem} bytes from offset {offset} do not fit buffer view {}",
+                view.index()
+            )),
+        }
+    };
+    if let Some(v) = a.view() {
+        fits(v, a.offset(), a.count(), a.size())?;
+    }
+    if let Some(sp) = a.sparse() {
+        if sp.count() == 0 || sp.count() > a.count() {
+            return Err(format!("{} sparse elements for {}", sp.count(), a.count()));
+        }
+        let i = sp.indices();
+        fits(i.view(), i.offset(), sp.count(), i.index_type().size())?;
+        let v = sp.values();
+        fits(v.view(), v.offset(), sp.count(), a.size())?;
+    }
+    Ok(())
+}
+
 fn primitive(
     asset: &mut Asset,
     buffers: &[gltf::buffer::Data],
@@ -462,6 +564,42 @@ fn primitive(
     }
     if p.morph_targets().len() > 0 {
         asset.warn("morph targets ignored (base shape rendered)");
+    }
+    // gltf 1.4.1 reads accessors trusting their types, counts and ranges (an index accessor of floats
+    // reaches an `unreachable!`, a count of 0 underflows): check every one this primitive reads.
+    use gltf::accessor::{DataType as D, Dimensions as Dim};
+    let attr = |s: gltf::Semantic| p.get(&s);
+    let checks = [
+        (
+            "POSITION",
+            attr(gltf::Semantic::Positions),
+            &[D::F32][..],
+            Dim::Vec3,
+        ),
+        (
+            "NORMAL",
+            attr(gltf::Semantic::Normals),
+            &[D::F32][..],
+            Dim::Vec3,
+        ),
+        (
+            "TEXCOORD_0",
+            attr(gltf::Semantic::TexCoords(0)),
+            &[D::F32, D::U8, D::U16][..],
+            Dim::Vec2,
+        ),
+        (
+            "indices",
+            p.indices(),
+            &[D::U8, D::U16, D::U32][..],
+            Dim::Scalar,
+        ),
+    ];
+    for (what, acc, types, dims) in checks {
+        if let Some(a) = acc {
+            check_accessor(&a, types, dims, buffers)
+                .map_err(|e| bad(format!("{what} (accessor {}): {e}", a.index())))?;
+        }
     }
     let reader = p.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
     let Some(positions) = reader.read_positions() else {

@@ -18,6 +18,7 @@ use std::path::{Path, PathBuf};
 use glam::{Mat4, Vec2, Vec3};
 
 pub use camera::{Camera, CameraOverride, LookAt, Projection};
+pub use gltf_load::READER_FAILED;
 
 /// Why a scene could not be built. Every variant names the file (or `builtin:…`) and the problem.
 #[derive(Debug, thiserror::Error)]
