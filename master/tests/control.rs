@@ -196,6 +196,16 @@ where
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_rpc_needs_the_token() {
+    // `codes` calls every RPC the contract has: a new one must be added there to be checked.
+    let proto = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../proto/proto/gridlight.proto"),
+    )
+    .unwrap();
+    let rpcs = proto
+        .lines()
+        .filter(|l| l.trim_start().starts_with("rpc "))
+        .count();
+    assert_eq!(rpcs, 8, "the contract has {rpcs} RPCs; `codes` checks 8");
     let run = start(small("3s"), Timing::default(), None, false).await;
     let wrong = Token::new("wrong-token", "test")
         .unwrap()
@@ -216,6 +226,33 @@ async fn every_rpc_needs_the_token() {
     );
     let s = run.task.await.unwrap().unwrap();
     assert_eq!(s.samples_accepted, 0);
+}
+
+/// A message over the limit is refused before it is decoded (even with the right token); the master
+/// goes on serving and nothing of it is stored.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn oversized_messages_are_refused() {
+    let run = start(small("4s"), Timing::default(), None, false).await;
+    let (w, mut m) = clients(&run.url, TOKEN).await;
+    let mut w = w.max_encoding_message_size(usize::MAX);
+    let (session, worker_id, _) = register(&mut w).await;
+    let j = job(&mut w, session, worker_id).await;
+    let mut big = result(session, worker_id, &j, 0.5);
+    big.sums = vec![0u8; gridlight_proto::MAX_MESSAGE_BYTES + 1].into();
+    let e = w.submit_result(big).await.unwrap_err();
+    assert_eq!(e.code(), Code::OutOfRange, "{e}");
+    assert!(e.message().contains("too large"), "{e}");
+    // Still serving: the same job's proper result is taken.
+    let ok = w
+        .submit_result(result(session, worker_id, &j, 0.5))
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(ok.accepted);
+    let n = (j.pixels.len() / 4) as u64 * j.spp as u64;
+    assert_eq!(accepted(&mut m).await, n);
+    let s = run.task.await.unwrap().unwrap();
+    assert_eq!(s.samples_accepted, n);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
