@@ -101,30 +101,47 @@ pub fn write_frame(
         Encoding::SMALL_FAST_LOSSLESS,
         AnyChannels::sort(list),
     );
-    Image::from_layer(layer)
-        .write()
-        .to_file(&exr_path)
-        .map_err(|e| OutputError::Write {
-            path: exr_path.display().to_string(),
-            message: e.to_string(),
-        })?;
+    atomically(&exr_path, |tmp| {
+        Image::from_layer(layer)
+            .write()
+            .to_file(tmp)
+            .map_err(|e| e.to_string())
+    })?;
     let png_path = dir.join(format!("frame_{frame:04}.png"));
     let bytes: Vec<u8> = rec.rgb.iter().flat_map(|p| p.map(tonemap)).collect();
-    image::RgbImage::from_raw(w as u32, h as u32, bytes)
-        .expect("buffer matches size")
-        .save(&png_path)
-        .map_err(|e| OutputError::Write {
-            path: png_path.display().to_string(),
-            message: e.to_string(),
-        })
+    let png = image::RgbImage::from_raw(w as u32, h as u32, bytes).expect("buffer matches size");
+    atomically(&png_path, |tmp| {
+        png.save_with_format(tmp, image::ImageFormat::Png)
+            .map_err(|e| e.to_string())
+    })
+}
+
+/// Writes `path` through a temporary name beside it and renames it into place, so a full disk or a
+/// crash leaves the previous file (or none), never a torn one under the final name.
+fn atomically(
+    path: &Path,
+    write: impl FnOnce(&Path) -> Result<(), String>,
+) -> Result<(), OutputError> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".partial");
+    let tmp = std::path::PathBuf::from(tmp);
+    let fail = |message: String| OutputError::Write {
+        path: path.display().to_string(),
+        message,
+    };
+    if let Err(e) = write(&tmp) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(fail(e));
+    }
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        fail(e.to_string())
+    })
 }
 
 pub fn write_summary(dir: &Path, s: &Summary) -> Result<(), OutputError> {
-    let p = dir.join("summary.json");
-    std::fs::write(&p, serde_json::to_vec_pretty(s).expect("serialises")).map_err(|e| {
-        OutputError::Write {
-            path: p.display().to_string(),
-            message: e.to_string(),
-        }
+    let bytes = serde_json::to_vec_pretty(s).expect("serialises");
+    atomically(&dir.join("summary.json"), |tmp| {
+        std::fs::write(tmp, &bytes).map_err(|e| e.to_string())
     })
 }

@@ -131,6 +131,44 @@ pub enum StoreError {
     Exists { path: PathBuf },
     #[error("result for pixel {index} is outside the {len}-pixel volume")]
     OutOfRange { index: u64, len: u64 },
+    #[error(
+        "{path}: the store needs {} MB on disk and cannot have them ({source}): free space or choose another output folder",
+        needed.div_ceil(1 << 20)
+    )]
+    NoSpace {
+        path: PathBuf,
+        needed: u64,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// Reserves the file's blocks now. A sparse memory-mapped file whose disk fills up later kills the
+/// process with SIGBUS on the first write to an unallocated page — results lost, no error to show.
+/// Allocated up front, a full disk is an error at the start (or at resume), and the run's pages are
+/// always there to write.
+fn allocate(file: &File, path: &Path, len: u64) -> Result<(), StoreError> {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::fd::AsRawFd;
+        // SAFETY: posix_fallocate only changes the file's allocation; the fd is open for writing.
+        let rc = unsafe { libc::posix_fallocate(file.as_raw_fd(), 0, len as libc::off_t) };
+        match rc {
+            0 => Ok(()),
+            // Filesystems that cannot preallocate stay sparse, as on other systems.
+            libc::EOPNOTSUPP | libc::EINVAL => Ok(()),
+            e => Err(StoreError::NoSpace {
+                path: path.into(),
+                needed: len,
+                source: std::io::Error::from_raw_os_error(e),
+            }),
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        let _ = (file, path, len);
+        Ok(())
+    }
 }
 
 #[inline(always)]
@@ -284,8 +322,23 @@ impl Store {
         }
     }
 
-    /// Creates a new store (refusing to overwrite one) sized for the volume; the file is sparse.
+    /// Creates a new store (refusing to overwrite one) sized for the volume, its blocks allocated; a
+    /// disk without room is an error and leaves no file behind.
     pub fn create(path: &Path, keys: RunKeys, state: RunState) -> Result<Store, StoreError> {
+        Self::create_with(path, keys, state, true)
+    }
+
+    /// As [`Store::create`] but sparse: for benchmarks of volumes larger than the disk.
+    pub fn create_sparse(path: &Path, keys: RunKeys, state: RunState) -> Result<Store, StoreError> {
+        Self::create_with(path, keys, state, false)
+    }
+
+    fn create_with(
+        path: &Path,
+        keys: RunKeys,
+        state: RunState,
+        allocated: bool,
+    ) -> Result<Store, StoreError> {
         let pixels = keys.width as u64 * keys.height as u64 * keys.frames as u64;
         if pixels == 0 {
             return Err(StoreError::Invalid {
@@ -309,7 +362,30 @@ impl Store {
                 }
             })?;
         let len = DATA_OFFSET + pixels * RECORD_SIZE;
-        file.set_len(len).map_err(Self::io(path))?;
+        let sized = file.set_len(len).map_err(Self::io(path)).and_then(|()| {
+            if allocated {
+                allocate(&file, path, len)
+            } else {
+                Ok(())
+            }
+        });
+        if let Err(e) = sized {
+            // Ours since create_new: nothing else can be lost by removing it.
+            let _ = std::fs::remove_file(path);
+            return Err(match e {
+                StoreError::Io { path, source }
+                    if source.raw_os_error() == Some(libc::EFBIG)
+                        || source.kind() == std::io::ErrorKind::StorageFull =>
+                {
+                    StoreError::NoSpace {
+                        path,
+                        needed: len,
+                        source,
+                    }
+                }
+                e => e,
+            });
+        }
         // SAFETY: the file is ours (created just now with create_new) and is only resized by us; the
         // mapping lives as long as the Store that owns the file.
         let map = unsafe { MmapMut::map_mut(&file) }.map_err(Self::io(path))?;
@@ -382,6 +458,8 @@ impl Store {
                 ),
             });
         }
+        // A store from before allocation, or copied sparse: claim its blocks before the run goes on.
+        allocate(&file, path, len)?;
         let mut store = Store {
             path: path.into(),
             file,

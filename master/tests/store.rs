@@ -247,7 +247,7 @@ fn resident_memory_stays_bounded_on_a_large_store() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("big.store");
     let v = Volume::new(1024, 768, 720).unwrap();
-    let store = Store::create(&p, keys(1024, 768, 720), RunState::default()).unwrap();
+    let store = Store::create_sparse(&p, keys(1024, 768, 720), RunState::default()).unwrap();
     let before = rss_mb();
     let ing = Ingestor::start(store, 4, Duration::from_millis(200));
     let mut w = v.walker(0);

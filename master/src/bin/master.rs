@@ -178,7 +178,7 @@ fn bench_store(
         spp_per_pass: 1,
         scene: Default::default(),
     };
-    let store = Store::create(
+    let store = Store::create_sparse(
         &path,
         keys,
         RunState {

@@ -38,6 +38,16 @@ pub enum ServeError {
     Store(#[from] crate::store::StoreError),
     #[error(transparent)]
     Output(#[from] crate::output::OutputError),
+    /// The outputs could not be written; the results are safe in the closed store.
+    #[error(
+        "{source}\nthe results are kept in {}: once the problem is fixed, `gridlight-master serve --resume --out {}` writes the outputs from them",
+        out.display(),
+        out.display()
+    )]
+    OutputsFailed {
+        source: crate::output::OutputError,
+        out: PathBuf,
+    },
     #[error("{0}")]
     Other(String),
 }
@@ -684,7 +694,7 @@ impl Server {
         let spec_fps = shared.spec.fps;
         let summary = tokio::task::spawn_blocking(move || -> Result<Summary, ServeError> {
             let store = ingestor.finish()?;
-            let mut summary = write_outputs(
+            let written = write_outputs(
                 &store,
                 &out,
                 Reconstruction::SpatioTemporal,
@@ -695,8 +705,15 @@ impl Server {
                     passes,
                     fps: spec_fps,
                 },
-            )?;
-            store.close()?;
+            );
+            // Closed (flushed, marked clean) whether or not the outputs could be written: after a full
+            // disk, `--resume` writes them from the same results.
+            let closed = store.close();
+            let mut summary = written.map_err(|source| ServeError::OutputsFailed {
+                source,
+                out: out.clone(),
+            })?;
+            closed?;
             let done = unix_ms();
             summary.finish_s = (done.saturating_sub(stopped_at)) as f64 / 1000.0;
             // In virtual time no result is taken after the deadline and the outputs take none.
