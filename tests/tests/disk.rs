@@ -266,7 +266,10 @@ fn a_disk_that_fills_while_outputs_are_written_keeps_the_results_for_resume() {
     let o = master.wait_with_output().unwrap();
     let _ = worker.kill();
     let _ = worker.wait();
-    failed_with(&o, &["No space left on device", "frame_", "serve --resume --out"]);
+    failed_with(
+        &o,
+        &["No space left on device", "frame_", "serve --resume --out"],
+    );
     assert!(!out.join("summary.json").exists());
     // What was written is whole: every frame file present reads, no temporary is left.
     for e in std::fs::read_dir(&out).unwrap() {

@@ -175,10 +175,38 @@ fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
                 s["samples_accepted"].as_f64().unwrap(),
                 s["samples_rejected"].as_f64().unwrap(),
             );
-            let rate = r / (a + r);
+            // Each result is rejected with probability ½, whatever its size: count results, not
+            // samples (ETPF's few multi-pass jobs make the sample-weighted fraction swing widely —
+            // this check, on samples with a ±0.1 band, failed once in a few dozen runs).
+            let (mut acc, mut rej) = (0u64, 0u64);
+            for e in std::fs::read_dir(out.join("logs")).unwrap() {
+                let log = std::fs::read_to_string(e.unwrap().path()).unwrap();
+                let line = log
+                    .lines()
+                    .find(|l| l.contains("results sent:"))
+                    .unwrap_or_else(|| panic!("no tally in a worker log: {log}"));
+                let num = |after: &str| -> u64 {
+                    let rest = &line[line.find(after).unwrap() + after.len()..];
+                    rest.split_whitespace().next().unwrap().parse().unwrap()
+                };
+                acc += num("results sent: ");
+                rej += num("accepted, ");
+            }
+            let n = (acc + rej) as f64;
+            let band = 4.0 * (0.25 / n).sqrt(); // four standard deviations of Bin(n, ½) / n
+            let jobs = rej as f64 / n;
+            eprintln!(
+                "etpf/rf50: {rej} of {n} results rejected ({jobs:.3}, band ±{band:.3}); samples {:.3}",
+                r / (a + r)
+            );
             assert!(
-                (0.4..0.6).contains(&rate),
-                "RF50 rejected {rate:.3} of the samples"
+                (jobs - 0.5).abs() <= band,
+                "RF50 rejected {rej} of {n} results"
+            );
+            assert!(
+                (0.25..0.75).contains(&(r / (a + r))),
+                "RF50 rejected {:.3} of the samples",
+                r / (a + r)
             );
         }
     }

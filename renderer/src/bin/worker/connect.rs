@@ -116,6 +116,7 @@ pub fn connect(args: ConnectArgs) -> Result<()> {
         .build()?;
     rt.block_on(async move {
         let mut built: Option<Built> = None;
+        let mut tally = Tally::default();
         let mut backoff = Duration::from_millis(250);
         let mut unreachable_since: Option<Instant> = None;
         loop {
@@ -140,9 +141,12 @@ pub fn connect(args: ConnectArgs) -> Result<()> {
                 WorkerClient::with_interceptor(channel, token.client_interceptor())
                     .max_decoding_message_size(MAX_MESSAGE_BYTES)
                     .max_encoding_message_size(MAX_MESSAGE_BYTES);
-            match session(client, &gpu, &name, &cache, &mut built).await {
+            match session(client, &gpu, &name, &cache, &mut built, &mut tally).await {
                 Ok(End::Stop) => {
-                    eprintln!("{name}: the master says the run is over");
+                    eprintln!(
+                        "{name}: the master says the run is over; results sent: {} accepted, {} rejected by the fault model, {} refused",
+                        tally.accepted, tally.rejected, tally.refused
+                    );
                     return Ok(());
                 }
                 Ok(End::Reregister) => {
@@ -172,12 +176,23 @@ fn ended(s: tonic::Status) -> Result<End> {
     })
 }
 
+/// What became of the results this worker sent, over all its sessions (printed when it leaves).
+#[derive(Debug, Default)]
+struct Tally {
+    accepted: u64,
+    /// Taken by the master, then rejected by the run's fault model.
+    rejected: u64,
+    /// Refused (late, lease lost, run over).
+    refused: u64,
+}
+
 async fn session(
     mut client: Client,
     gpu: &Gpu,
     name: &str,
     cache: &Path,
     built: &mut Option<Built>,
+    tally: &mut Tally,
 ) -> Result<End> {
     let reg = match client
         .register(v1::RegisterRequest {
@@ -340,13 +355,15 @@ async fn session(
             render_seconds: secs,
         };
         match client.submit_result(req).await {
-            Ok(_) => {}
+            Ok(r) if r.get_ref().accepted => tally.accepted += 1,
+            Ok(_) => tally.rejected += 1,
             Err(s) => match s.code() {
                 // This job is gone (late, or the run ended); the next one may not be.
                 Code::DeadlineExceeded
                 | Code::NotFound
                 | Code::PermissionDenied
                 | Code::InvalidArgument => {
+                    tally.refused += 1;
                     eprintln!(
                         "{name}: result of job {} refused: {}",
                         job.job_id,
