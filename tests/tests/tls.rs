@@ -1,0 +1,92 @@
+//! TLS end to end across processes: a master serving on TLS with a self-signed certificate, a real
+//! worker that trusts it rendering a run to its deadline; a client without the CA, and a plain-text
+//! client, get nothing.
+
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use gridlight_tests::{bin, check_counts};
+
+#[test]
+fn a_run_over_tls_completes_and_untrusting_clients_get_nothing() {
+    let d = tempfile::tempdir().unwrap();
+    let ck = rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).unwrap();
+    let (cert, key) = (d.path().join("cert.pem"), d.path().join("key.pem"));
+    std::fs::write(&cert, ck.cert.pem()).unwrap();
+    std::fs::write(&key, ck.signing_key.serialize_pem()).unwrap();
+    let token = d.path().join("token");
+    std::fs::write(&token, "tls-test-token-0123456789").unwrap();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let out = d.path().join("out");
+    let mut master = Command::new(bin("gridlight-master"))
+        .args([
+            "serve", "--frames", "0..4", "--width", "32", "--height", "24",
+        ])
+        .args(["--deadline", "8s", "--listen", &format!("127.0.0.1:{port}")])
+        .arg("--tls-cert")
+        .arg(&cert)
+        .arg("--tls-key")
+        .arg(&key)
+        .arg("--token-file")
+        .arg(&token)
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let url = format!("https://localhost:{port}");
+    let worker = |ca: Option<&std::path::Path>, url: &str, log: &str| {
+        let mut c = Command::new(bin("gridlight-worker"));
+        c.args([
+            "connect",
+            "--master",
+            url,
+            "--max-wait",
+            "3",
+            "--token-file",
+        ])
+        .arg(&token)
+        .arg("--cache")
+        .arg(d.path().join("cache"))
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(d.path().join(log)).unwrap());
+        if let Some(ca) = ca {
+            c.arg("--tls-ca").arg(ca);
+        }
+        c.spawn().unwrap()
+    };
+    let mut good = worker(Some(&cert), &url, "good.log");
+    // Without the CA the certificate is not trusted; over plain HTTP the server speaks TLS only.
+    let mut untrusting = worker(None, &url, "untrusting.log");
+    let mut plain = worker(None, &format!("http://127.0.0.1:{port}"), "plain.log");
+    let st = master.wait().unwrap();
+    assert!(st.success());
+    assert!(good.wait().unwrap().success());
+    for (w, log) in [
+        (&mut untrusting, "untrusting.log"),
+        (&mut plain, "plain.log"),
+    ] {
+        let t = std::time::Instant::now();
+        while w.try_wait().unwrap().is_none() && t.elapsed() < Duration::from_secs(30) {
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let _ = w.kill();
+        let text = std::fs::read_to_string(d.path().join(log)).unwrap();
+        assert!(
+            !text.contains("registered as worker"),
+            "{log}: a worker without TLS trust registered: {text}"
+        );
+    }
+    let s = check_counts(&out);
+    assert!(
+        s["samples_accepted"].as_u64().unwrap() > 0,
+        "nothing rendered over TLS"
+    );
+    let good_log = std::fs::read_to_string(d.path().join("good.log")).unwrap();
+    assert!(good_log.contains("registered as worker"), "{good_log}");
+}
