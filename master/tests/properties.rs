@@ -185,15 +185,12 @@ proptest! {
                 Op::Register => workers.push(c.register(format!("w{}", workers.len()), "test".into())),
                 Op::GetJob { worker } => {
                     let Some(&w) = workers.get(worker) else { continue };
-                    match c.get_job(SESSION, w) {
-                        Ok((Decision::Job { job, lease_ms }, _)) => {
-                            prop_assert_eq!(job.worker, w);
-                            prop_assert!(!left.contains(&w), "a job for a worker that left");
-                            *per_worker_jobs.entry(w).or_default() += 1;
-                            issued.push((job.id, w, job.pixels.len(), job.spp, now + lease_ms as f64 / 1000.0));
-                        }
-                        // Stop, retry, or refused (left, dropped as silent): nothing issued.
-                        Ok(_) | Err(_) => {}
+                    // Otherwise stop, retry, or refused (left, dropped as silent): nothing issued.
+                    if let Ok((Decision::Job { job, lease_ms }, _)) = c.get_job(SESSION, w) {
+                        prop_assert_eq!(job.worker, w);
+                        prop_assert!(!left.contains(&w), "a job for a worker that left");
+                        *per_worker_jobs.entry(w).or_default() += 1;
+                        issued.push((job.id, w, job.pixels.len(), job.spp, now + lease_ms as f64 / 1000.0));
                     }
                 }
                 Op::Submit { worker, job, good } => {

@@ -66,6 +66,16 @@ fn missing_buffer() {
     expect_error(&p, "missing.bin");
 }
 
+/// A `%` escape cut by a multi-byte character once split a str inside the URI decoder (a panic).
+#[test]
+fn percent_escape_before_a_multibyte_character() {
+    let mut v = quad().to_json();
+    v["buffers"][0]["uri"] = json!("%aé.bin");
+    let p = dir().join("percent_multibyte.gltf");
+    std::fs::write(&p, v.to_string()).unwrap();
+    expect_error(&p, "é.bin");
+}
+
 #[test]
 fn not_gltf_at_all() {
     let p = dir().join("garbage.gltf");

@@ -1348,6 +1348,21 @@ fn percentile(v: &[f32], q: f64) -> f32 {
     s[((s.len() - 1) as f64 * q).round() as usize]
 }
 
+fn save_png(path: &Path, img: &ColorImage, meta: &serde_json::Value) -> Result<(), String> {
+    let [w, h] = img.size;
+    let bytes: Vec<u8> = img.pixels.iter().flat_map(|c| c.to_array()).collect();
+    let buf = image::RgbaImage::from_raw(w as u32, h as u32, bytes)
+        .ok_or_else(|| "the screenshot has the wrong number of pixels".to_string())?;
+    // Through a temporary name: a test or script never reads half a PNG.
+    let tmp = path.with_extension("png.partial");
+    buf.save_with_format(&tmp, image::ImageFormat::Png)
+        .map_err(|e| format!("{}: {e}", tmp.display()))?;
+    let side = path.with_extension("json");
+    std::fs::write(&side, serde_json::to_vec_pretty(meta).expect("json"))
+        .map_err(|e| format!("{}: {e}", side.display()))?;
+    std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1382,19 +1397,4 @@ mod tests {
         }
         assert_eq!(ViewMode::parse("Colour"), None);
     }
-}
-
-fn save_png(path: &Path, img: &ColorImage, meta: &serde_json::Value) -> Result<(), String> {
-    let [w, h] = img.size;
-    let bytes: Vec<u8> = img.pixels.iter().flat_map(|c| c.to_array()).collect();
-    let buf = image::RgbaImage::from_raw(w as u32, h as u32, bytes)
-        .ok_or_else(|| "the screenshot has the wrong number of pixels".to_string())?;
-    // Through a temporary name: a test or script never reads half a PNG.
-    let tmp = path.with_extension("png.partial");
-    buf.save_with_format(&tmp, image::ImageFormat::Png)
-        .map_err(|e| format!("{}: {e}", tmp.display()))?;
-    let side = path.with_extension("json");
-    std::fs::write(&side, serde_json::to_vec_pretty(meta).expect("json"))
-        .map_err(|e| format!("{}: {e}", side.display()))?;
-    std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))
 }
