@@ -63,7 +63,11 @@ impl Settings {
                 "width" => s.width = n(v) as u32,
                 "height" => s.height = n(v) as u32,
                 "frames" => s.frames = n(v) as u32,
-                "seed" => s.seed = n(v) as u64,
+                "seed" => {
+                    s.seed = v
+                        .parse()
+                        .unwrap_or_else(|_| panic!("GRIDLIGHT_CHAOS: seed={v} is not a u64"))
+                }
                 _ => panic!("GRIDLIGHT_CHAOS: unknown key {k}"),
             }
         }
@@ -187,14 +191,21 @@ fn random_kills_of_workers_and_master_keep_the_deadline_and_the_accounting() {
     }
     events.sort_by(|a, b| a.0.total_cmp(&b.0));
     let (mut worker_kills, mut master_kills) = (0, 0);
+    let mut dying: Vec<Child> = Vec::new();
+    let mut latest = 0.0f64;
     for (at, what) in events {
         while started.elapsed().as_secs_f64() < at {
             std::thread::sleep(Duration::from_millis(5));
         }
+        latest = latest.max(started.elapsed().as_secs_f64() - at);
+        dying.retain_mut(|c| c.try_wait().ok().flatten().is_none());
         match what {
             Some(i) => {
-                kill(&mut workers[i]);
-                workers[i] = worker(port, &token, tmp.path(), i);
+                // SIGKILL, not waited for here: a lavapipe worker's address space takes 1–3 s to tear
+                // down on a loaded machine, and the schedule must not slip behind the deadline.
+                let _ = workers[i].kill();
+                let dead = std::mem::replace(&mut workers[i], worker(port, &token, tmp.path(), i));
+                dying.push(dead);
                 worker_kills += 1;
             }
             None => {
@@ -202,7 +213,10 @@ fn random_kills_of_workers_and_master_keep_the_deadline_and_the_accounting() {
                 master_kills += 1;
                 assert!(
                     !out.join("summary.json").exists(),
-                    "a killed master left outputs"
+                    "a killed master left outputs ({:.1} s into the run, seed={}): {}",
+                    started.elapsed().as_secs_f64(),
+                    s.seed,
+                    std::fs::read_to_string(&master_log).unwrap_or_default()
                 );
                 std::thread::sleep(Duration::from_millis(200 + rng.below(500) as u64));
                 master = serve(&s, port, &token, &out, true, &master_log);
@@ -229,7 +243,11 @@ fn random_kills_of_workers_and_master_keep_the_deadline_and_the_accounting() {
         kill(w);
     }
 
+    for mut c in dying {
+        let _ = c.wait();
+    }
     assert!(worker_kills >= s.kills && master_kills == s.master_kills);
+    eprintln!("chaos: the schedule ran at most {latest:.2} s late");
     let sum = check_counts(&out);
     let overshoot = sum["overshoot_s"].as_f64().unwrap();
     eprintln!(
