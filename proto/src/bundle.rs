@@ -222,8 +222,9 @@ fn gltf_json_chunk(bytes: &[u8]) -> Result<&[u8], String> {
     }
 }
 
-/// `%XX` escapes decoded as the glTF importer does (invalid escapes are kept as written).
-fn percent_decode(s: &str) -> String {
+/// `%XX` escapes decoded as the glTF importer does (invalid escapes are kept as written), by bytes so
+/// that an escape cut short by a multi-byte character never splits it. The renderer's loader uses it too.
+pub fn percent_decode(s: &str) -> String {
     let b = s.as_bytes();
     let mut out = Vec::with_capacity(b.len());
     let mut i = 0;

@@ -7,27 +7,13 @@ mod common;
 
 use std::path::Path;
 
-use common::GltfBuilder;
 use gridlight_renderer::scene::READER_FAILED;
 use gridlight_renderer::{RenderSettings, Scene, SceneSource, SceneSpec};
 use proptest::prelude::*;
 use serde_json::{Value, json};
 
 fn quad() -> Value {
-    let mut g = GltfBuilder::default();
-    let m = g.material([0.5; 3], [0.0; 3]);
-    g.mesh(
-        &[
-            [0.0, 0.0, 0.0],
-            [1.0, 0.0, 0.0],
-            [1.0, 1.0, 0.0],
-            [0.0, 1.0, 0.0],
-        ],
-        Some(&[[0.0, 0.0, 1.0]; 4]),
-        &[0, 1, 2, 0, 2, 3],
-        Some(m),
-    );
-    g.to_json()
+    common::quad().to_json()
 }
 
 /// Paths to every value in the tree.

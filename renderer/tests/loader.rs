@@ -16,23 +16,6 @@ fn load(path: &Path) -> Result<Scene, SceneError> {
     ))
 }
 
-fn quad() -> GltfBuilder {
-    let mut g = GltfBuilder::default();
-    let m = g.material([0.5; 3], [0.0; 3]);
-    g.mesh(
-        &[
-            [0.0, 0.0, 0.0],
-            [1.0, 0.0, 0.0],
-            [1.0, 1.0, 0.0],
-            [0.0, 1.0, 0.0],
-        ],
-        None,
-        &[0, 1, 2, 0, 2, 3],
-        Some(m),
-    );
-    g
-}
-
 fn expect_error(path: &Path, needle: &str) {
     let e = load(path)
         .err()

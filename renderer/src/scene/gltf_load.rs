@@ -4,6 +4,9 @@
 
 use std::path::Path;
 
+// glTF URIs are percent-encoded (spaces as %20); the bundle decodes them the same way.
+use gridlight_proto::bundle::percent_decode;
+
 use glam::{Mat4, Quat, Vec2, Vec3, Vec4};
 use gltf::animation::util::ReadOutputs;
 
@@ -326,28 +329,6 @@ fn load_unguarded(path: &Path) -> Result<Asset, SceneError> {
         }
     }
     Ok(asset)
-}
-
-/// glTF URIs are percent-encoded (spaces as %20).
-fn percent_decode(uri: &str) -> String {
-    let b = uri.as_bytes();
-    let mut out = Vec::with_capacity(b.len());
-    let mut i = 0;
-    while i < b.len() {
-        // Bytes, not a str slice: `%a` followed by a multi-byte character must not split it.
-        let hex = |c: u8| (c as char).to_digit(16);
-        if b[i] == b'%'
-            && i + 2 < b.len()
-            && let (Some(h), Some(l)) = (hex(b[i + 1]), hex(b[i + 2]))
-        {
-            out.push((h * 16 + l) as u8);
-            i += 3;
-            continue;
-        }
-        out.push(b[i]);
-        i += 1;
-    }
-    String::from_utf8_lossy(&out).into_owned()
 }
 
 fn load_images(

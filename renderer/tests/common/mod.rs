@@ -310,3 +310,22 @@ mod base64_engine {
         out
     }
 }
+
+/// A unit quad of two triangles with one grey material: the smallest valid scene, for the loader's
+/// error cases and the property tests to damage.
+pub fn quad() -> GltfBuilder {
+    let mut g = GltfBuilder::default();
+    let m = g.material([0.5; 3], [0.0; 3]);
+    g.mesh(
+        &[
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [1.0, 1.0, 0.0],
+            [0.0, 1.0, 0.0],
+        ],
+        None,
+        &[0, 1, 2, 0, 2, 3],
+        Some(m),
+    );
+    g
+}
