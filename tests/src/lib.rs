@@ -111,3 +111,11 @@ pub fn check_counts(dir: &Path) -> serde_json::Value {
     );
     s
 }
+
+/// A TCP port free on 127.0.0.1 just now (for a child process to listen on).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free port on 127.0.0.1")
+        .port()
+}

@@ -16,7 +16,7 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use gridlight_tests::{bin, check_counts};
+use gridlight_tests::{bin, check_counts, free_port};
 
 struct Settings {
     workers: usize,
@@ -168,11 +168,7 @@ fn random_kills_of_workers_and_master_keep_the_deadline_and_the_accounting() {
     std::fs::write(&token, "chaos-secret-token-0123456789\n").unwrap();
     let out = tmp.path().join("out");
     let master_log = tmp.path().join("master.log");
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = free_port();
     let started = Instant::now();
     let mut master = serve(&s, port, &token, &out, false, &master_log);
     let mut workers: Vec<Child> = (0..s.workers)

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::sync::Mutex;
 
-use gridlight_tests::{bin, check_counts, read_exr};
+use gridlight_tests::{bin, check_counts, free_port, read_exr};
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
@@ -224,11 +224,7 @@ fn a_disk_that_fills_while_outputs_are_written_keeps_the_results_for_resume() {
         return;
     };
     let out = d.path().join("disk/out");
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = free_port();
     let listen = format!("127.0.0.1:{port}");
     let master = serve_cmd(
         &tok,

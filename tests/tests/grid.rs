@@ -10,7 +10,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use gridlight_tests::{Exr, bin, check_counts, frame, summary};
+use gridlight_tests::{Exr, bin, check_counts, frame, free_port, summary};
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
@@ -210,14 +210,6 @@ fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
             );
         }
     }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 fn serve(port: u16, token: &Path, out: &Path, resume: bool, deadline: &str) -> Child {

@@ -5,7 +5,7 @@
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use gridlight_tests::{bin, check_counts};
+use gridlight_tests::{bin, check_counts, free_port};
 
 #[test]
 fn a_run_over_tls_completes_and_untrusting_clients_get_nothing() {
@@ -16,11 +16,7 @@ fn a_run_over_tls_completes_and_untrusting_clients_get_nothing() {
     std::fs::write(&key, ck.signing_key.serialize_pem()).unwrap();
     let token = d.path().join("token");
     std::fs::write(&token, "tls-test-token-0123456789").unwrap();
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = free_port();
     let out = d.path().join("out");
     let mut master = Command::new(bin("gridlight-master"))
         .args([

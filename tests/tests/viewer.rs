@@ -10,7 +10,7 @@ use std::process::{Command, Output, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use gridlight_tests::bin;
+use gridlight_tests::{bin, free_port};
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
@@ -270,11 +270,7 @@ fn a_live_frame_refines_between_two_screenshots() {
     let d = tempfile::tempdir().unwrap();
     let token = d.path().join("token");
     std::fs::write(&token, "viewer-test-token-0123456789").unwrap();
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = free_port();
     let out = d.path().join("out");
     let (w, h) = (128u32, 96u32);
     let mut master = Command::new(bin("gridlight-master"))
