@@ -119,3 +119,16 @@ pub fn free_port() -> u16 {
         .expect("a free port on 127.0.0.1")
         .port()
 }
+
+/// `gridlight-worker connect` to `url` with the token file and a scene cache, output discarded; callers
+/// add what differs (a name, `--tls-ca`, a log for stderr) and spawn it.
+pub fn worker_command(url: &str, token: &Path, cache: &Path) -> std::process::Command {
+    let mut c = std::process::Command::new(bin("gridlight-worker"));
+    c.args(["connect", "--master", url, "--token-file"])
+        .arg(token)
+        .arg("--cache")
+        .arg(cache)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
+    c
+}

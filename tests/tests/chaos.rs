@@ -16,7 +16,7 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use gridlight_tests::{bin, check_counts, free_port};
+use gridlight_tests::{bin, check_counts, free_port, worker_command};
 
 struct Settings {
     workers: usize,
@@ -126,28 +126,21 @@ fn serve(s: &Settings, port: u16, token: &Path, out: &Path, resume: bool, log: &
 }
 
 fn worker(port: u16, token: &Path, dir: &Path, i: usize) -> Child {
-    Command::new(bin("gridlight-worker"))
-        .args([
-            "connect",
-            "--master",
-            &format!("http://127.0.0.1:{port}"),
-            "--name",
-            &format!("chaos-{i}"),
-            "--token-file",
-        ])
-        .arg(token)
-        .arg("--cache")
-        .arg(dir.join("cache"))
-        .stdout(Stdio::null())
-        .stderr(
-            std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(dir.join(format!("worker-{i}.log")))
-                .unwrap(),
-        )
-        .spawn()
-        .unwrap()
+    worker_command(
+        &format!("http://127.0.0.1:{port}"),
+        token,
+        &dir.join("cache"),
+    )
+    .args(["--name", &format!("chaos-{i}")])
+    .stderr(
+        std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(dir.join(format!("worker-{i}.log")))
+            .unwrap(),
+    )
+    .spawn()
+    .unwrap()
 }
 
 fn kill(c: &mut Child) {

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::sync::Mutex;
 
-use gridlight_tests::{bin, check_counts, free_port, read_exr};
+use gridlight_tests::{bin, check_counts, free_port, read_exr, worker_command};
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
@@ -245,18 +245,7 @@ fn a_disk_that_fills_while_outputs_are_written_keeps_the_results_for_resume() {
     .stderr(Stdio::piped())
     .spawn()
     .unwrap();
-    let mut worker = Command::new(bin("gridlight-worker"))
-        .args([
-            "connect",
-            "--master",
-            &format!("http://{listen}"),
-            "--token-file",
-        ])
-        .arg(&tok)
-        .arg("--cache")
-        .arg(d.path().join("cache"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
+    let mut worker = worker_command(&format!("http://{listen}"), &tok, &d.path().join("cache"))
         .spawn()
         .unwrap();
     let o = master.wait_with_output().unwrap();

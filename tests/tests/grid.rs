@@ -10,7 +10,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use gridlight_tests::{Exr, bin, check_counts, frame, free_port, summary};
+use gridlight_tests::{Exr, bin, check_counts, frame, free_port, summary, worker_command};
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
@@ -231,20 +231,14 @@ fn serve(port: u16, token: &Path, out: &Path, resume: bool, deadline: &str) -> C
 }
 
 fn worker(port: u16, token: &Path, log: &Path) -> Child {
-    Command::new(bin("gridlight-worker"))
-        .args([
-            "connect",
-            "--master",
-            &format!("http://127.0.0.1:{port}"),
-            "--token-file",
-        ])
-        .arg(token)
-        .arg("--cache")
-        .arg(log.parent().unwrap().join("cache"))
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(log).unwrap())
-        .spawn()
-        .unwrap()
+    worker_command(
+        &format!("http://127.0.0.1:{port}"),
+        token,
+        &log.parent().unwrap().join("cache"),
+    )
+    .stderr(std::fs::File::create(log).unwrap())
+    .spawn()
+    .unwrap()
 }
 
 fn wait(c: &mut Child, limit: Duration) -> std::process::ExitStatus {

@@ -5,7 +5,7 @@
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use gridlight_tests::{bin, check_counts, free_port};
+use gridlight_tests::{bin, check_counts, free_port, worker_command};
 
 #[test]
 fn a_run_over_tls_completes_and_untrusting_clients_get_nothing() {
@@ -37,20 +37,9 @@ fn a_run_over_tls_completes_and_untrusting_clients_get_nothing() {
         .unwrap();
     let url = format!("https://localhost:{port}");
     let worker = |ca: Option<&std::path::Path>, url: &str, log: &str| {
-        let mut c = Command::new(bin("gridlight-worker"));
-        c.args([
-            "connect",
-            "--master",
-            url,
-            "--max-wait",
-            "3",
-            "--token-file",
-        ])
-        .arg(&token)
-        .arg("--cache")
-        .arg(d.path().join("cache"))
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(d.path().join(log)).unwrap());
+        let mut c = worker_command(url, &token, &d.path().join("cache"));
+        c.args(["--max-wait", "3"])
+            .stderr(std::fs::File::create(d.path().join(log)).unwrap());
         if let Some(ca) = ca {
             c.arg("--tls-ca").arg(ca);
         }

@@ -10,7 +10,7 @@ use std::process::{Command, Output, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use gridlight_tests::{bin, free_port};
+use gridlight_tests::{bin, free_port, worker_command};
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
@@ -285,13 +285,7 @@ fn a_live_frame_refines_between_two_screenshots() {
         .spawn()
         .unwrap();
     let url = format!("http://127.0.0.1:{port}");
-    let mut worker = Command::new(bin("gridlight-worker"))
-        .args(["connect", "--master", &url, "--token-file"])
-        .arg(&token)
-        .arg("--cache")
-        .arg(d.path().join("cache"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
+    let mut worker = worker_command(&url, &token, &d.path().join("cache"))
         .spawn()
         .unwrap();
     let started = Instant::now();
