@@ -633,10 +633,9 @@ impl ViewerApp {
                     outputs: o.clone(),
                     asked: HashSet::new(),
                 };
-                self.cache.clear();
+                // No run yet: set_run remakes the timeline (keeping the frame shown) and clears the cache.
                 self.run = None;
                 self.set_run(RunInfo::from_outputs(&o));
-                self.cache.clear();
             }
             Err(e) => self.error = Some(format!("cannot read the outputs: {e}")),
         }
