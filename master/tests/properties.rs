@@ -69,11 +69,16 @@ proptest! {
         let per_pixel: Option<Vec<u32>> = (!counts.is_empty() && counts.len() == n * 4).then(|| {
             counts.chunks_exact(4).map(|c| u32::from_le_bytes(c.try_into().unwrap())).collect()
         });
+        // Samples missing from per-pixel counts must be exactly those the worker reports dropped.
+        let shortfall: u64 = per_pixel
+            .as_ref()
+            .map_or(0, |c| c.iter().map(|&k| spp.saturating_sub(k) as u64).sum());
         let good_values = good_len
             && (0..n).all(|i| f(i).iter().all(|v| v.is_finite() && *v >= 0.0))
             && per_pixel.as_ref().is_none_or(|c| {
                 c.iter().enumerate().all(|(i, &k)| k <= spp && (k > 0 || f(i).iter().all(|v| *v == 0.0)))
-            });
+            })
+            && shortfall == nonfinite;
         match r {
             Ok(c) => {
                 prop_assert!(good_values, "accepted a bad payload");
@@ -83,8 +88,7 @@ proptest! {
                 }
             }
             Err(Refusal::Malformed { job: 7, .. }) => {
-                // Refusing a good payload is allowed only for the worker's own non-finite report.
-                prop_assert!(!good_values || nonfinite > 0, "refused a good payload");
+                prop_assert!(!good_values, "refused a good payload");
             }
             Err(e) => prop_assert!(false, "unexpected refusal {e}"),
         }
