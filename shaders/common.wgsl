@@ -147,10 +147,13 @@ struct Punctual {
 }
 
 struct Pixel {
+    // Index into the scene's frame range (for the per-frame arrays).
     frame: u32,
     x: u32,
     y: u32,
-    pad: u32,
+    // The pixel's sequence seed, hash of (run seed, absolute frame, x, y), computed on the host
+    // (`sampler::pixel_seed`): a sample never depends on which frame range carried it.
+    seed: u32,
 }
 
 // ---- queue payloads (one struct per queue) ----
@@ -291,20 +294,38 @@ fn to_unit(x: vec4<u32>) -> vec4<f32> {
     return vec4<f32>(x >> vec4<u32>(8u)) * (1.0 / 16777216.0);
 }
 
-// Sample `index` of the 4-D group `group` of the pixel sequence `pixel_seed`.
-fn sample4(pixel_seed: u32, group: u32, index: u32) -> vec4<f32> {
+// Sample `index` of the 4-D group `group` of the pixel sequence `pixel_seed`, as 32-bit fixed point.
+fn sample4_bits(pixel_seed: u32, group: u32, index: u32) -> vec4<u32> {
     let seed = hash_combine(pixel_seed, group);
     let s = sobol4(nested_uniform_scramble(index, seed));
-    return to_unit(vec4<u32>(
+    return vec4<u32>(
         nested_uniform_scramble(s.x, hash_combine(seed, 1u)),
         nested_uniform_scramble(s.y, hash_combine(seed, 2u)),
         nested_uniform_scramble(s.z, hash_combine(seed, 3u)),
         nested_uniform_scramble(s.w, hash_combine(seed, 4u)),
-    ));
+    );
+}
+
+fn sample4(pixel_seed: u32, group: u32, index: u32) -> vec4<f32> {
+    return to_unit(sample4_bits(pixel_seed, group, index));
+}
+
+// High 32 bits of the 64-bit product a·b: floor(a·b / 2^32), exact.
+fn mul_hi(a: u32, b: u32) -> u32 {
+    let a_lo = a & 0xffffu;
+    let a_hi = a >> 16u;
+    let b_lo = b & 0xffffu;
+    let b_hi = b >> 16u;
+    let lo_lo = a_lo * b_lo;
+    let hi_lo = a_hi * b_lo;
+    let lo_hi = a_lo * b_hi;
+    // At most (2^16 − 1)² + 2·(2^16 − 1) = 2^32 − 1: no overflow.
+    let mid = (lo_lo >> 16u) + (hi_lo & 0xffffu) + lo_hi;
+    return a_hi * b_hi + (hi_lo >> 16u) + (mid >> 16u);
 }
 
 fn pixel_seed(px: Pixel) -> u32 {
-    return hash_combine(hash_combine(hash_combine(hash_u32(params.seed), px.frame), px.x), px.y);
+    return px.seed;
 }
 
 // Dimension groups: 0 = film; vertex k (k >= 1) uses 2k - 1 for the BSDF and 2k for the light.

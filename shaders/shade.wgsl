@@ -49,10 +49,25 @@ fn emitted(m: Material, uv: vec2<f32>) -> vec3<f32> {
     return e;
 }
 
+// a² / (a² + b²) for the pdfs a (the strategy taken) and b, computed from their ratio: the squares of a
+// grazing-angle pdf (1e20 and more) overflow to inf and the quotient to NaN, which dropped the sample.
 fn power_heuristic(a: f32, b: f32) -> f32 {
-    let a2 = a * a;
-    let b2 = b * b;
-    return select(a2 / (a2 + b2), 1.0, a2 + b2 == 0.0 && a > 0.0);
+    if (!(a > 0.0)) {
+        return 0.0;
+    }
+    if (!(b > 0.0)) {
+        return 1.0;
+    }
+    if (a == b) {
+        return 0.5; // also both infinite
+    }
+    if (a > b) {
+        let r = b / a;
+        return 1.0 / (1.0 + r * r);
+    }
+    let r = a / b;
+    let r2 = r * r;
+    return r2 / (1.0 + r2);
 }
 
 // ---- BSDF: two-sided Lambert, or glTF metallic-roughness (Lambert + GGX, Smith height-correlated) ----
@@ -190,19 +205,25 @@ struct LightSample {
     origin_target: vec3<f32>,
 }
 
-fn pick_light(u: f32) -> vec2<f32> {
+// Alias-table pick: the bin from all 32 bits of `bin_bits` (floor(bits·n / 2^32), exact, so every bin is
+// equally likely to within n / 2^32 for any n), the coin from its own dimension. (Reusing the fraction
+// of a 24-bit u·n left 24 − log2(n) bits for the coin: from ~10⁴ lights the pick probability was no
+// longer the stored pmf, and NEE was biased.)
+fn pick_light(bin_bits: u32, coin: f32) -> vec2<f32> {
     let n = params.n_lights;
-    let x = u * f32(n);
-    let i = min(u32(x), n - 1u);
+    let i = min(mul_hi(bin_bits, n), n - 1u);
     let e = alias_table[i];
-    let chosen = select(e.alias_index, i, x - f32(i) < e.q);
+    let chosen = select(e.alias_index, i, coin < e.q);
     return vec2<f32>(bitcast<f32>(chosen), alias_table[chosen].pmf);
 }
 
-// Samples a light for the point p (frame-local frame index `frame`). weight = 0 when nothing to add.
-fn sample_light(frame: u32, p: vec3<f32>, u: vec3<f32>) -> LightSample {
+// Samples a light for the point p (frame-local frame index `frame`) with the light group's four
+// dimensions: x picks the light (as bits), y and z place the point, w is the alias coin.
+// weight = 0 when nothing to add.
+fn sample_light(frame: u32, p: vec3<f32>, ub: vec4<u32>) -> LightSample {
     var out = LightSample(vec3<f32>(0.0, 0.0, 1.0), vec3<f32>(0.0), 0.0, 0.0, p);
-    let pick = pick_light(u.x);
+    let u = to_unit(ub);
+    let pick = pick_light(ub.x, u.w);
     let li = bitcast<u32>(pick.x);
     let pmf = pick.y;
     let l = lights[li];
@@ -227,7 +248,9 @@ fn sample_light(frame: u32, p: vec3<f32>, u: vec3<f32>) -> LightSample {
         let m = materials[tri_info[l.index].material];
         out.wi = wi;
         out.pdf = pdf;
-        out.weight = emitted(m, s.uv) / pdf;
+        // A BSDF ray sees a masked or blended emitter only where the stochastic alpha test keeps it
+        // (probability = opacity): light sampling weights its emission by the same opacity.
+        out.weight = emitted(m, s.uv) * opacity(m, s.uv) / pdf;
         // Aim at a point lifted off the light toward us, so the shadow ray stops short of the emitter.
         out.origin_target = offset_ray(s.p, select(-s.ng, s.ng, dot(s.ng, wi) < 0.0));
         out.tmax = 1.0;
@@ -299,8 +322,8 @@ fn shade(@builtin(global_invocation_id) gid: vec3<u32>) {
 
     // Next-event estimation.
     if (params.n_lights > 0u) {
-        let ul = sample4(seed, light_group(vertex), id.sample);
-        let ls = sample_light(px.frame, s.p, ul.xyz);
+        let ul = sample4_bits(seed, light_group(vertex), id.sample);
+        let ls = sample_light(px.frame, s.p, ul);
         if (any(ls.weight > vec3<f32>(0.0))) {
             let e = eval_bsdf(bsdf, ns, wo, ls.wi);
             var w = 1.0;

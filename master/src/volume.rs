@@ -296,15 +296,8 @@ mod tests {
 
     #[test]
     fn first_points_match_scipy() {
-        let path = concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../shared/vectors/sobol3d_unscrambled_first1024.csv"
-        );
-        let text = std::fs::read_to_string(path).unwrap_or_else(|_| {
-            eprintln!("no ../shared/vectors: checking the published first points");
-            "0,0,0,0\n1,0.5,0.5,0.5\n2,0.75,0.25,0.25\n3,0.25,0.75,0.75\n4,0.375,0.375,0.625\n"
-                .into()
-        });
+        // The repository's copy of `../shared/vectors` (fixtures/PROVENANCE.md): all 1024 points, always.
+        let text = include_str!("../../fixtures/sobol3d_unscrambled_first1024.csv");
         let mut n = 0;
         for line in text
             .lines()
@@ -322,7 +315,7 @@ mod tests {
             }
             n += 1;
         }
-        assert!(n >= 5);
+        assert_eq!(n, 1024);
     }
 
     /// Where plain Sobol is already a bijection of the padded grid, the walk is exactly scipy's sequence.

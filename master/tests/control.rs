@@ -188,6 +188,7 @@ where
         code(w.submit_result(v1::SubmitResultRequest::default()).await),
         code(w.heartbeat(v1::HeartbeatRequest::default()).await),
         code(w.leave(v1::LeaveRequest::default()).await),
+        code(w.refuse_job(v1::RefuseJobRequest::default()).await),
         code(w.fetch_scene(v1::FetchSceneRequest::default()).await),
         code(m.progress(v1::ProgressRequest::default()).await),
         code(m.get_frame(v1::FrameRequest::default()).await),
@@ -205,7 +206,7 @@ async fn every_rpc_needs_the_token() {
         .lines()
         .filter(|l| l.trim_start().starts_with("rpc "))
         .count();
-    assert_eq!(rpcs, 8, "the contract has {rpcs} RPCs; `codes` checks 8");
+    assert_eq!(rpcs, 9, "the contract has {rpcs} RPCs; `codes` checks 9");
     let run = start(small("3s"), Timing::default(), None, false).await;
     let wrong = Token::new("wrong-token", "test")
         .unwrap()

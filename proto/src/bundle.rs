@@ -87,37 +87,12 @@ impl Bundle {
     }
 
     pub fn decode(bytes: &[u8]) -> Result<Bundle, BundleError> {
-        let dmg = |m: &str| BundleError::Damaged(m.to_owned());
-        let mut at = 0usize;
-        let mut take = |n: usize| -> Result<&[u8], BundleError> {
-            let end = at.checked_add(n).filter(|&e| e <= bytes.len());
-            let end = end.ok_or_else(|| dmg("truncated"))?;
-            let s = &bytes[at..end];
-            at = end;
-            Ok(s)
-        };
-        if take(8)? != MAGIC {
-            return Err(dmg("not a gridlight scene bundle"));
-        }
-        let count = u32::from_le_bytes(take(4)?.try_into().unwrap());
-        if count > MAX_FILES {
-            return Err(dmg("too many files"));
-        }
-        let mut files = Vec::new();
-        for _ in 0..count {
-            let nl = u32::from_le_bytes(take(4)?.try_into().unwrap()) as usize;
-            let name = std::str::from_utf8(take(nl)?)
-                .map_err(|_| dmg("file name is not UTF-8"))?
-                .to_owned();
-            check_name(&name)?;
-            let len = u64::from_le_bytes(take(8)?.try_into().unwrap());
-            let len = usize::try_from(len).map_err(|_| dmg("file too large"))?;
-            files.push((name, take(len)?.to_vec()));
-        }
-        if take(0).is_ok() && at != bytes.len() {
-            return Err(dmg("trailing bytes"));
-        }
-        Ok(Bundle { files })
+        Ok(Bundle {
+            files: entries(bytes)?
+                .into_iter()
+                .map(|(n, d)| (n.to_owned(), d.to_vec()))
+                .collect(),
+        })
     }
 
     /// The bundle of a glTF scene: the file itself (as its file name) and every relative buffer and
@@ -192,18 +167,65 @@ impl Bundle {
     /// problem, leaving what was written for the caller to remove.
     pub fn unpack_into(&self, dir: &Path) -> Result<(), BundleError> {
         for (name, data) in &self.files {
-            check_name(name)?;
-            let p = dir.join(name);
-            if let Some(parent) = p.parent() {
-                std::fs::create_dir_all(parent).map_err(|source| BundleError::Io {
-                    path: parent.to_path_buf(),
-                    source,
-                })?;
-            }
-            std::fs::write(&p, data).map_err(|source| BundleError::Io { path: p, source })?;
+            write_entry(dir, name, data)?;
         }
         Ok(())
     }
+}
+
+/// The files of an encoded bundle as slices of it: the whole bundle is checked (names, lengths, no
+/// trailing bytes) before anything is returned, and nothing is copied.
+pub fn entries(bytes: &[u8]) -> Result<Vec<(&str, &[u8])>, BundleError> {
+    let dmg = |m: &str| BundleError::Damaged(m.to_owned());
+    let mut at = 0usize;
+    let mut take = |n: usize| -> Result<&[u8], BundleError> {
+        let end = at.checked_add(n).filter(|&e| e <= bytes.len());
+        let end = end.ok_or_else(|| dmg("truncated"))?;
+        let s = &bytes[at..end];
+        at = end;
+        Ok(s)
+    };
+    if take(8)? != MAGIC {
+        return Err(dmg("not a gridlight scene bundle"));
+    }
+    let count = u32::from_le_bytes(take(4)?.try_into().unwrap());
+    if count > MAX_FILES {
+        return Err(dmg("too many files"));
+    }
+    let mut files = Vec::new();
+    for _ in 0..count {
+        let nl = u32::from_le_bytes(take(4)?.try_into().unwrap()) as usize;
+        let name = std::str::from_utf8(take(nl)?).map_err(|_| dmg("file name is not UTF-8"))?;
+        check_name(name)?;
+        let len = u64::from_le_bytes(take(8)?.try_into().unwrap());
+        let len = usize::try_from(len).map_err(|_| dmg("file too large"))?;
+        files.push((name, take(len)?));
+    }
+    if take(0).is_ok() && at != bytes.len() {
+        return Err(dmg("trailing bytes"));
+    }
+    Ok(files)
+}
+
+/// Writes the files of an encoded bundle under `dir` straight from `bytes` (checked whole first, as
+/// [`entries`] does), leaving what was written for the caller to remove on an error.
+pub fn unpack_encoded(bytes: &[u8], dir: &Path) -> Result<(), BundleError> {
+    for (name, data) in entries(bytes)? {
+        write_entry(dir, name, data)?;
+    }
+    Ok(())
+}
+
+fn write_entry(dir: &Path, name: &str, data: &[u8]) -> Result<(), BundleError> {
+    check_name(name)?;
+    let p = dir.join(name);
+    if let Some(parent) = p.parent() {
+        std::fs::create_dir_all(parent).map_err(|source| BundleError::Io {
+            path: parent.to_path_buf(),
+            source,
+        })?;
+    }
+    std::fs::write(&p, data).map_err(|source| BundleError::Io { path: p, source })
 }
 
 /// The JSON of a `.gltf` (the whole file) or a `.glb` (its first chunk).

@@ -9,6 +9,10 @@ use glam::Vec3;
 use crate::layout::GpuBvhNode;
 
 const BINS: usize = 16;
+/// Entries of the kernels' traversal stacks (`BLAS_STACK`, `TLAS_STACK` in `shaders/common.wgsl`; a
+/// test checks them against naga's reading of the WGSL). Trees are built no deeper than these.
+pub const BLAS_STACK: usize = 64;
+pub const TLAS_STACK: usize = 32;
 /// Cost of one node visit relative to one primitive test.
 const TRAVERSAL_COST: f32 = 1.0;
 
@@ -66,21 +70,49 @@ enum Tmp {
     },
 }
 
-/// Builds a tree over `prims` with at most `max_leaf` primitives per leaf (where SAH allows).
-pub fn build(prims: &[Aabb], max_leaf: usize) -> Bvh {
+/// The most primitives a tree of `max_depth` inner levels with `max_leaf` per leaf can hold.
+pub fn max_primitives(max_leaf: usize, max_depth: usize) -> usize {
+    1usize
+        .checked_shl(max_depth as u32)
+        .and_then(|leaves| leaves.checked_mul(max_leaf.max(1)))
+        .unwrap_or(usize::MAX)
+}
+
+/// Inner levels a balanced (median-split) tree needs below a node of `n` primitives.
+fn balanced_levels(n: usize, max_leaf: usize) -> usize {
+    let leaves = n.div_ceil(max_leaf);
+    (usize::BITS - (leaves.max(1) - 1).leading_zeros()) as usize
+}
+
+/// Builds a tree over `prims` with at most `max_leaf` primitives per leaf and at most `max_depth` inner
+/// nodes on any root-to-leaf path, so a traversal stack of `max_depth` entries can never be full.
+///
+/// SAH decides every split while the depth budget allows; a node whose balanced subtree would need all
+/// the budget left is split at its centroid median instead (each such split halves the node, so the
+/// rest of its subtree fits exactly). Degenerate inputs — exponentially spaced primitives, which SAH
+/// peels off a few at a time — thus get a tree the kernels walk correctly instead of a deep one.
+///
+/// Panics if even a balanced tree would be deeper than `max_depth` (more than 2^max_depth · max_leaf
+/// primitives).
+pub fn build(prims: &[Aabb], max_leaf: usize, max_depth: usize) -> Bvh {
     assert!(!prims.is_empty(), "a BVH needs at least one primitive");
     let max_leaf = max_leaf.max(1);
+    assert!(
+        balanced_levels(prims.len(), max_leaf) <= max_depth,
+        "{} primitives cannot fit a tree {max_depth} levels deep",
+        prims.len()
+    );
     let centres: Vec<Vec3> = prims.iter().map(Aabb::centre).collect();
     let mut order: Vec<u32> = (0..prims.len() as u32).collect();
     let mut tmp: Vec<Tmp> = Vec::with_capacity(prims.len() * 2 / max_leaf.max(1) + 1);
-    // Explicit stack of (range start, range end, slot in tmp to fill); slot usize::MAX = the root.
     tmp.push(Tmp::Leaf {
         bounds: Aabb::EMPTY,
         first: 0,
         count: 0,
     });
-    let mut stack = vec![(0usize, prims.len(), 0usize)];
-    while let Some((start, end, slot)) = stack.pop() {
+    // (range start, range end, slot in tmp to fill, inner nodes above it)
+    let mut stack = vec![(0usize, prims.len(), 0usize, 0usize)];
+    while let Some((start, end, slot, above)) = stack.pop() {
         let idx = &mut order[start..end];
         let mut bounds = Aabb::EMPTY;
         let mut cb = Aabb::EMPTY;
@@ -89,22 +121,11 @@ pub fn build(prims: &[Aabb], max_leaf: usize) -> Bvh {
             cb.grow_point(centres[i as usize]);
         }
         let n = idx.len();
-        let split = if n <= 1 {
-            None
+        let budget = max_depth - above;
+        let mid = if n > max_leaf && balanced_levels(n, max_leaf) >= budget {
+            Some(median_split(idx, &centres, &cb))
         } else {
-            find_split(prims, &centres, idx, &bounds, &cb)
-        };
-        let leaf_cost = n as f32;
-        let mid = match split {
-            Some((axis, pos, cost)) if cost < leaf_cost || n > max_leaf => {
-                let mut m = partition(idx, |i| centres[i as usize][axis] < pos);
-                if m == 0 || m == n {
-                    m = n / 2; // all centroids on one side of every bin boundary: split by count
-                }
-                Some(m)
-            }
-            None if n > max_leaf => Some(n / 2), // coincident centroids
-            _ => None,
+            sah_split(prims, &centres, idx, &bounds, &cb, max_leaf)
         };
         match mid {
             None => {
@@ -131,8 +152,8 @@ pub fn build(prims: &[Aabb], max_leaf: usize) -> Bvh {
                     left,
                     right: left + 1,
                 };
-                stack.push((start + m, end, left + 1));
-                stack.push((start, start + m, left));
+                stack.push((start + m, end, left + 1, above + 1));
+                stack.push((start, start + m, left, above + 1));
             }
         }
     }
@@ -140,6 +161,73 @@ pub fn build(prims: &[Aabb], max_leaf: usize) -> Bvh {
         nodes: flatten(&tmp),
         order,
     }
+}
+
+/// Splits `idx` at the median centroid along the widest centroid axis; returns the left count (n / 2).
+fn median_split(idx: &mut [u32], centres: &[Vec3], cb: &Aabb) -> usize {
+    let extent = cb.hi - cb.lo;
+    let axis = if extent.x >= extent.y && extent.x >= extent.z {
+        0
+    } else if extent.y >= extent.z {
+        1
+    } else {
+        2
+    };
+    let m = idx.len() / 2;
+    idx.select_nth_unstable_by(m, |&a, &b| {
+        centres[a as usize][axis].total_cmp(&centres[b as usize][axis])
+    });
+    m
+}
+
+/// The SAH decision for a node: the left count of its split, or `None` to make it a leaf.
+fn sah_split(
+    prims: &[Aabb],
+    centres: &[Vec3],
+    idx: &mut [u32],
+    bounds: &Aabb,
+    cb: &Aabb,
+    max_leaf: usize,
+) -> Option<usize> {
+    let n = idx.len();
+    let split = if n <= 1 {
+        None
+    } else {
+        find_split(prims, centres, idx, bounds, cb)
+    };
+    let leaf_cost = n as f32;
+    match split {
+        Some((axis, pos, cost)) if cost < leaf_cost || n > max_leaf => {
+            let mut m = partition(idx, |i| centres[i as usize][axis] < pos);
+            if m == 0 || m == n {
+                m = n / 2; // all centroids on one side of every bin boundary: split by count
+            }
+            Some(m)
+        }
+        None if n > max_leaf => Some(n / 2), // coincident centroids
+        _ => None,
+    }
+}
+
+/// Inner nodes on the longest root-to-leaf path (the most entries a traversal stack ever holds).
+pub fn depth(bvh: &Bvh) -> usize {
+    depth_of(&bvh.nodes)
+}
+
+/// [`depth`] of flattened nodes.
+pub fn depth_of(nodes: &[GpuBvhNode]) -> usize {
+    let mut max = 0;
+    let mut stack = vec![(0u32, 1usize)];
+    while let Some((i, d)) = stack.pop() {
+        max = max.max(d);
+        let n = &nodes[i as usize];
+        for (child, count) in [(n.a_child, n.a_count), (n.b_child, n.b_count)] {
+            if count == 0 {
+                stack.push((child, d + 1));
+            }
+        }
+    }
+    max
 }
 
 /// Best SAH split over three axes: (axis, centroid position, cost in primitive-test units).
@@ -359,7 +447,7 @@ mod tests {
     fn covers_every_primitive_once() {
         for n in [1, 2, 3, 5, 64, 1000, 20_000] {
             let prims = boxes(n);
-            let bvh = build(&prims, 4);
+            let bvh = build(&prims, 4, BLAS_STACK);
             check(&bvh, &prims);
         }
     }
@@ -373,7 +461,7 @@ mod tests {
             };
             100
         ];
-        let bvh = build(&prims, 4);
+        let bvh = build(&prims, 4, BLAS_STACK);
         check(&bvh, &prims);
         assert!(bvh.nodes.len() > 1);
     }
@@ -382,7 +470,7 @@ mod tests {
     fn sah_beats_a_degenerate_tree() {
         // A SAH tree over scattered boxes costs far less than testing every box.
         let prims = boxes(4096);
-        let bvh = build(&prims, 4);
+        let bvh = build(&prims, 4, BLAS_STACK);
         assert!(
             sah_cost(&bvh) < 4096.0 * 0.05,
             "SAH cost {}",

@@ -597,7 +597,7 @@ impl Renderer {
                 frame: p.frame - self.frames.start,
                 x: p.x,
                 y: p.y,
-                pad: 0,
+                seed: crate::sobol::pixel_seed(self.params.seed, p.frame, p.x, p.y),
             })
             .collect();
         self.queue

@@ -47,34 +47,41 @@ pub fn sample(index: u32, d: usize) -> u32 {
         .fold(0, |acc, k| acc ^ m[d][k])
 }
 
+/// The shaders' integer hash (`hash_u32` in `shaders/common.wgsl`).
+pub fn hash_u32(mut x: u32) -> u32 {
+    x ^= x >> 16;
+    x = x.wrapping_mul(0x7feb_352d);
+    x ^= x >> 15;
+    x = x.wrapping_mul(0x846c_a68b);
+    x ^= x >> 16;
+    x
+}
+
+/// The shaders' `hash_combine`.
+pub fn hash_combine(seed: u32, v: u32) -> u32 {
+    seed ^ (hash_u32(v)
+        .wrapping_add(0x9e37_79b9)
+        .wrapping_add(seed << 6)
+        .wrapping_add(seed >> 2))
+}
+
+/// Seed of pixel (x, y) of *absolute* frame `frame`'s sample sequence. It is computed here, once per
+/// pixel, and handed to the kernels in `Pixel.seed`, so no kernel can key a sequence by the frame's
+/// position inside whatever range a worker happened to build.
+pub fn pixel_seed(seed: u32, frame: u32, x: u32, y: u32) -> u32 {
+    hash_combine(hash_combine(hash_combine(hash_u32(seed), frame), x), y)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// The first 1024 points of scipy's unscrambled 3-D Sobol sequence (Joe–Kuo), when `../shared` exists.
+    /// The first 1024 points of scipy's unscrambled 3-D Sobol sequence (Joe–Kuo), from the repository's
+    /// fixture (a copy of `../shared/vectors`, see `fixtures/PROVENANCE.md`).
     /// scipy enumerates points in Gray-code order, so its point i is our point gray(i).
     #[test]
     fn matches_scipy_vectors() {
-        let path = concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../shared/vectors/sobol3d_unscrambled_first1024.csv"
-        );
-        let Ok(text) = std::fs::read_to_string(path) else {
-            eprintln!("no ../shared/vectors: checking the known first points only");
-            let first = [
-                [0.0, 0.0, 0.0],
-                [0.5, 0.5, 0.5],
-                [0.75, 0.25, 0.25],
-                [0.25, 0.75, 0.75],
-            ];
-            for (i, p) in first.iter().enumerate() {
-                for d in 0..3 {
-                    let g = i as u32 ^ (i as u32 >> 1);
-                    assert_eq!(sample(g, d) as f64 / 2f64.powi(32), p[d]);
-                }
-            }
-            return;
-        };
+        let text = include_str!("../../fixtures/sobol3d_unscrambled_first1024.csv");
         let mut n = 0;
         for line in text
             .lines()

@@ -8,8 +8,6 @@ use crate::bvh::{self, Aabb};
 use crate::layout::*;
 use crate::scene::{AlphaMode, Image, Projection, PunctualLight, Scene, TexRef};
 
-/// Depth beyond which the kernels' traversal stacks could overflow.
-pub const MAX_TREE_DEPTH: usize = 60;
 
 /// Everything uploaded once per scene.
 #[derive(Debug, Default)]
@@ -138,22 +136,6 @@ pub fn alias_table(weights: &[f32]) -> Vec<GpuAliasEntry> {
     out
 }
 
-/// Checks the depth of a tree (so the kernels' fixed stacks cannot overflow).
-fn depth(nodes: &[GpuBvhNode]) -> usize {
-    let mut max = 0;
-    let mut stack = vec![(0u32, 1usize)];
-    while let Some((i, d)) = stack.pop() {
-        max = max.max(d);
-        let n = &nodes[i as usize];
-        for (child, count) in [(n.a_child, n.a_count), (n.b_child, n.b_count)] {
-            if count == 0 {
-                stack.push((child, d + 1));
-            }
-        }
-    }
-    max
-}
-
 pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
     let err = |problem: String| UploadError {
         scene: scene.label.clone(),
@@ -184,13 +166,14 @@ pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
         if boxes.is_empty() {
             continue;
         }
-        let tree = bvh::build(&boxes, 4);
-        if depth(&tree.nodes) > MAX_TREE_DEPTH {
+        if boxes.len() > bvh::max_primitives(4, bvh::BLAS_STACK) {
             return Err(err(format!(
-                "mesh '{}' gives a BVH deeper than {MAX_TREE_DEPTH}",
-                mesh.name
+                "mesh '{}' has more triangles than a tree of depth {} holds",
+                mesh.name,
+                bvh::BLAS_STACK
             )));
         }
+        let tree = bvh::build(&boxes, 4, bvh::BLAS_STACK);
         let offset = range.start as u32;
         a.blas.extend(tree.nodes.iter().map(|n| {
             let mut n = *n;
@@ -373,7 +356,14 @@ pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
                 w
             })
             .collect();
-        let tree = bvh::build(&boxes, 1);
+        if boxes.len() > bvh::max_primitives(1, bvh::TLAS_STACK) {
+            return Err(err(format!(
+                "{} instances are more than a top-level tree of depth {} holds",
+                boxes.len(),
+                bvh::TLAS_STACK
+            )));
+        }
+        let tree = bvh::build(&boxes, 1, bvh::TLAS_STACK);
         let nodes: Vec<GpuBvhNode> = tree
             .nodes
             .iter()
@@ -391,22 +381,36 @@ pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
         if a.tlas_nodes_per_frame == 0 {
             a.tlas_nodes_per_frame = nodes.len() as u32;
         }
-        if nodes.len() as u32 != a.tlas_nodes_per_frame || depth(&nodes) > 30 {
+        if nodes.len() as u32 != a.tlas_nodes_per_frame {
             return Err(err("top-level tree shape changed between frames".into()));
         }
         a.tlas.extend(nodes);
     }
 
     // Lights: every emissive triangle of every instance, then the punctual lights, sampled by power.
+    // The weights come from the scene's reference placements, never from the range's frames, so one
+    // table serves every frame and a light's pick probability is the same whichever range was built.
+    // An emitter's area is its largest over those placements: one that is tiny at t = 0 and grows
+    // later is still sampled. (Any positive weights keep NEE unbiased; these only steer its variance.)
     let mut weights = Vec::new();
     let f0 = &scene.frames[0];
     for (i, inst) in scene.instances.iter().enumerate() {
-        let world = f0.instance_world[i];
+        let mut worlds: Vec<glam::Mat4> = Vec::new();
+        for p in &scene.reference_placements {
+            if !worlds.contains(&p[i]) {
+                worlds.push(p[i]);
+            }
+        }
         for &k in &mesh_emissive[inst.mesh as usize] {
             let t = &a.tris[k as usize];
-            let e1 = world.transform_vector3(t.e1.into());
-            let e2 = world.transform_vector3(t.e2.into());
-            let area = 0.5 * e1.cross(e2).length();
+            let area = worlds
+                .iter()
+                .map(|w| {
+                    let e1 = w.transform_vector3(t.e1.into());
+                    let e2 = w.transform_vector3(t.e2.into());
+                    0.5 * e1.cross(e2).length()
+                })
+                .fold(0.0f32, f32::max);
             let info = &a.tri_info[k as usize];
             let m = &scene.materials[info.material as usize];
             let mut e = Vec3::from(m.emissive);
@@ -431,6 +435,7 @@ pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
         }
     }
     let radius = a.diagonal * 0.5;
+    // Punctual lights keep their kind and intensity in every frame (only their placement moves).
     for (k, l) in f0.lights.iter().enumerate() {
         let (kind, w) = match *l {
             PunctualLight::Point { intensity, .. } => (

@@ -331,3 +331,237 @@ fn bad_batches_are_refused() {
         0
     );
 }
+
+/// Irradiance form factor of the rectangle [x0, x1] × [z0, z1] in the plane y = h, facing down, seen
+/// from the origin of the plane y = 0 facing up (both parallel): the exact corner formula, added up by
+/// superposition (it is odd in each coordinate). A Lambert floor of albedo ρ under such an emitter of
+/// radiance L reflects ρ · L · F.
+fn rect_form_factor(x0: f64, x1: f64, z0: f64, z1: f64, h: f64) -> f64 {
+    let f = |a: f64, b: f64| {
+        let (a, b) = (a / h, b / h);
+        let (sa, sb) = ((1.0 + a * a).sqrt(), (1.0 + b * b).sqrt());
+        (a / sa * (b / sa).atan() + b / sb * (a / sb).atan()) / (2.0 * std::f64::consts::PI)
+    };
+    f(x1, z1) - f(x0, z1) - f(x1, z0) + f(x0, z0)
+}
+
+/// A rectangle at height `h` cut into `cols` × `rows` cells whose widths and depths grow across it (so
+/// the triangles' areas, and their light-selection weights, span a factor ~100), two triangles a cell,
+/// facing down.
+fn emitter_grid(
+    x: (f32, f32),
+    z: (f32, f32),
+    h: f32,
+    cols: usize,
+    rows: usize,
+) -> (Vec<[f32; 3]>, Vec<u32>) {
+    let edges = |lo: f32, hi: f32, n: usize| -> Vec<f32> {
+        // Cell k has width ∝ 1 + 9·(k/n)²: small cells at one end, large at the other.
+        let w: Vec<f64> = (0..n)
+            .map(|k| 1.0 + 9.0 * (k as f64 / n as f64).powi(2))
+            .collect();
+        let total: f64 = w.iter().sum();
+        let mut acc = 0.0;
+        let mut e = vec![lo];
+        for wk in &w[..n - 1] {
+            acc += wk;
+            e.push(lo + (hi - lo) * (acc / total) as f32);
+        }
+        e.push(hi);
+        e
+    };
+    let (xs, zs) = (edges(x.0, x.1, cols), edges(z.0, z.1, rows));
+    let mut p = Vec::new();
+    for &zj in &zs {
+        for &xi in &xs {
+            p.push([xi, h, zj]);
+        }
+    }
+    let at = |i: usize, j: usize| (j * (cols + 1) + i) as u32;
+    let mut idx = Vec::new();
+    for j in 0..rows {
+        for i in 0..cols {
+            let (v00, v10, v01, v11) = (at(i, j), at(i + 1, j), at(i, j + 1), at(i + 1, j + 1));
+            // Both wound so that e1 × e2 points down (−Y): the emitting side faces the floor.
+            idx.extend_from_slice(&[v00, v10, v01, v10, v11, v01]);
+        }
+    }
+    (p, idx)
+}
+
+/// A floor (albedo ρ, y = 0) and what `add` puts above it, seen from `eye` through a 0.01° lens aimed at
+/// the floor's origin, so every pixel sees that one point: the mean over all pixels at depth 2 (direct
+/// light only), with no sample dropped.
+fn floor_point_radiance(
+    name: &str,
+    rho: f32,
+    eye: Vec3,
+    add: impl FnOnce(&mut GltfBuilder),
+) -> f64 {
+    let gpu = gpu();
+    let mut g = GltfBuilder::default();
+    let floor = g.material([rho; 3], [0.0; 3]);
+    let s = 4.0;
+    g.mesh(
+        &[[-s, 0.0, -s], [-s, 0.0, s], [s, 0.0, s], [s, 0.0, -s]],
+        None,
+        &[0, 1, 2, 0, 2, 3],
+        Some(floor),
+    );
+    add(&mut g);
+    let path = g.write(&output_dir(name), "scene.gltf");
+    let mut sp = spec(path, 64, 64, 2);
+    sp.camera = CameraOverride::LookAt(LookAt {
+        eye,
+        target: Vec3::ZERO,
+        up: Vec3::Z,
+        yfov: 0.01,
+    });
+    let scene = Scene::build(&sp).unwrap();
+    let img = render_frame(&gpu, &scene, 0, 64);
+    channel_means(&img)[0]
+}
+
+/// NEE over ~10⁵ emissive triangles of unequal area: the alias table's bin and coin must reproduce the
+/// stored pmf (a coin taken from the fraction of a 24-bit u·n did not, from ~10⁴ lights), so the
+/// estimate matches the exact form factor of the whole rectangle within 0.5 %.
+#[test]
+fn a_hundred_thousand_small_emitters_light_a_point_exactly() {
+    let (rho, le, h) = (0.5f32, 2.0f32, 0.6f32);
+    let (x, z) = ((-1.0f32, 1.5f32), (-0.7f32, 1.2f32));
+    let (cols, rows) = (224, 224);
+    let got = floor_point_radiance("many_emitters", rho, Vec3::new(0.05, 0.3, 0.02), |g| {
+        let m = g.material([0.0; 3], [le; 3]);
+        let (p, i) = emitter_grid(x, z, h, cols, rows);
+        assert!(i.len() / 3 >= 100_000);
+        g.mesh(&p, None, &i, Some(m));
+    });
+    let f = rect_form_factor(x.0 as f64, x.1 as f64, z.0 as f64, z.1 as f64, h as f64);
+    let want = rho as f64 * le as f64 * f;
+    let rel = (got - want).abs() / want;
+    eprintln!("{} triangles: {got:.6} vs exact {want:.6} (relative {rel:.5})", 2 * cols * rows);
+    assert!(rel < 0.005, "mean {got} vs exact {want}: relative error {rel}");
+}
+
+/// A blended emitter lights by its opacity, a masked one by its cut-out (none below the cutoff, all
+/// above): BSDF rays pass through transparent points, so light sampling must weight them the same way.
+#[test]
+fn blended_and_masked_emitters_light_by_their_opacity() {
+    let (rho, le, h) = (0.5f32, 3.0f32, 0.5f32);
+    let (x, z) = ((-0.8f32, 0.6f32), (-0.5f32, 0.9f32));
+    let f = rect_form_factor(x.0 as f64, x.1 as f64, z.0 as f64, z.1 as f64, h as f64);
+    let opaque = rho as f64 * le as f64 * f;
+    for (mode, alpha, opacity) in [("BLEND", 0.4f32, 0.4f64), ("MASK", 0.3, 0.0), ("MASK", 0.7, 1.0)] {
+        let got = floor_point_radiance("alpha_emitters", rho, Vec3::new(0.05, 0.3, 0.02), |g| {
+            let m = g.material([0.8; 3], [le; 3]);
+            g.materials[m]["alphaMode"] = json!(mode);
+            g.materials[m]["alphaCutoff"] = json!(0.5);
+            g.materials[m]["pbrMetallicRoughness"]["baseColorFactor"] = json!([0.8, 0.8, 0.8, alpha]);
+            let (p, i) = emitter_grid(x, z, h, 8, 8);
+            g.mesh(&p, None, &i, Some(m));
+        });
+        let want = opaque * opacity;
+        eprintln!("{mode} alpha {alpha}: {got:.6} vs {want:.6}");
+        assert!(
+            (got - want).abs() <= 0.005 * opaque,
+            "{mode} with alpha {alpha}: {got} vs {want} (fully opaque: {opaque})"
+        );
+    }
+}
+
+/// A tiny, very bright emitter: its light pdf (~10²⁰) squared overflows f32, and the power heuristic
+/// computed from squares gave NaN, so every light sample of it was lost (and BSDF rays never find it).
+/// Its light must arrive as the point-source answer L·A·cos·cos / r².
+#[test]
+fn a_tiny_bright_emitter_is_not_lost_to_the_power_heuristic() {
+    let (rho, a) = (0.5f32, 2e-10f32);
+    let (le, h) = (1e20f32, 1.0f32);
+    let got = floor_point_radiance("tiny_emitter", rho, Vec3::new(0.3, 0.4, 0.0), |g| {
+        let m = g.material([0.0; 3], [le; 3]);
+        // e1 × e2 points down: emits toward the floor.
+        g.mesh(&[[0.0, h, 0.0], [a, h, 0.0], [0.0, h, a]], None, &[0, 1, 2], Some(m));
+    });
+    let area = 0.5 * (a as f64) * (a as f64);
+    let want = rho as f64 / std::f64::consts::PI * le as f64 * area / (h as f64 * h as f64);
+    let rel = (got - want).abs() / want;
+    eprintln!("tiny emitter: {got:.6e} vs {want:.6e} (relative {rel:.5})");
+    assert!(rel < 0.005, "{got} vs {want}");
+}
+
+/// A sample is a pure function of (scene, absolute frame, pixel, sample index, seed): the same frame
+/// rendered from scenes built for different frame ranges is bit-identical. The scene has what a range
+/// could leak into: an animated emitter (light-selection weights), a moving point light, moving
+/// geometry (bounds, hence ray epsilons and the directional light's power) and no camera (the
+/// automatic camera is framed from the bounds).
+#[test]
+fn a_sample_does_not_depend_on_the_frame_range() {
+    let gpu = gpu();
+    let mut g = GltfBuilder::default();
+    let grey = g.material([0.6; 3], [0.0; 3]);
+    let glow = g.material([0.2; 3], [4.0, 3.0, 2.0]);
+    g.mesh(
+        &[[-2.0, 0.0, -2.0], [-2.0, 0.0, 2.0], [2.0, 0.0, 2.0], [2.0, 0.0, -2.0]],
+        None,
+        &[0, 1, 2, 0, 2, 3],
+        Some(grey),
+    );
+    let (p, i) = sphere(0.3, 8, 16, false);
+    let ball = g.mesh(&p, None, &i, Some(glow));
+    g.animate(ball, "translation", &[0.0, 0.25, 0.5], &[[-1.0, 0.5, 0.0], [0.0, 1.5, 0.5], [1.2, 0.4, -0.5]]);
+    g.animate(ball, "scale", &[0.0, 0.5], &[[0.5; 3], [2.0; 3]]);
+    let (p, i) = sphere(0.2, 6, 12, false);
+    let rock = g.mesh(&p, None, &i, Some(grey));
+    g.animate(rock, "translation", &[0.1, 0.4], &[[0.5, 0.2, 0.5], [-0.5, 2.5, -1.0]]);
+    g.lights.push(json!({"type": "point", "color": [1.0, 0.9, 0.8], "intensity": 3.0}));
+    g.nodes.push(json!({"translation": [0.0, 2.0, 1.0], "extensions": {"KHR_lights_punctual": {"light": 0}}}));
+    let lamp = g.nodes.len() - 1;
+    g.animate(lamp, "translation", &[0.0, 0.5], &[[0.0, 2.0, 1.0], [1.0, 1.0, -1.0]]);
+    g.lights.push(json!({"type": "directional", "color": [0.3, 0.3, 0.4], "intensity": 1.0}));
+    g.nodes.push(json!({"rotation": glam::Quat::from_rotation_x(-1.0).to_array(), "extensions": {"KHR_lights_punctual": {"light": 1}}}));
+    let file = g.write(&output_dir("range_invariance"), "animated.gltf");
+    let settings = RenderSettings {
+        width: 24,
+        height: 18,
+        max_depth: 5,
+        materials: MaterialMode::Pbr,
+        seed: 7,
+    };
+    let frame_of = |source: SceneSource, range: std::ops::Range<u32>, f: u32| {
+        let mut s = SceneSpec::new(source, range, settings.clone());
+        s.env = [0.05, 0.05, 0.1];
+        let scene = Scene::build(&s).unwrap();
+        let mut r = Renderer::new(&gpu.device, &gpu.queue, &scene).unwrap();
+        let pixels: Vec<PixelRef> = (0..settings.height)
+            .flat_map(|y| (0..settings.width).map(move |x| PixelRef { frame: f, x, y }))
+            .collect();
+        let res = r
+            .render(&PixelBatch {
+                pixels,
+                first_sample: 3,
+                spp: 4,
+            })
+            .unwrap();
+        res.sums
+            .iter()
+            .map(|s| s.map(f32::to_bits))
+            .collect::<Vec<_>>()
+    };
+    for (source, f, ranges) in [
+        (SceneSource::File(file.clone()), 5, vec![0..12, 5..6, 3..9, 4..40]),
+        (SceneSource::File(file.clone()), 9, vec![9..10, 0..12, 8..11]),
+        // The issue's own case: builtin:cornell, frame 1 of 0..3 and of 1..2.
+        (SceneSource::Cornell, 1, vec![0..3, 1..2]),
+    ] {
+        let first = frame_of(source.clone(), ranges[0].clone(), f);
+        assert!(first.iter().any(|s| s[0] != 0), "frame {f} rendered something");
+        for r in &ranges[1..] {
+            let other = frame_of(source.clone(), r.clone(), f);
+            let differ = first.iter().zip(&other).filter(|(a, b)| a != b).count();
+            assert_eq!(
+                differ, 0,
+                "{source:?}: frame {f} built for {:?} and for {r:?} differs in {differ} pixels",
+                ranges[0]
+            );
+        }
+    }
+}

@@ -192,8 +192,7 @@ fn builtin_cornell_is_the_published_box_with_a_dolly() {
 /// All shared scenes load, with warnings for what is ignored; the 100k-triangle city in seconds.
 #[test]
 fn shared_scenes_load() {
-    let Some(shared) = shared() else {
-        eprintln!("../shared is absent");
+    let Some(shared) = shared("shared_scenes_load") else {
         return;
     };
     let scenes = [

@@ -1,6 +1,11 @@
-//! Every Mitsuba 3 reference in `../shared/reference` (when present), rendered in lambert mode at 256 spp:
-//! RMSE within 1.1 × what an independent 256-spp Mitsuba render reaches (`noise.md`), per-channel means
-//! within 0.5 %. Failures leave actual/expected/diff PNGs in the test's output folder.
+//! Every Mitsuba 3 reference in `../shared/reference`, rendered in lambert mode at 256 spp. The RMSE
+//! against the reference must stay within 1.3 × what noise alone explains: gridlight's own 256-spp noise,
+//! measured seed to seed (two renders, σ = RMSE(a, b) / √2), and the reference's residual noise (its
+//! spp, scaled from the independent-sampler figures in `noise.md`). That bound sits near what gridlight
+//! reaches — about a fifth of Mitsuba's independent-sampler noise on the Cornell box — so an error that
+//! doubles fails, where the old bound (1.1 × independent noise) let a 5 × error pass. Per-channel means
+//! within 0.5 %. Failures leave actual/expected/diff PNGs in the test's output folder. Under `CI=true`
+//! a missing `../shared` fails the test.
 
 mod common;
 
@@ -62,6 +67,12 @@ const REFERENCES: &[Reference] = &[
     },
 ];
 
+/// The reference's spp, from its file name (`…_8192spp.exr`).
+fn reference_spp(file: &str) -> f64 {
+    let stem = file.trim_end_matches("spp.exr");
+    stem[stem.rfind('_').unwrap() + 1..].parse().unwrap()
+}
+
 /// The 256-spp RMSE of an independent Mitsuba render, from `noise.md`'s table.
 fn noise_256(noise_md: &str, file: &str) -> f64 {
     noise_md
@@ -76,8 +87,7 @@ fn noise_256(noise_md: &str, file: &str) -> f64 {
 
 #[test]
 fn matches_mitsuba_references() {
-    let Some(shared) = shared() else {
-        eprintln!("../shared is absent: no references to compare with");
+    let Some(shared) = shared("matches_mitsuba_references") else {
         return;
     };
     let gpu = gpu();
@@ -112,12 +122,21 @@ fn matches_mitsuba_references() {
         let t = std::time::Instant::now();
         let actual = render_frame(&gpu, &scene, 0, 256);
         let secs = t.elapsed().as_secs_f64();
+        spec.settings.seed = 1;
+        let other = render_frame(&gpu, &Scene::build(&spec).unwrap(), 0, 256);
+        let own = rmse(&actual, &other) / 2f64.sqrt();
         let e = rmse(&actual, &expected);
-        let bound = 1.1 * noise_256(&noise_md, r.file);
+        // noise.md's 256-spp figure holds Mitsuba's independent noise plus the reference's own; the
+        // reference, rendered the same way at N spp, keeps the 256/N share of it.
+        let ref_spp = reference_spp(r.file);
+        let independent = noise_256(&noise_md, r.file);
+        let share = 256.0 / ref_spp;
+        let ref_noise = independent * (share / (1.0 + share)).sqrt();
+        let bound = 1.3 * (own * own + ref_noise * ref_noise).sqrt();
         let (ma, mb) = (channel_means(&actual), channel_means(&expected));
         let rel: Vec<f64> = (0..3).map(|c| (ma[c] - mb[c]) / mb[c]).collect();
         eprintln!(
-            "{}: RMSE {e:.5} (bound {bound:.5}), means {ma:.4?} vs {mb:.4?} (relative {rel:+.4?}), {secs:.1} s",
+            "{}: RMSE {e:.5} (bound {bound:.5}: own noise {own:.5}, reference noise {ref_noise:.5}; Mitsuba independent {independent:.5}), means {ma:.4?} vs {mb:.4?} (relative {rel:+.4?}), {secs:.1} s",
             r.file
         );
         if e > bound || rel.iter().any(|d| d.abs() > 0.005) {

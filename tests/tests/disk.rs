@@ -130,6 +130,17 @@ fn a_folder_the_master_may_not_write_is_a_clear_error() {
         use std::os::unix::process::CommandExt;
         std::fs::set_permissions(d.path(), std::fs::Permissions::from_mode(0o755)).unwrap();
         std::fs::set_permissions(&tok, std::fs::Permissions::from_mode(0o644)).unwrap();
+        // nobody may not reach the checkout (a clone in root's home or a 0700 temporary folder): it
+        // runs a copy of the binary placed in this world-readable folder instead.
+        let master = d.path().join("gridlight-master");
+        std::fs::copy(bin("gridlight-master"), &master).unwrap();
+        std::fs::set_permissions(&master, std::fs::Permissions::from_mode(0o755)).unwrap();
+        let args: Vec<_> = c.get_args().map(|a| a.to_owned()).collect();
+        c = Command::new(&master);
+        c.args(args)
+            .env_remove("RUST_BACKTRACE")
+            .stdout(Stdio::null())
+            .current_dir(d.path());
         c.uid(65534).gid(65534);
     } else {
         use std::os::unix::fs::PermissionsExt;
@@ -218,9 +229,12 @@ fn a_disk_that_fills_while_outputs_are_written_keeps_the_results_for_resume() {
     let d = tempfile::tempdir().unwrap();
     let tok = token(d.path());
     let Some(disk) = Tmpfs::mount(&d.path().join("disk"), "1600k") else {
-        eprintln!(
-            "SKIPPED: filling a disk needs a small tmpfs, and mounting one needs root (CI runs as root)"
-        );
+        // CI runs as root and must run this; elsewhere say so loudly rather than pass.
+        let why = "filling a disk needs a small tmpfs, and mounting one needs root";
+        if std::env::var("CI").is_ok_and(|v| v == "true") {
+            panic!("{why}: under CI=true this test must run (is CI not root?)");
+        }
+        eprintln!("DID NOT RUN: {why}");
         return;
     };
     let out = d.path().join("disk/out");

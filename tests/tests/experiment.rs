@@ -94,6 +94,16 @@ fn check_chart(dir: &Path, stem: &str, svg_must_name: &str) {
     );
 }
 
+/// The accounting of one run of an experiment, recounted from its own output files (every frame's spp
+/// channel against the summary's samples_accepted, no pixel above the passes handed out), not taken
+/// from the flags the experiment computed for itself — which must then agree.
+fn recount(run: &Value) {
+    let dir = Path::new(run["dir"].as_str().expect("a run's dir"));
+    gridlight_tests::check_counts(dir);
+    assert_eq!(run["samples_conserved"], true, "{}", dir.display());
+    assert_eq!(run["within_passes"], true, "{}", dir.display());
+}
+
 #[test]
 fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
@@ -154,8 +164,7 @@ fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
 
     let results = json(&a.join("results.json"));
     for r in results["table2"].as_array().unwrap() {
-        assert_eq!(r["samples_conserved"], true, "{}", r["dir"]);
-        assert_eq!(r["within_passes"], true, "{}", r["dir"]);
+        recount(r);
         assert_eq!(r["summary"]["clock"], "virtual");
         // No result is taken after the virtual deadline.
         assert!(r["summary"]["overshoot_s"].as_f64().unwrap() <= 1e-9);
@@ -209,9 +218,13 @@ fn stress_scenarios_finish_with_their_samples_accounted_for() {
     let rows = json(&out.join("stress.json"));
     let rows = rows.as_array().unwrap();
     assert_eq!(rows.len(), 12, "6 scenarios × 2 methods");
+    let runs = json(&out.join("results.json"));
+    let runs = runs["stress"].as_array().unwrap();
+    assert_eq!(runs.len(), 12);
+    for r in runs {
+        recount(r);
+    }
     for r in rows {
-        assert_eq!(r["samples_conserved"], true, "{r}");
-        assert_eq!(r["within_passes"], true, "{r}");
         assert!(r["overshoot_s"].as_f64().unwrap() <= 1e-9, "{r}");
     }
     let get = |sc: &str, m: &str| {
@@ -287,8 +300,7 @@ fn the_wall_clock_grid_runs_real_workers_to_the_deadline() {
     let results = json(&out.join("results.json"));
     let r = &results["table2"][0];
     assert_eq!(r["summary"]["clock"], "wall");
-    assert_eq!(r["samples_conserved"], true);
-    assert_eq!(r["within_passes"], true);
+    recount(r);
     // The outputs are ready by the deadline, give or take 1 % of it.
     let over = r["summary"]["overshoot_s"].as_f64().unwrap();
     assert!(over <= 0.08, "outputs {over} s after the deadline");

@@ -80,7 +80,7 @@ fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
     let reference = tmp.path().join("ref");
     render(&reference, 256, 1);
     let deadline = 10.0;
-    for (method, faults) in [("mqs", "nf"), ("etpf", "rf50")] {
+    for (method, faults) in [("mqs", "nf"), ("mqs", "rf50"), ("etpf", "rf50")] {
         let out = tmp.path().join(format!("{method}-{faults}"));
         let t = Instant::now();
         let st = Command::new(bin("gridlight-master"))
@@ -118,7 +118,7 @@ fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
         // The calibration: a plain render at the run's mean spp, so the band barely depends on how
         // fast the error falls with spp (scrambled Sobol beats 1/√s by a margin that varies with s).
         let c = s["mean_spp"].as_f64().unwrap().round().max(1.0);
-        let dir = tmp.path().join(format!("calib-{method}"));
+        let dir = tmp.path().join(format!("calib-{method}-{faults}"));
         render(&dir, c as u32, 2);
         let e_c: Vec<f64> = (0..12)
             .map(|f| rmse(&frame(&dir, f), &frame(&reference, f)))
@@ -196,7 +196,7 @@ fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
             let band = 4.0 * (0.25 / n).sqrt(); // four standard deviations of Bin(n, ½) / n
             let jobs = rej as f64 / n;
             eprintln!(
-                "etpf/rf50: {rej} of {n} results rejected ({jobs:.3}, band ±{band:.3}); samples {:.3}",
+                "{method}/rf50: {rej} of {n} results rejected ({jobs:.3}, band ±{band:.3}); samples {:.3}",
                 r / (a + r)
             );
             assert!(
@@ -208,6 +208,15 @@ fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
                 "RF50 rejected {:.3} of the samples",
                 r / (a + r)
             );
+            if method == "mqs" {
+                // MQS's jobs are alike in size: the samples follow the results (RF25 or RF75 would
+                // land well outside).
+                assert!(
+                    (r / (a + r) - 0.5).abs() <= band + 0.05,
+                    "MQS-RF50 rejected {:.3} of the samples",
+                    r / (a + r)
+                );
+            }
         }
     }
 }

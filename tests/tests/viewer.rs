@@ -358,8 +358,9 @@ fn run_with_view_opens_the_viewer_on_its_own_run() {
     std::fs::write(
         &script,
         format!(
-            "#!/bin/sh\necho \"$@\" > {args}\n[ -n \"$GRIDLIGHT_TOKEN\" ] && echo token >> {args}\nexec {viewer} \"$@\" --frame 1 --screenshot {png}\n",
+            "#!/bin/sh\necho \"$@\" > {args}\nprintf %s \"$GRIDLIGHT_TOKEN\" > {secret}\nexec {viewer} \"$@\" --frame 1 --screenshot {png}\n",
             args = d.path().join("args").display(),
+            secret = d.path().join("secret").display(),
             viewer = bin("gridlight-viewer").display(),
             png = png.display()
         ),
@@ -371,6 +372,24 @@ fn run_with_view_opens_the_viewer_on_its_own_run() {
         .status()
         .unwrap();
     let out = d.path().join("out");
+    // Every command line on the machine while the run goes (the master's workers and viewer among
+    // them), to look for the secret in afterwards.
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let watcher = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let mut seen = std::collections::BTreeSet::new();
+            while !stop.load(std::sync::atomic::Ordering::SeqCst) {
+                for e in std::fs::read_dir("/proc").unwrap().flatten() {
+                    if let Ok(c) = std::fs::read(e.path().join("cmdline")) {
+                        seen.insert(String::from_utf8_lossy(&c).replace('\0', " "));
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            seen
+        })
+    };
     let o = under_x(
         Command::new(bin("gridlight-master"))
             .args([
@@ -381,18 +400,49 @@ fn run_with_view_opens_the_viewer_on_its_own_run() {
             .env("GRIDLIGHT_VIEWER", &script),
         Duration::from_secs(90),
     );
+    stop.store(true, std::sync::atomic::Ordering::SeqCst);
+    let command_lines = watcher.join().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // The run's secret, as the viewer received it in its environment.
+    let secret = std::fs::read_to_string(d.path().join("secret")).unwrap();
+    assert!(
+        secret.len() >= 16,
+        "the token did not reach the viewer (got {} characters)",
+        secret.len()
+    );
+    let viewer_line = command_lines
+        .iter()
+        .any(|l| l.contains("gridlight-viewer") && l.contains("--master"));
+    let worker_line = command_lines
+        .iter()
+        .any(|l| l.contains("gridlight-worker") && l.contains("connect"));
+    assert!(
+        viewer_line && worker_line,
+        "the watch saw the viewer ({viewer_line}) and a worker ({worker_line})"
+    );
+    for l in &command_lines {
+        assert!(!l.contains(&secret), "the token is on a command line: {l}");
+    }
+    let mut logs = vec![
+        String::from_utf8_lossy(&o.stdout).to_string(),
+        String::from_utf8_lossy(&o.stderr).to_string(),
+    ];
+    for e in std::fs::read_dir(out.join("logs")).unwrap().flatten() {
+        logs.push(std::fs::read_to_string(e.path()).unwrap());
+    }
+    for (i, log) in logs.iter().enumerate() {
+        assert!(log.lines().count() > 0 || i == 0, "log {i} is empty");
+        for line in log.lines() {
+            assert!(!line.contains(&secret), "the token is in a log line: {line}");
+        }
+    }
     let args = std::fs::read_to_string(d.path().join("args")).unwrap();
     assert!(args.starts_with("--master http://127.0.0.1:"), "{args}");
     assert!(
         args.contains(&format!("--outputs {}", out.display())),
         "{args}"
     );
-    assert!(
-        args.contains("token"),
-        "the token did not reach the viewer: {args}"
-    );
-    assert!(!args.contains("GRIDLIGHT_TOKEN"));
+    assert!(!args.contains(&secret), "the token is in the viewer's arguments: {args}");
     // xvfb-run returns when the master does; the viewer may still be writing.
     let t = Instant::now();
     while !png.exists() && t.elapsed() < Duration::from_secs(30) {

@@ -113,6 +113,8 @@ pub struct Counters {
     pub accepted: u64,
     pub rejected: u64,
     pub lost: u64,
+    /// Jobs their worker could not render (their samples are in `lost`).
+    pub refused_jobs: u64,
 }
 
 /// What the reaper found.
@@ -263,6 +265,16 @@ impl Coordinator {
         Ok(())
     }
 
+    /// The worker cannot render its job `job_id`: the lease ends now and its samples are lost, exactly
+    /// as if it had expired (MQS needs no retry).
+    pub fn refuse(&mut self, session: u64, worker: u64, job_id: u64) -> Result<(), Refusal> {
+        self.check_worker(session, worker)?;
+        self.lease_of(worker, job_id)?;
+        self.lose(job_id);
+        self.counters.refused_jobs += 1;
+        Ok(())
+    }
+
     fn drop_worker(&mut self, worker: u64) -> usize {
         self.workers.remove(&worker);
         self.sched.forget(worker);
@@ -399,10 +411,8 @@ impl Coordinator {
             counts,
         };
         self.counters.accepted += samples;
-        // frame = index / (W·H) for every pixel: by a multiply instead of a divide (exact for 32-bit
-        // indices, which every volume has: see Volume::new).
-        let m = (1u128 << 64) / self.frame_pixels as u128 + 1;
-        let frame = |p: u64| ((m * p as u128) >> 64) as usize;
+        let divide = FrameOf::new(self.frame_pixels);
+        let frame = |p: u64| divide.frame(p);
         // One loop per count kind: the hot case (spp each) has no per-pixel branch.
         match &batch.counts {
             Counts::Each(c) => {
@@ -566,8 +576,29 @@ pub fn check_payload(
     Ok(counts)
 }
 
+/// frame = index / (W·H) by a multiply and a shift instead of a divide, for every pixel of every
+/// accepted result (exact for 32-bit indices, which every volume has: see Volume::new).
+#[derive(Clone, Copy, Debug)]
+struct FrameOf {
+    m: u128,
+}
+
+impl FrameOf {
+    fn new(frame_pixels: u64) -> FrameOf {
+        FrameOf {
+            m: (1u128 << 64) / frame_pixels.max(1) as u128 + 1,
+        }
+    }
+
+    fn frame(&self, index: u64) -> usize {
+        ((self.m * index as u128) >> 64) as usize
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    use super::FrameOf;
+
     /// The multiply-shift frame index equals the division for every 32-bit index edge.
     #[test]
     fn frame_by_multiplication_is_exact() {
@@ -581,7 +612,7 @@ mod tests {
             1 << 20,
             (1 << 32) - 1,
         ] {
-            let m = (1u128 << 64) / d as u128 + 1;
+            let f = FrameOf::new(d);
             for p in [
                 0u64,
                 1,
@@ -595,7 +626,7 @@ mod tests {
             .into_iter()
             .filter(|&p| p < 1 << 32)
             {
-                assert_eq!(((m * p as u128) >> 64) as u64, p / d, "{p} / {d}");
+                assert_eq!(f.frame(p) as u64, p / d, "{p} / {d}");
             }
         }
     }

@@ -316,6 +316,31 @@ impl worker_server::Worker for WorkerSvc {
             .map_err(|e| e.status())?;
         Ok(Response::new(v1::LeaveReply {}))
     }
+
+    async fn refuse_job(&self, req: Request<v1::RefuseJobRequest>) -> Res<v1::RefuseJobReply> {
+        let r = req.into_inner();
+        // The reason is the worker's words: kept short and on one line in the log.
+        let reason: String = r
+            .reason
+            .chars()
+            .take(1024)
+            .map(|c| if c.is_control() { ' ' } else { c })
+            .collect();
+        if self.0.grid.is_some() {
+            self.check_real(r.session, r.worker_id)?;
+            self.0.grid().expect("checked").refuse(r.job_id)?;
+        } else {
+            self.0
+                .coord()
+                .refuse(r.session, r.worker_id, r.job_id)
+                .map_err(|e| e.status())?;
+        }
+        eprintln!(
+            "worker {} could not render job {} (its samples are lost): {reason}",
+            r.worker_id, r.job_id
+        );
+        Ok(Response::new(v1::RefuseJobReply {}))
+    }
 }
 
 impl WorkerSvc {
@@ -533,6 +558,7 @@ impl Server {
             accepted: st.samples_accepted,
             rejected: st.samples_rejected,
             lost: st.samples_lost,
+            refused_jobs: 0,
         };
         let mut session_bytes = [0u8; 8];
         getrandom::fill(&mut session_bytes)

@@ -311,6 +311,20 @@ impl VirtualGrid {
     }
 
     /// The real worker's result: checked now, queued to arrive when its virtual worker would finish.
+    /// The real worker could not render the job: its virtual worker is free again and the lease runs
+    /// out (lost), as for a malformed result.
+    pub fn refuse(&mut self, job_id: u64) -> Result<(), Status> {
+        let Some(job) = self.rendering.take_if(|j| j.job_id == job_id) else {
+            return Err(Status::not_found(format!(
+                "job {job_id} is not the job being rendered"
+            )));
+        };
+        let w = &mut self.workers[job.vw];
+        w.busy = false;
+        w.free_at = job.issued_at;
+        Ok(())
+    }
+
     pub fn submit(&mut self, r: v1::SubmitResultRequest) -> Result<(), Status> {
         let Some(job) = self.rendering.take_if(|j| j.job_id == r.job_id) else {
             return Err(Status::not_found(format!(

@@ -279,6 +279,11 @@ pub struct Scene {
     pub first_frame: u32,
     /// One entry per frame of the range, starting at `first_frame`.
     pub frames: Vec<FrameState>,
+    /// Instance transforms at the animation's own times (t = 0 and its key times, at most
+    /// [`MAX_REFERENCE_PLACEMENTS`]), never at the rendered range's: whatever is derived from the scene
+    /// as a whole (bounds, light-selection weights, the automatic camera) comes from these, so it is the
+    /// same whichever frame range a worker built.
+    pub reference_placements: Vec<Vec<Mat4>>,
     pub env: [f32; 3],
     pub settings: RenderSettings,
     /// Features seen and ignored (skins, morph targets, unsupported extensions…), each once.
@@ -289,6 +294,8 @@ pub struct Scene {
 pub const MAX_TRIANGLES: usize = 1 << 26;
 pub const MAX_IMAGE_SIDE: u32 = 16384;
 pub const MAX_FRAMES: u32 = 1 << 20;
+/// How many of the animation's key times [`Scene::reference_placements`] samples.
+pub const MAX_REFERENCE_PLACEMENTS: usize = 64;
 
 impl Scene {
     /// Loads (or generates) the scene and flattens it for `spec.frames`.
@@ -316,9 +323,10 @@ impl Scene {
             .and_then(|i| self.frames.get(i as usize))
     }
 
-    /// World-space bounds over every frame (used for directional-light power and ray epsilons).
+    /// World-space bounds of the animation at its reference times (used for directional-light power and
+    /// ray epsilons): a property of the scene, not of the frame range being rendered.
     pub fn world_bounds(&self) -> (Vec3, Vec3) {
-        self.bounds_of(self.frames.iter().map(|f| &f.instance_world[..]))
+        self.bounds_of(self.reference_placements.iter().map(|p| &p[..]))
     }
 
     /// Bounds of the geometry placed by each of the given sets of instance transforms.
@@ -399,6 +407,25 @@ fn validate_spec(spec: &SceneSpec) -> Result<(), SceneError> {
         ));
     }
     Ok(())
+}
+
+/// t = 0 and the channels' key times (t ≥ 0), in order, thinned evenly to at most
+/// [`MAX_REFERENCE_PLACEMENTS`]; the first is always 0.
+fn reference_times(channels: &[anim::Channel]) -> Vec<f32> {
+    let mut times: Vec<f32> = channels
+        .iter()
+        .flat_map(|c| c.times.iter().copied())
+        .filter(|t| t.is_finite() && *t > 0.0)
+        .collect();
+    times.push(0.0);
+    times.sort_by(f32::total_cmp);
+    times.dedup();
+    if times.len() > MAX_REFERENCE_PLACEMENTS {
+        let n = times.len() - 1;
+        let k = MAX_REFERENCE_PLACEMENTS - 1;
+        times = (0..=k).map(|i| times[i * n / k]).collect();
+    }
+    times
 }
 
 /// Unflattened asset: a node tree with local transforms, animations and primitives in object space.
@@ -490,8 +517,8 @@ impl Asset {
             }
             a
         };
-        let t0 = spec.frames.start as f32 / spec.fps;
-        let world0 = self.world_matrices(&order, t0);
+        // Static nodes never move, so any time places them; t = 0 is the animation's own origin.
+        let world0 = self.world_matrices(&order, 0.0);
 
         let mut scene = Scene {
             label: spec.source.label(),
@@ -508,6 +535,7 @@ impl Asset {
             images: std::mem::take(&mut self.images),
             first_frame: spec.frames.start,
             frames: Vec::new(),
+            reference_placements: Vec::new(),
             env: spec.env,
             settings: spec.settings.clone(),
             warnings: Vec::new(),
@@ -559,10 +587,16 @@ impl Asset {
             .iter()
             .map(|&(n, _)| n)
             .find(|&n| self.nodes[n].camera.is_some());
-        let first_placement: Vec<Mat4> = std::iter::once(Mat4::IDENTITY)
-            .chain(dynamic_nodes.iter().map(|&n| world0[n]))
+        let placement = |world: &[Mat4]| -> Vec<Mat4> {
+            std::iter::once(Mat4::IDENTITY)
+                .chain(dynamic_nodes.iter().map(|&n| world[n]))
+                .collect()
+        };
+        scene.reference_placements = reference_times(&self.channels)
+            .into_iter()
+            .map(|t| placement(&self.world_matrices(&order, t)))
             .collect();
-        let (lo, hi) = scene.bounds_of(std::iter::once(&first_placement[..]));
+        let (lo, hi) = scene.bounds_of(std::iter::once(&scene.reference_placements[0][..]));
         let auto = camera::auto_camera(lo, hi);
         if camera_node.is_none() && matches!(spec.camera, CameraOverride::None) {
             self.warn(format!(

@@ -27,10 +27,19 @@ pub fn output_dir(test: &str) -> PathBuf {
     d
 }
 
-/// The shared data folder beside the checkout, when it exists.
-pub fn shared() -> Option<PathBuf> {
+/// The shared data folder beside the checkout, for `test`. Under `CI=true` a missing `../shared` fails
+/// the test (CI always has it, so its absence is a broken setup, not a reason to pass); elsewhere the
+/// test says loudly that it did not run, and the caller returns.
+pub fn shared(test: &str) -> Option<PathBuf> {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared");
-    p.is_dir().then(|| p.canonicalize().unwrap())
+    if p.is_dir() {
+        return Some(p.canonicalize().unwrap());
+    }
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!("{test}: ../shared is absent under CI=true ({} does not exist)", p.display());
+    }
+    eprintln!("{test}: DID NOT RUN: ../shared is absent ({})", p.display());
+    None
 }
 
 /// Mean radiance of every pixel of frame `frame` (row-major), rendered with `spp` samples.
@@ -107,6 +116,7 @@ pub struct GltfBuilder {
     pub nodes: Vec<Value>,
     pub cameras: Vec<Value>,
     pub lights: Vec<Value>,
+    pub animations: Vec<Value>,
     pub extra: serde_json::Map<String, Value>,
 }
 
@@ -184,6 +194,30 @@ impl GltfBuilder {
         self.nodes.len() - 1
     }
 
+    /// Animates `path` ("translation" or "scale", VEC3 values) of `node` with one LINEAR sampler.
+    pub fn animate(&mut self, node: usize, path: &str, times: &[f32], values: &[[f32; 3]]) {
+        let lo = times.iter().cloned().fold(f32::INFINITY, f32::min);
+        let hi = times.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+        let input = self.accessor(
+            bytemuck::cast_slice(times),
+            5126,
+            times.len(),
+            "SCALAR",
+            Some((json!([lo]), json!([hi]))),
+        );
+        let output = self.accessor(
+            bytemuck::cast_slice(values),
+            5126,
+            values.len(),
+            "VEC3",
+            None,
+        );
+        self.animations.push(json!({
+            "channels": [{"sampler": 0, "target": {"node": node, "path": path}}],
+            "samplers": [{"input": input, "output": output, "interpolation": "LINEAR"}],
+        }));
+    }
+
     pub fn material(&mut self, base: [f32; 3], emissive: [f32; 3]) -> usize {
         let em_max = emissive.iter().cloned().fold(0.0f32, f32::max);
         let mut m = json!({
@@ -214,6 +248,9 @@ impl GltfBuilder {
         });
         if !self.cameras.is_empty() {
             root["cameras"] = json!(self.cameras);
+        }
+        if !self.animations.is_empty() {
+            root["animations"] = json!(self.animations);
         }
         if !self.lights.is_empty() {
             root["extensions"] = json!({"KHR_lights_punctual": {"lights": self.lights}});

@@ -12,7 +12,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
 use glam::Vec3;
 use gridlight_proto::auth::Token;
-use gridlight_proto::bundle::{Bundle, sha256_hex};
+use gridlight_proto::bundle::sha256_hex;
 use gridlight_proto::v1::{self, worker_client::WorkerClient};
 use gridlight_proto::{MAX_CHUNK, MAX_MESSAGE_BYTES, PROTOCOL_VERSION, payload};
 use gridlight_renderer::scene::camera::parse_floats;
@@ -144,8 +144,8 @@ pub fn connect(args: ConnectArgs) -> Result<()> {
             match session(client, &gpu, &name, &cache, &mut built, &mut tally).await {
                 Ok(End::Stop) => {
                     eprintln!(
-                        "{name}: the master says the run is over; results sent: {} accepted, {} rejected by the fault model, {} refused",
-                        tally.accepted, tally.rejected, tally.refused
+                        "{name}: the master says the run is over; results sent: {} accepted, {} rejected by the fault model, {} refused; {} jobs refused by this worker",
+                        tally.accepted, tally.rejected, tally.refused, tally.jobs_refused
                     );
                     return Ok(());
                 }
@@ -184,6 +184,83 @@ struct Tally {
     rejected: u64,
     /// Refused (late, lease lost, run over).
     refused: u64,
+    /// Jobs this worker could not render and told the master so.
+    jobs_refused: u64,
+    render_errors_in_a_row: u32,
+}
+
+/// A worker whose every job fails to render has a broken adapter, not bad jobs: it leaves.
+const MAX_RENDER_ERRORS_IN_A_ROW: u32 = 8;
+
+/// The batch a job asks for, or why this worker cannot render it.
+fn job_batch(job: &v1::Job, info: &v1::SceneInfo) -> Result<PixelBatch, String> {
+    let (w, h) = (info.width as u64, info.height as u64);
+    let volume = w * h * info.frame_count as u64;
+    if job.spp == 0 {
+        return Err("the job asks for 0 samples per pixel".into());
+    }
+    if job.first_sample.checked_add(job.spp).is_none() {
+        return Err(format!(
+            "samples {} + {} overflow the 32-bit sample index",
+            job.first_sample, job.spp
+        ));
+    }
+    let pixels = payload::unpack_indices(&job.pixels).ok_or_else(|| {
+        format!(
+            "the pixel list ({} bytes) is not a whole number of 32-bit indices",
+            job.pixels.len()
+        )
+    })?;
+    if let Some(&bad) = pixels.iter().find(|&&p| p >= volume) {
+        return Err(format!(
+            "pixel {bad} is outside the {w}x{h}x{} volume",
+            info.frame_count
+        ));
+    }
+    Ok(PixelBatch {
+        pixels: pixels
+            .iter()
+            .map(|&p| PixelRef {
+                frame: info.first_frame + (p / (w * h)) as u32,
+                x: (p % w) as u32,
+                y: (p % (w * h) / w) as u32,
+            })
+            .collect(),
+        first_sample: job.first_sample,
+        spp: job.spp,
+    })
+}
+
+/// Tells the master this worker cannot render job `job_id`, so its lease ends now instead of at its
+/// expiry. A refusal the master does not take (the lease already gone, an older master without the
+/// call) changes nothing for the worker: the job is dropped either way.
+async fn refuse(
+    client: &mut Client,
+    session: u64,
+    worker_id: u64,
+    job_id: u64,
+    why: &str,
+    name: &str,
+    tally: &mut Tally,
+) -> Result<()> {
+    eprintln!("{name}: job {job_id} refused: {why}");
+    tally.jobs_refused += 1;
+    let req = v1::RefuseJobRequest {
+        session,
+        worker_id,
+        job_id,
+        reason: why.to_owned(),
+    };
+    match client.refuse_job(req).await {
+        Ok(_) => Ok(()),
+        Err(s) => match fatal(&s) {
+            Some(e) => Err(e),
+            None => {
+                eprintln!("{name}: the master did not take the refusal of job {job_id}: {}", s.message());
+                Ok(())
+            }
+        },
+    }
 }
 
 async fn session(
@@ -283,8 +360,6 @@ async fn session(
         });
     }
     let b = built.as_mut().expect("built above");
-    let (w, h) = (info.width as u64, info.height as u64);
-    let volume = w * h * info.frame_count as u64;
     loop {
         if stop.load(Ordering::SeqCst) {
             return Ok(End::Stop);
@@ -308,34 +383,32 @@ async fn session(
             Some(v1::get_job_reply::Reply::Stop(_)) => return Ok(End::Stop),
             None => bail!("the master sent an empty reply"),
         };
-        let Some(pixels) = payload::unpack_indices(&job.pixels) else {
-            eprintln!(
-                "{name}: job {} has a ragged pixel list: skipped",
-                job.job_id
-            );
-            continue;
-        };
-        if let Some(&bad) = pixels.iter().find(|&&p| p >= volume) {
-            eprintln!(
-                "{name}: job {} names pixel {bad} outside the volume: skipped",
-                job.job_id
-            );
-            continue;
-        }
-        let batch = PixelBatch {
-            pixels: pixels
-                .iter()
-                .map(|&p| PixelRef {
-                    frame: info.first_frame + (p / (w * h)) as u32,
-                    x: (p % w) as u32,
-                    y: (p % (w * h) / w) as u32,
-                })
-                .collect(),
-            first_sample: job.first_sample,
-            spp: job.spp,
+        let job_id = job.job_id;
+        let batch = match job_batch(&job, &info) {
+            Ok(batch) => batch,
+            Err(why) => {
+                refuse(&mut client, session, worker_id, job_id, &why, name, tally).await?;
+                continue;
+            }
         };
         let t = Instant::now();
-        let r = tokio::task::block_in_place(|| b.renderer.render(&batch))?;
+        let r = match tokio::task::block_in_place(|| b.renderer.render(&batch)) {
+            Ok(r) => {
+                tally.render_errors_in_a_row = 0;
+                r
+            }
+            Err(e) => {
+                tally.render_errors_in_a_row += 1;
+                if tally.render_errors_in_a_row > MAX_RENDER_ERRORS_IN_A_ROW {
+                    bail!(
+                        "{MAX_RENDER_ERRORS_IN_A_ROW} jobs in a row failed to render (last: {e}); the adapter looks broken"
+                    );
+                }
+                let why = format!("render error: {e}");
+                refuse(&mut client, session, worker_id, job_id, &why, name, tally).await?;
+                continue;
+            }
+        };
         let secs = t.elapsed().as_secs_f64();
         if stop.load(Ordering::SeqCst) {
             return Ok(End::Stop);
@@ -421,7 +494,8 @@ async fn fetch_scene(
         )
         .into());
     }
-    let mut bytes = Vec::with_capacity(info.bundle_size as usize);
+    // Grown with what arrives, never reserved from the size the master announced.
+    let mut bytes = Vec::new();
     while (bytes.len() as u64) < info.bundle_size {
         let chunk = client
             .fetch_scene(v1::FetchSceneRequest {
@@ -435,6 +509,9 @@ async fn fetch_scene(
         if chunk.data.is_empty() {
             return Err(anyhow!("the master sent an empty scene chunk").into());
         }
+        if bytes.len() as u64 + chunk.data.len() as u64 > info.bundle_size {
+            return Err(anyhow!("the master sent more scene bytes than it announced").into());
+        }
         bytes.extend_from_slice(&chunk.data);
     }
     if bytes.len() as u64 != info.bundle_size || sha256_hex(&bytes) != *sha {
@@ -442,13 +519,13 @@ async fn fetch_scene(
             anyhow!("the scene bundle does not match its hash (damaged in transit?)").into(),
         );
     }
-    let bundle = Bundle::decode(&bytes).map_err(anyhow::Error::from)?;
     let tmp = cache
         .join("scenes")
         .join(format!("{sha}.tmp-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-    bundle.unpack_into(&tmp).map_err(anyhow::Error::from)?;
+    // Written from the received bytes themselves: no second copy of the bundle.
+    gridlight_proto::bundle::unpack_encoded(&bytes, &tmp).map_err(anyhow::Error::from)?;
     std::fs::write(tmp.join(".complete"), b"").context("scene cache")?;
     if std::fs::rename(&tmp, &dir).is_err() {
         // Another worker on this machine unpacked it first.

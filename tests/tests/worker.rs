@@ -1,0 +1,225 @@
+//! A real `gridlight-worker connect` given bad jobs by the real master (in-process on 127.0.0.1:0): a
+//! proxy between them damages the first jobs one way each — 0 spp, a sample range past 2^32, a ragged
+//! pixel list, a pixel outside the volume. The worker refuses each with `RefuseJob` (the master ends
+//! that lease at once, its samples lost) and renders every job after them; the run's accounting holds.
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use gridlight_master::control::coord::Timing;
+use gridlight_master::control::serve::{ServeConfig, Server};
+use gridlight_master::control::spec::RunArgs;
+use gridlight_master::sched::JobSizing;
+use gridlight_proto::auth::{Attach, Token};
+use gridlight_proto::v1::{
+    self,
+    worker_client::WorkerClient,
+    worker_server::{Worker, WorkerServer},
+};
+use gridlight_tests::{bin, check_counts};
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::Channel;
+use tonic::{Request, Response, Status};
+
+const TOKEN: &str = "worker-test-token-0123456789";
+
+/// How the proxy damages the n-th job it passes on (the first four), and what the worker must say.
+fn damage(n: usize, job: &mut v1::Job) -> Option<&'static str> {
+    match n {
+        0 => {
+            job.spp = 0;
+            Some("0 samples")
+        }
+        1 => {
+            job.first_sample = u32::MAX;
+            Some("overflow")
+        }
+        2 => {
+            // One byte more: not a whole number of u32 indices.
+            let mut p = job.pixels.to_vec();
+            p.push(7);
+            job.pixels = p.into();
+            Some("not a whole number")
+        }
+        3 => {
+            let mut p = job.pixels.to_vec();
+            p[..4].copy_from_slice(&u32::MAX.to_le_bytes());
+            job.pixels = p.into();
+            Some("outside the")
+        }
+        _ => None,
+    }
+}
+
+#[derive(Default)]
+struct Seen {
+    jobs: usize,
+    /// (job, what the worker must say) for every damaged job.
+    damaged: Vec<(u64, &'static str)>,
+    /// (job, reason, the master's answer) for every refusal the worker sent.
+    refusals: Vec<(u64, String, Result<(), tonic::Code>)>,
+    results: usize,
+}
+
+struct Proxy {
+    master: WorkerClient<InterceptedService<Channel, Attach>>,
+    seen: Arc<Mutex<Seen>>,
+}
+
+#[tonic::async_trait]
+impl Worker for Proxy {
+    async fn register(
+        &self,
+        r: Request<v1::RegisterRequest>,
+    ) -> Result<Response<v1::RegisterReply>, Status> {
+        self.master.clone().register(r.into_inner()).await
+    }
+    async fn fetch_scene(
+        &self,
+        r: Request<v1::FetchSceneRequest>,
+    ) -> Result<Response<v1::SceneChunk>, Status> {
+        self.master.clone().fetch_scene(r.into_inner()).await
+    }
+    async fn get_job(
+        &self,
+        r: Request<v1::GetJobRequest>,
+    ) -> Result<Response<v1::GetJobReply>, Status> {
+        let mut reply = self.master.clone().get_job(r.into_inner()).await?.into_inner();
+        if let Some(v1::get_job_reply::Reply::Job(job)) = &mut reply.reply {
+            let mut seen = self.seen.lock().unwrap();
+            let n = seen.jobs;
+            seen.jobs += 1;
+            if let Some(says) = damage(n, job) {
+                seen.damaged.push((job.job_id, says));
+            }
+        }
+        Ok(Response::new(reply))
+    }
+    async fn submit_result(
+        &self,
+        r: Request<v1::SubmitResultRequest>,
+    ) -> Result<Response<v1::SubmitResultReply>, Status> {
+        let reply = self.master.clone().submit_result(r.into_inner()).await?;
+        self.seen.lock().unwrap().results += 1;
+        Ok(reply)
+    }
+    async fn heartbeat(
+        &self,
+        r: Request<v1::HeartbeatRequest>,
+    ) -> Result<Response<v1::HeartbeatReply>, Status> {
+        self.master.clone().heartbeat(r.into_inner()).await
+    }
+    async fn leave(
+        &self,
+        r: Request<v1::LeaveRequest>,
+    ) -> Result<Response<v1::LeaveReply>, Status> {
+        self.master.clone().leave(r.into_inner()).await
+    }
+    async fn refuse_job(
+        &self,
+        r: Request<v1::RefuseJobRequest>,
+    ) -> Result<Response<v1::RefuseJobReply>, Status> {
+        let r = r.into_inner();
+        let (job, reason) = (r.job_id, r.reason.clone());
+        let answer = self.master.clone().refuse_job(r).await;
+        self.seen.lock().unwrap().refusals.push((
+            job,
+            reason,
+            answer.as_ref().map(|_| ()).map_err(|s| s.code()),
+        ));
+        answer
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_worker_refuses_bad_jobs_and_goes_on_with_the_next() {
+    let out = tempfile::tempdir().unwrap();
+    let args = RunArgs {
+        frames: Some("0..4".into()),
+        width: Some(16),
+        height: Some(12),
+        deadline: Some("12s".into()),
+        ..RunArgs::default()
+    };
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let server = Server::prepare(
+        ServeConfig {
+            spec: args.resolve().unwrap(),
+            resume: false,
+            out: out.path().to_path_buf(),
+            token: Token::new(TOKEN, "test").unwrap(),
+            tls: None,
+            timing: Timing::default(),
+            sizing: JobSizing {
+                min_pixels: 16,
+                ..JobSizing::default()
+            },
+            linger: Duration::from_millis(500),
+            grid: None,
+        },
+        listener,
+    )
+    .unwrap();
+    let master_url = format!("http://{}", server.local_addr().unwrap());
+    let run = tokio::spawn(server.run());
+
+    let ch = Channel::from_shared(master_url)
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let token = Token::new(TOKEN, "test").unwrap();
+    let seen = Arc::new(Mutex::new(Seen::default()));
+    let proxy = Proxy {
+        master: WorkerClient::with_interceptor(ch, token.client_interceptor()),
+        seen: seen.clone(),
+    };
+    let proxy_listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let proxy_url = format!("http://{}", proxy_listener.local_addr().unwrap());
+    tokio::spawn(
+        tonic::transport::Server::builder()
+            .add_service(WorkerServer::new(proxy))
+            .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(proxy_listener)),
+    );
+
+    let token_file = out.path().join("token");
+    std::fs::write(&token_file, TOKEN).unwrap();
+    let worker = tokio::process::Command::new(bin("gridlight-worker"))
+        .args(["connect", "--master", &proxy_url, "--token-file"])
+        .arg(&token_file)
+        .arg("--cache")
+        .arg(out.path().join("cache"))
+        .stderr(std::process::Stdio::piped())
+        .kill_on_drop(true)
+        .output();
+    let worker = tokio::time::timeout(Duration::from_secs(120), worker)
+        .await
+        .expect("the worker ends with the run")
+        .unwrap();
+    let log = String::from_utf8_lossy(&worker.stderr).to_string();
+    assert!(worker.status.success(), "the worker failed: {log}");
+    let summary = run.await.unwrap().unwrap();
+
+    let seen = seen.lock().unwrap();
+    assert_eq!(seen.damaged.len(), 4, "the proxy damaged four jobs");
+    assert!(
+        seen.jobs > 4 && seen.results >= seen.jobs - 4 - 1,
+        "after the bad jobs the worker rendered the rest: {} jobs, {} results",
+        seen.jobs,
+        seen.results
+    );
+    for (job, says) in &seen.damaged {
+        let Some((_, reason, answer)) = seen.refusals.iter().find(|r| r.0 == *job) else {
+            panic!("job {job} was not refused; refusals {:?}; log {log}", seen.refusals);
+        };
+        assert!(reason.contains(says), "job {job}: refused for {reason:?}, not {says:?}");
+        assert_eq!(*answer, Ok(()), "the master took the refusal of job {job}");
+        assert!(log.contains(&format!("job {job} refused")), "{log}");
+    }
+    assert_eq!(seen.refusals.len(), 4, "only the damaged jobs were refused");
+    assert!(log.contains("4 jobs refused by this worker"), "{log}");
+    // Their samples were lost at once (not when the lease ran out), and everything else adds up.
+    assert!(summary.samples_lost > 0);
+    assert!(summary.samples_accepted > 0);
+    check_counts(out.path());
+}
