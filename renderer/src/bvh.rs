@@ -122,7 +122,9 @@ pub fn build(prims: &[Aabb], max_leaf: usize, max_depth: usize) -> Bvh {
         }
         let n = idx.len();
         let budget = max_depth - above;
-        let mid = if n > max_leaf && balanced_levels(n, max_leaf) >= budget {
+        let mid = if budget == 0 {
+            None // SAH would split even a small leaf when that looks cheaper: not past the budget
+        } else if n > max_leaf && balanced_levels(n, max_leaf) >= budget {
             Some(median_split(idx, &centres, &cb))
         } else {
             sah_split(prims, &centres, idx, &bounds, &cb, max_leaf)
@@ -476,5 +478,64 @@ mod tests {
             "SAH cost {}",
             sah_cost(&bvh)
         );
+    }
+
+    /// 10⁵ boxes along a line whose sizes grow as the 10th power of their position: binned SAH cuts off
+    /// the largest few sixteenths at every level (measured: depth 26, where a balanced tree needs 15).
+    fn degenerate() -> Vec<Aabb> {
+        let n = 100_000;
+        (0..n)
+            .map(|i| {
+                let c = Vec3::new(i as f32 * 1e-3, 0.0, 0.0);
+                let half = 1e12 * (i as f32 / n as f32).powi(10) + 1e-3;
+                Aabb {
+                    lo: c - Vec3::splat(half),
+                    hi: c + Vec3::splat(half),
+                }
+            })
+            .collect()
+    }
+
+    /// Whatever SAH would build, no path has more inner nodes than the budget (the kernels' stack),
+    /// and every primitive is still in exactly one leaf. (The budget binds here at 20 levels, below
+    /// SAH's own 26; at the kernels' 64 no f32 input we found makes SAH that deep, but nothing in the
+    /// kernels depends on that any more.)
+    #[test]
+    fn depth_is_bounded_on_degenerate_input() {
+        let prims = degenerate();
+        let free = build(&prims, 4, 100_000);
+        eprintln!("SAH alone: depth {}", depth(&free));
+        assert!(depth(&free) > 20, "SAH depth {}: the input is not degenerate", depth(&free));
+        for limit in [20, BLAS_STACK] {
+            let t = build(&prims, 4, limit);
+            assert!(depth(&t) <= limit, "limit {limit}: depth {}", depth(&t));
+            check(&t, &prims);
+        }
+        let few = boxes(4096);
+        for limit in [10, 11, 14] {
+            let t = build(&few, 4, limit);
+            assert!(depth(&t) <= limit, "limit {limit}: depth {}", depth(&t));
+            check(&t, &few);
+        }
+    }
+
+    /// The stack sizes the builder honours are the ones the WGSL declares (read by naga).
+    #[test]
+    fn stack_sizes_match_the_shaders() {
+        let module = naga::front::wgsl::parse_str(crate::shaders::COMMON).unwrap();
+        for (name, value) in [("BLAS_STACK", BLAS_STACK), ("TLAS_STACK", TLAS_STACK)] {
+            let c = module
+                .constants
+                .iter()
+                .map(|(_, c)| c)
+                .find(|c| c.name.as_deref() == Some(name))
+                .unwrap_or_else(|| panic!("{name} is not declared in common.wgsl"));
+            match module.global_expressions[c.init] {
+                naga::Expression::Literal(naga::Literal::U32(v)) => {
+                    assert_eq!(v as usize, value, "{name}")
+                }
+                ref e => panic!("{name} is {e:?}"),
+            }
+        }
     }
 }
