@@ -11,8 +11,30 @@ if dpkg -s mesa-vulkan-drivers $VIEWER_PKGS >/dev/null 2>&1; then
   exit 0
 fi
 export DEBIAN_FRONTEND=noninteractive
+# The Debian mirror this machine already uses for bookworm (deb822 sources or the one-line format), so
+# backports come from the same place on any mirror.
+debian_mirror() {
+  local f uri
+  for f in /etc/apt/sources.list.d/*.sources; do
+    [ -r "$f" ] || continue
+    # The URIs of a stanza whose Suites name bookworm itself (not -security, not -backports).
+    uri=$(awk 'BEGIN{RS=""; FS="\n"} /(^|\n)Suites:[^\n]*(^|[ \t])bookworm([ \t]|\n|$)/ {
+            for (i = 1; i <= NF; i++) if ($i ~ /^URIs:/) { sub(/^URIs:[ \t]*/, "", $i); split($i, u, /[ \t]+/); print u[1]; exit } }' "$f")
+    [ -n "$uri" ] && { echo "$uri"; return; }
+  done
+  for f in /etc/apt/sources.list /etc/apt/sources.list.d/*.list; do
+    [ -r "$f" ] || continue
+    uri=$(awk '$1 == "deb" { i = 2; if ($2 ~ /^\[/) { while ($i !~ /\]$/) i++; i++ } if ($(i+1) == "bookworm") { print $i; exit } }' "$f")
+    [ -n "$uri" ] && { echo "$uri"; return; }
+  done
+}
 if ! grep -rqs bookworm-backports /etc/apt/sources.list /etc/apt/sources.list.d; then
-  printf 'Types: deb\nURIs: http://deb.debian.org/debian\nSuites: bookworm-backports\nComponents: main\nSigned-By: /usr/share/keyrings/debian-archive-keyring.gpg\n' \
+  MIRROR=$(debian_mirror)
+  if [ -z "$MIRROR" ]; then
+    echo "setup.sh: no bookworm entry in /etc/apt/sources.list{,.d}: cannot tell which Debian mirror to take bookworm-backports from" >&2
+    exit 1
+  fi
+  printf 'Types: deb\nURIs: %s\nSuites: bookworm-backports\nComponents: main\nSigned-By: /usr/share/keyrings/debian-archive-keyring.gpg\n' "$MIRROR" \
     | $SUDO tee /etc/apt/sources.list.d/backports.sources >/dev/null
 fi
 $SUDO apt-get update -qq

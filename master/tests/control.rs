@@ -510,7 +510,7 @@ async fn scene_served_by_hash_in_chunks() {
 async fn resumed_run_never_counts_a_sample_twice() {
     let run = start(small("8s"), Timing::default(), None, false).await;
     let (mut w, _) = clients(&run.url, TOKEN).await;
-    let (session, me, _) = register(&mut w).await;
+    let (session, me, scene_before) = register(&mut w).await;
     let mut held = None;
     for i in 0..40 {
         let j = job(&mut w, session, me).await;
@@ -538,8 +538,12 @@ async fn resumed_run_never_counts_a_sample_twice() {
         .await
         .unwrap_err();
     assert_eq!(e.code(), Code::FailedPrecondition);
-    let (s2, me2, _) = register(&mut w2).await;
+    let (s2, me2, scene_after) = register(&mut w2).await;
     assert_ne!(s2, session);
+    // Workers of the resumed run render exactly the scene of the first (same frames, seed, settings,
+    // bundle): with the renderer's range invariance, every sample after the resume has the value it
+    // would have had before.
+    assert_eq!(scene_after, scene_before);
     loop {
         let r = w2
             .get_job(v1::GetJobRequest {

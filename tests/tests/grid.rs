@@ -352,3 +352,59 @@ fn wrong_or_missing_token_is_refused() {
     assert!(wait(&mut master, Duration::from_secs(20)).success());
     assert_eq!(summary(&tmp.path().join("out"))["samples_accepted"], 0);
 }
+
+/// A sample's value does not depend on who carried it: a grid run (MQS without faults, one pass a sample,
+/// frames 2..5 so that the run's range does not start at 0) holds in every pixel the mean of that pixel's
+/// first n samples, which `gridlight-worker render` of frame 3 alone at n spp computes too. The store
+/// adds results in arrival order, the renderer in sample order: equal to f32 rounding, where another
+/// seed differs by the noise (≈10 %).
+#[test]
+fn a_grid_job_and_a_render_of_one_frame_give_the_same_samples() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("grid");
+    let size = ["--width", "16", "--height", "12", "--seed", "5"];
+    let st = Command::new(bin("gridlight-master"))
+        .args(["run", "--frames", "2..5", "--method", "mqs", "--faults", "nf"])
+        .args(size)
+        .args(["--deadline", "8s", "--workers", "1", "--out"])
+        .arg(&out)
+        .stdout(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(st.success());
+    check_counts(&out);
+    let grid = frame(&out, 3);
+    let spp = &grid.channels["spp"];
+    let lo = spp.iter().cloned().fold(f32::INFINITY, f32::min) as u32;
+    let hi = spp.iter().cloned().fold(0.0f32, f32::max) as u32;
+    assert!(lo >= 2 && hi <= lo + 1, "MQS-NF spp {lo}..{hi}");
+    let mut compared = 0;
+    for n in lo..=hi {
+        let dir = tmp.path().join(format!("render-{n}"));
+        let st = Command::new(bin("gridlight-worker"))
+            .args(["render", "--frames", "3..4"])
+            .args(size)
+            .args(["--spp", &n.to_string(), "--out"])
+            .arg(&dir)
+            .stdout(Stdio::null())
+            .status()
+            .unwrap();
+        assert!(st.success());
+        let r = frame(&dir, 3);
+        for c in ["R", "G", "B"] {
+            for (i, (&g, &v)) in grid.channels[c].iter().zip(&r.channels[c]).enumerate() {
+                if spp[i] as u32 != n {
+                    continue;
+                }
+                let tol = 1e-5 * v.abs().max(1e-3) * n as f32;
+                assert!(
+                    (g - v).abs() <= tol,
+                    "pixel {i} channel {c} at {n} spp: grid {g}, render {v}"
+                );
+                compared += 1;
+            }
+        }
+    }
+    assert_eq!(compared, 3 * 16 * 12, "every pixel compared once");
+}

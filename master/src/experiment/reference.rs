@@ -70,9 +70,10 @@ pub fn reference_seed(run_seed: u32) -> u32 {
     run_seed ^ 0x5EED_0001
 }
 
-/// Cache key: everything that changes the picture.
-fn key(spec: &RunSpec, pkg: &ScenePackage, spp: u32, seed: u32) -> String {
+/// Cache key: everything that changes the picture, the renderer's build (`build-id`) included.
+fn key(spec: &RunSpec, pkg: &ScenePackage, spp: u32, seed: u32, renderer: &str) -> String {
     let k = serde_json::json!({
+        "renderer": renderer,
         "bundle": pkg.sha256, "entry": pkg.entry, "frames": [spec.frames.start, spec.frames.end],
         "width": spec.width, "height": spec.height, "max_depth": spec.max_depth,
         "materials": spec.materials, "env": spec.env, "camera_path": spec.camera_path,
@@ -112,6 +113,24 @@ pub fn scene_flags(spec: &RunSpec) -> Vec<String> {
     a
 }
 
+/// The worker's `build-id`: its version and shader hash.
+pub fn renderer_build(worker: &Path) -> Result<String, ExperimentError> {
+    let o = Command::new(worker)
+        .arg("build-id")
+        .output()
+        .map_err(|e| ExperimentError::Worker(format!("{}: {e}", worker.display())))?;
+    let id = String::from_utf8_lossy(&o.stdout).trim().to_owned();
+    if !o.status.success() || id.is_empty() {
+        return Err(ExperimentError::Worker(format!(
+            "{} build-id failed ({}): {}",
+            worker.display(),
+            o.status,
+            String::from_utf8_lossy(&o.stderr).trim()
+        )));
+    }
+    Ok(id)
+}
+
 /// Renders (or finds in `cache`) the reference of `spec` at `spp`.
 pub fn ensure(
     worker: &Path,
@@ -121,7 +140,8 @@ pub fn ensure(
     cache: &Path,
 ) -> Result<Reference, ExperimentError> {
     let seed = reference_seed(spec.seed);
-    let dir = cache.join(key(spec, pkg, spp, seed));
+    let renderer = renderer_build(worker)?;
+    let dir = cache.join(key(spec, pkg, spp, seed, &renderer));
     let stats_path = dir.join("stats.json");
     let cached = stats_path.exists();
     if !cached {
@@ -129,7 +149,7 @@ pub fn ensure(
         // Rendered into a scratch folder and renamed: an interrupted render never passes for a cached one.
         let tmp = cache.join(format!(
             ".partial-{}-{}",
-            key(spec, pkg, spp, seed),
+            key(spec, pkg, spp, seed, &renderer),
             std::process::id()
         ));
         let _ = std::fs::remove_dir_all(&tmp);
@@ -226,4 +246,21 @@ pub fn read_channels(
         );
     }
     Ok((layer.size.width() as u32, layer.size.height() as u32, out))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::spec::RunArgs;
+
+    /// A renderer change (another build id) is another reference; the same build finds the cached one.
+    #[test]
+    fn the_cache_key_follows_the_renderer_build() {
+        let spec = RunArgs::default().resolve().unwrap();
+        let pkg = spec.package().unwrap();
+        let a = key(&spec, &pkg, 64, 1, "0.1.0+shaders.0123456789abcdef");
+        let b = key(&spec, &pkg, 64, 1, "0.1.0+shaders.fedcba9876543210");
+        assert_ne!(a, b);
+        assert_eq!(a, key(&spec, &pkg, 64, 1, "0.1.0+shaders.0123456789abcdef"));
+    }
 }

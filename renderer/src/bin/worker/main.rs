@@ -37,6 +37,8 @@ enum Command {
     Render(RenderArgs),
     /// Print samples/s and rays/s (JSON lines) on builtin:cornell and the Sponza stand-in.
     Bench(BenchArgs),
+    /// Print the renderer's build id (version + shader hash) that keys caches of rendered pictures.
+    BuildId,
     /// Convert an EXR frame to an sRGB PNG preview.
     Preview {
         input: PathBuf,
@@ -424,6 +426,10 @@ fn main() -> Result<()> {
         Command::Connect(a) => connect::connect(a),
         Command::Render(a) => render(a),
         Command::Bench(a) => bench(a),
+        Command::BuildId => {
+            println!("{}", gridlight_renderer::shaders::build_id());
+            Ok(())
+        }
         Command::Preview { input, output, ev } => {
             let img = gridlight_renderer::exr_out::read_exr(&input)?;
             let rgb = img
