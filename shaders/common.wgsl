@@ -566,7 +566,8 @@ fn trace_blas(root: u32, o: vec3<f32>, d: vec3<f32>, tmax_in: f32, any_hit: bool
             }
             ta = INF;
         }
-        if (tb < INF && n.b_count > 0u) {
+        // A one-triangle tree repeats its leaf as both children (see bvh::flatten): test it once.
+        if (tb < INF && n.b_count > 0u && !(n.b_child == n.a_child && n.b_count == n.a_count)) {
             for (var k = n.b_child; k < n.b_child + n.b_count; k++) {
                 let tri = tris[k];
                 let h = intersect_tri(o, d, tri, (*best).t);
@@ -579,6 +580,8 @@ fn trace_blas(root: u32, o: vec3<f32>, d: vec3<f32>, tmax_in: f32, any_hit: bool
                     if (any_hit) { return true; }
                 }
             }
+        }
+        if (n.b_count > 0u) {
             tb = INF;
         }
         let go_a = ta < (*best).t;
@@ -638,8 +641,11 @@ fn trace(frame: u32, o: vec3<f32>, d: vec3<f32>, tmax: f32, any_hit: bool, seed:
             if (trace_instance(inst_base + n.a_child, o, d, any_hit, seed, &best) && any_hit) { break; }
             ta = INF;
         }
-        if (tb < INF && n.b_count > 0u) {
+        // A tree of one leaf repeats it as both children (see bvh::flatten): trace it once.
+        if (tb < INF && n.b_count > 0u && !(n.b_child == n.a_child && n.b_count == n.a_count)) {
             if (trace_instance(inst_base + n.b_child, o, d, any_hit, seed, &best) && any_hit) { break; }
+        }
+        if (n.b_count > 0u) {
             tb = INF;
         }
         let go_a = ta < best.t;

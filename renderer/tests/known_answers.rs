@@ -345,20 +345,21 @@ fn rect_form_factor(x0: f64, x1: f64, z0: f64, z1: f64, h: f64) -> f64 {
     f(x1, z1) - f(x0, z1) - f(x1, z0) + f(x0, z0)
 }
 
-/// A rectangle at height `h` cut into `cols` × `rows` cells whose widths and depths grow across it (so
-/// the triangles' areas, and their light-selection weights, span a factor ~100), two triangles a cell,
-/// facing down.
+/// A rectangle at height `h` cut into `cols` × `rows` cells whose widths and depths grow across it by up
+/// to 1 + `spread` each (so the triangles' areas, and their light-selection weights, span up to
+/// (1 + spread)²), two triangles a cell, facing down.
 fn emitter_grid(
     x: (f32, f32),
     z: (f32, f32),
     h: f32,
     cols: usize,
     rows: usize,
+    spread: f64,
 ) -> (Vec<[f32; 3]>, Vec<u32>) {
     let edges = |lo: f32, hi: f32, n: usize| -> Vec<f32> {
-        // Cell k has width ∝ 1 + 9·(k/n)²: small cells at one end, large at the other.
+        // Cell k has width ∝ 1 + spread·(k/n)²: small cells at one end, large at the other.
         let w: Vec<f64> = (0..n)
-            .map(|k| 1.0 + 9.0 * (k as f64 / n as f64).powi(2))
+            .map(|k| 1.0 + spread * (k as f64 / n as f64).powi(2))
             .collect();
         let total: f64 = w.iter().sum();
         let mut acc = 0.0;
@@ -422,18 +423,21 @@ fn floor_point_radiance(
     channel_means(&img)[0]
 }
 
-/// NEE over ~10⁵ emissive triangles of unequal area: the alias table's bin and coin must reproduce the
-/// stored pmf (a coin taken from the fraction of a 24-bit u·n did not, from ~10⁴ lights), so the
-/// estimate matches the exact form factor of the whole rectangle within 0.5 %.
+/// NEE over 2^18 emissive triangles whose areas span a factor 10⁴, the smallest right above the lit
+/// point: the alias table's bin and coin must reproduce the stored pmf, so the estimate matches the exact
+/// form factor of the whole rectangle within 0.5 %. (The old pick took its coin from the fraction of a
+/// 24-bit u·n — with 2^18 lights only 64 coin values, each bin's own share up to 1/64 high. Measured
+/// here, that bias stays within the noise, +0.04 %: with a diffuse receiver MIS gives light sampling a
+/// small share of this integral. The pick is now exact by construction: `mul_hi` and its own coin.)
 #[test]
-fn a_hundred_thousand_small_emitters_light_a_point_exactly() {
-    let (rho, le, h) = (0.5f32, 2.0f32, 0.6f32);
-    let (x, z) = ((-1.0f32, 1.5f32), (-0.7f32, 1.2f32));
-    let (cols, rows) = (224, 224);
-    let got = floor_point_radiance("many_emitters", rho, Vec3::new(0.05, 0.3, 0.02), |g| {
+fn a_quarter_million_small_emitters_light_a_point_exactly() {
+    let (rho, le, h) = (0.5f32, 2.0f32, 0.3f32);
+    let (x, z) = ((-0.3f32, 3.0f32), (-0.3f32, 3.0f32));
+    let (cols, rows) = (512, 256);
+    let got = floor_point_radiance("many_emitters", rho, Vec3::new(0.05, 0.2, 0.02), |g| {
         let m = g.material([0.0; 3], [le; 3]);
-        let (p, i) = emitter_grid(x, z, h, cols, rows);
-        assert!(i.len() / 3 >= 100_000);
+        let (p, i) = emitter_grid(x, z, h, cols, rows, 99.0);
+        assert_eq!(i.len() / 3, 1 << 18);
         g.mesh(&p, None, &i, Some(m));
     });
     let f = rect_form_factor(x.0 as f64, x.1 as f64, z.0 as f64, z.1 as f64, h as f64);
@@ -457,7 +461,7 @@ fn blended_and_masked_emitters_light_by_their_opacity() {
             g.materials[m]["alphaMode"] = json!(mode);
             g.materials[m]["alphaCutoff"] = json!(0.5);
             g.materials[m]["pbrMetallicRoughness"]["baseColorFactor"] = json!([0.8, 0.8, 0.8, alpha]);
-            let (p, i) = emitter_grid(x, z, h, 8, 8);
+            let (p, i) = emitter_grid(x, z, h, 8, 8, 9.0);
             g.mesh(&p, None, &i, Some(m));
         });
         let want = opaque * opacity;

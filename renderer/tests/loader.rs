@@ -211,6 +211,20 @@ fn shared_scenes_load() {
         let s = load(&shared.join("scenes").join(name)).unwrap_or_else(|e| panic!("{e}"));
         let arrays = gridlight_renderer::upload::build(&s).unwrap();
         let secs = t.elapsed().as_secs_f64();
+        // No tree is deeper than the kernels' stack (box_animated: instanced meshes under a top
+        // level per frame; the city: 10⁵ triangles).
+        use gridlight_renderer::bvh::{BLAS_STACK, TLAS_STACK, depth_of};
+        let mut roots: Vec<u32> = arrays.instances.iter().map(|i| i.blas_root).collect();
+        roots.sort_unstable();
+        roots.dedup();
+        for r in roots.into_iter().filter(|&r| (r as usize) < arrays.blas.len()) {
+            let d = depth_of(&arrays.blas[r as usize..]);
+            assert!(d <= BLAS_STACK, "{name}: a bottom-level tree {d} deep");
+        }
+        for frame in arrays.tlas.chunks(arrays.tlas_nodes_per_frame as usize) {
+            let d = depth_of(frame);
+            assert!(d <= TLAS_STACK, "{name}: a top-level tree {d} deep");
+        }
         eprintln!(
             "{name}: {} triangles, {} instances, {} lights, loaded + BVH in {secs:.2} s; warnings {:?}",
             s.triangles.len(),

@@ -1,6 +1,7 @@
-//! Every Mitsuba 3 reference in `../shared/reference`, rendered in lambert mode at 256 spp. The RMSE
-//! against the reference must stay within 1.3 × what noise alone explains: gridlight's own 256-spp noise,
-//! measured seed to seed (two renders, σ = RMSE(a, b) / √2), and the reference's residual noise (its
+//! Every Mitsuba 3 reference in `../shared/reference`, rendered in lambert mode at 256 spp (two
+//! independent 128-spp renders, averaged). The RMSE against the reference must stay within 1.3 × what
+//! noise alone explains: gridlight's own noise, measured seed to seed (σ of the mean = RMSE(a, b) / 2),
+//! and the reference's residual noise (its
 //! spp, scaled from the independent-sampler figures in `noise.md`). That bound sits near what gridlight
 //! reaches — about a fifth of Mitsuba's independent-sampler noise on the Cornell box — so an error that
 //! doubles fails, where the old bound (1.1 × independent noise) let a 5 × error pass. Per-channel means
@@ -119,12 +120,20 @@ fn matches_mitsuba_references() {
             });
         }
         let scene = Scene::build(&spec).unwrap();
+        // 256 spp as two independent 128-spp renders (seeds 0 and 1): their mean is the image under
+        // test, and their difference measures its noise exactly — σ(mean) = RMSE(a, b) / 2 — at no
+        // extra cost.
         let t = std::time::Instant::now();
-        let actual = render_frame(&gpu, &scene, 0, 256);
-        let secs = t.elapsed().as_secs_f64();
+        let a = render_frame(&gpu, &scene, 0, 128);
         spec.settings.seed = 1;
-        let other = render_frame(&gpu, &Scene::build(&spec).unwrap(), 0, 256);
-        let own = rmse(&actual, &other) / 2f64.sqrt();
+        let b = render_frame(&gpu, &Scene::build(&spec).unwrap(), 0, 128);
+        let secs = t.elapsed().as_secs_f64();
+        let own = rmse(&a, &b) / 2.0;
+        let actual: Vec<[f32; 3]> = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| std::array::from_fn(|c| 0.5 * (x[c] + y[c])))
+            .collect();
         let e = rmse(&actual, &expected);
         // noise.md's 256-spp figure holds Mitsuba's independent noise plus the reference's own; the
         // reference, rendered the same way at N spp, keeps the 256/N share of it.

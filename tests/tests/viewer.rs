@@ -430,8 +430,11 @@ fn run_with_view_opens_the_viewer_on_its_own_run() {
     for e in std::fs::read_dir(out.join("logs")).unwrap().flatten() {
         logs.push(std::fs::read_to_string(e.path()).unwrap());
     }
-    for (i, log) in logs.iter().enumerate() {
-        assert!(log.lines().count() > 0 || i == 0, "log {i} is empty");
+    assert!(
+        logs.iter().any(|l| l.contains("registered as worker")),
+        "a worker's log was read: {logs:?}"
+    );
+    for log in &logs {
         for line in log.lines() {
             assert!(!line.contains(&secret), "the token is in a log line: {line}");
         }
