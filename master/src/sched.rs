@@ -88,6 +88,12 @@ pub struct JobSizing {
     pub initial_rate: f64,
     /// Jobs must be expected back this many times their estimated duration before the deadline.
     pub safety: f64,
+    /// Pixels all workers' jobs may hold together: each job is at most this over the number of
+    /// measured workers. A job's pixels live in its lease, its message and its result (~28 bytes a
+    /// pixel across them), so the master's memory stays bounded however many workers come: 256
+    /// workers with 64 k-pixel jobs held ~470 MB in flight at worst; 2^23 pixels (256 workers: 32 k each)
+    /// keeps that near 230 MB while jobs stay large enough that their count does not load the master.
+    pub max_outstanding_pixels: usize,
 }
 
 impl Default for JobSizing {
@@ -99,6 +105,7 @@ impl Default for JobSizing {
             max_results_per_second: 200.0,
             initial_rate: 50_000.0,
             safety: 1.25,
+            max_outstanding_pixels: 1 << 23,
         }
     }
 }
@@ -152,7 +159,11 @@ impl JobSizer {
         let mut n = if probe {
             s.min_pixels
         } else {
-            wanted.max(balance).clamp(s.min_pixels, s.max_pixels)
+            let share = s.max_outstanding_pixels / self.rates.len().max(1);
+            wanted
+                .max(balance)
+                .min(share)
+                .clamp(s.min_pixels, s.max_pixels)
         };
         let time_left = limit - now;
         let fit = (time_left / (s.safety * per_sample * spp as f64)).floor();

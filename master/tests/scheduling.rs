@@ -255,3 +255,30 @@ fn volumes_smaller_than_a_job_are_taken_several_passes_at_once() {
         );
     }
 }
+
+/// However many workers there are, their jobs together stay within `max_outstanding_pixels`, so the
+/// master's in-flight memory does not grow with the grid; a lone fast worker still gets its full job.
+#[test]
+fn outstanding_pixels_are_bounded_however_many_workers_come() {
+    use gridlight_master::sched::JobSizer;
+    let sizing = JobSizing {
+        max_pixels: 65_536,
+        ..JobSizing::default()
+    };
+    let budget = sizing.max_outstanding_pixels;
+    let mut sizer = JobSizer::new(sizing);
+    sizer.observe(0, 50_000_000, 1.0);
+    assert_eq!(sizer.pixels_for(0, 1, 0.0, 1e9), 65_536, "one fast worker");
+    for w in 1..256 {
+        sizer.observe(w, 50_000_000, 1.0);
+    }
+    let n = sizer.pixels_for(3, 1, 0.0, 1e9);
+    assert!(
+        n * 256 <= budget,
+        "256 workers × {n} pixels exceed {budget}"
+    );
+    assert!(
+        n >= budget / 256 / 2,
+        "jobs shrank more than the budget asks: {n}"
+    );
+}

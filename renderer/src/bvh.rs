@@ -505,7 +505,11 @@ mod tests {
         let prims = degenerate();
         let free = build(&prims, 4, 100_000);
         eprintln!("SAH alone: depth {}", depth(&free));
-        assert!(depth(&free) > 20, "SAH depth {}: the input is not degenerate", depth(&free));
+        assert!(
+            depth(&free) > 20,
+            "SAH depth {}: the input is not degenerate",
+            depth(&free)
+        );
         for limit in [20, BLAS_STACK] {
             let t = build(&prims, 4, limit);
             assert!(depth(&t) <= limit, "limit {limit}: depth {}", depth(&t));

@@ -8,7 +8,6 @@ use crate::bvh::{self, Aabb};
 use crate::layout::*;
 use crate::scene::{AlphaMode, Image, Projection, PunctualLight, Scene, TexRef};
 
-
 /// Everything uploaded once per scene.
 #[derive(Debug, Default)]
 pub struct SceneArrays {

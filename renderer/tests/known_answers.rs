@@ -443,8 +443,14 @@ fn a_quarter_million_small_emitters_light_a_point_exactly() {
     let f = rect_form_factor(x.0 as f64, x.1 as f64, z.0 as f64, z.1 as f64, h as f64);
     let want = rho as f64 * le as f64 * f;
     let rel = (got - want).abs() / want;
-    eprintln!("{} triangles: {got:.6} vs exact {want:.6} (relative {rel:.5})", 2 * cols * rows);
-    assert!(rel < 0.005, "mean {got} vs exact {want}: relative error {rel}");
+    eprintln!(
+        "{} triangles: {got:.6} vs exact {want:.6} (relative {rel:.5})",
+        2 * cols * rows
+    );
+    assert!(
+        rel < 0.005,
+        "mean {got} vs exact {want}: relative error {rel}"
+    );
 }
 
 /// A blended emitter lights by its opacity, a masked one by its cut-out (none below the cutoff, all
@@ -455,12 +461,17 @@ fn blended_and_masked_emitters_light_by_their_opacity() {
     let (x, z) = ((-0.8f32, 0.6f32), (-0.5f32, 0.9f32));
     let f = rect_form_factor(x.0 as f64, x.1 as f64, z.0 as f64, z.1 as f64, h as f64);
     let opaque = rho as f64 * le as f64 * f;
-    for (mode, alpha, opacity) in [("BLEND", 0.4f32, 0.4f64), ("MASK", 0.3, 0.0), ("MASK", 0.7, 1.0)] {
+    for (mode, alpha, opacity) in [
+        ("BLEND", 0.4f32, 0.4f64),
+        ("MASK", 0.3, 0.0),
+        ("MASK", 0.7, 1.0),
+    ] {
         let got = floor_point_radiance("alpha_emitters", rho, Vec3::new(0.05, 0.3, 0.02), |g| {
             let m = g.material([0.8; 3], [le; 3]);
             g.materials[m]["alphaMode"] = json!(mode);
             g.materials[m]["alphaCutoff"] = json!(0.5);
-            g.materials[m]["pbrMetallicRoughness"]["baseColorFactor"] = json!([0.8, 0.8, 0.8, alpha]);
+            g.materials[m]["pbrMetallicRoughness"]["baseColorFactor"] =
+                json!([0.8, 0.8, 0.8, alpha]);
             let (p, i) = emitter_grid(x, z, h, 8, 8, 9.0);
             g.mesh(&p, None, &i, Some(m));
         });
@@ -483,7 +494,12 @@ fn a_tiny_bright_emitter_is_not_lost_to_the_power_heuristic() {
     let got = floor_point_radiance("tiny_emitter", rho, Vec3::new(0.3, 0.4, 0.0), |g| {
         let m = g.material([0.0; 3], [le; 3]);
         // e1 × e2 points down: emits toward the floor.
-        g.mesh(&[[0.0, h, 0.0], [a, h, 0.0], [0.0, h, a]], None, &[0, 1, 2], Some(m));
+        g.mesh(
+            &[[0.0, h, 0.0], [a, h, 0.0], [0.0, h, a]],
+            None,
+            &[0, 1, 2],
+            Some(m),
+        );
     });
     let area = 0.5 * (a as f64) * (a as f64);
     let want = rho as f64 / std::f64::consts::PI * le as f64 * area / (h as f64 * h as f64);
@@ -504,23 +520,45 @@ fn a_sample_does_not_depend_on_the_frame_range() {
     let grey = g.material([0.6; 3], [0.0; 3]);
     let glow = g.material([0.2; 3], [4.0, 3.0, 2.0]);
     g.mesh(
-        &[[-2.0, 0.0, -2.0], [-2.0, 0.0, 2.0], [2.0, 0.0, 2.0], [2.0, 0.0, -2.0]],
+        &[
+            [-2.0, 0.0, -2.0],
+            [-2.0, 0.0, 2.0],
+            [2.0, 0.0, 2.0],
+            [2.0, 0.0, -2.0],
+        ],
         None,
         &[0, 1, 2, 0, 2, 3],
         Some(grey),
     );
     let (p, i) = sphere(0.3, 8, 16, false);
     let ball = g.mesh(&p, None, &i, Some(glow));
-    g.animate(ball, "translation", &[0.0, 0.25, 0.5], &[[-1.0, 0.5, 0.0], [0.0, 1.5, 0.5], [1.2, 0.4, -0.5]]);
+    g.animate(
+        ball,
+        "translation",
+        &[0.0, 0.25, 0.5],
+        &[[-1.0, 0.5, 0.0], [0.0, 1.5, 0.5], [1.2, 0.4, -0.5]],
+    );
     g.animate(ball, "scale", &[0.0, 0.5], &[[0.5; 3], [2.0; 3]]);
     let (p, i) = sphere(0.2, 6, 12, false);
     let rock = g.mesh(&p, None, &i, Some(grey));
-    g.animate(rock, "translation", &[0.1, 0.4], &[[0.5, 0.2, 0.5], [-0.5, 2.5, -1.0]]);
-    g.lights.push(json!({"type": "point", "color": [1.0, 0.9, 0.8], "intensity": 3.0}));
+    g.animate(
+        rock,
+        "translation",
+        &[0.1, 0.4],
+        &[[0.5, 0.2, 0.5], [-0.5, 2.5, -1.0]],
+    );
+    g.lights
+        .push(json!({"type": "point", "color": [1.0, 0.9, 0.8], "intensity": 3.0}));
     g.nodes.push(json!({"translation": [0.0, 2.0, 1.0], "extensions": {"KHR_lights_punctual": {"light": 0}}}));
     let lamp = g.nodes.len() - 1;
-    g.animate(lamp, "translation", &[0.0, 0.5], &[[0.0, 2.0, 1.0], [1.0, 1.0, -1.0]]);
-    g.lights.push(json!({"type": "directional", "color": [0.3, 0.3, 0.4], "intensity": 1.0}));
+    g.animate(
+        lamp,
+        "translation",
+        &[0.0, 0.5],
+        &[[0.0, 2.0, 1.0], [1.0, 1.0, -1.0]],
+    );
+    g.lights
+        .push(json!({"type": "directional", "color": [0.3, 0.3, 0.4], "intensity": 1.0}));
     g.nodes.push(json!({"rotation": glam::Quat::from_rotation_x(-1.0).to_array(), "extensions": {"KHR_lights_punctual": {"light": 1}}}));
     let file = g.write(&output_dir("range_invariance"), "animated.gltf");
     let settings = RenderSettings {
@@ -551,13 +589,24 @@ fn a_sample_does_not_depend_on_the_frame_range() {
             .collect::<Vec<_>>()
     };
     for (source, f, ranges) in [
-        (SceneSource::File(file.clone()), 5, vec![0..12, 5..6, 3..9, 4..40]),
-        (SceneSource::File(file.clone()), 9, vec![9..10, 0..12, 8..11]),
+        (
+            SceneSource::File(file.clone()),
+            5,
+            vec![0..12, 5..6, 3..9, 4..40],
+        ),
+        (
+            SceneSource::File(file.clone()),
+            9,
+            vec![9..10, 0..12, 8..11],
+        ),
         // The issue's own case: builtin:cornell, frame 1 of 0..3 and of 1..2.
         (SceneSource::Cornell, 1, vec![0..3, 1..2]),
     ] {
         let first = frame_of(source.clone(), ranges[0].clone(), f);
-        assert!(first.iter().any(|s| s[0] != 0), "frame {f} rendered something");
+        assert!(
+            first.iter().any(|s| s[0] != 0),
+            "frame {f} rendered something"
+        );
         for r in &ranges[1..] {
             let other = frame_of(source.clone(), r.clone(), f);
             let differ = first.iter().zip(&other).filter(|(a, b)| a != b).count();

@@ -217,7 +217,10 @@ fn shared_scenes_load() {
         let mut roots: Vec<u32> = arrays.instances.iter().map(|i| i.blas_root).collect();
         roots.sort_unstable();
         roots.dedup();
-        for r in roots.into_iter().filter(|&r| (r as usize) < arrays.blas.len()) {
+        for r in roots
+            .into_iter()
+            .filter(|&r| (r as usize) < arrays.blas.len())
+        {
             let d = depth_of(&arrays.blas[r as usize..]);
             assert!(d <= BLAS_STACK, "{name}: a bottom-level tree {d} deep");
         }

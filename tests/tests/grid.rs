@@ -365,7 +365,9 @@ fn a_grid_job_and_a_render_of_one_frame_give_the_same_samples() {
     let out = tmp.path().join("grid");
     let size = ["--width", "16", "--height", "12", "--seed", "5"];
     let st = Command::new(bin("gridlight-master"))
-        .args(["run", "--frames", "2..5", "--method", "mqs", "--faults", "nf"])
+        .args([
+            "run", "--frames", "2..5", "--method", "mqs", "--faults", "nf",
+        ])
         .args(size)
         .args(["--deadline", "8s", "--workers", "1", "--out"])
         .arg(&out)

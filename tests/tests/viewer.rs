@@ -436,7 +436,10 @@ fn run_with_view_opens_the_viewer_on_its_own_run() {
     );
     for log in &logs {
         for line in log.lines() {
-            assert!(!line.contains(&secret), "the token is in a log line: {line}");
+            assert!(
+                !line.contains(&secret),
+                "the token is in a log line: {line}"
+            );
         }
     }
     let args = std::fs::read_to_string(d.path().join("args")).unwrap();
@@ -445,7 +448,10 @@ fn run_with_view_opens_the_viewer_on_its_own_run() {
         args.contains(&format!("--outputs {}", out.display())),
         "{args}"
     );
-    assert!(!args.contains(&secret), "the token is in the viewer's arguments: {args}");
+    assert!(
+        !args.contains(&secret),
+        "the token is in the viewer's arguments: {args}"
+    );
     // xvfb-run returns when the master does; the viewer may still be writing.
     let t = Instant::now();
     while !png.exists() && t.elapsed() < Duration::from_secs(30) {

@@ -84,7 +84,12 @@ impl Worker for Proxy {
         &self,
         r: Request<v1::GetJobRequest>,
     ) -> Result<Response<v1::GetJobReply>, Status> {
-        let mut reply = self.master.clone().get_job(r.into_inner()).await?.into_inner();
+        let mut reply = self
+            .master
+            .clone()
+            .get_job(r.into_inner())
+            .await?
+            .into_inner();
         if let Some(v1::get_job_reply::Reply::Job(job)) = &mut reply.reply {
             let mut seen = self.seen.lock().unwrap();
             let n = seen.jobs;
@@ -179,7 +184,9 @@ async fn a_worker_refuses_bad_jobs_and_goes_on_with_the_next() {
     tokio::spawn(
         tonic::transport::Server::builder()
             .add_service(WorkerServer::new(proxy))
-            .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(proxy_listener)),
+            .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(
+                proxy_listener,
+            )),
     );
 
     let token_file = out.path().join("token");
@@ -210,9 +217,15 @@ async fn a_worker_refuses_bad_jobs_and_goes_on_with_the_next() {
     );
     for (job, says) in &seen.damaged {
         let Some((_, reason, answer)) = seen.refusals.iter().find(|r| r.0 == *job) else {
-            panic!("job {job} was not refused; refusals {:?}; log {log}", seen.refusals);
+            panic!(
+                "job {job} was not refused; refusals {:?}; log {log}",
+                seen.refusals
+            );
         };
-        assert!(reason.contains(says), "job {job}: refused for {reason:?}, not {says:?}");
+        assert!(
+            reason.contains(says),
+            "job {job}: refused for {reason:?}, not {says:?}"
+        );
         assert_eq!(*answer, Ok(()), "the master took the refusal of job {job}");
         assert!(log.contains(&format!("job {job} refused")), "{log}");
     }

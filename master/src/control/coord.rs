@@ -584,12 +584,14 @@ struct FrameOf {
 }
 
 impl FrameOf {
+    #[inline]
     fn new(frame_pixels: u64) -> FrameOf {
         FrameOf {
             m: (1u128 << 64) / frame_pixels.max(1) as u128 + 1,
         }
     }
 
+    #[inline]
     fn frame(&self, index: u64) -> usize {
         ((self.m * index as u128) >> 64) as usize
     }

@@ -454,10 +454,46 @@ impl std::fmt::Debug for Server {
     }
 }
 
-/// Time the outputs take to write, kept free before the deadline so they are done by it.
-fn finish_reserve(pixels: u64, deadline: f64) -> f64 {
-    // Measured: reconstruction, EXR and PNG of 320×240×48 take about 0.5 s on one busy core.
-    (0.3 + pixels as f64 * 300e-9).min(deadline * 0.1)
+/// Time the outputs take to write, kept free before the deadline so they are done by it: the larger
+/// of a fixed estimate (reconstruction, EXR and PNG of 320×240×48 took about 0.5 s on one busy core)
+/// and this machine's measured speed ([`probe_frame_seconds`]) with a margin for a master that is
+/// still answering its workers while it writes, never more than a tenth of the deadline.
+fn finish_reserve(pixels: u64, frames: u32, frame_seconds: f64, deadline: f64) -> f64 {
+    let fixed = 0.3 + pixels as f64 * 300e-9;
+    let measured = 0.3 + 2.0 * frames as f64 * frame_seconds;
+    fixed.max(measured).min(deadline * 0.1)
+}
+
+/// Seconds this machine takes to reconstruct and write one W×H frame (EXR and PNG), measured on a
+/// half-sampled synthetic frame in a scratch folder under `out` (removed again); 0 if it cannot be
+/// measured (the fixed estimate then stands).
+fn probe_frame_seconds(out: &std::path::Path, width: u32, height: u32) -> f64 {
+    use crate::store::FrameSnapshot;
+    let n = width as usize * height as usize;
+    let snap = |phase: usize| FrameSnapshot {
+        width,
+        height,
+        mean: (0..n)
+            .map(|i| [(i % 7) as f32 * 0.1, 0.5, (i % 3) as f32])
+            .collect(),
+        spp: (0..n).map(|i| ((i + phase) % 2) as u32 * 4).collect(),
+    };
+    let (prev, cur, next) = (snap(1), snap(0), snap(1));
+    let dir = out.join(format!(".reserve-probe-{}", std::process::id()));
+    if std::fs::create_dir_all(&dir).is_err() {
+        return 0.0;
+    }
+    let t = std::time::Instant::now();
+    let rec = crate::recon::reconstruct(
+        &cur,
+        Some(&prev),
+        Some(&next),
+        Reconstruction::SpatioTemporal,
+    );
+    let ok = crate::output::write_frame(&dir, 0, &cur, &rec).is_ok();
+    let secs = t.elapsed().as_secs_f64();
+    let _ = std::fs::remove_dir_all(&dir);
+    if ok { secs } else { 0.0 }
 }
 
 impl Server {
@@ -533,7 +569,8 @@ impl Server {
         let accept_until = if cfg.grid.is_some() {
             deadline_s
         } else {
-            deadline_s - finish_reserve(volume.len(), deadline_s)
+            let frame_seconds = probe_frame_seconds(&cfg.out, k.width, k.height);
+            deadline_s - finish_reserve(volume.len(), k.frames, frame_seconds, deadline_s)
         };
         let sizing = JobSizing {
             max_pixels: cfg.sizing.max_pixels.min(MAX_JOB_PIXELS),

@@ -36,7 +36,10 @@ pub fn shared(test: &str) -> Option<PathBuf> {
         return Some(p.canonicalize().unwrap());
     }
     if std::env::var("CI").is_ok_and(|v| v == "true") {
-        panic!("{test}: ../shared is absent under CI=true ({} does not exist)", p.display());
+        panic!(
+            "{test}: ../shared is absent under CI=true ({} does not exist)",
+            p.display()
+        );
     }
     eprintln!("{test}: DID NOT RUN: ../shared is absent ({})", p.display());
     None

@@ -256,7 +256,10 @@ async fn refuse(
         Err(s) => match fatal(&s) {
             Some(e) => Err(e),
             None => {
-                eprintln!("{name}: the master did not take the refusal of job {job_id}: {}", s.message());
+                eprintln!(
+                    "{name}: the master did not take the refusal of job {job_id}: {}",
+                    s.message()
+                );
                 Ok(())
             }
         },
