@@ -363,7 +363,9 @@ fn bench(args: BenchArgs) -> Result<()> {
         }
     }
     for (name, sa) in cases {
-        let scene = build_scene(&sa, 0..1, args.width, args.height)?;
+        // Frames 0..48, as the main job: the coherent tile renders frame 0, the MQS-shaped job samples
+        // the whole volume.
+        let scene = build_scene(&sa, 0..MQS_FRAMES, args.width, args.height)?;
         let mut options = RendererOptions::for_adapter(&gpu.info);
         options.profile = true;
         if let Some(w) = args.wave {
@@ -390,6 +392,8 @@ fn bench(args: BenchArgs) -> Result<()> {
         let secs = t.elapsed().as_secs_f64();
         let profile = r.take_profile();
         let rays = res.work.rays + res.work.shadow_rays;
+        let (mqs_secs, mqs_samples) = mqs_shaped(&mut r, args.width, args.height, res.work.samples)?;
+        r.take_profile();
         let kernels: serde_json::Map<String, serde_json::Value> = profile
             .iter()
             .map(|(n, d)| (n.to_string(), serde_json::json!(d.as_secs_f64())))
@@ -408,10 +412,47 @@ fn bench(args: BenchArgs) -> Result<()> {
                 "rays_per_s": rays as f64 / secs,
                 "rays": res.work.rays, "shadow_rays": res.work.shadow_rays,
                 "kernel_s": kernels,
+                "mqs_samples_per_s": mqs_samples as f64 / mqs_secs,
+                "mqs_over_tile": (mqs_samples as f64 / mqs_secs) / (res.work.samples as f64 / secs),
             })
         );
     }
     Ok(())
+}
+
+/// Frames of the volume the MQS-shaped bench job is drawn from.
+const MQS_FRAMES: u32 = 48;
+
+/// Production-shaped work, as the master sends it: passes over a W×H×48 volume, each one job of every
+/// pixel in a scattered order at 1 spp (sample index = pass), until `samples` samples are done.
+/// Returns (seconds, samples).
+fn mqs_shaped(r: &mut Renderer, w: u32, h: u32, samples: u64) -> Result<(f64, u64)> {
+    let volume = w as u64 * h as u64 * MQS_FRAMES as u64;
+    // A fixed scatter of the volume (Fisher–Yates on an LCG): the pixel order of a job of MQS's walk.
+    let mut order: Vec<u32> = (0..volume as u32).collect();
+    let mut x = 0x2545_f491u64;
+    for i in (1..order.len()).rev() {
+        x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        order.swap(i, ((x >> 33) % (i as u64 + 1)) as usize);
+    }
+    let pixel = |v: u32| PixelRef {
+        frame: v / (w * h),
+        x: v % w,
+        y: v % (w * h) / w,
+    };
+    let t = Instant::now();
+    let (mut done, mut pass) = (0u64, 0u32);
+    while done < samples {
+        let n = (samples - done).min(volume) as usize;
+        let res = r.render(&PixelBatch {
+            pixels: order[..n].iter().map(|&v| pixel(v)).collect(),
+            first_sample: pass,
+            spp: 1,
+        })?;
+        done += res.work.samples;
+        pass += 1;
+    }
+    Ok((t.elapsed().as_secs_f64(), done))
 }
 
 fn main() -> Result<()> {
