@@ -70,14 +70,6 @@ enum Tmp {
     },
 }
 
-/// The most primitives a tree of `max_depth` inner levels with `max_leaf` per leaf can hold.
-pub fn max_primitives(max_leaf: usize, max_depth: usize) -> usize {
-    1usize
-        .checked_shl(max_depth as u32)
-        .and_then(|leaves| leaves.checked_mul(max_leaf.max(1)))
-        .unwrap_or(usize::MAX)
-}
-
 /// Inner levels a balanced (median-split) tree needs below a node of `n` primitives.
 fn balanced_levels(n: usize, max_leaf: usize) -> usize {
     let leaves = n.div_ceil(max_leaf);

@@ -165,13 +165,6 @@ pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
         if boxes.is_empty() {
             continue;
         }
-        if boxes.len() > bvh::max_primitives(4, bvh::BLAS_STACK) {
-            return Err(err(format!(
-                "mesh '{}' has more triangles than a tree of depth {} holds",
-                mesh.name,
-                bvh::BLAS_STACK
-            )));
-        }
         let tree = bvh::build(&boxes, 4, bvh::BLAS_STACK);
         let offset = range.start as u32;
         a.blas.extend(tree.nodes.iter().map(|n| {
@@ -355,13 +348,6 @@ pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
                 w
             })
             .collect();
-        if boxes.len() > bvh::max_primitives(1, bvh::TLAS_STACK) {
-            return Err(err(format!(
-                "{} instances are more than a top-level tree of depth {} holds",
-                boxes.len(),
-                bvh::TLAS_STACK
-            )));
-        }
         let tree = bvh::build(&boxes, 1, bvh::TLAS_STACK);
         let nodes: Vec<GpuBvhNode> = tree
             .nodes

@@ -113,8 +113,6 @@ pub struct Counters {
     pub accepted: u64,
     pub rejected: u64,
     pub lost: u64,
-    /// Jobs their worker could not render (their samples are in `lost`).
-    pub refused_jobs: u64,
 }
 
 /// What the reaper found.
@@ -271,7 +269,6 @@ impl Coordinator {
         self.check_worker(session, worker)?;
         self.lease_of(worker, job_id)?;
         self.lose(job_id);
-        self.counters.refused_jobs += 1;
         Ok(())
     }
 

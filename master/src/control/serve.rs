@@ -595,7 +595,6 @@ impl Server {
             accepted: st.samples_accepted,
             rejected: st.samples_rejected,
             lost: st.samples_lost,
-            refused_jobs: 0,
         };
         let mut session_bytes = [0u8; 8];
         getrandom::fill(&mut session_bytes)

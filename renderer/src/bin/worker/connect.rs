@@ -192,6 +192,16 @@ struct Tally {
 /// A worker whose every job fails to render has a broken adapter, not bad jobs: it leaves.
 const MAX_RENDER_ERRORS_IN_A_ROW: u32 = 8;
 
+/// The pixel at linear volume index ((frame − first_frame)·H + y)·W + x (the wire's job naming).
+pub(crate) fn volume_pixel(index: u64, width: u32, height: u32, first_frame: u32) -> PixelRef {
+    let (w, frame_pixels) = (width as u64, width as u64 * height as u64);
+    PixelRef {
+        frame: first_frame + (index / frame_pixels) as u32,
+        x: (index % w) as u32,
+        y: (index % frame_pixels / w) as u32,
+    }
+}
+
 /// The batch a job asks for, or why this worker cannot render it.
 fn job_batch(job: &v1::Job, info: &v1::SceneInfo) -> Result<PixelBatch, String> {
     let (w, h) = (info.width as u64, info.height as u64);
@@ -220,11 +230,7 @@ fn job_batch(job: &v1::Job, info: &v1::SceneInfo) -> Result<PixelBatch, String> 
     Ok(PixelBatch {
         pixels: pixels
             .iter()
-            .map(|&p| PixelRef {
-                frame: info.first_frame + (p / (w * h)) as u32,
-                x: (p % w) as u32,
-                y: (p % (w * h) / w) as u32,
-            })
+            .map(|&p| volume_pixel(p, info.width, info.height, info.first_frame))
             .collect(),
         first_sample: job.first_sample,
         spp: job.spp,

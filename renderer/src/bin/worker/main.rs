@@ -392,7 +392,8 @@ fn bench(args: BenchArgs) -> Result<()> {
         let secs = t.elapsed().as_secs_f64();
         let profile = r.take_profile();
         let rays = res.work.rays + res.work.shadow_rays;
-        let (mqs_secs, mqs_samples) = mqs_shaped(&mut r, args.width, args.height, res.work.samples)?;
+        let (mqs_secs, mqs_samples) =
+            mqs_shaped(&mut r, args.width, args.height, res.work.samples)?;
         r.take_profile();
         let kernels: serde_json::Map<String, serde_json::Value> = profile
             .iter()
@@ -432,20 +433,20 @@ fn mqs_shaped(r: &mut Renderer, w: u32, h: u32, samples: u64) -> Result<(f64, u6
     let mut order: Vec<u32> = (0..volume as u32).collect();
     let mut x = 0x2545_f491u64;
     for i in (1..order.len()).rev() {
-        x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        x = x
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         order.swap(i, ((x >> 33) % (i as u64 + 1)) as usize);
     }
-    let pixel = |v: u32| PixelRef {
-        frame: v / (w * h),
-        x: v % w,
-        y: v % (w * h) / w,
-    };
     let t = Instant::now();
     let (mut done, mut pass) = (0u64, 0u32);
     while done < samples {
         let n = (samples - done).min(volume) as usize;
         let res = r.render(&PixelBatch {
-            pixels: order[..n].iter().map(|&v| pixel(v)).collect(),
+            pixels: order[..n]
+                .iter()
+                .map(|&v| connect::volume_pixel(v as u64, w, h, 0))
+                .collect(),
             first_sample: pass,
             spp: 1,
         })?;
