@@ -28,3 +28,4 @@ pub mod run;
 pub mod sched;
 pub mod store;
 pub mod volume;
+pub mod walk;

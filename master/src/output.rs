@@ -16,6 +16,8 @@ use crate::store::FrameSnapshot;
 pub enum OutputError {
     #[error("{path}: {message}")]
     Write { path: String, message: String },
+    #[error("reading the frames back from the store: {0}")]
+    Store(#[from] crate::store::StoreError),
 }
 
 /// The run's figures, as written to `summary.json`.

@@ -49,10 +49,11 @@ pub fn write_outputs(
         ..Summary::default()
     };
     let mut total = 0u64;
+    let mut frames = store.frames()?;
     each_frame(
         k.frames,
         how,
-        |f| Ok(store.snapshot(f)),
+        |f| frames.take(f).map_err(OutputError::from),
         |f, cur, rec| {
             output::write_frame(dir, k.first_frame + f, cur, rec)?;
             let frame_total: u64 = cur.spp.iter().map(|&c| c as u64).sum();

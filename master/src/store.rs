@@ -3,9 +3,15 @@
 //! ```text
 //! 0       header slot A (16 KiB)   magic "GRIDLSTR", version, JSON length, JSON, …, FNV-1a checksum
 //! 16 KiB  header slot B (16 KiB)   the same; the valid slot with the higher generation wins
-//! 32 KiB  records                  per pixel, frame-major: RGB sum (f32 × 3), sample count (u32),
-//!                                  luminance sum of squares (f32) — 20 bytes
+//! 32 KiB  records                  per pixel, in the header's `layout` order: RGB sum (f32 × 3),
+//!                                  sample count (u32), luminance sum of squares (f32) — 20 bytes
 //! ```
+//!
+//! Layouts ([`Layout`]): `walk` (MQS) keeps record r for the r-th pixel of the volume's Sobol walk
+//! ([`crate::walk::WalkOrder`]), so an MQS job — a run of consecutive walk positions — lands on one or two
+//! contiguous byte ranges and ingestion is sequential however large the store; frames come back out by
+//! one sequential read that buckets records by frame group ([`Store::frames`]). `frame-major` (ETPF,
+//! whose jobs stay inside one frame, and stores of earlier versions) keeps frame, row, column order.
 //!
 //! A header update goes to the slot the current one is not in, so a write torn by a crash leaves the
 //! previous header intact. Data is flushed before the header that describes it. The header's scheduler
@@ -34,10 +40,60 @@ pub const VERSION: u32 = 1;
 const SLOT: usize = 16 * 1024;
 pub const DATA_OFFSET: u64 = 2 * SLOT as u64;
 
-/// Results land all over the file: without this hint every fault maps (and keeps resident) its
-/// neighbouring pages too, and readahead reads pages nobody asked for.
-fn random_access(map: &MmapMut) {
-    let _ = map.advise(memmap2::Advice::Random);
+/// Frame-major results land all over the file: without this hint every fault maps (and keeps
+/// resident) its neighbouring pages too, and readahead reads pages nobody asked for. A walk-order store
+/// is written front to back, where readahead is what we want.
+fn advise(map: &MmapMut, layout: &Layout) {
+    let _ = map.advise(match layout {
+        Layout::FrameMajor => memmap2::Advice::Random,
+        Layout::Walk(_) => memmap2::Advice::Normal,
+    });
+}
+
+/// Record order of a store.
+#[derive(Debug)]
+pub enum Layout {
+    /// Frame, then row, then column: the volume index is the record.
+    FrameMajor,
+    /// The order of the volume's Sobol walk from position 0.
+    Walk(Box<crate::walk::WalkOrder>),
+}
+
+impl Layout {
+    pub const FRAME_MAJOR: &'static str = "frame-major";
+    pub const WALK: &'static str = "walk";
+
+    /// The layout named in a store's keys.
+    fn of(keys: &RunKeys, path: &Path) -> Result<Layout, StoreError> {
+        match keys.layout.as_str() {
+            Self::FRAME_MAJOR => Ok(Layout::FrameMajor),
+            Self::WALK => {
+                let v = crate::volume::Volume::new(keys.width, keys.height, keys.frames).map_err(
+                    |e| StoreError::Invalid {
+                        path: path.into(),
+                        problem: e.to_string(),
+                    },
+                )?;
+                Ok(Layout::Walk(Box::new(crate::walk::WalkOrder::new(&v))))
+            }
+            other => Err(StoreError::Invalid {
+                path: path.into(),
+                problem: format!(
+                    "unknown record layout {other:?} (this build knows \"{}\" and \"{}\")",
+                    Self::FRAME_MAJOR,
+                    Self::WALK
+                ),
+            }),
+        }
+    }
+
+    /// The layout a run of `method` keeps its records in.
+    pub fn for_method(method: Method) -> &'static str {
+        match method {
+            Method::Mqs => Self::WALK,
+            Method::Etpf => Self::FRAME_MAJOR,
+        }
+    }
 }
 
 /// One pixel's accumulated samples.
@@ -60,7 +116,7 @@ pub struct RunKeys {
     pub height: u32,
     pub frames: u32,
     pub first_frame: u32,
-    /// Record order; only "frame-major" exists today.
+    /// Record order: "walk" or "frame-major" (see [`Layout`]).
     pub layout: String,
     /// Identifies the scene and render settings (the master hashes them).
     pub scene_hash: u64,
@@ -312,6 +368,7 @@ pub struct Store {
     /// Which slot holds the current header.
     slot: usize,
     pixels: u64,
+    layout: Layout,
 }
 
 impl Store {
@@ -346,6 +403,7 @@ impl Store {
                 problem: "empty volume".into(),
             });
         }
+        let layout = Layout::of(&keys, path)?;
         let file = OpenOptions::new()
             .read(true)
             .write(true)
@@ -389,6 +447,7 @@ impl Store {
         // SAFETY: the file is ours (created just now with create_new) and is only resized by us; the
         // mapping lives as long as the Store that owns the file.
         let map = unsafe { MmapMut::map_mut(&file) }.map_err(Self::io(path))?;
+        advise(&map, &layout);
         let mut store = Store {
             path: path.into(),
             file,
@@ -400,6 +459,7 @@ impl Store {
             },
             slot: 1,
             pixels,
+            layout,
         };
         store.write_header()?;
         Ok(store)
@@ -422,7 +482,6 @@ impl Store {
         // SAFETY: as in `create`; a file changed underneath by another process is outside the contract
         // (the master holds the run's folder).
         let map = unsafe { MmapMut::map_mut(&file) }.map_err(Self::io(path))?;
-        random_access(&map);
         let reads = [decode_slot(&map[..SLOT]), decode_slot(&map[SLOT..2 * SLOT])];
         let mut best: Option<(usize, Header)> = None;
         for (i, r) in reads.iter().enumerate() {
@@ -458,6 +517,8 @@ impl Store {
                 ),
             });
         }
+        let layout = Layout::of(k, path)?;
+        advise(&map, &layout);
         // A store from before allocation, or copied sparse: claim its blocks before the run goes on.
         allocate(&file, path, len)?;
         let mut store = Store {
@@ -467,11 +528,13 @@ impl Store {
             header,
             slot,
             pixels,
+            layout,
         };
         if !store.header.state.clean {
             // Records may be ahead of the last header: count what they hold.
-            store.header.state.samples_accepted =
-                store.records().iter().map(|r| r.count as u64).sum();
+            let mut total = 0u64;
+            store.scan(|_, r| total += r.count as u64);
+            store.header.state.samples_accepted = total;
         }
         Ok(store)
     }
@@ -500,8 +563,84 @@ impl Store {
         self.pixels
     }
 
+    /// The records in the store's layout order (see [`Store::record_of`]).
     pub fn records(&self) -> &[Record] {
         bytemuck::cast_slice(&self.map[DATA_OFFSET as usize..])
+    }
+
+    /// The record index of the pixel with frame-major volume index `index`.
+    pub fn record_of(&self, index: u64) -> u64 {
+        match &self.layout {
+            Layout::FrameMajor => index,
+            Layout::Walk(w) => w.rank(index),
+        }
+    }
+
+    /// The layout's name, as in the header.
+    pub fn layout(&self) -> &str {
+        &self.header.keys.layout
+    }
+
+    /// Reads every record once, front to back, releasing mapped pages as it goes so a scan of a store
+    /// larger than memory keeps the process small: `each(record index, record)`.
+    fn scan(&self, mut each: impl FnMut(u64, &Record)) {
+        const CHUNK: usize = 1 << 22;
+        let recs = self.records();
+        for (c, part) in recs.chunks(CHUNK).enumerate() {
+            for (i, r) in part.iter().enumerate() {
+                each((c * CHUNK + i) as u64, r);
+            }
+            if self.budget_bound() {
+                self.release_records(c * CHUNK, part.len());
+            }
+        }
+    }
+
+    /// Whether the records are larger than the resident budget (so pages must be given back).
+    fn budget_bound(&self) -> bool {
+        self.pixels * RECORD_SIZE > RESIDENT_BUDGET
+    }
+
+    /// Drops this process's mappings of records `first .. first + n` (see [`Store::release_pages`]).
+    fn release_records(&self, first: usize, n: usize) {
+        let page = 4096usize;
+        let start = (DATA_OFFSET as usize + first * RECORD_SIZE as usize) / page * page;
+        let end = (DATA_OFFSET as usize + (first + n) * RECORD_SIZE as usize).min(self.map.len());
+        // Only whole pages before `end`: the page holding `end` may still be in use.
+        let end = end / page * page;
+        if end > start {
+            // SAFETY: as in `release_pages`: a shared file mapping only loses its mapping of these
+            // pages; their data stays in the page cache and on disk.
+            let _ = unsafe {
+                self.map.unchecked_advise_range(
+                    memmap2::UncheckedAdvice::DontNeed,
+                    start,
+                    end - start,
+                )
+            };
+        }
+    }
+
+    /// Samples per frame, read sequentially whatever the layout.
+    pub fn frame_samples(&self) -> Vec<u64> {
+        let k = &self.header.keys;
+        let mut out = vec![0u64; k.frames as usize];
+        match &self.layout {
+            Layout::FrameMajor => {
+                let n = k.width as u64 * k.height as u64;
+                self.scan(|i, r| out[(i / n) as usize] += r.count as u64);
+            }
+            Layout::Walk(w) => {
+                let recs = self.records();
+                w.for_each(|rank, v| {
+                    out[v.frame as usize] += recs[rank as usize].count as u64;
+                    if self.budget_bound() && rank % (1 << 22) == (1 << 22) - 1 {
+                        self.release_records(rank as usize + 1 - (1 << 22), 1 << 22);
+                    }
+                });
+            }
+        }
+        out
     }
 
     fn records_mut(&mut self) -> &mut [Record] {
@@ -557,20 +696,7 @@ impl Store {
                 len: self.pixels,
             });
         }
-        let recs = self.records_mut();
-        // Results are scattered over the volume: one cache miss per pixel. Prefetching a few pixels
-        // ahead keeps several misses in flight instead of one.
-        const AHEAD: usize = 24;
-        for k in 0..pixels.len() {
-            if let Some(&ahead) = pixels.get(k + AHEAD) {
-                // A 20-byte record straddles two cache lines a third of the time: fetch both ends.
-                let r = &recs[ahead as usize];
-                prefetch(r);
-                prefetch(&r.lum_sq);
-            }
-            let r = &mut recs[pixels[k] as usize];
-            let s = sum(k);
-            let c = count(k);
+        fn accumulate(r: &mut Record, s: [f32; 3], c: u32) {
             r.sum[0] += s[0];
             r.sum[1] += s[1];
             r.sum[2] += s[2];
@@ -580,8 +706,43 @@ impl Store {
                 r.lum_sq += c as f32 * lum * lum;
             }
         }
+        let layout = std::mem::replace(&mut self.layout, Layout::FrameMajor);
+        let recs = self.records_mut();
+        match &layout {
+            Layout::FrameMajor => {
+                // Results are scattered over the volume: one cache miss per pixel. Prefetching a few
+                // pixels ahead keeps several misses in flight instead of one.
+                const AHEAD: usize = 24;
+                for k in 0..pixels.len() {
+                    if let Some(&ahead) = pixels.get(k + AHEAD) {
+                        // A 20-byte record straddles two cache lines a third of the time: fetch both ends.
+                        let r = &recs[ahead as usize];
+                        prefetch(r);
+                        prefetch(&r.lum_sq);
+                    }
+                    accumulate(&mut recs[pixels[k] as usize], sum(k), count(k));
+                }
+            }
+            // A job's pixels are consecutive in the walk: consecutive records, written front to back.
+            Layout::Walk(w) => w.ranks(pixels, |k, rank, n| {
+                let run = &mut recs[rank as usize..rank as usize + n];
+                for (j, r) in run.iter_mut().enumerate() {
+                    accumulate(r, sum(k + j), count(k + j));
+                }
+            }),
+        }
+        self.layout = layout;
         self.header.state.clean = false;
         Ok(())
+    }
+
+    /// Pages a batch of `n` results may dirty: one per result when results are scattered, their
+    /// bytes' worth (plus the ends of two runs) when they are consecutive records.
+    pub fn pages_touched(&self, n: usize) -> usize {
+        match &self.layout {
+            Layout::FrameMajor => n,
+            Layout::Walk(_) => (n * RECORD_SIZE as usize).div_ceil(4096) + 2,
+        }
     }
 
     /// Writes the records to disk, then the header (to the other slot), then releases mapped pages.
@@ -629,26 +790,265 @@ impl Store {
     }
 
     /// The current state of frame `frame` (0-based within the run).
+    ///
+    /// In walk order a frame's records are spread over the whole file (about one in every `frames`):
+    /// they are read in record order and released behind, so the process stays small however large the
+    /// store; for every frame at once use [`Store::frames`].
     pub fn snapshot(&self, frame: u32) -> FrameSnapshot {
         let k = &self.header.keys;
         let n = (k.width * k.height) as usize;
         let start = frame as usize * n;
-        let recs = &self.records()[start..start + n];
-        FrameSnapshot {
+        let recs = self.records();
+        let mut snap = FrameSnapshot {
             width: k.width,
             height: k.height,
-            mean: recs
-                .iter()
-                .map(|r| {
-                    if r.count > 0 {
-                        r.sum.map(|c| c / r.count as f32)
-                    } else {
-                        [0.0; 3]
+            mean: vec![[0.0; 3]; n],
+            spp: vec![0; n],
+        };
+        let mut put = |i: usize, r: &Record| {
+            if r.count > 0 {
+                snap.mean[i] = r.sum.map(|c| c / r.count as f32);
+            }
+            snap.spp[i] = r.count;
+        };
+        match &self.layout {
+            Layout::FrameMajor => {
+                for (i, r) in recs[start..start + n].iter().enumerate() {
+                    put(i, r);
+                }
+            }
+            Layout::Walk(w) => {
+                let mut order: Vec<(u64, u32)> = (0..n)
+                    .map(|i| (w.rank((start + i) as u64), i as u32))
+                    .collect();
+                order.sort_unstable();
+                const CHUNK: u64 = 1 << 22;
+                let mut released = 0u64;
+                for &(rank, i) in &order {
+                    if self.budget_bound() && rank >= released + CHUNK {
+                        let upto = rank / CHUNK * CHUNK;
+                        self.release_records(released as usize, (upto - released) as usize);
+                        released = upto;
                     }
-                })
-                .collect(),
-            spp: recs.iter().map(|r| r.count).collect(),
+                    put(i as usize, &recs[rank as usize]);
+                }
+                if self.budget_bound() {
+                    self.release_pages();
+                }
+            }
         }
+        snap
+    }
+
+    /// Every frame in order, for writing the outputs: see [`Frames`].
+    pub fn frames(&self) -> Result<Frames<'_>, StoreError> {
+        Frames::new(self, FRAME_GROUP_BUDGET)
+    }
+
+    #[doc(hidden)]
+    /// As [`Store::frames`] with frame groups of at most `budget` bytes (tests force the transpose).
+    pub fn frames_with_budget(&self, budget: u64) -> Result<Frames<'_>, StoreError> {
+        Frames::new(self, budget)
+    }
+}
+
+/// Bytes of records the process may keep mapped; beyond it, pages are given back as they are used.
+const RESIDENT_BUDGET: u64 = 128 << 20;
+
+/// Bytes of decoded frames [`Frames`] holds at once (mean RGB and spp, 16 bytes a pixel).
+const FRAME_GROUP_BUDGET: u64 = 48 << 20;
+
+/// Bytes a pixel takes in a transpose bucket: its index in the group (u32), RGB sum, count.
+const BUCKET_ENTRY: usize = 20;
+
+/// Frames of a store in order 0, 1, …: [`Frames::take`].
+///
+/// Frame-major stores are read frame by frame. A walk-order store is transposed: when all frames fit
+/// the group budget, one sequential walk fills them in memory; otherwise one sequential read of the
+/// records buckets them by frame group into temporary files beside the store (a store's size of disk,
+/// released as each group is read back), and each group is then read back whole. Without the disk for
+/// that, frames are read one by one ([`Store::snapshot`]): slower, never wrong.
+#[derive(Debug)]
+pub struct Frames<'a> {
+    store: &'a Store,
+    /// Frames per group (walk order only).
+    group: u32,
+    /// The group currently decoded, its first frame, and its frames.
+    current: Option<(u32, Vec<FrameSnapshot>)>,
+    buckets: Option<Buckets>,
+}
+
+#[derive(Debug)]
+struct Buckets {
+    dir: PathBuf,
+}
+
+impl Drop for Buckets {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+fn free_bytes(dir: &Path) -> Option<u64> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = std::ffi::CString::new(dir.as_os_str().as_bytes()).ok()?;
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    // SAFETY: `c` is a valid NUL-terminated path and `st` a writable statvfs.
+    let rc = unsafe { libc::statvfs(c.as_ptr(), &mut st) };
+    (rc == 0).then(|| st.f_bavail as u64 * st.f_frsize as u64)
+}
+
+impl<'a> Frames<'a> {
+    fn new(store: &'a Store, budget: u64) -> Result<Frames<'a>, StoreError> {
+        let k = &store.header.keys;
+        let frame_bytes = k.width as u64 * k.height as u64 * 16;
+        let group = (budget / frame_bytes).clamp(1, k.frames as u64) as u32;
+        let mut frames = Frames {
+            store,
+            group,
+            current: None,
+            buckets: None,
+        };
+        if let Layout::Walk(_) = store.layout
+            && group < k.frames
+        {
+            let dir = store
+                .path
+                .with_extension(format!("transpose-{}", std::process::id()));
+            let needed = store.pixels * BUCKET_ENTRY as u64 + (64 << 20);
+            let parent = dir.parent().unwrap_or(Path::new("."));
+            if free_bytes(parent).is_some_and(|f| f >= needed) {
+                std::fs::create_dir_all(&dir).map_err(Store::io(&dir))?;
+                let buckets = Buckets { dir };
+                frames.bucket(&buckets)?;
+                frames.buckets = Some(buckets);
+            } else {
+                frames.group = 0;
+            }
+        }
+        Ok(frames)
+    }
+
+    fn bucket_path(dir: &Path, g: u32) -> PathBuf {
+        dir.join(format!("group_{g:05}"))
+    }
+
+    /// One sequential read of the records into one bucket file per frame group.
+    fn bucket(&self, b: &Buckets) -> Result<(), StoreError> {
+        use std::io::Write;
+        let store = self.store;
+        let Layout::Walk(w) = &store.layout else {
+            unreachable!("only walk-order stores are transposed")
+        };
+        let k = &store.header.keys;
+        let groups = k.frames.div_ceil(self.group);
+        let mut files = (0..groups)
+            .map(|g| {
+                let p = Self::bucket_path(&b.dir, g);
+                File::create(&p)
+                    .map(|f| std::io::BufWriter::with_capacity(32 << 10, f))
+                    .map_err(Store::io(&p))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let recs = store.records();
+        let frame_pixels = k.width * k.height;
+        let mut failed: Option<(u32, std::io::Error)> = None;
+        const CHUNK: u64 = 1 << 22;
+        w.for_each(|rank, v| {
+            if failed.is_some() {
+                return;
+            }
+            let r = &recs[rank as usize];
+            let g = v.frame / self.group;
+            let i = (v.frame % self.group) * frame_pixels + v.y * k.width + v.x;
+            let mut e = [0u8; BUCKET_ENTRY];
+            e[..4].copy_from_slice(&i.to_le_bytes());
+            e[4..16].copy_from_slice(bytemuck::bytes_of(&r.sum));
+            e[16..].copy_from_slice(&r.count.to_le_bytes());
+            if let Err(err) = files[g as usize].write_all(&e) {
+                failed = Some((g, err));
+            }
+            if rank % CHUNK == CHUNK - 1 {
+                store.release_records((rank + 1 - CHUNK) as usize, CHUNK as usize);
+            }
+        });
+        store.release_pages();
+        if let Some((g, e)) = failed {
+            return Err(Store::io(&Self::bucket_path(&b.dir, g))(e));
+        }
+        for (g, f) in files.iter_mut().enumerate() {
+            f.flush()
+                .map_err(Store::io(&Self::bucket_path(&b.dir, g as u32)))?;
+        }
+        Ok(())
+    }
+
+    /// Frame `f` (0-based); frames must be taken in increasing order.
+    pub fn take(&mut self, f: u32) -> Result<FrameSnapshot, StoreError> {
+        let store = self.store;
+        let k = &store.header.keys;
+        if matches!(store.layout, Layout::FrameMajor) || self.group == 0 {
+            return Ok(store.snapshot(f));
+        }
+        let first = f / self.group * self.group;
+        if self.current.as_ref().is_none_or(|(g, _)| *g != first) {
+            let n = self.group.min(k.frames - first);
+            let frame_pixels = (k.width * k.height) as usize;
+            let mut snaps: Vec<FrameSnapshot> = (0..n)
+                .map(|_| FrameSnapshot {
+                    width: k.width,
+                    height: k.height,
+                    mean: vec![[0.0; 3]; frame_pixels],
+                    spp: vec![0; frame_pixels],
+                })
+                .collect();
+            let mut put = |i: usize, sum: [f32; 3], count: u32| {
+                let s = &mut snaps[i / frame_pixels];
+                let p = i % frame_pixels;
+                if count > 0 {
+                    s.mean[p] = sum.map(|c| c / count as f32);
+                }
+                s.spp[p] = count;
+            };
+            match &self.buckets {
+                None => {
+                    // Everything fits: one walk over the records.
+                    let Layout::Walk(w) = &store.layout else {
+                        unreachable!()
+                    };
+                    let recs = store.records();
+                    w.for_each(|rank, v| {
+                        let r = &recs[rank as usize];
+                        put(
+                            (v.frame as usize) * frame_pixels + (v.y * k.width + v.x) as usize,
+                            r.sum,
+                            r.count,
+                        );
+                    });
+                }
+                Some(b) => {
+                    let path = Self::bucket_path(&b.dir, first / self.group);
+                    let bytes = std::fs::read(&path).map_err(Store::io(&path))?;
+                    if bytes.len() != n as usize * frame_pixels * BUCKET_ENTRY {
+                        return Err(StoreError::Invalid {
+                            path,
+                            problem: format!("transpose bucket of {} bytes", bytes.len()),
+                        });
+                    }
+                    for e in bytes.chunks_exact(BUCKET_ENTRY) {
+                        let i = u32::from_le_bytes(e[..4].try_into().unwrap()) as usize;
+                        let sum: [f32; 3] = bytemuck::pod_read_unaligned(&e[4..16]);
+                        let count = u32::from_le_bytes(e[16..].try_into().unwrap());
+                        put(i, sum, count);
+                    }
+                    // Read back once: give the disk back now.
+                    let _ = std::fs::remove_file(&path);
+                }
+            }
+            self.current = Some((first, snaps));
+        }
+        let (_, snaps) = self.current.as_mut().expect("decoded above");
+        Ok(std::mem::take(&mut snaps[(f - first) as usize]))
     }
 }
 
@@ -816,9 +1216,8 @@ impl Drop for Ingestor {
     }
 }
 
-/// Pixel updates between flushes, at most: each may dirty its own page, so this bounds the mapped pages
-/// (and resident memory) to about 32 Ki × 4 KiB = 128 MiB.
-const MAX_UPDATES_BETWEEN_FLUSHES: usize = 32 * 1024;
+/// Pages results may dirty before the mapped pages are given back: 32 Ki × 4 KiB = the resident budget.
+const MAX_PAGES_BETWEEN_RELEASES: usize = (RESIDENT_BUDGET / 4096) as usize;
 
 fn consume(
     mut store: Store,
@@ -827,9 +1226,10 @@ fn consume(
 ) -> Result<Store, StoreError> {
     let mut last_flush = Instant::now();
     let mut dirty = false;
-    let mut updates = 0usize;
-    // A store that fits the resident budget whole never needs flushing for memory's sake.
-    let budget_bound = store.pixels() * RECORD_SIZE > (MAX_UPDATES_BETWEEN_FLUSHES as u64) * 4096;
+    // Pages dirtied since they were last given back.
+    let mut touched = 0usize;
+    // A store that fits the resident budget whole never gives pages back for memory's sake.
+    let budget_bound = store.budget_bound();
     loop {
         // Nothing dirty: nothing to flush on time, so just wait (a zero timeout would spin).
         let wait = if dirty {
@@ -849,14 +1249,14 @@ fn consume(
                     eprintln!("store: batch refused: {e}");
                 }
                 dirty = true;
-                updates += b.pixels.len();
+                touched += store.pages_touched(b.pixels.len());
             }
             Some(Command::ApplyPacked(b)) => {
                 if let Err(e) = store.apply_packed(&b) {
                     eprintln!("store: batch refused: {e}");
                 }
                 dirty = true;
-                updates += b.pixels.len();
+                touched += store.pages_touched(b.pixels.len());
             }
             Some(Command::Snapshot(f, reply)) => {
                 let _ = reply.send(store.snapshot(f));
@@ -875,18 +1275,21 @@ fn consume(
                 let r = store.flush().map_err(|e| e.to_string());
                 last_flush = Instant::now();
                 dirty = false;
+                touched = 0;
                 let _ = reply.send(r);
             }
             None => {}
         }
-        if dirty
-            && (last_flush.elapsed() >= flush_every
-                || (budget_bound && updates >= MAX_UPDATES_BETWEEN_FLUSHES))
-        {
+        if dirty && last_flush.elapsed() >= flush_every {
             store.flush()?;
             last_flush = Instant::now();
             dirty = false;
-            updates = 0;
+            touched = 0;
+        } else if budget_bound && touched >= MAX_PAGES_BETWEEN_RELEASES {
+            // Memory, not durability: the dirty pages stay in the page cache for the kernel to write
+            // back (a walk-order store's in file order); only this process's mappings go.
+            store.release_pages();
+            touched = 0;
         }
     }
     store.flush()?;

@@ -236,6 +236,11 @@ impl Volume {
     pub fn padded_bits(&self) -> [u32; 3] {
         self.bits
     }
+
+    /// Per Gray-code bit k: the cell coordinates it toggles.
+    pub(crate) fn columns(&self) -> &[[u32; 3]] {
+        &self.columns
+    }
 }
 
 /// A position in one pass's walk. Stepping costs O(1): consecutive Gray codes differ in one bit.

@@ -101,8 +101,9 @@ enum Bench {
         height: u32,
         #[arg(long, default_value_t = 720)]
         frames: u32,
-        /// How long to feed results.
-        #[arg(long, default_value_t = 10.0)]
+        /// How long to feed results (long enough, at the paper's size, that the store outgrows the
+        /// page cache's share of memory).
+        #[arg(long, default_value_t = 60.0)]
         seconds: f64,
         /// Pixels per result batch (one job's result).
         #[arg(long, default_value_t = 16384)]
@@ -110,6 +111,9 @@ enum Bench {
         /// Folder for the (sparse) store file; default: the system temp folder.
         #[arg(long)]
         dir: Option<PathBuf>,
+        /// Record order: `walk` (what MQS runs use) or `frame-major` (ETPF's, and the old one).
+        #[arg(long, default_value = "walk")]
+        layout: String,
     },
     /// Pixel results/s a `serve` child pinned to one core accepts over loopback from synthetic
     /// workers that answer every job at once (JSON line).
@@ -154,15 +158,43 @@ fn peak_rss_mb() -> f64 {
         .map_or(f64::NAN, |kb| kb / 1024.0)
 }
 
-fn bench_store(
+/// Pins the calling thread (and the threads it starts from now on) to core `cpu`.
+fn pin_thread(cpu: usize) -> bool {
+    // SAFETY: plain libc calls on this thread's own affinity with a zeroed, then filled, cpu_set_t.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(0, size_of::<libc::cpu_set_t>(), &set) == 0
+    }
+}
+
+struct StoreBench {
     width: u32,
     height: u32,
     frames: u32,
     seconds: f64,
     job_pixels: usize,
     dir: Option<PathBuf>,
-) -> Result<()> {
+    layout: String,
+}
+
+fn bench_store(b: StoreBench) -> Result<()> {
+    let StoreBench {
+        width,
+        height,
+        frames,
+        seconds,
+        job_pixels,
+        dir,
+        layout,
+    } = b;
     let volume = Volume::new(width, height, frames)?;
+    // The store gets one core of its own: the last. The synthetic producer (what network threads do
+    // in a master) runs on the others where there are others.
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let store_core = cores - 1;
+    let pinned = pin_thread(store_core);
+    let opened = Instant::now();
     let dir = dir.unwrap_or_else(std::env::temp_dir);
     let path = dir.join(format!("gridlight-bench-{}.store", std::process::id()));
     let keys = RunKeys {
@@ -170,7 +202,7 @@ fn bench_store(
         height,
         frames,
         first_frame: 0,
-        layout: "frame-major".into(),
+        layout,
         scene_hash: 0,
         method: Method::Mqs,
         faults: FaultModel::None,
@@ -178,16 +210,34 @@ fn bench_store(
         spp_per_pass: 1,
         scene: Default::default(),
     };
-    let store = Store::create_sparse(
-        &path,
-        keys,
-        RunState {
-            scheduler: SchedulerState::default(),
-            ..RunState::default()
-        },
-    )
-    .with_context(|| format!("creating {}", path.display()))?;
+    let state = RunState {
+        scheduler: SchedulerState::default(),
+        ..RunState::default()
+    };
+    // Allocated as a run's store is (pages of a sparse file's holes cost the kernel 5x more to fault
+    // in); sparse only where the disk cannot hold it.
+    let (store, allocated) = match Store::create(&path, keys.clone(), state.clone()) {
+        Ok(s) => (s, true),
+        Err(gridlight_master::store::StoreError::NoSpace { .. }) => (
+            Store::create_sparse(&path, keys, state)
+                .with_context(|| format!("creating {}", path.display()))?,
+            false,
+        ),
+        Err(e) => return Err(e).with_context(|| format!("creating {}", path.display())),
+    };
+    let open_s = opened.elapsed().as_secs_f64();
+    let layout = store.layout().to_owned();
     let ingest = Ingestor::start(store, 16, Duration::from_secs(5));
+    if cores > 1 {
+        // SAFETY: as in pin_thread, for every core but the store's.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            for c in 0..store_core {
+                libc::CPU_SET(c, &mut set);
+            }
+            libc::sched_setaffinity(0, size_of::<libc::cpu_set_t>(), &set);
+        }
+    }
     let start = Instant::now();
     let mut walker = volume.walker(0);
     let mut pass = 0;
@@ -221,7 +271,9 @@ fn bench_store(
             "bench": "store", "width": width, "height": height, "frames": frames,
             "store_bytes": gridlight_master::store::DATA_OFFSET + volume.len() * gridlight_master::store::RECORD_SIZE,
             "job_pixels": job_pixels, "pixel_results": applied, "seconds": secs,
-            "px_per_s": applied as f64 / secs, "rss_mb": peak_rss_mb(),
+            "px_per_s": applied as f64 / secs, "rss_mb": peak_rss_mb(), "layout": layout,
+            "open_s": open_s, "store_core": pinned.then_some(store_core), "cores": cores,
+            "allocated": allocated,
         })
     );
     Ok(())
@@ -766,8 +818,17 @@ fn main() -> Result<()> {
                     seconds,
                     job_pixels,
                     dir,
+                    layout,
                 },
-        } => bench_store(width, height, frames, seconds, job_pixels, dir),
+        } => bench_store(StoreBench {
+            width,
+            height,
+            frames,
+            seconds,
+            job_pixels,
+            dir,
+            layout,
+        }),
         Command::Bench {
             what:
                 Bench::Grid {

@@ -462,7 +462,7 @@ impl RunSpec {
             height: self.height,
             frames: self.frames.len() as u32,
             first_frame: self.frames.start,
-            layout: "frame-major".into(),
+            layout: crate::store::Layout::for_method(self.method).into(),
             scene_hash: fnv1a(hashed.to_string().as_bytes()),
             method: self.method,
             faults: self.faults,

@@ -1,0 +1,229 @@
+//! The walk-order store (what MQS runs keep): every record lands where the frame-major store would say
+//! it is, whatever the batches look like; frames come back out identical through snapshots, the
+//! in-memory transpose and the bucketed one; a crash is recounted; a paper-sized store ingests with a
+//! bounded resident set.
+
+use std::time::Duration;
+
+use gridlight_master::fault::FaultModel;
+use gridlight_master::sched::{Etpf, JobSizing, Method, Mqs, Scheduler};
+use gridlight_master::store::{
+    FrameSnapshot, Ingestor, Layout, ResultBatch, RunKeys, RunState, Store, StoreError,
+};
+use gridlight_master::volume::Volume;
+
+fn keys(w: u32, h: u32, f: u32, layout: &str) -> RunKeys {
+    RunKeys {
+        width: w,
+        height: h,
+        frames: f,
+        first_frame: 0,
+        layout: layout.into(),
+        scene_hash: 0xfeed,
+        method: Method::Mqs,
+        faults: FaultModel::None,
+        seed: 5,
+        spp_per_pass: 1,
+        scene: Default::default(),
+    }
+}
+
+/// A value that tells pixels and passes apart.
+fn value(pixel: u64, salt: u64) -> [f32; 3] {
+    let h = (pixel.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ salt.wrapping_mul(0xc2b2_ae3d_27d4_eb4f))
+        >> 40;
+    [h as f32 / 16777216.0, (pixel % 97) as f32, salt as f32]
+}
+
+fn batch(pixels: Vec<u64>, salt: u64, count: u32) -> ResultBatch {
+    let n = pixels.len();
+    ResultBatch {
+        sums: pixels.iter().map(|&p| value(p, salt)).collect(),
+        pixels,
+        counts: vec![count; n],
+    }
+}
+
+/// Batches of every shape a store can see: MQS jobs (consecutive walk runs, some spanning a pass's
+/// wrap), ETPF jobs (a 2-D walk inside one frame), a shuffled batch, a job with holes, single pixels.
+fn batches(v: &Volume) -> Vec<ResultBatch> {
+    let sizing = JobSizing {
+        min_pixels: 300,
+        max_pixels: 300,
+        initial_rate: 1e9,
+        ..JobSizing::default()
+    };
+    let mut out = Vec::new();
+    let mut mqs = Mqs::new(v.clone(), 1, 1e9, sizing.clone(), None);
+    for k in 0..40 {
+        let job = mqs.next_job(0, k as f64).unwrap();
+        out.push(batch(job.pixels, k, 1));
+    }
+    let mut etpf = Etpf::new(v.clone(), 1, 1e3, sizing, None);
+    for k in 0..5 {
+        let job = etpf.next_job(0, k as f64).unwrap();
+        out.push(batch(job.pixels, 100 + k, 2));
+    }
+    let mut shuffled: Vec<u64> = (0..v.len()).step_by(7).collect();
+    let mut s = 0x2545_f491_4f6c_dd1du64;
+    for i in (1..shuffled.len()).rev() {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        shuffled.swap(i, (s % (i as u64 + 1)) as usize);
+    }
+    out.push(batch(shuffled, 200, 3));
+    let mut holed = Mqs::new(v.clone(), 1, 1e9, JobSizing::default(), None)
+        .next_job(0, 0.0)
+        .unwrap()
+        .pixels;
+    holed.retain(|&p| p % 5 != 0);
+    out.push(batch(holed, 300, 1));
+    out.push(batch(vec![v.len() - 1], 400, 1));
+    out.push(batch(vec![0], 401, 1));
+    out
+}
+
+fn assert_same(a: &FrameSnapshot, b: &FrameSnapshot, what: &str) {
+    assert_eq!(a.spp, b.spp, "{what}: spp");
+    assert_eq!(a.mean, b.mean, "{what}: mean");
+}
+
+#[test]
+fn walk_order_holds_exactly_what_frame_major_holds() {
+    let dir = tempfile::tempdir().unwrap();
+    let (w, h, f) = (24, 16, 10);
+    let v = Volume::new(w, h, f).unwrap();
+    let mut fm = Store::create(
+        &dir.path().join("fm.store"),
+        keys(w, h, f, Layout::FRAME_MAJOR),
+        RunState::default(),
+    )
+    .unwrap();
+    let walk_path = dir.path().join("walk.store");
+    let mut walk =
+        Store::create(&walk_path, keys(w, h, f, Layout::WALK), RunState::default()).unwrap();
+    assert_eq!(walk.layout(), "walk");
+    for b in batches(&v) {
+        fm.apply(&b).unwrap();
+        walk.apply(&b).unwrap();
+    }
+    assert!(matches!(
+        walk.apply(&batch(vec![3, v.len()], 0, 1)),
+        Err(StoreError::OutOfRange { .. })
+    ));
+    assert_eq!(fm.state().samples_accepted, walk.state().samples_accepted);
+    // Records are a permutation: the record of each pixel holds that pixel's sums.
+    for i in 0..v.len() {
+        assert_eq!(
+            walk.records()[walk.record_of(i) as usize],
+            fm.records()[i as usize],
+            "pixel {i}"
+        );
+    }
+    assert_eq!(walk.frame_samples(), fm.frame_samples());
+    for frame in 0..f {
+        assert_same(&walk.snapshot(frame), &fm.snapshot(frame), "snapshot");
+    }
+    // Frames in order: the one-walk transpose (all frames fit), and the bucketed one (one frame per
+    // group, through files beside the store that are gone afterwards).
+    for budget in [u64::MAX, 1, (w * h * 16 * 3) as u64] {
+        let mut frames = walk.frames_with_budget(budget).unwrap();
+        for frame in 0..f {
+            assert_same(
+                &frames.take(frame).unwrap(),
+                &fm.snapshot(frame),
+                &format!("frames(budget {budget}) frame {frame}"),
+            );
+        }
+        drop(frames);
+        let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .filter(|n| n.contains("transpose"))
+            .collect();
+        assert!(leftovers.is_empty(), "transpose files left: {leftovers:?}");
+    }
+    // The layout is part of the store: reopened, the same records are found.
+    walk.close().unwrap();
+    let walk = Store::open(&walk_path).unwrap();
+    assert_eq!(walk.layout(), "walk");
+    for frame in 0..f {
+        assert_same(&walk.snapshot(frame), &fm.snapshot(frame), "reopened");
+    }
+}
+
+#[test]
+fn a_crashed_walk_store_is_recounted() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("run.store");
+    let v = Volume::new(17, 13, 5).unwrap();
+    let mut s = Store::create(&p, keys(17, 13, 5, Layout::WALK), RunState::default()).unwrap();
+    s.flush().unwrap();
+    let mut total = 0;
+    for b in batches(&v) {
+        total += b.samples();
+        s.apply(&b).unwrap();
+    }
+    // Dropped without close: the header still says 0 samples.
+    drop(s);
+    let s = Store::open(&p).unwrap();
+    assert_eq!(s.state().samples_accepted, total);
+    assert_eq!(s.frame_samples().iter().sum::<u64>(), total);
+}
+
+#[test]
+fn an_unknown_layout_is_refused_and_leaves_no_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("run.store");
+    let e = Store::create(&p, keys(4, 4, 4, "zigzag"), RunState::default()).unwrap_err();
+    assert!(
+        e.to_string().contains("unknown record layout \"zigzag\""),
+        "{e}"
+    );
+    assert!(!p.exists());
+}
+
+fn rss_mb() -> f64 {
+    let s = std::fs::read_to_string("/proc/self/status").unwrap();
+    let l = s.lines().find(|l| l.starts_with("VmRSS:")).unwrap();
+    l.split_whitespace().nth(1).unwrap().parse::<f64>().unwrap() / 1024.0
+}
+
+/// The paper's size in walk order (11 GB, sparse): MQS jobs are contiguous record ranges, ingested with
+/// the mapped pages given back as they fill, so the resident set stays far below the file.
+#[test]
+fn a_paper_sized_walk_store_stays_small_in_memory() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("big.store");
+    let v = Volume::new(1024, 768, 720).unwrap();
+    let store =
+        Store::create_sparse(&p, keys(1024, 768, 720, Layout::WALK), RunState::default()).unwrap();
+    let before = rss_mb();
+    let ing = Ingestor::start(store, 4, Duration::from_millis(200));
+    let mut w = v.walker(2);
+    let mut first = Vec::new();
+    // 320 jobs of 65 536 pixels: 420 MB of records written, three times the resident budget, with
+    // the resident set sampled while the consumer works.
+    let mut peak = 0f64;
+    for k in 0..320 {
+        let pixels: Vec<u64> = (0..65_536).map(|_| v.index(w.next(&v).unwrap())).collect();
+        if k == 0 {
+            first = pixels[..1000].to_vec();
+        }
+        ing.submit(batch(pixels, 1, 1)).unwrap();
+        peak = peak.max(rss_mb() - before);
+    }
+    let store = ing.finish().unwrap();
+    eprintln!("walk store 11 GB (sparse), 420 MB written: peak resident growth {peak:.1} MB");
+    assert!(peak < 200.0, "resident memory grew by {peak:.1} MB");
+    assert!(
+        peak > 20.0,
+        "the resident set was sampled while pages were mapped ({peak:.1} MB)"
+    );
+    assert_eq!(store.state().samples_accepted, 320 * 65_536);
+    for &i in &first {
+        let r = store.records()[store.record_of(i) as usize];
+        assert_eq!((r.count, r.sum), (1, value(i, 1)), "pixel {i}");
+    }
+}
