@@ -29,6 +29,10 @@ pub struct Job {
     pub issued_at: f64,
     /// When the rate estimate expects the result.
     pub expected_at: f64,
+    /// In a walk-order store, pixel k of this job has record (first_record + k) mod volume length: an
+    /// MQS job is a run of consecutive walk positions, so the scheduler knows where its results go and
+    /// the store need not work it out pixel by pixel. `None`: the store maps each pixel itself.
+    pub first_record: Option<u64>,
 }
 
 impl Job {
@@ -63,6 +67,9 @@ pub trait Scheduler: Send {
     fn worker_rate(&self, worker: WorkerId) -> f64;
     /// `worker` has left: its rate no longer counts towards the ingestion balance.
     fn forget(&mut self, worker: WorkerId);
+    /// The walk index of the run's walk-order store: a scheduler whose jobs are walk runs names their
+    /// records ([`Job::first_record`]).
+    fn use_walk_order(&mut self, _order: std::sync::Arc<crate::walk::WalkOrder>) {}
 }
 
 /// Persisted scheduler progress. On resume every walk restarts at a pass that was never begun, so the
@@ -251,6 +258,7 @@ fn make_job(
         spp,
         issued_at: now,
         expected_at: now + expected,
+        first_record: None,
     })
 }
 
@@ -266,6 +274,8 @@ pub struct Mqs {
     next_job_id: u64,
     /// The first pass no job has come from yet (persisted before a pass's first job is issued).
     next_pass: u64,
+    /// Set when the store keeps walk order: jobs then name their records.
+    order: Option<std::sync::Arc<crate::walk::WalkOrder>>,
 }
 
 impl Mqs {
@@ -290,6 +300,7 @@ impl Mqs {
             walker,
             next_job_id,
             next_pass: pass,
+            order: None,
         }
     }
 
@@ -314,7 +325,7 @@ impl Scheduler for Mqs {
         let run = take_run(&self.volume, &mut self.walker, &mut self.pass, n, |v| {
             self.volume.index(v)
         });
-        let job = make_job(
+        let mut job = make_job(
             &self.sizer,
             &mut self.next_job_id,
             worker,
@@ -322,6 +333,9 @@ impl Scheduler for Mqs {
             self.spp_per_pass,
             now,
         )?;
+        // take_run's pixels are consecutive cells of one pass's walk: consecutive records, wrapping
+        // from the last to the first once at most. One rank names them all.
+        job.first_record = self.order.as_ref().map(|o| o.rank(job.pixels[0]));
         self.next_pass = self.next_pass.max(self.pass + 1);
         Some(job)
     }
@@ -351,6 +365,10 @@ impl Scheduler for Mqs {
 
     fn forget(&mut self, worker: WorkerId) {
         self.sizer.forget(worker);
+    }
+
+    fn use_walk_order(&mut self, order: std::sync::Arc<crate::walk::WalkOrder>) {
+        self.order = Some(order);
     }
 }
 

@@ -56,7 +56,7 @@ pub enum Layout {
     /// Frame, then row, then column: the volume index is the record.
     FrameMajor,
     /// The order of the volume's Sobol walk from position 0.
-    Walk(Box<crate::walk::WalkOrder>),
+    Walk(std::sync::Arc<crate::walk::WalkOrder>),
 }
 
 impl Layout {
@@ -74,7 +74,9 @@ impl Layout {
                         problem: e.to_string(),
                     },
                 )?;
-                Ok(Layout::Walk(Box::new(crate::walk::WalkOrder::new(&v))))
+                Ok(Layout::Walk(std::sync::Arc::new(
+                    crate::walk::WalkOrder::new(&v),
+                )))
             }
             other => Err(StoreError::Invalid {
                 path: path.into(),
@@ -331,6 +333,10 @@ pub struct PackedBatch {
     pub pixels: Vec<u64>,
     pub sums: bytes::Bytes,
     pub counts: Counts,
+    /// The scheduler's word that pixel k has record (first_record + k) mod len (see
+    /// [`crate::sched::Job::first_record`]); the store checks both ends and maps the batch itself
+    /// when they do not match.
+    pub first_record: Option<u64>,
 }
 
 impl Counts {
@@ -369,6 +375,10 @@ pub struct Store {
     slot: usize,
     pixels: u64,
     layout: Layout,
+    /// Records written since pages were last given back, and those of the time before (walk order):
+    /// see [`Store::recycle_pages`].
+    written: Option<(u64, u64)>,
+    written_before: Option<(u64, u64)>,
 }
 
 impl Store {
@@ -460,6 +470,8 @@ impl Store {
             slot: 1,
             pixels,
             layout,
+            written: None,
+            written_before: None,
         };
         store.write_header()?;
         Ok(store)
@@ -529,6 +541,8 @@ impl Store {
             slot,
             pixels,
             layout,
+            written: None,
+            written_before: None,
         };
         if !store.header.state.clean {
             // Records may be ahead of the last header: count what they hold.
@@ -573,6 +587,14 @@ impl Store {
         match &self.layout {
             Layout::FrameMajor => index,
             Layout::Walk(w) => w.rank(index),
+        }
+    }
+
+    /// The walk index of a walk-order store (for the scheduler to name its jobs' records).
+    pub fn walk_order(&self) -> Option<std::sync::Arc<crate::walk::WalkOrder>> {
+        match &self.layout {
+            Layout::Walk(w) => Some(w.clone()),
+            Layout::FrameMajor => None,
         }
     }
 
@@ -651,7 +673,7 @@ impl Store {
     pub fn apply(&mut self, b: &ResultBatch) -> Result<(), StoreError> {
         assert_eq!(b.pixels.len(), b.sums.len());
         assert_eq!(b.pixels.len(), b.counts.len());
-        self.add(&b.pixels, |k| b.sums[k], |k| b.counts[k])?;
+        self.add(&b.pixels, None, |k| b.sums[k], |k| b.counts[k])?;
         self.header.state.samples_accepted += b.samples();
         Ok(())
     }
@@ -676,17 +698,34 @@ impl Store {
         }
         let sums: &[u8] = &b.sums;
         let sum = |k: usize| gridlight_proto::payload::sum_at(sums, k);
+        let first = b.first_record.filter(|&r| self.is_run(&b.pixels, r));
         match &b.counts {
-            Counts::Each(c) => self.add(&b.pixels, sum, |_| *c)?,
-            Counts::PerPixel(v) => self.add(&b.pixels, sum, |k| v[k])?,
+            Counts::Each(c) => self.add(&b.pixels, first, sum, |_| *c)?,
+            Counts::PerPixel(v) => self.add(&b.pixels, first, sum, |k| v[k])?,
         }
         self.header.state.samples_accepted += b.samples();
         Ok(())
     }
 
+    /// Whether a walk-order store agrees that `pixels` start at record `first` and run on from it: both
+    /// ends are checked (a wrong claim falls back to mapping every pixel).
+    fn is_run(&self, pixels: &[u64], first: u64) -> bool {
+        let Layout::Walk(w) = &self.layout else {
+            return false;
+        };
+        let (Some(&a), Some(&z)) = (pixels.first(), pixels.last()) else {
+            return false;
+        };
+        a < self.pixels
+            && z < self.pixels
+            && w.rank(a) == first
+            && w.rank(z) == (first + pixels.len() as u64 - 1) % self.pixels
+    }
+
     fn add(
         &mut self,
         pixels: &[u64],
+        first_record: Option<u64>,
         sum: impl Fn(usize) -> [f32; 3],
         count: impl Fn(usize) -> u32,
     ) -> Result<(), StoreError> {
@@ -707,6 +746,7 @@ impl Store {
             }
         }
         let layout = std::mem::replace(&mut self.layout, Layout::FrameMajor);
+        let mut written = self.written;
         let recs = self.records_mut();
         match &layout {
             Layout::FrameMajor => {
@@ -723,6 +763,27 @@ impl Store {
                     accumulate(&mut recs[pixels[k] as usize], sum(k), count(k));
                 }
             }
+            // The scheduler named the records: one or two runs, front to back.
+            Layout::Walk(_) if first_record.is_some() => {
+                let first = first_record.unwrap() as usize;
+                let n = pixels.len();
+                let head = n.min(recs.len() - first);
+                let (lo, hi) = if head < n {
+                    (0, recs.len() as u64)
+                } else {
+                    (first as u64, (first + n) as u64)
+                };
+                written = Some(match written {
+                    Some((a, b)) => (a.min(lo), b.max(hi)),
+                    None => (lo, hi),
+                });
+                for (j, r) in recs[first..first + head].iter_mut().enumerate() {
+                    accumulate(r, sum(j), count(j));
+                }
+                for (j, r) in recs[..n - head].iter_mut().enumerate() {
+                    accumulate(r, sum(head + j), count(head + j));
+                }
+            }
             // A job's pixels are consecutive in the walk: consecutive records, written front to back.
             Layout::Walk(w) => w.ranks(pixels, |k, rank, n| {
                 let run = &mut recs[rank as usize..rank as usize + n];
@@ -732,6 +793,7 @@ impl Store {
             }),
         }
         self.layout = layout;
+        self.written = written;
         self.header.state.clean = false;
         Ok(())
     }
@@ -777,6 +839,42 @@ impl Store {
             .map_err(Self::io(&self.path))?;
         self.slot = slot;
         Ok(())
+    }
+
+    /// Gives memory back after a budget's worth of writes: this process's mappings always; for a
+    /// walk-order store also the page cache behind the write front. The records written since the
+    /// last call start writing back now, and those written before that (written back by now) leave
+    /// the page cache, so a store far larger than memory cycles through the same few hundred MB of
+    /// pages instead of filling memory with cache (on a virtual machine every never-used page costs
+    /// the host a fault: measured, that halved ingestion). Dirty pages are never dropped, and a page
+    /// dropped too early is read back from disk: no data can be lost, only time.
+    pub fn recycle_pages(&mut self) {
+        self.release_pages();
+        #[cfg(target_os = "linux")]
+        {
+            use std::os::fd::AsRawFd;
+            let fd = self.file.as_raw_fd();
+            let bytes = |(lo, hi): (u64, u64)| {
+                (
+                    (DATA_OFFSET + lo * RECORD_SIZE) as libc::off_t,
+                    ((hi - lo) * RECORD_SIZE) as libc::off_t,
+                )
+            };
+            // A front that spans more than a few budgets (a wrap, scattered batches) is left to the
+            // kernel: dropping it could evict what is about to be written again.
+            let small = |w: &(u64, u64)| (w.1 - w.0) * RECORD_SIZE <= 4 * RESIDENT_BUDGET;
+            if let Some(w) = self.written_before.take().filter(small) {
+                let (off, len) = bytes(w);
+                // SAFETY: advice on our own open file; it only drops clean cached pages.
+                unsafe { libc::posix_fadvise(fd, off, len, libc::POSIX_FADV_DONTNEED) };
+            }
+            if let Some(w) = self.written.take().filter(small) {
+                let (off, len) = bytes(w);
+                // SAFETY: starts write-back of our own file's range; waits for nothing.
+                unsafe { libc::sync_file_range(fd, off, len, libc::SYNC_FILE_RANGE_WRITE) };
+                self.written_before = Some(w);
+            }
+        }
     }
 
     /// Drops this process's mappings of the file's pages; the data stays in the page cache and on disk.
@@ -856,7 +954,7 @@ impl Store {
 const RESIDENT_BUDGET: u64 = 128 << 20;
 
 /// Bytes of decoded frames [`Frames`] holds at once (mean RGB and spp, 16 bytes a pixel).
-const FRAME_GROUP_BUDGET: u64 = 48 << 20;
+const FRAME_GROUP_BUDGET: u64 = 64 << 20;
 
 /// Bytes a pixel takes in a transpose bucket: its index in the group (u32), RGB sum, count.
 const BUCKET_ENTRY: usize = 20;
@@ -876,6 +974,10 @@ pub struct Frames<'a> {
     /// The group currently decoded, its first frame, and its frames.
     current: Option<(u32, Vec<FrameSnapshot>)>,
     buckets: Option<Buckets>,
+    /// The decoded group and the bucket read, reused: a fresh allocation per group costs a page fault
+    /// every 4 KiB.
+    px: Vec<[u32; 4]>,
+    bytes: Vec<u8>,
 }
 
 #[derive(Debug)]
@@ -908,6 +1010,8 @@ impl<'a> Frames<'a> {
             group,
             current: None,
             buckets: None,
+            px: Vec::new(),
+            bytes: Vec::new(),
         };
         if let Layout::Walk(_) = store.layout
             && group < k.frames
@@ -952,6 +1056,10 @@ impl<'a> Frames<'a> {
             .collect::<Result<Vec<_>, _>>()?;
         let recs = store.records();
         let frame_pixels = k.width * k.height;
+        // Per frame: its group and where its pixels start in the group (no divisions per pixel).
+        let place: Vec<(u32, u32)> = (0..k.frames)
+            .map(|f| (f / self.group, (f % self.group) * frame_pixels))
+            .collect();
         let mut failed: Option<(u32, std::io::Error)> = None;
         const CHUNK: u64 = 1 << 22;
         w.for_each(|rank, v| {
@@ -959,8 +1067,8 @@ impl<'a> Frames<'a> {
                 return;
             }
             let r = &recs[rank as usize];
-            let g = v.frame / self.group;
-            let i = (v.frame % self.group) * frame_pixels + v.y * k.width + v.x;
+            let (g, at) = place[v.frame as usize];
+            let i = at + v.y * k.width + v.x;
             let mut e = [0u8; BUCKET_ENTRY];
             e[..4].copy_from_slice(&i.to_le_bytes());
             e[4..16].copy_from_slice(bytemuck::bytes_of(&r.sum));
@@ -994,21 +1102,23 @@ impl<'a> Frames<'a> {
         if self.current.as_ref().is_none_or(|(g, _)| *g != first) {
             let n = self.group.min(k.frames - first);
             let frame_pixels = (k.width * k.height) as usize;
-            let mut snaps: Vec<FrameSnapshot> = (0..n)
-                .map(|_| FrameSnapshot {
-                    width: k.width,
-                    height: k.height,
-                    mean: vec![[0.0; 3]; frame_pixels],
-                    spp: vec![0; frame_pixels],
-                })
-                .collect();
-            let mut put = |i: usize, sum: [f32; 3], count: u32| {
-                let s = &mut snaps[i / frame_pixels];
-                let p = i % frame_pixels;
-                if count > 0 {
-                    s.mean[p] = sum.map(|c| c / count as f32);
-                }
-                s.spp[p] = count;
+            // The group's frames back to back, a pixel's mean and count in one 16-byte cell (one cache
+            // line touched per entry: entries arrive in walk order, i.e. scattered over the group).
+            let mut px = std::mem::take(&mut self.px);
+            px.clear();
+            px.resize(n as usize * frame_pixels, [0; 4]);
+            let cell = |sum: [f32; 3], count: u32| {
+                let mean = if count > 0 {
+                    sum.map(|c| c / count as f32)
+                } else {
+                    [0.0; 3]
+                };
+                [
+                    mean[0].to_bits(),
+                    mean[1].to_bits(),
+                    mean[2].to_bits(),
+                    count,
+                ]
             };
             match &self.buckets {
                 None => {
@@ -1019,32 +1129,62 @@ impl<'a> Frames<'a> {
                     let recs = store.records();
                     w.for_each(|rank, v| {
                         let r = &recs[rank as usize];
-                        put(
-                            (v.frame as usize) * frame_pixels + (v.y * k.width + v.x) as usize,
-                            r.sum,
-                            r.count,
-                        );
+                        px[(v.frame as usize) * frame_pixels + (v.y * k.width + v.x) as usize] =
+                            cell(r.sum, r.count);
                     });
                 }
                 Some(b) => {
                     let path = Self::bucket_path(&b.dir, first / self.group);
-                    let bytes = std::fs::read(&path).map_err(Store::io(&path))?;
+                    let mut bytes = std::mem::take(&mut self.bytes);
+                    bytes.clear();
+                    {
+                        use std::io::Read;
+                        File::open(&path)
+                            .and_then(|mut f| f.read_to_end(&mut bytes))
+                            .map_err(Store::io(&path))?;
+                    }
                     if bytes.len() != n as usize * frame_pixels * BUCKET_ENTRY {
                         return Err(StoreError::Invalid {
                             path,
                             problem: format!("transpose bucket of {} bytes", bytes.len()),
                         });
                     }
-                    for e in bytes.chunks_exact(BUCKET_ENTRY) {
-                        let i = u32::from_le_bytes(e[..4].try_into().unwrap()) as usize;
+                    let entries: Vec<&[u8]> = bytes.chunks_exact(BUCKET_ENTRY).collect();
+                    let at = |e: &[u8]| u32::from_le_bytes(e[..4].try_into().unwrap()) as usize;
+                    if entries.iter().any(|e| at(e) >= n as usize * frame_pixels) {
+                        return Err(StoreError::Invalid {
+                            path,
+                            problem: "transpose bucket names a pixel outside its group".into(),
+                        });
+                    }
+                    // Each entry is a cache miss: fetch a few ahead so several are in flight.
+                    const AHEAD: usize = 16;
+                    for (k, e) in entries.iter().enumerate() {
+                        if let Some(a) = entries.get(k + AHEAD) {
+                            prefetch(&px[at(a)]);
+                        }
                         let sum: [f32; 3] = bytemuck::pod_read_unaligned(&e[4..16]);
                         let count = u32::from_le_bytes(e[16..].try_into().unwrap());
-                        put(i, sum, count);
+                        px[at(e)] = cell(sum, count);
                     }
                     // Read back once: give the disk back now.
                     let _ = std::fs::remove_file(&path);
+                    self.bytes = bytes;
                 }
             }
+            let snaps = px
+                .chunks(frame_pixels)
+                .map(|f| FrameSnapshot {
+                    width: k.width,
+                    height: k.height,
+                    mean: f
+                        .iter()
+                        .map(|c| [c[0], c[1], c[2]].map(f32::from_bits))
+                        .collect(),
+                    spp: f.iter().map(|c| c[3]).collect(),
+                })
+                .collect();
+            self.px = px;
             self.current = Some((first, snaps));
         }
         let (_, snaps) = self.current.as_mut().expect("decoded above");
@@ -1288,7 +1428,7 @@ fn consume(
         } else if budget_bound && touched >= MAX_PAGES_BETWEEN_RELEASES {
             // Memory, not durability: the dirty pages stay in the page cache for the kernel to write
             // back (a walk-order store's in file order); only this process's mappings go.
-            store.release_pages();
+            store.recycle_pages();
             touched = 0;
         }
     }

@@ -199,13 +199,6 @@ impl WalkOrder {
         self.len() == 0
     }
 
-    #[inline(always)]
-    fn contains(&self, c: u64) -> bool {
-        (c & self.x_mask) < self.width
-            && (c >> self.y_shift & self.y_mask) < self.height
-            && (c >> self.f_shift) < self.frames
-    }
-
     fn pack_index(&self, index: u64) -> u64 {
         let row = self.by_width.div(index);
         let f = self.by_frame.div(index);
@@ -312,23 +305,59 @@ impl WalkOrder {
     /// Every pixel in record order: `each(rank, voxel)` for rank 0, 1, …, len() − 1.
     pub fn for_each(&self, mut each: impl FnMut(u64, Voxel)) {
         let mut rank = 0u64;
+        let (w, h, f) = (self.width, self.height, self.frames);
+        let (xm, ym, ys, fs) = (self.x_mask, self.y_mask, self.y_shift, self.f_shift);
+        // A block's in-volume cells are gathered without a branch, then visited in order: a branch
+        // per position on the padding would mispredict half the time over 2^30 positions.
+        let mut cells = vec![0u64; self.low.len()];
         for b in 0..1u64 << (self.m - self.r) {
             let base = self.cell_at(b << self.r);
+            let mut n = 0;
             for &l in &self.low {
                 let c = base ^ l as u64;
-                if self.contains(c) {
-                    each(
-                        rank,
-                        Voxel {
-                            x: (c & self.x_mask) as u32,
-                            y: (c >> self.y_shift & self.y_mask) as u32,
-                            frame: (c >> self.f_shift) as u32,
-                        },
-                    );
-                    rank += 1;
-                }
+                cells[n] = c;
+                n += (((c & xm) < w) & ((c >> ys & ym) < h) & ((c >> fs) < f)) as usize;
+            }
+            for &c in &cells[..n] {
+                each(
+                    rank,
+                    Voxel {
+                        x: (c & xm) as u32,
+                        y: (c >> ys & ym) as u32,
+                        frame: (c >> fs) as u32,
+                    },
+                );
+                rank += 1;
             }
         }
+    }
+
+    /// Appends to `out` the volume indices of the pixels met walking on from position `*pos`, until
+    /// `out` holds `n` or the walk ends (then `*pos` is the padded length). Several times faster than
+    /// stepping a [`crate::volume::Walker`] (no branch on padding): for synthetic producers that must
+    /// outrun the store they feed.
+    pub fn fill(&self, pos: &mut u64, n: usize, out: &mut Vec<u64>) {
+        let padded = 1u64 << self.m;
+        let mask = (1u64 << self.r) - 1;
+        let mut len = out.len();
+        out.resize(n + self.low.len(), 0);
+        let (w, h, f) = (self.width, self.height, self.frames);
+        let (xm, ym, ys, fs) = (self.x_mask, self.y_mask, self.y_shift, self.f_shift);
+        while len < n && *pos < padded {
+            let block = *pos & !mask;
+            let base = self.cell_at(block);
+            let from = (*pos & mask) as usize;
+            let mut l = from;
+            while l < self.low.len() && len < n {
+                let c = base ^ self.low[l] as u64;
+                let (x, y, fr) = (c & xm, c >> ys & ym, c >> fs);
+                out[len] = (fr * h + y) * w + x;
+                len += ((x < w) & (y < h) & (fr < f)) as usize;
+                l += 1;
+            }
+            *pos = block + l as u64;
+        }
+        out.truncate(len);
     }
 
     /// Bytes of memory the index holds.
@@ -455,6 +484,27 @@ mod tests {
                     assert_eq!(got[k], order.rank(i), "{w}x{h}x{f}: holed batch");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn fill_is_the_walk() {
+        for (w, h, f) in [(3, 5, 7), (64, 48, 12), (320, 240, 2)] {
+            let v = Volume::new(w, h, f).unwrap();
+            let order = WalkOrder::new(&v);
+            let mut walker = crate::volume::Walker::at(&v, 0, 0);
+            let mut expected = Vec::new();
+            while let Some(p) = walker.next(&v) {
+                expected.push(v.index(p));
+            }
+            let (mut pos, mut got) = (0u64, Vec::new());
+            while pos < v.padded_len() {
+                let mut chunk = Vec::new();
+                order.fill(&mut pos, 37, &mut chunk);
+                assert!(chunk.len() == 37 || pos == v.padded_len());
+                got.extend(chunk);
+            }
+            assert_eq!(got, expected, "{w}x{h}x{f}");
         }
     }
 

@@ -227,3 +227,82 @@ fn a_paper_sized_walk_store_stays_small_in_memory() {
         assert_eq!((r.count, r.sum), (1, value(i, 1)), "pixel {i}");
     }
 }
+
+/// MQS jobs name their records once the scheduler knows the store's walk (`Job::first_record`), and
+/// the store applies them as a plain run; a wrong name is caught by the store's end check and the batch
+/// still lands exactly where it belongs.
+#[test]
+fn named_records_are_used_when_right_and_caught_when_wrong() {
+    use gridlight_master::store::{Counts, PackedBatch};
+    let dir = tempfile::tempdir().unwrap();
+    let (w, h, f) = (19, 11, 6);
+    let v = Volume::new(w, h, f).unwrap();
+    let mut walk = Store::create(
+        &dir.path().join("walk.store"),
+        keys(w, h, f, Layout::WALK),
+        RunState::default(),
+    )
+    .unwrap();
+    let mut fm = Store::create(
+        &dir.path().join("fm.store"),
+        keys(w, h, f, Layout::FRAME_MAJOR),
+        RunState::default(),
+    )
+    .unwrap();
+    let order = walk
+        .walk_order()
+        .expect("a walk-order store has a walk index");
+    assert!(fm.walk_order().is_none());
+    let sizing = JobSizing {
+        min_pixels: 333,
+        max_pixels: 333,
+        initial_rate: 1e9,
+        ..JobSizing::default()
+    };
+    let mut mqs = Mqs::new(v.clone(), 1, 1e9, sizing, None);
+    mqs.use_walk_order(order.clone());
+    let packed = |pixels: &[u64], salt: u64, first_record| PackedBatch {
+        pixels: pixels.to_vec(),
+        sums: bytes::Bytes::from(
+            pixels
+                .iter()
+                .flat_map(|&p| value(p, salt))
+                .flat_map(|x| x.to_le_bytes())
+                .collect::<Vec<u8>>(),
+        ),
+        counts: Counts::Each(1),
+        first_record,
+    };
+    let mut wraps = 0;
+    for k in 0..30u64 {
+        let job = mqs.next_job(0, k as f64).unwrap();
+        let first = job
+            .first_record
+            .expect("an MQS job over a walk store names its records");
+        for (j, &p) in job.pixels.iter().enumerate() {
+            assert_eq!(
+                order.rank(p),
+                (first + j as u64) % v.len(),
+                "job {k} pixel {j}"
+            );
+        }
+        wraps += (first + job.pixels.len() as u64 > v.len()) as u32;
+        // Every third job claims the wrong first record: the store must not believe it.
+        let claim = if k % 3 == 2 {
+            Some((first + 1) % v.len())
+        } else {
+            Some(first)
+        };
+        walk.apply_packed(&packed(&job.pixels, k, claim)).unwrap();
+        fm.apply_packed(&packed(&job.pixels, k, None)).unwrap();
+    }
+    assert!(wraps > 0, "some job crossed the walk's end");
+    for i in 0..v.len() {
+        assert_eq!(
+            walk.records()[walk.record_of(i) as usize],
+            fm.records()[i as usize],
+            "pixel {i}"
+        );
+    }
+    assert_eq!(walk.state().samples_accepted, fm.state().samples_accepted);
+}

@@ -17,7 +17,7 @@ use gridlight_master::fault::FaultModel;
 use gridlight_master::output::Summary;
 use gridlight_master::sched::JobSizing;
 use gridlight_master::sched::{Method, SchedulerState};
-use gridlight_master::store::{Ingestor, ResultBatch, RunKeys, RunState, Store};
+use gridlight_master::store::{Ingestor, RunKeys, RunState, Store};
 use gridlight_master::volume::Volume;
 use gridlight_proto::auth::{TOKEN_ENV, Token};
 
@@ -114,6 +114,9 @@ enum Bench {
         /// Record order: `walk` (what MQS runs use) or `frame-major` (ETPF's, and the old one).
         #[arg(long, default_value = "walk")]
         layout: String,
+        /// Afterwards, read every frame back as the outputs do and time it (`frames_read_s`).
+        #[arg(long)]
+        read_frames: bool,
     },
     /// Pixel results/s a `serve` child pinned to one core accepts over loopback from synthetic
     /// workers that answer every job at once (JSON line).
@@ -176,6 +179,7 @@ struct StoreBench {
     job_pixels: usize,
     dir: Option<PathBuf>,
     layout: String,
+    read_frames: bool,
 }
 
 fn bench_store(b: StoreBench) -> Result<()> {
@@ -187,6 +191,7 @@ fn bench_store(b: StoreBench) -> Result<()> {
         job_pixels,
         dir,
         layout,
+        read_frames,
     } = b;
     let volume = Volume::new(width, height, frames)?;
     // The store gets one core of its own: the last. The synthetic producer (what network threads do
@@ -227,6 +232,8 @@ fn bench_store(b: StoreBench) -> Result<()> {
     };
     let open_s = opened.elapsed().as_secs_f64();
     let layout = store.layout().to_owned();
+    // As the master's scheduler does: a walk-order store's jobs name their first record.
+    let order = store.walk_order();
     let ingest = Ingestor::start(store, 16, Duration::from_secs(5));
     if cores > 1 {
         // SAFETY: as in pin_thread, for every core but the store's.
@@ -238,31 +245,62 @@ fn bench_store(b: StoreBench) -> Result<()> {
             libc::sched_setaffinity(0, size_of::<libc::cpu_set_t>(), &set);
         }
     }
+    // The producer walks with the store's index (or its own, for a frame-major store).
+    let walk = order
+        .clone()
+        .unwrap_or_else(|| std::sync::Arc::new(gridlight_master::walk::WalkOrder::new(&volume)));
     let start = Instant::now();
-    let mut walker = volume.walker(0);
-    let mut pass = 0;
+    // Where the next job starts: a walk position, and (walk order) the record there.
+    let mut pos = 0u64;
+    let mut record = 0u64;
     let mut applied = 0u64;
+    // Results as they come off the wire: packed sums (shared, as received bytes are), one count each.
+    let sums = bytes::Bytes::from(
+        [0.25f32, 0.5, 0.75]
+            .iter()
+            .cycle()
+            .take(3 * job_pixels)
+            .flat_map(|v| v.to_le_bytes())
+            .collect::<Vec<u8>>(),
+    );
+    let handle = ingest.handle();
     while start.elapsed().as_secs_f64() < seconds {
-        let mut b = ResultBatch {
-            pixels: Vec::with_capacity(job_pixels),
-            sums: vec![[0.25, 0.5, 0.75]; job_pixels],
-            counts: vec![1; job_pixels],
-        };
-        while b.pixels.len() < job_pixels {
-            match walker.next(&volume) {
-                Some(v) => b.pixels.push(volume.index(v)),
-                None => {
-                    pass += 1;
-                    walker = volume.walker(pass);
-                }
-            }
+        // A job is a run of the walk inside one pass, as the scheduler's are.
+        let mut pixels = Vec::with_capacity(job_pixels + 1024);
+        walk.fill(&mut pos, job_pixels, &mut pixels);
+        if pos == volume.padded_len() {
+            pos = 0;
         }
-        applied += b.pixels.len() as u64;
-        ingest.submit(b)?;
+        if pixels.is_empty() {
+            continue;
+        }
+        let first_record = order.as_ref().map(|_| record);
+        record = (record + pixels.len() as u64) % volume.len();
+        applied += pixels.len() as u64;
+        let n = pixels.len();
+        handle.submit_packed(gridlight_master::store::PackedBatch {
+            pixels,
+            sums: sums.slice(..12 * n),
+            counts: gridlight_master::store::Counts::Each(1),
+            first_record,
+        })?;
     }
+    drop(handle);
     let store = ingest.finish()?;
     let secs = start.elapsed().as_secs_f64();
     assert_eq!(store.state().samples_accepted, applied);
+    let frames_read_s = if read_frames {
+        let t = Instant::now();
+        let mut frames = store.frames()?;
+        let mut total = 0u64;
+        for f in 0..store.keys().frames {
+            total += frames.take(f)?.spp.iter().map(|&c| c as u64).sum::<u64>();
+        }
+        assert_eq!(total, applied, "every sample read back");
+        Some(t.elapsed().as_secs_f64())
+    } else {
+        None
+    };
     drop(store);
     std::fs::remove_file(&path).ok();
     println!(
@@ -272,7 +310,7 @@ fn bench_store(b: StoreBench) -> Result<()> {
             "store_bytes": gridlight_master::store::DATA_OFFSET + volume.len() * gridlight_master::store::RECORD_SIZE,
             "job_pixels": job_pixels, "pixel_results": applied, "seconds": secs,
             "px_per_s": applied as f64 / secs, "rss_mb": peak_rss_mb(), "layout": layout,
-            "open_s": open_s, "store_core": pinned.then_some(store_core), "cores": cores,
+            "open_s": open_s, "frames_read_s": frames_read_s, "store_core": pinned.then_some(store_core), "cores": cores,
             "allocated": allocated,
         })
     );
@@ -819,6 +857,7 @@ fn main() -> Result<()> {
                     job_pixels,
                     dir,
                     layout,
+                    read_frames,
                 },
         } => bench_store(StoreBench {
             width,
@@ -828,6 +867,7 @@ fn main() -> Result<()> {
             job_pixels,
             dir,
             layout,
+            read_frames,
         }),
         Command::Bench {
             what:

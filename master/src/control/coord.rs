@@ -406,6 +406,7 @@ impl Coordinator {
             pixels: std::mem::take(&mut l.job.pixels),
             sums,
             counts,
+            first_record: l.job.first_record,
         };
         self.counters.accepted += samples;
         let divide = FrameOf::new(self.frame_pixels);

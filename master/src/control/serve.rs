@@ -572,13 +572,16 @@ impl Server {
             max_pixels: cfg.sizing.max_pixels.min(MAX_JOB_PIXELS),
             ..cfg.sizing.clone()
         };
-        let sched = k.method.scheduler(
+        let mut sched = k.method.scheduler(
             volume,
             k.spp_per_pass,
             accept_until,
             sizing,
             Some(&st.scheduler),
         );
+        if let Some(order) = store.walk_order() {
+            sched.use_walk_order(order);
+        }
         let virtual_clock = VirtualClock::new();
         let clock: Box<dyn Clock> = if cfg.grid.is_some() {
             Box::new(virtual_clock.clone())
