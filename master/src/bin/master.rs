@@ -649,7 +649,7 @@ fn bench_grid(
     // The master's resident memory through the run: it must stay flat however many workers there are.
     let rss = rss_sampler(master.id(), Duration::from_millis(250));
     let rt = runtime()?;
-    let (pixels, elapsed, registered, errors) = rt.block_on(async {
+    let (pixels, elapsed, registered, errors, wire) = rt.block_on(async {
         // Each synthetic worker has its own connection, as real ones do.
         let mut channels = Vec::new();
         for _ in 0..workers {
@@ -690,6 +690,8 @@ fn bench_grid(
                     .await?
                     .into_inner();
                 let mut pixels = 0u64;
+                // Protobuf bytes of job replies (master → worker) and results (worker → master).
+                let mut wire = (0u64, 0u64);
                 // An RPC failing before the deadline is an error; after it, the master is leaving.
                 let error = |e: tonic::Status| {
                     // DeadlineExceeded is the master saying the run is over (it stops taking results
@@ -707,7 +709,11 @@ fn bench_grid(
                         })
                         .await
                     {
-                        Ok(r) => r.into_inner().reply,
+                        Ok(r) => {
+                            let r = r.into_inner();
+                            wire.0 += prost::Message::encoded_len(&r) as u64;
+                            r.reply
+                        }
                         Err(e) => {
                             failed = error(e);
                             break;
@@ -734,29 +740,35 @@ fn bench_grid(
                         }),
                         render_seconds: 0.0,
                     };
+                    let len = prost::Message::encoded_len(&req) as u64;
                     match c.submit_result(req).await {
-                        Ok(_) => pixels += n as u64,
+                        Ok(_) => {
+                            pixels += n as u64;
+                            wire.1 += len;
+                        }
                         Err(e) => {
                             failed = error(e);
                             break;
                         }
                     }
                 }
-                anyhow::Ok((pixels, failed))
+                anyhow::Ok((pixels, failed, wire))
             }));
         }
-        let (mut total, mut registered, mut errors) = (0, 0, Vec::new());
+        let (mut total, mut registered, mut errors, mut wire) = (0, 0, Vec::new(), (0, 0));
         for t in tasks {
             match t.await? {
-                Ok((p, failed)) => {
+                Ok((p, failed, w)) => {
                     total += p;
                     registered += 1;
                     errors.extend(failed);
+                    wire.0 += w.0;
+                    wire.1 += w.1;
                 }
                 Err(e) => errors.push(format!("register: {e}")),
             }
         }
-        anyhow::Ok((total, t.elapsed().as_secs_f64(), registered, errors))
+        anyhow::Ok((total, t.elapsed().as_secs_f64(), registered, errors, wire))
     })?;
     let cpu = cpu_seconds(master.id());
     let rss = rss.finish();
@@ -775,6 +787,13 @@ fn bench_grid(
             "pixel_results_accepted": s.samples_accepted, "pixel_results_sent": pixels,
             "accepting_s": s.elapsed_s,
             "px_per_s": s.samples_accepted as f64 / s.elapsed_s,
+            // The summary counts samples (a result of k spp counts k): px_per_s has always been this.
+            "samples_per_s": s.samples_accepted as f64 / s.elapsed_s,
+            "output_s": s.finish_s,
+            "wire_bytes_per_sample": {
+                "to_workers": wire.0 as f64 / s.samples_accepted.max(1) as f64,
+                "to_master": wire.1 as f64 / s.samples_accepted.max(1) as f64,
+            },
             "master_cpu_s": cpu, "master_cores_used": cpu / (s.elapsed_s + s.overshoot_s.max(0.0) + 0.01),
             "overshoot_s": s.overshoot_s, "finish_s": s.finish_s, "overshoot_pct_of_deadline": 100.0 * s.overshoot_s / seconds,
             "client_wall_s": elapsed,

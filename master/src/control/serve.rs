@@ -457,11 +457,18 @@ impl std::fmt::Debug for Server {
 /// Time the outputs take to write, kept free before the deadline so they are done by it: the larger
 /// of a fixed estimate (reconstruction, EXR and PNG of 320×240×48 took about 0.5 s on one busy core)
 /// and this machine's measured speed ([`probe_frame_seconds`]) with a margin for a master that is
-/// still answering its workers while it writes, never more than a tenth of the deadline.
-fn finish_reserve(pixels: u64, frames: u32, frame_seconds: f64, deadline: f64) -> f64 {
+/// still answering its workers while it writes, plus the store's own estimate of reading the frames
+/// back ([`crate::store::Store::read_back_seconds`]), never more than a tenth of the deadline.
+fn finish_reserve(
+    pixels: u64,
+    frames: u32,
+    frame_seconds: f64,
+    read_back: f64,
+    deadline: f64,
+) -> f64 {
     let fixed = 0.3 + pixels as f64 * 300e-9;
     let measured = 0.3 + 2.0 * frames as f64 * frame_seconds;
-    fixed.max(measured).min(deadline * 0.1)
+    (fixed.max(measured) + read_back).min(deadline * 0.1)
 }
 
 /// Seconds this machine takes to reconstruct and write one W×H frame (EXR and PNG), measured on a
@@ -566,7 +573,14 @@ impl Server {
             deadline_s
         } else {
             let frame_seconds = probe_frame_seconds(&cfg.out, k.width, k.height);
-            deadline_s - finish_reserve(volume.len(), k.frames, frame_seconds, deadline_s)
+            deadline_s
+                - finish_reserve(
+                    volume.len(),
+                    k.frames,
+                    frame_seconds,
+                    store.read_back_seconds(),
+                    deadline_s,
+                )
         };
         let sizing = JobSizing {
             max_pixels: cfg.sizing.max_pixels.min(MAX_JOB_PIXELS),
