@@ -404,6 +404,16 @@ mod tests {
         }
     }
 
+    /// The volume's own walk from position 0 (pass 0's offset is 0): the records, in order.
+    fn walk_from_zero(v: &Volume) -> Vec<u64> {
+        let mut walker = crate::volume::Walker::at(v, 0, 0);
+        let mut out = Vec::new();
+        while let Some(p) = walker.next(v) {
+            out.push(v.index(p));
+        }
+        out
+    }
+
     fn ranks_of(order: &WalkOrder, pixels: &[u64], runs: &mut usize) -> Vec<u64> {
         let mut got = vec![u64::MAX; pixels.len()];
         order.ranks(pixels, |k, r, n| {
@@ -434,12 +444,7 @@ mod tests {
         ] {
             let v = Volume::new(w, h, f).unwrap();
             let order = WalkOrder::new(&v);
-            // Walking from position 0 (pass 0's offset is 0) names the records in order.
-            let mut walker = crate::volume::Walker::at(&v, 0, 0);
-            let mut expected = Vec::new();
-            while let Some(p) = walker.next(&v) {
-                expected.push(v.index(p));
-            }
+            let expected = walk_from_zero(&v);
             let mut seen = Vec::new();
             order.for_each(|r, vox| {
                 assert_eq!(r, seen.len() as u64);
@@ -492,11 +497,7 @@ mod tests {
         for (w, h, f) in [(3, 5, 7), (64, 48, 12), (320, 240, 2)] {
             let v = Volume::new(w, h, f).unwrap();
             let order = WalkOrder::new(&v);
-            let mut walker = crate::volume::Walker::at(&v, 0, 0);
-            let mut expected = Vec::new();
-            while let Some(p) = walker.next(&v) {
-                expected.push(v.index(p));
-            }
+            let expected = walk_from_zero(&v);
             let (mut pos, mut got) = (0u64, Vec::new());
             while pos < v.padded_len() {
                 let mut chunk = Vec::new();

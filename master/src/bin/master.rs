@@ -94,30 +94,7 @@ struct LocalRunArgs {
 #[derive(Subcommand)]
 enum Bench {
     /// Pixel results applied per second to a store, Sobol-scattered over the whole volume (JSON line).
-    Store {
-        #[arg(long, default_value_t = 1024)]
-        width: u32,
-        #[arg(long, default_value_t = 768)]
-        height: u32,
-        #[arg(long, default_value_t = 720)]
-        frames: u32,
-        /// How long to feed results (long enough, at the paper's size, that the store outgrows the
-        /// page cache's share of memory).
-        #[arg(long, default_value_t = 60.0)]
-        seconds: f64,
-        /// Pixels per result batch (one job's result).
-        #[arg(long, default_value_t = 16384)]
-        job_pixels: usize,
-        /// Folder for the (sparse) store file; default: the system temp folder.
-        #[arg(long)]
-        dir: Option<PathBuf>,
-        /// Record order: `walk` (what MQS runs use) or `frame-major` (ETPF's, and the old one).
-        #[arg(long, default_value = "walk")]
-        layout: String,
-        /// Afterwards, read every frame back as the outputs do and time it (`frames_read_s`).
-        #[arg(long)]
-        read_frames: bool,
-    },
+    Store(StoreBench),
     /// Pixel results/s a `serve` child pinned to one core accepts over loopback from synthetic
     /// workers that answer every job at once (JSON line).
     Grid {
@@ -171,14 +148,29 @@ fn pin_thread(cpu: usize) -> bool {
     }
 }
 
+#[derive(Args)]
 struct StoreBench {
+    #[arg(long, default_value_t = 1024)]
     width: u32,
+    #[arg(long, default_value_t = 768)]
     height: u32,
+    #[arg(long, default_value_t = 720)]
     frames: u32,
+    /// How long to feed results (long enough, at the paper's size, that the store outgrows the
+    /// page cache's share of memory).
+    #[arg(long, default_value_t = 60.0)]
     seconds: f64,
+    /// Pixels per result batch (one job's result).
+    #[arg(long, default_value_t = 16384)]
     job_pixels: usize,
+    /// Folder for the (sparse) store file; default: the system temp folder.
+    #[arg(long)]
     dir: Option<PathBuf>,
+    /// Record order: `walk` (what MQS runs use) or `frame-major` (ETPF's, and the old one).
+    #[arg(long, default_value = "walk")]
     layout: String,
+    /// Afterwards, read every frame back as the outputs do and time it (`frames_read_s`).
+    #[arg(long)]
     read_frames: bool,
 }
 
@@ -867,27 +859,8 @@ fn main() -> Result<()> {
         Command::Run(a) => runtime()?.block_on(local_run(a)),
         Command::Experiment(a) => experiment(a),
         Command::Bench {
-            what:
-                Bench::Store {
-                    width,
-                    height,
-                    frames,
-                    seconds,
-                    job_pixels,
-                    dir,
-                    layout,
-                    read_frames,
-                },
-        } => bench_store(StoreBench {
-            width,
-            height,
-            frames,
-            seconds,
-            job_pixels,
-            dir,
-            layout,
-            read_frames,
-        }),
+            what: Bench::Store(b),
+        } => bench_store(b),
         Command::Bench {
             what:
                 Bench::Grid {
