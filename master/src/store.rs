@@ -606,15 +606,10 @@ impl Store {
     /// Reads every record once, front to back, releasing mapped pages as it goes so a scan of a store
     /// larger than memory keeps the process small: `each(record index, record)`.
     fn scan(&self, mut each: impl FnMut(u64, &Record)) {
-        const CHUNK: usize = 1 << 22;
-        let recs = self.records();
-        for (c, part) in recs.chunks(CHUNK).enumerate() {
-            for (i, r) in part.iter().enumerate() {
-                each((c * CHUNK + i) as u64, r);
-            }
-            if self.budget_bound() {
-                self.release_records(c * CHUNK, part.len());
-            }
+        let mut behind = ReleaseBehind::new(self);
+        for (i, r) in self.records().iter().enumerate() {
+            behind.at(i as u64);
+            each(i as u64, r);
         }
     }
 
@@ -654,11 +649,10 @@ impl Store {
             }
             Layout::Walk(w) => {
                 let recs = self.records();
+                let mut behind = ReleaseBehind::new(self);
                 w.for_each(|rank, v| {
+                    behind.at(rank);
                     out[v.frame as usize] += recs[rank as usize].count as u64;
-                    if self.budget_bound() && rank % (1 << 22) == (1 << 22) - 1 {
-                        self.release_records(rank as usize + 1 - (1 << 22), 1 << 22);
-                    }
                 });
             }
         }
@@ -745,11 +739,11 @@ impl Store {
                 r.lum_sq += c as f32 * lum * lum;
             }
         }
-        let layout = std::mem::replace(&mut self.layout, Layout::FrameMajor);
+        let walk = self.walk_order();
         let mut written = self.written;
         let recs = self.records_mut();
-        match &layout {
-            Layout::FrameMajor => {
+        match (walk, first_record) {
+            (None, _) => {
                 // Results are scattered over the volume: one cache miss per pixel. Prefetching a few
                 // pixels ahead keeps several misses in flight instead of one.
                 const AHEAD: usize = 24;
@@ -764,8 +758,8 @@ impl Store {
                 }
             }
             // The scheduler named the records: one or two runs, front to back.
-            Layout::Walk(_) if first_record.is_some() => {
-                let first = first_record.unwrap() as usize;
+            (Some(_), Some(first)) => {
+                let first = first as usize;
                 let n = pixels.len();
                 let head = n.min(recs.len() - first);
                 let (lo, hi) = if head < n {
@@ -785,14 +779,13 @@ impl Store {
                 }
             }
             // A job's pixels are consecutive in the walk: consecutive records, written front to back.
-            Layout::Walk(w) => w.ranks(pixels, |k, rank, n| {
+            (Some(w), None) => w.ranks(pixels, |k, rank, n| {
                 let run = &mut recs[rank as usize..rank as usize + n];
                 for (j, r) in run.iter_mut().enumerate() {
                     accumulate(r, sum(k + j), count(k + j));
                 }
             }),
         }
-        self.layout = layout;
         self.written = written;
         self.header.state.clean = false;
         Ok(())
@@ -920,14 +913,9 @@ impl Store {
                     .map(|i| (w.rank((start + i) as u64), i as u32))
                     .collect();
                 order.sort_unstable();
-                const CHUNK: u64 = 1 << 22;
-                let mut released = 0u64;
+                let mut behind = ReleaseBehind::new(self);
                 for &(rank, i) in &order {
-                    if self.budget_bound() && rank >= released + CHUNK {
-                        let upto = rank / CHUNK * CHUNK;
-                        self.release_records(released as usize, (upto - released) as usize);
-                        released = upto;
-                    }
+                    behind.at(rank);
                     put(i as usize, &recs[rank as usize]);
                 }
                 if self.budget_bound() {
@@ -964,6 +952,33 @@ impl Store {
 
 /// Bytes of records the process may keep mapped; beyond it, pages are given back as they are used.
 const RESIDENT_BUDGET: u64 = 128 << 20;
+
+/// Gives back the mapped pages of records a front-to-back read has passed, a chunk at a time, when the
+/// store is larger than the resident budget (reads of a smaller one keep their pages).
+struct ReleaseBehind<'a> {
+    store: &'a Store,
+    released: u64,
+}
+
+impl<'a> ReleaseBehind<'a> {
+    /// Records per release: 80 MB.
+    const CHUNK: u64 = 1 << 22;
+
+    fn new(store: &'a Store) -> Self {
+        ReleaseBehind { store, released: 0 }
+    }
+
+    /// The read has reached record `rank` (ranks never decrease).
+    #[inline]
+    fn at(&mut self, rank: u64) {
+        if rank >= self.released + Self::CHUNK && self.store.budget_bound() {
+            let upto = rank / Self::CHUNK * Self::CHUNK;
+            self.store
+                .release_records(self.released as usize, (upto - self.released) as usize);
+            self.released = upto;
+        }
+    }
+}
 
 /// Bytes of decoded frames [`Frames`] holds at once (mean RGB and spp, 16 bytes a pixel).
 const FRAME_GROUP_BUDGET: u64 = 64 << 20;
@@ -1006,8 +1021,9 @@ impl Drop for Buckets {
 fn free_bytes(dir: &Path) -> Option<u64> {
     use std::os::unix::ffi::OsStrExt;
     let c = std::ffi::CString::new(dir.as_os_str().as_bytes()).ok()?;
+    // SAFETY: statvfs is plain data, valid all-zero; `c` is a valid NUL-terminated path and `st` a
+    // writable statvfs.
     let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
-    // SAFETY: `c` is a valid NUL-terminated path and `st` a writable statvfs.
     let rc = unsafe { libc::statvfs(c.as_ptr(), &mut st) };
     (rc == 0).then(|| st.f_bavail as u64 * st.f_frsize as u64)
 }
@@ -1073,11 +1089,12 @@ impl<'a> Frames<'a> {
             .map(|f| (f / self.group, (f % self.group) * frame_pixels))
             .collect();
         let mut failed: Option<(u32, std::io::Error)> = None;
-        const CHUNK: u64 = 1 << 22;
+        let mut behind = ReleaseBehind::new(store);
         w.for_each(|rank, v| {
             if failed.is_some() {
                 return;
             }
+            behind.at(rank);
             let r = &recs[rank as usize];
             let (g, at) = place[v.frame as usize];
             let i = at + v.y * k.width + v.x;
@@ -1087,9 +1104,6 @@ impl<'a> Frames<'a> {
             e[16..].copy_from_slice(&r.count.to_le_bytes());
             if let Err(err) = files[g as usize].write_all(&e) {
                 failed = Some((g, err));
-            }
-            if rank % CHUNK == CHUNK - 1 {
-                store.release_records((rank + 1 - CHUNK) as usize, CHUNK as usize);
             }
         });
         store.release_pages();
@@ -1161,9 +1175,11 @@ impl<'a> Frames<'a> {
                             problem: format!("transpose bucket of {} bytes", bytes.len()),
                         });
                     }
-                    let entries: Vec<&[u8]> = bytes.chunks_exact(BUCKET_ENTRY).collect();
                     let at = |e: &[u8]| u32::from_le_bytes(e[..4].try_into().unwrap()) as usize;
-                    if entries.iter().any(|e| at(e) >= n as usize * frame_pixels) {
+                    if bytes
+                        .chunks_exact(BUCKET_ENTRY)
+                        .any(|e| at(e) >= n as usize * frame_pixels)
+                    {
                         return Err(StoreError::Invalid {
                             path,
                             problem: "transpose bucket names a pixel outside its group".into(),
@@ -1171,8 +1187,10 @@ impl<'a> Frames<'a> {
                     }
                     // Each entry is a cache miss: fetch a few ahead so several are in flight.
                     const AHEAD: usize = 16;
-                    for (k, e) in entries.iter().enumerate() {
-                        if let Some(a) = entries.get(k + AHEAD) {
+                    for (k, e) in bytes.chunks_exact(BUCKET_ENTRY).enumerate() {
+                        if let Some(a) =
+                            bytes.get((k + AHEAD) * BUCKET_ENTRY..(k + AHEAD + 1) * BUCKET_ENTRY)
+                        {
                             prefetch(&px[at(a)]);
                         }
                         let sum: [f32; 3] = bytemuck::pod_read_unaligned(&e[4..16]);

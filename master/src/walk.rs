@@ -86,26 +86,14 @@ impl Divisor {
 }
 
 impl WalkOrder {
-    /// Builds the index; the rank table takes one pass over the padded walk (about half a second for
-    /// the paper's 1024×768×720 on two cores).
+    /// Builds the index; the rank table takes one pass over the padded walk (0.7–1.4 s for the
+    /// paper's 1024×768×720 on one core of a 2-core machine: `bench store`'s `open_s`).
     pub fn new(volume: &Volume) -> WalkOrder {
         let [bx, by, bf] = volume.padded_bits();
         let m = bx + by + bf;
         let pack = |c: &[u32; 3]| c[0] as u64 | (c[1] as u64) << bx | (c[2] as u64) << (bx + by);
         let cols: Vec<u64> = volume.columns().iter().map(pack).collect();
         let r = BLOCK_BITS.min(m);
-        let gray_cell = |g: u64| {
-            let mut c = 0u64;
-            for (k, col) in cols.iter().enumerate() {
-                if g >> k & 1 == 1 {
-                    c ^= col;
-                }
-            }
-            c
-        };
-        let low: Vec<u32> = (0..1u64 << r)
-            .map(|l| gray_cell(l ^ (l >> 1)) as u32)
-            .collect();
         // Invert the column matrix (cell = A·g over GF(2)) by Gauss–Jordan on (cell, g) pairs.
         let mut pairs: Vec<(u64, u64)> =
             cols.iter().enumerate().map(|(k, &c)| (c, 1 << k)).collect();
@@ -154,12 +142,13 @@ impl WalkOrder {
             m,
             r,
             cols,
-            low,
+            low: Vec::new(),
             inv,
             before: Vec::new(),
             by_width: Divisor::new(volume.width as u64),
             by_frame: Divisor::new(volume.width as u64 * volume.height as u64),
         };
+        w.low = (0..1u64 << r).map(|l| w.cell_at(l) as u32).collect();
         w.before = w.block_table();
         w
     }

@@ -12,6 +12,13 @@ use gridlight_master::store::{
 };
 use gridlight_master::volume::Volume;
 
+/// The resident-memory test samples the whole process: the others wait while it runs.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn alone() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn keys(w: u32, h: u32, f: u32, layout: &str) -> RunKeys {
     RunKeys {
         width: w,
@@ -91,6 +98,7 @@ fn assert_same(a: &FrameSnapshot, b: &FrameSnapshot, what: &str) {
 
 #[test]
 fn walk_order_holds_exactly_what_frame_major_holds() {
+    let _alone = alone();
     let dir = tempfile::tempdir().unwrap();
     let (w, h, f) = (24, 16, 10);
     let v = Volume::new(w, h, f).unwrap();
@@ -155,6 +163,7 @@ fn walk_order_holds_exactly_what_frame_major_holds() {
 
 #[test]
 fn a_crashed_walk_store_is_recounted() {
+    let _alone = alone();
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("run.store");
     let v = Volume::new(17, 13, 5).unwrap();
@@ -174,6 +183,7 @@ fn a_crashed_walk_store_is_recounted() {
 
 #[test]
 fn an_unknown_layout_is_refused_and_leaves_no_file() {
+    let _alone = alone();
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("run.store");
     let e = Store::create(&p, keys(4, 4, 4, "zigzag"), RunState::default()).unwrap_err();
@@ -194,6 +204,7 @@ fn rss_mb() -> f64 {
 /// the mapped pages given back as they fill, so the resident set stays far below the file.
 #[test]
 fn a_paper_sized_walk_store_stays_small_in_memory() {
+    let _alone = alone();
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("big.store");
     let v = Volume::new(1024, 768, 720).unwrap();
@@ -233,6 +244,7 @@ fn a_paper_sized_walk_store_stays_small_in_memory() {
 /// still lands exactly where it belongs.
 #[test]
 fn named_records_are_used_when_right_and_caught_when_wrong() {
+    let _alone = alone();
     use gridlight_master::store::{Counts, PackedBatch};
     let dir = tempfile::tempdir().unwrap();
     let (w, h, f) = (19, 11, 6);
@@ -311,6 +323,7 @@ fn named_records_are_used_when_right_and_caught_when_wrong() {
 /// read-back of every frame finds every sample it fed.
 #[test]
 fn bench_store_prints_its_figures() {
+    let _alone = alone();
     for layout in [Layout::WALK, Layout::FRAME_MAJOR] {
         let dir = tempfile::tempdir().unwrap();
         let out = std::process::Command::new(env!("CARGO_BIN_EXE_gridlight-master"))
