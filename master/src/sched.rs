@@ -8,8 +8,15 @@
 //!
 //! Both size jobs per worker from its measured rate ([`JobSizer`]) and never hand out a job that the rate
 //! estimate says cannot return before the deadline (or, for ETPF, the slice's end).
+//!
+//! A fast worker (a GPU at 100 M samples/s) would swamp its connection and the master with one result
+//! per sample, so MQS gives it *deep* jobs ([`JobSizer::depth`]): a run of pass p's walk with the samples
+//! of passes p .. p + d. The run's walk steps are then [`Claims`] in the later passes, whose walks step
+//! over them, so no pixel gets a pass twice and the plane stays flat to within d passes (d is capped so
+//! that the time left still holds several sweeps of the volume).
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
+use std::ops::Range;
 
 use serde::{Deserialize, Serialize};
 
@@ -70,6 +77,9 @@ pub trait Scheduler: Send {
     /// The walk index of the run's walk-order store: a scheduler whose jobs are walk runs names their
     /// records ([`Job::first_record`]).
     fn use_walk_order(&mut self, _order: std::sync::Arc<crate::walk::WalkOrder>) {}
+    /// `worker` reports that `samples` took it `seconds` to render (its own clock, without the round
+    /// trip): the rate that decides how deep its jobs may be.
+    fn observe_render(&mut self, _worker: WorkerId, _samples: u64, _seconds: f64) {}
 }
 
 /// Persisted scheduler progress. On resume every walk restarts at a pass that was never begun, so the
@@ -101,6 +111,18 @@ pub struct JobSizing {
     /// workers with 64 k-pixel jobs held ~470 MB in flight at worst; 2^23 pixels (256 workers: 32 k each)
     /// keeps that near 230 MB while jobs stay large enough that their count does not load the master.
     pub max_outstanding_pixels: usize,
+    /// Pixel results per second one worker's connection should carry: a worker that renders faster
+    /// (by its own report) gets jobs of several passes per pixel instead of more pixels per second.
+    pub max_worker_results_per_second: f64,
+    /// Pixel results per second the master's store should be asked to take from all workers together
+    /// (bench store measures ~20 M/s on one core): jobs deepen when the workers' summed render rate
+    /// would exceed it.
+    pub max_pixel_results_per_second: f64,
+    /// A deep job never holds more passes than the time left over this many sweeps of the volume,
+    /// so the last sweeps stay fine-grained and the plane flat.
+    pub min_sweeps: f64,
+    /// The most passes one job may hold.
+    pub max_depth: u32,
 }
 
 impl Default for JobSizing {
@@ -113,6 +135,10 @@ impl Default for JobSizing {
             initial_rate: 50_000.0,
             safety: 1.25,
             max_outstanding_pixels: 1 << 23,
+            max_worker_results_per_second: 4e6,
+            max_pixel_results_per_second: 16e6,
+            min_sweeps: 4.0,
+            max_depth: 64,
         }
     }
 }
@@ -121,7 +147,10 @@ impl Default for JobSizing {
 #[derive(Clone, Debug)]
 pub struct JobSizer {
     pub sizing: JobSizing,
+    /// Round-trip rates: what the master actually gets back from each worker (sizes and deadlines).
     rates: HashMap<WorkerId, f64>,
+    /// Render rates the workers report (their own clock): how fast they could go (depth).
+    render_rates: HashMap<WorkerId, f64>,
 }
 
 impl JobSizer {
@@ -129,6 +158,7 @@ impl JobSizer {
         JobSizer {
             sizing,
             rates: HashMap::new(),
+            render_rates: HashMap::new(),
         }
     }
 
@@ -146,8 +176,49 @@ impl JobSizer {
         *e = 0.7 * *e + 0.3 * r;
     }
 
+    /// Records that `worker` says it rendered `samples` in `seconds`.
+    pub fn observe_render(&mut self, worker: WorkerId, samples: u64, seconds: f64) {
+        if !seconds.is_finite() || seconds <= 0.0 || samples == 0 {
+            return;
+        }
+        let r = samples as f64 / seconds;
+        let e = self.render_rates.entry(worker).or_insert(r);
+        *e = 0.7 * *e + 0.3 * r;
+    }
+
     pub fn forget(&mut self, worker: WorkerId) {
         self.rates.remove(&worker);
+        self.render_rates.remove(&worker);
+    }
+
+    /// Passes per job for `worker` at `now` (1 = today's one pass per job) on a volume of `len`
+    /// pixels whose passes give `spp_per_pass` each. Only a render rate the worker reported counts:
+    /// a round-trip rate measures the master as much as the worker, and deeper jobs would make a
+    /// worker waiting on the master look faster still.
+    pub fn depth(
+        &self,
+        worker: WorkerId,
+        spp_per_pass: u32,
+        now: f64,
+        limit: f64,
+        len: u64,
+    ) -> u32 {
+        let s = &self.sizing;
+        let Some(&render) = self.render_rates.get(&worker) else {
+            return 1;
+        };
+        let wire = render / s.max_worker_results_per_second;
+        let ingest = self.render_rates.values().sum::<f64>() / s.max_pixel_results_per_second;
+        // What the grid delivers (round trips), over what one more sweep of the volume costs.
+        let delivered: f64 = self.rates.values().sum::<f64>().max(self.rate(worker));
+        let sweeps_left =
+            delivered * (limit - now).max(0.0) / (len.max(1) as f64 * spp_per_pass as f64);
+        let plane = (sweeps_left / s.min_sweeps).floor();
+        wire.max(ingest)
+            .ceil()
+            .min(plane)
+            .min(s.max_depth as f64)
+            .max(1.0) as u32
     }
 
     /// Pixels for a job of `spp` samples per pixel on `worker` that must be back by `limit` (seconds,
@@ -200,38 +271,120 @@ fn finish_job(sizer: &mut JobSizer, job: &Job, outcome: Outcome) {
 /// starts and `n` is at least two whole passes, the job takes the whole pass `k = n / len` times over
 /// (passes `p .. p + k`, samples `p·spp .. (p + k)·spp`): on a volume smaller than a worker's appetite
 /// that keeps jobs large instead of one round trip per pass, and no pixel gets a pass twice.
+///
+/// The run never enters walk steps that `claims` holds for its pass (deep jobs took them already) and
+/// stops where the next claim begins; it also returns the walk steps it covered.
 fn take_run(
     volume: &Volume,
     walker: &mut Walker,
     pass: &mut u64,
     n: usize,
+    claims: &mut Claims,
     index: impl Fn(Voxel) -> u64,
-) -> (Vec<u64>, u64, u64) {
+) -> (Vec<u64>, u64, u64, Range<u64>) {
     let mut pixels = Vec::with_capacity(n.min(volume.len() as usize));
     let mut first = *pass;
     let mut passes = 1;
+    let mut steps = 0..0;
     while pixels.is_empty() {
+        claims.skip(volume, *pass, walker);
         if walker.done(volume) {
             *pass += 1;
             *walker = volume.walker(*pass);
+            claims.drop_before(*pass);
+            continue;
         }
         first = *pass;
         let len = volume.len() as usize;
         passes = if walker.steps == 0 && n >= 2 * len {
-            (n / len) as u64
+            let k = (n / len) as u64;
+            if claims.any_in(first..first + k) {
+                1
+            } else {
+                k
+            }
         } else {
             1
         };
         let take = if passes > 1 { len } else { n };
+        let end = claims.next_start(volume, first, walker.steps);
+        steps.start = walker.steps;
         while pixels.len() < take {
-            match walker.next(volume) {
+            match walker.next_before(volume, end) {
                 Some(v) => pixels.push(index(v)),
                 None => break,
             }
         }
+        steps.end = walker.steps;
     }
     *pass = first + passes - 1;
-    (pixels, first, passes)
+    (pixels, first, passes, steps)
+}
+
+/// Walk steps of later passes that deep jobs already took, per pass: start step → end step (steps of
+/// that pass's own walk, which starts at its own offset). A pass's claims never overlap: a deep job's
+/// run comes from the current pass, whose walk already stepped over every earlier claim.
+#[derive(Debug, Default)]
+pub struct Claims {
+    by_pass: BTreeMap<u64, BTreeMap<u64, u64>>,
+}
+
+impl Claims {
+    /// Steps `steps` of pass `from`'s walk are taken for `passes` as well.
+    fn claim(&mut self, volume: &Volume, from: u64, steps: Range<u64>, passes: Range<u64>) {
+        let p = volume.padded_len();
+        let len = steps.end - steps.start;
+        if len == 0 {
+            return;
+        }
+        let pos = (volume.pass_offset(from) + steps.start) % p;
+        for q in passes {
+            let s = (pos + p - volume.pass_offset(q)) % p;
+            let m = self.by_pass.entry(q).or_default();
+            if s + len <= p {
+                m.insert(s, s + len);
+            } else {
+                m.insert(s, p);
+                m.insert(0, s + len - p);
+            }
+        }
+    }
+
+    /// Moves `walker` (in `pass`) past the claims it stands at.
+    fn skip(&self, volume: &Volume, pass: u64, walker: &mut Walker) {
+        let Some(m) = self.by_pass.get(&pass) else {
+            return;
+        };
+        while let Some(&end) = m.get(&walker.steps) {
+            let pos = (volume.pass_offset(pass) + end) % volume.padded_len();
+            *walker = Walker::at(volume, pos, end);
+        }
+    }
+
+    /// Where the first claim of `pass` at or after step `steps` begins (the walk's end if none).
+    fn next_start(&self, volume: &Volume, pass: u64, steps: u64) -> u64 {
+        self.by_pass
+            .get(&pass)
+            .and_then(|m| m.range(steps..).next().map(|(&s, _)| s))
+            .unwrap_or(volume.padded_len())
+    }
+
+    fn drop_before(&mut self, pass: u64) {
+        self.by_pass = self.by_pass.split_off(&pass);
+    }
+
+    fn any_in(&self, passes: Range<u64>) -> bool {
+        self.by_pass.range(passes).next().is_some()
+    }
+
+    /// Claimed step ranges held (for tests and memory checks).
+    pub fn len(&self) -> usize {
+        self.by_pass.values().map(|m| m.len()).sum()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
 }
 
 /// The job for `pixels` of passes `pass .. pass + passes`, or `None` when its sample indices would not
@@ -276,6 +429,8 @@ pub struct Mqs {
     next_pass: u64,
     /// Set when the store keeps walk order: jobs then name their records.
     order: Option<std::sync::Arc<crate::walk::WalkOrder>>,
+    /// Walk steps of later passes that deep jobs took.
+    claims: Claims,
 }
 
 impl Mqs {
@@ -301,6 +456,7 @@ impl Mqs {
             next_job_id,
             next_pass: pass,
             order: None,
+            claims: Claims::default(),
         }
     }
 
@@ -316,27 +472,45 @@ impl Mqs {
 
 impl Scheduler for Mqs {
     fn next_job(&mut self, worker: WorkerId, now: f64) -> Option<Job> {
+        let depth = self.sizer.depth(
+            worker,
+            self.spp_per_pass,
+            now,
+            self.deadline,
+            self.volume.len(),
+        );
         let n = self
             .sizer
-            .pixels_for(worker, self.spp_per_pass, now, self.deadline);
+            .pixels_for(worker, depth * self.spp_per_pass, now, self.deadline);
         if n == 0 || now >= self.deadline {
             return None;
         }
-        let run = take_run(&self.volume, &mut self.walker, &mut self.pass, n, |v| {
-            self.volume.index(v)
-        });
+        let volume = &self.volume;
+        let (pixels, pass, mut passes, steps) = take_run(
+            volume,
+            &mut self.walker,
+            &mut self.pass,
+            n,
+            &mut self.claims,
+            |v| volume.index(v),
+        );
+        if passes == 1 && depth > 1 {
+            passes = depth as u64;
+            self.claims
+                .claim(volume, pass, steps, pass + 1..pass + passes);
+        }
         let mut job = make_job(
             &self.sizer,
             &mut self.next_job_id,
             worker,
-            run,
+            (pixels, pass, passes),
             self.spp_per_pass,
             now,
         )?;
         // take_run's pixels are consecutive cells of one pass's walk: consecutive records, wrapping
         // from the last to the first once at most. One rank names them all.
         job.first_record = self.order.as_ref().map(|o| o.rank(job.pixels[0]));
-        self.next_pass = self.next_pass.max(self.pass + 1);
+        self.next_pass = self.next_pass.max(pass + passes);
         Some(job)
     }
 
@@ -369,6 +543,10 @@ impl Scheduler for Mqs {
 
     fn use_walk_order(&mut self, order: std::sync::Arc<crate::walk::WalkOrder>) {
         self.order = Some(order);
+    }
+
+    fn observe_render(&mut self, worker: WorkerId, samples: u64, seconds: f64) {
+        self.sizer.observe_render(worker, samples, seconds);
     }
 }
 
@@ -444,18 +622,20 @@ impl Scheduler for Etpf {
         }
         let fi = f as usize;
         let volume = &self.volume;
-        let run = take_run(
+        // ETPF's jobs stay one pass deep: its slices are short, and a frame's walk is small.
+        let (pixels, pass, passes, _) = take_run(
             &self.frame_volume,
             &mut self.walker,
             &mut self.pass[fi],
             n,
+            &mut Claims::default(),
             |v| volume.index(Voxel { frame: f, ..v }),
         );
         let job = make_job(
             &self.sizer,
             &mut self.next_job_id,
             worker,
-            run,
+            (pixels, pass, passes),
             self.spp_per_pass,
             now,
         )?;

@@ -270,7 +270,13 @@ impl Walker {
 
     /// The next pixel of this pass, or `None` when the pass is complete.
     pub fn next(&mut self, volume: &Volume) -> Option<Voxel> {
-        while self.steps < volume.padded_len() {
+        self.next_before(volume, volume.padded_len())
+    }
+
+    /// The next pixel before step `end` of this pass (`end ≤ padded_len()`), or `None` when the walk
+    /// has reached it.
+    pub fn next_before(&mut self, volume: &Volume, end: u64) -> Option<Voxel> {
+        while self.steps < end {
             let c = self.cell;
             self.steps += 1;
             self.pos += 1;

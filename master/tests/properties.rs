@@ -220,7 +220,7 @@ proptest! {
                     match (pre, payload) {
                         (Ok(_), Some(Ok(counts))) => {
                             prop_assert!(good, "a NaN payload passed the check");
-                            let v = c.commit(SESSION, w, id, bytes::Bytes::from(sums), counts);
+                            let v = c.commit(SESSION, w, id, bytes::Bytes::from(sums), counts, 0.0);
                             match v {
                                 Ok(verdict) => {
                                     prop_assert_eq!(owner, w, "took a result from a worker that does not hold the lease");

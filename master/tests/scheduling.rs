@@ -30,6 +30,20 @@ fn simulate(
         initial_rate: speeds[0],
         ..JobSizing::default()
     };
+    simulate_with(method, volume, deadline, speeds, faults, sizing, |_, _| {})
+}
+
+/// [`simulate`] with the caller's sizing; `job` sees every job as it is issued, with its worker, and
+/// workers report their render time as real ones do (so fast ones may get deep jobs).
+fn simulate_with(
+    method: Method,
+    volume: &Volume,
+    deadline: f64,
+    speeds: &[f64],
+    faults: FaultModel,
+    sizing: JobSizing,
+    mut job_seen: impl FnMut(usize, &gridlight_master::sched::Job),
+) -> Run {
     let mut s: Box<dyn Scheduler> = method.scheduler(volume.clone(), 1, deadline, sizing, None);
     let mut inject = FaultInjector::new(faults, 99);
     let mut free_at: Vec<f64> = vec![0.0; speeds.len()];
@@ -57,8 +71,10 @@ fn simulate(
             }
             continue;
         };
+        job_seen(w, &job);
         let done = now + job.samples() as f64 / speeds[w];
         free_at[w] = done;
+        s.observe_render(w as u64, job.samples(), job.samples() as f64 / speeds[w]);
         run.last_arrival = run.last_arrival.max(done);
         let outcome = if done > deadline {
             Outcome::Rejected { at: done }
@@ -280,5 +296,100 @@ fn outstanding_pixels_are_bounded_however_many_workers_come() {
     assert!(
         n >= budget / 256 / 2,
         "jobs shrank more than the budget asks: {n}"
+    );
+}
+
+/// A fast worker among slow ones gets deep jobs (several passes per pixel per result) while the slow
+/// ones keep one pass: every pixel's samples stay one contiguous run of its sequence, no pixel gets a
+/// pass twice, and the plane stays flat to within one deep job.
+#[test]
+fn a_fast_worker_gets_deep_jobs_and_the_plane_stays_flat() {
+    let v = Volume::new(40, 30, 12).unwrap();
+    let deadline = 60.0;
+    let speeds = [20_000.0, 2000.0, 2000.0];
+    let sizing = JobSizing {
+        target_seconds: deadline / 50.0,
+        min_pixels: 16,
+        initial_rate: 2000.0,
+        // The fast worker renders 8× what its connection should carry in results.
+        max_worker_results_per_second: 2500.0,
+        ..JobSizing::default()
+    };
+    let mut next_sample = vec![0u32; v.len() as usize];
+    let mut depth_by_worker = [0u32; 3];
+    let mut broken = None;
+    let run = simulate_with(
+        Method::Mqs,
+        &v,
+        deadline,
+        &speeds,
+        FaultModel::None,
+        sizing,
+        |w, job| {
+            depth_by_worker[w] = depth_by_worker[w].max(job.spp);
+            for &p in &job.pixels {
+                if next_sample[p as usize] != job.first_sample && broken.is_none() {
+                    broken = Some((p, next_sample[p as usize], job.first_sample, job.spp));
+                }
+                next_sample[p as usize] = job.first_sample + job.spp;
+            }
+        },
+    );
+    assert_eq!(
+        broken, None,
+        "(pixel, its next sample, job's first sample, job's spp)"
+    );
+    assert_eq!(
+        depth_by_worker[0], 8,
+        "the fast worker's jobs: {depth_by_worker:?}"
+    );
+    assert_eq!(
+        &depth_by_worker[1..],
+        &[1, 1],
+        "the slow ones stay one pass deep"
+    );
+    let (lo, hi) = (
+        *run.spp.iter().min().unwrap(),
+        *run.spp.iter().max().unwrap(),
+    );
+    assert!(lo >= 40, "the run did real work: min spp {lo}");
+    assert!(hi - lo <= 8, "flat to within one deep job: spp {lo}..{hi}");
+    assert!(
+        run.spp.iter().all(|&n| n as u64 <= run.passes),
+        "no pixel above the {} passes handed out",
+        run.passes
+    );
+    assert_eq!(run.accepted, run.spp.iter().map(|&s| s as u64).sum::<u64>());
+    assert!(run.last_arrival <= deadline, "no result after the deadline");
+}
+
+/// Depth comes only from rates the worker reports itself, grows with them, and falls back to one
+/// pass when the time left would hold too few sweeps of the volume.
+#[test]
+fn job_depth_follows_the_reported_render_rate_and_the_time_left() {
+    use gridlight_master::sched::JobSizer;
+    let mut sizer = JobSizer::new(JobSizing::default());
+    let len = 1024 * 768 * 720;
+    sizer.observe(0, 100_000_000, 1.0);
+    assert_eq!(
+        sizer.depth(0, 1, 0.0, 90.0, len),
+        1,
+        "round trips alone never deepen"
+    );
+    sizer.observe_render(0, 100_000_000, 1.0);
+    // 100 M/s over 4 M results/s a connection: 25 passes; 90 s of 100 M/s is 15.9 sweeps of this
+    // volume, and at least 4 must stay: 3.
+    assert_eq!(sizer.depth(0, 1, 0.0, 90.0, len), 3);
+    assert_eq!(sizer.depth(0, 1, 0.0, 90.0, 320 * 240 * 48), 25);
+    assert_eq!(
+        sizer.depth(0, 1, 89.9, 90.0, len),
+        1,
+        "the last sweeps are one pass deep"
+    );
+    sizer.observe_render(1, 1_000_000, 1.0);
+    assert_eq!(
+        sizer.depth(1, 1, 0.0, 90.0, 320 * 240 * 48),
+        7,
+        "the store's share: 101 M / 16 M"
     );
 }

@@ -381,6 +381,7 @@ impl Coordinator {
         job_id: u64,
         sums: bytes::Bytes,
         counts: Counts,
+        render_seconds: f64,
     ) -> Result<Verdict, Refusal> {
         self.check_worker(session, worker)?;
         self.lease_of(worker, job_id)?;
@@ -397,6 +398,9 @@ impl Coordinator {
             Outcome::Accepted { at: now }
         };
         self.sched.on_outcome(&l.job, outcome);
+        // Rendered either way: the worker's own clock says how fast it is.
+        self.sched
+            .observe_render(worker, l.job.samples(), render_seconds);
         if rejected {
             self.counters.rejected += samples;
             return Ok(Verdict::Rejected);

@@ -260,7 +260,14 @@ impl worker_server::Worker for WorkerSvc {
         let verdict = {
             let mut c = self.0.coord();
             let v = c
-                .commit(r.session, r.worker_id, r.job_id, sums, counts)
+                .commit(
+                    r.session,
+                    r.worker_id,
+                    r.job_id,
+                    sums,
+                    counts,
+                    r.render_seconds,
+                )
                 .map_err(|e| e.status())?;
             if matches!(v, Verdict::Accepted(_)) {
                 self.0.in_flight.fetch_add(1, Ordering::SeqCst);

@@ -249,7 +249,9 @@ impl VirtualGrid {
                     let verdict = {
                         let mut c = shared.coord();
                         let session = c.session();
-                        c.commit(session, id, p.job_id, p.sums, p.counts)
+                        // Virtual workers report no render time: their jobs stay one pass deep, as
+                        // the experiments were always measured.
+                        c.commit(session, id, p.job_id, p.sums, p.counts, 0.0)
                     };
                     // A refusal here (lease expired, run over) is the coordinator's to count: the
                     // job is lost, as a late result on a real grid.
