@@ -96,23 +96,31 @@ enum Bench {
     /// Pixel results applied per second to a store, Sobol-scattered over the whole volume (JSON line).
     Store(StoreBench),
     /// Pixel results/s a `serve` child pinned to one core accepts over loopback from synthetic
-    /// workers that answer every job at once (JSON line).
-    Grid {
-        #[arg(long, default_value_t = 64)]
-        workers: u32,
-        /// The run's deadline (seconds).
-        #[arg(long, default_value_t = 20.0)]
-        seconds: f64,
-        #[arg(long, default_value_t = 320)]
-        width: u32,
-        #[arg(long, default_value_t = 240)]
-        height: u32,
-        #[arg(long, default_value_t = 48)]
-        frames: u32,
-        /// Largest job, in pixels.
-        #[arg(long, default_value_t = 65536)]
-        job_pixels: usize,
-    },
+    /// workers that answer every job at once, or at a given render rate (JSON line).
+    Grid(GridBench),
+}
+
+#[derive(Args)]
+struct GridBench {
+    #[arg(long, default_value_t = 64)]
+    workers: u32,
+    /// The run's deadline (seconds).
+    #[arg(long, default_value_t = 20.0)]
+    seconds: f64,
+    #[arg(long, default_value_t = 320)]
+    width: u32,
+    #[arg(long, default_value_t = 240)]
+    height: u32,
+    #[arg(long, default_value_t = 48)]
+    frames: u32,
+    /// Largest job, in pixels.
+    #[arg(long, default_value_t = 65536)]
+    job_pixels: usize,
+    /// Each synthetic worker renders at this many samples/s (it waits a job's samples / rate, then
+    /// reports that render time as a real worker does, e.g. 100e6 for a GPU); 0: it answers at once
+    /// and reports no render time.
+    #[arg(long, default_value_t = 0.0)]
+    worker_rate: f64,
 }
 
 fn runtime() -> Result<tokio::runtime::Runtime> {
@@ -575,15 +583,20 @@ fn cpu_seconds(pid: u32) -> Option<f64> {
     Some(ticks / 100.0) // USER_HZ is 100 on Linux
 }
 
-fn bench_grid(
-    workers: u32,
-    seconds: f64,
-    width: u32,
-    height: u32,
-    frames: u32,
-    job_pixels: usize,
-) -> Result<()> {
+fn bench_grid(b: GridBench) -> Result<()> {
     use gridlight_proto::v1::{self, worker_client::WorkerClient};
+    let GridBench {
+        workers,
+        seconds,
+        width,
+        height,
+        frames,
+        job_pixels,
+        worker_rate,
+    } = b;
+    if !(worker_rate.is_finite() && worker_rate >= 0.0) {
+        bail!("--worker-rate must be a rate ≥ 0 (samples/s), not {worker_rate}");
+    }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let taskset = std::path::Path::new("/usr/bin/taskset").exists() && cores >= 2;
     let dir = tempfile_dir()?;
@@ -641,7 +654,7 @@ fn bench_grid(
     // The master's resident memory through the run: it must stay flat however many workers there are.
     let rss = rss_sampler(master.id(), Duration::from_millis(250));
     let rt = runtime()?;
-    let (pixels, elapsed, registered, errors, wire) = rt.block_on(async {
+    let ((pixels, accepted), elapsed, registered, errors, wire) = rt.block_on(async {
         // Each synthetic worker has its own connection, as real ones do.
         let mut channels = Vec::new();
         for _ in 0..workers {
@@ -681,7 +694,8 @@ fn bench_grid(
                     })
                     .await?
                     .into_inner();
-                let mut pixels = 0u64;
+                // Pixel results the master answered, and those it accepted.
+                let (mut pixels, mut accepted) = (0u64, 0u64);
                 // Protobuf bytes of job replies (master → worker) and results (worker → master).
                 let mut wire = (0u64, 0u64);
                 // An RPC failing before the deadline is an error; after it, the master is leaving.
@@ -720,6 +734,14 @@ fn bench_grid(
                         _ => break,
                     };
                     let n = job.pixels.len() / 4;
+                    let samples = n as u64 * job.spp as u64;
+                    let render_seconds = if worker_rate > 0.0 {
+                        let s = samples as f64 / worker_rate;
+                        tokio::time::sleep(Duration::from_secs_f64(s)).await;
+                        s
+                    } else {
+                        0.0
+                    };
                     let req = v1::SubmitResultRequest {
                         session: r.session,
                         worker_id: r.worker_id,
@@ -727,15 +749,18 @@ fn bench_grid(
                         sums: sums.slice(..n * 12),
                         counts: bytes::Bytes::new(),
                         work: Some(v1::WorkCounters {
-                            samples: n as u64 * job.spp as u64,
+                            samples,
                             ..Default::default()
                         }),
-                        render_seconds: 0.0,
+                        render_seconds,
                     };
                     let len = prost::Message::encoded_len(&req) as u64;
                     match c.submit_result(req).await {
-                        Ok(_) => {
+                        Ok(r) => {
                             pixels += n as u64;
+                            if r.into_inner().accepted {
+                                accepted += n as u64;
+                            }
                             wire.1 += len;
                         }
                         Err(e) => {
@@ -744,14 +769,16 @@ fn bench_grid(
                         }
                     }
                 }
-                anyhow::Ok((pixels, failed, wire))
+                anyhow::Ok(((pixels, accepted), failed, wire))
             }));
         }
-        let (mut total, mut registered, mut errors, mut wire) = (0, 0, Vec::new(), (0, 0));
+        let (mut total, mut registered, mut errors, mut wire) =
+            ((0, 0), 0, Vec::new(), (0, 0));
         for t in tasks {
             match t.await? {
                 Ok((p, failed, w)) => {
-                    total += p;
+                    total.0 += p.0;
+                    total.1 += p.1;
                     registered += 1;
                     errors.extend(failed);
                     wire.0 += w.0;
@@ -776,11 +803,14 @@ fn bench_grid(
         serde_json::json!({
             "bench": "grid", "workers": workers, "width": width, "height": height, "frames": frames,
             "job_pixels": job_pixels, "deadline_s": seconds, "master_pinned_to_one_core": taskset,
-            "pixel_results_accepted": s.samples_accepted, "pixel_results_sent": pixels,
+            "worker_rate": worker_rate,
+            "pixel_results_accepted": accepted, "pixel_results_sent": pixels,
+            "samples_accepted": s.samples_accepted,
             "accepting_s": s.elapsed_s,
-            "px_per_s": s.samples_accepted as f64 / s.elapsed_s,
-            // The summary counts samples (a result of k spp counts k): px_per_s has always been this.
+            "px_per_s": accepted as f64 / s.elapsed_s,
+            // A result of k spp counts k samples: deep jobs make this larger than px_per_s.
             "samples_per_s": s.samples_accepted as f64 / s.elapsed_s,
+            "samples_per_result": s.samples_accepted as f64 / accepted.max(1) as f64,
             "output_s": s.finish_s,
             "wire_bytes_per_sample": {
                 "to_workers": wire.0 as f64 / s.samples_accepted.max(1) as f64,
@@ -863,14 +893,7 @@ fn main() -> Result<()> {
         } => bench_store(b),
         Command::Bench {
             what:
-                Bench::Grid {
-                    workers,
-                    seconds,
-                    width,
-                    height,
-                    frames,
-                    job_pixels,
-                },
-        } => bench_grid(workers, seconds, width, height, frames, job_pixels),
+                Bench::Grid(b),
+        } => bench_grid(b),
     }
 }
