@@ -83,8 +83,26 @@ pub fn reconstruct(
         }
     }
     // Multi-source breadth-first search: each unknown pixel takes the value of the first known pixel
-    // whose wave reaches it.
-    let mut queue: VecDeque<usize> = (0..w * h).filter(|&i| known[i]).collect();
+    // whose wave reaches it. Only known pixels beside an unknown one can start a wave; the others
+    // would leave the queue having reached nobody, so leaving them out changes no result (the seeds
+    // keep their order) — and a frame sampled everywhere, the usual case at scale, needs no search.
+    let mut seed = vec![false; w * h];
+    let mut any_unknown = false;
+    for i in (0..w * h).filter(|&i| !known[i]) {
+        any_unknown = true;
+        let (x, y) = (i % w, i / w);
+        for ny in y.saturating_sub(1)..(y + 2).min(h) {
+            for nx in x.saturating_sub(1)..(x + 2).min(w) {
+                let j = ny * w + nx;
+                seed[j] |= known[j];
+            }
+        }
+    }
+    let mut queue: VecDeque<usize> = if any_unknown {
+        (0..w * h).filter(|&i| seed[i]).collect()
+    } else {
+        VecDeque::new()
+    };
     while let Some(i) = queue.pop_front() {
         let (x, y) = ((i % w) as i64, (i / w) as i64);
         for dy in -1..=1i64 {

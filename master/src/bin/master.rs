@@ -772,8 +772,7 @@ fn bench_grid(b: GridBench) -> Result<()> {
                 anyhow::Ok(((pixels, accepted), failed, wire))
             }));
         }
-        let (mut total, mut registered, mut errors, mut wire) =
-            ((0, 0), 0, Vec::new(), (0, 0));
+        let (mut total, mut registered, mut errors, mut wire) = ((0, 0), 0, Vec::new(), (0, 0));
         for t in tasks {
             match t.await? {
                 Ok((p, failed, w)) => {
@@ -892,8 +891,7 @@ fn main() -> Result<()> {
             what: Bench::Store(b),
         } => bench_store(b),
         Command::Bench {
-            what:
-                Bench::Grid(b),
+            what: Bench::Grid(b),
         } => bench_grid(b),
     }
 }

@@ -465,7 +465,9 @@ impl std::fmt::Debug for Server {
 /// of a fixed estimate (reconstruction, EXR and PNG of 320×240×48 took about 0.5 s on one busy core)
 /// and this machine's measured speed ([`probe_frame_seconds`]) with a margin for a master that is
 /// still answering its workers while it writes, plus the store's own estimate of reading the frames
-/// back ([`crate::store::Store::read_back_seconds`]), never more than a tenth of the deadline.
+/// back ([`crate::store::Store::read_back_seconds`]). It may take up to half the deadline (a paper-sized
+/// animation writes 720 frames); a run whose outputs need more than that is told so at its start,
+/// and the deadline then holds only if the estimate was pessimistic.
 fn finish_reserve(
     pixels: u64,
     frames: u32,
@@ -475,7 +477,17 @@ fn finish_reserve(
 ) -> f64 {
     let fixed = 0.3 + pixels as f64 * 300e-9;
     let measured = 0.3 + 2.0 * frames as f64 * frame_seconds;
-    (fixed.max(measured) + read_back).min(deadline * 0.1)
+    let wanted = fixed.max(measured) + read_back;
+    if wanted > deadline * 0.5 {
+        eprintln!(
+            "gridlight-master: writing the outputs ({frames} frames, {:.0} s to read the store back) \
+             takes about {wanted:.0} s on this machine, more than half the {deadline:.0} s deadline: \
+             results stop at half of it and the outputs may still end after the deadline — give a \
+             longer deadline",
+            read_back
+        );
+    }
+    wanted.min(deadline * 0.5)
 }
 
 /// Seconds this machine takes to reconstruct and write one W×H frame (EXR and PNG), measured on a
