@@ -148,6 +148,54 @@ mod tests {
         f
     }
 
+    /// The search as it was first written (every known pixel a seed): the oracle for the one that
+    /// seeds only beside holes.
+    fn search_from_every_sample(cur: &FrameSnapshot) -> Vec<[f32; 3]> {
+        let (w, h) = (cur.width as usize, cur.height as usize);
+        let mut rgb = cur.mean.clone();
+        let mut known: Vec<bool> = cur.spp.iter().map(|&s| s > 0).collect();
+        let mut queue: VecDeque<usize> = (0..w * h).filter(|&i| known[i]).collect();
+        while let Some(i) = queue.pop_front() {
+            let (x, y) = ((i % w) as i64, (i / w) as i64);
+            for dy in -1..=1i64 {
+                for dx in -1..=1i64 {
+                    let (nx, ny) = (x + dx, y + dy);
+                    if (dx, dy) == (0, 0) || nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                        continue;
+                    }
+                    let j = ny as usize * w + nx as usize;
+                    if !known[j] {
+                        known[j] = true;
+                        rgb[j] = rgb[i];
+                        queue.push_back(j);
+                    }
+                }
+            }
+        }
+        rgb
+    }
+
+    #[test]
+    fn seeding_only_beside_holes_changes_nothing() {
+        // Frames from nearly empty to nearly full, each pixel's value its own index (ties visible).
+        let (w, h) = (37u32, 23u32);
+        let mut state = 0x2545_f491_u32;
+        for density in [1u32, 5, 30, 70, 97, 100] {
+            let mut f = frame(w, h, &[]);
+            for i in 0..(w * h) as usize {
+                state ^= state << 13;
+                state ^= state >> 17;
+                state ^= state << 5;
+                if state % 100 < density {
+                    f.mean[i] = [i as f32, 0.0, 1.0];
+                    f.spp[i] = 1;
+                }
+            }
+            let r = reconstruct(&f, None, None, Reconstruction::Nearest);
+            assert_eq!(r.rgb, search_from_every_sample(&f), "{density} % sampled");
+        }
+    }
+
     #[test]
     fn nearest_neighbour_fills_from_the_closest_sample() {
         let f = frame(5, 1, &[(0, [1.0; 3]), (4, [3.0; 3])]);

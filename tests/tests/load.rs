@@ -1,7 +1,7 @@
 //! Load: 256 synthetic workers (light, in one process, each on its own connection) against a real
 //! master for a bounded time — every one registers, no RPC fails before the run is over, the master's
 //! resident memory stays flat, and the ingest rate is printed (a figure, not a pass mark: speed
-//! goals live in `gridlight-master bench grid`).
+//! goals live in `gridlight-master bench grid`). Also: GPU-rate workers get deep jobs end to end.
 
 use std::process::Command;
 
@@ -13,8 +13,12 @@ fn median(v: &[f64]) -> f64 {
     s[s.len() / 2]
 }
 
+/// The tests here sample one master's memory and load the machine: one at a time.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn two_hundred_fifty_six_workers_keep_the_master_flat_and_error_free() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let seconds = 30.0;
     let out = Command::new(bin("gridlight-master"))
         .args([
@@ -72,5 +76,63 @@ fn two_hundred_fifty_six_workers_keep_the_master_flat_and_error_free() {
     assert!(
         r["overshoot_s"].as_f64().unwrap() <= 0.01 * seconds,
         "outputs after the deadline"
+    );
+}
+
+/// Workers that render 100 M samples/s (and say so) get jobs of many passes per pixel over real gRPC:
+/// the master takes far more samples than pixel results, at under a byte a sample each way, and the
+/// outputs are still done by the deadline.
+#[test]
+fn gpu_rate_workers_get_deep_jobs_over_the_wire() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let seconds = 6.0;
+    let out = Command::new(bin("gridlight-master"))
+        .args([
+            "bench",
+            "grid",
+            "--workers",
+            "4",
+            "--seconds",
+            &seconds.to_string(),
+        ])
+        .args(["--worker-rate", "100e6"])
+        // Small enough that the time left always holds many sweeps: depth is set by the rates.
+        .args(["--width", "160", "--height", "120", "--frames", "24"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "bench grid failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).expect("one JSON line");
+    eprintln!(
+        "4 workers at 100 M samples/s: {:.0} M samples/s accepted, {:.1} a result, wire {}",
+        r["samples_per_s"].as_f64().unwrap() / 1e6,
+        r["samples_per_result"].as_f64().unwrap(),
+        r["wire_bytes_per_sample"]
+    );
+    assert_eq!(r["errors"], 0, "first error: {}", r["first_error"]);
+    assert_eq!(r["worker_rate"], 100e6);
+    let per_result = r["samples_per_result"].as_f64().unwrap();
+    assert!(
+        per_result >= 12.0,
+        "results of {per_result} samples: jobs did not deepen"
+    );
+    for way in ["to_master", "to_workers"] {
+        let b = r["wire_bytes_per_sample"][way].as_f64().unwrap();
+        assert!(b < 1.0, "{b} bytes a sample {way}");
+    }
+    let accepted = r["samples_accepted"].as_f64().unwrap();
+    let pixels = r["pixel_results_accepted"].as_f64().unwrap();
+    assert!(
+        (accepted / pixels - per_result).abs() < 1e-6 && pixels > 0.0,
+        "samples_per_result is samples over pixel results"
+    );
+    assert!(
+        r["overshoot_s"].as_f64().unwrap() <= 0.01 * seconds,
+        "outputs after the deadline: {}",
+        r["overshoot_s"]
     );
 }
