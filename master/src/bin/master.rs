@@ -506,18 +506,24 @@ async fn local_run(a: LocalRunArgs) -> Result<()> {
 /// A process's resident set sampled on a named thread: (seconds since start, MB).
 struct RssSampler {
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
-    thread: std::thread::JoinHandle<Vec<(f64, f64)>>,
+    thread: std::thread::JoinHandle<Vec<(f64, f64, f64)>>,
 }
 
+/// (seconds, resident MB, anonymous resident MB).
 struct RssSamples {
-    samples: Vec<(f64, f64)>,
+    samples: Vec<(f64, f64, f64)>,
 }
 
-fn rss_mb(pid: u32) -> Option<f64> {
+/// Resident MB of a process: all of it, and its anonymous part (heap and stacks, without the store's
+/// file pages, which every flush gives back and the next pass faults in again).
+fn rss_mb(pid: u32) -> Option<(f64, f64)> {
     let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let line = s.lines().find(|l| l.starts_with("VmRSS:"))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
+    let field = |name: &str| -> Option<f64> {
+        let line = s.lines().find(|l| l.starts_with(name))?;
+        let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+        Some(kb / 1024.0)
+    };
+    Some((field("VmRSS:")?, field("RssAnon:")?))
 }
 
 fn rss_sampler(pid: u32, every: Duration) -> RssSampler {
@@ -529,8 +535,8 @@ fn rss_sampler(pid: u32, every: Duration) -> RssSampler {
             let t = Instant::now();
             let mut v = Vec::new();
             while !s.load(std::sync::atomic::Ordering::SeqCst) {
-                if let Some(mb) = rss_mb(pid) {
-                    v.push((t.elapsed().as_secs_f64(), mb));
+                if let Some((mb, anon)) = rss_mb(pid) {
+                    v.push((t.elapsed().as_secs_f64(), mb, anon));
                 }
                 std::thread::sleep(every);
             }
@@ -823,6 +829,7 @@ fn bench_grid(b: GridBench) -> Result<()> {
             "rss_mb_at_quarter": rss.at(seconds * 0.25), "rss_mb_max": rss.max(),
             "rss_mb_end": rss.at(seconds), "rss_growth_mb": rss.max_after(seconds * 0.25) - rss.at(seconds * 0.25),
             "rss_mb": rss.samples.iter().map(|s| (s.1 * 10.0).round() / 10.0).collect::<Vec<_>>(),
+            "rss_anon_mb": rss.samples.iter().map(|s| (s.2 * 10.0).round() / 10.0).collect::<Vec<_>>(),
         })
     );
     Ok(())
