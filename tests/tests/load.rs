@@ -49,13 +49,14 @@ fn two_hundred_fifty_six_workers_keep_the_master_flat_and_error_free() {
         "every result sent before the end was taken"
     );
     assert!(r["pixel_results_accepted"].as_u64().unwrap() > 0);
-    // Memory: after the first quarter (the store's pages are all touched by then) it stays flat.
-    // Samples swing with the requests in flight (256 × up to 0.8 MB) and with every flush, which
-    // gives the store's mapped pages back (up to its 74 MB, faulted in again by the next pass), so
-    // compare the medians of the two halves of the window from T/4 to 1 s before results stop
-    // (samples are 250 ms apart; the sampler starts with the master process, before its store
-    // exists). All of it must stay within the 256 MB; the anonymous part (heap, without the
-    // store's pages) is printed beside it.
+    // Memory: after the first quarter it stays flat. Compare the medians of the two halves of the
+    // window from T/4 to 1 s before results stop (samples are 250 ms apart; the sampler starts with
+    // the master process, before its store exists; samples swing with the requests in flight,
+    // 256 × up to 0.8 MB). Flat is judged on the master's own (anonymous) memory, where a leak would
+    // show: the rest of its RSS is the store's file pages, which every flush gives back and the next
+    // pass faults in again as the kernel sees fit — bounded by the store's size (74 MB here), and
+    // seen to rise by 10 MB between the halves with the anonymous part flat. All of it must stay
+    // within the 256 MB.
     let series = |key: &str| -> Vec<f64> {
         r[key]
             .as_array()
@@ -78,8 +79,13 @@ fn two_hundred_fifty_six_workers_keep_the_master_flat_and_error_free() {
     let (aa, ab) = halves(&anon);
     eprintln!("RSS median {ma:.1} MB then {mb:.1} MB (anonymous {aa:.1} then {ab:.1} MB)");
     assert!(
-        mb - ma < 0.04 * ma,
-        "resident memory grows: median {ma:.1} MB then {mb:.1} MB: {rss:?}"
+        ab - aa < 0.04 * aa,
+        "the master's own memory grows: median {aa:.1} MB then {ab:.1} MB: {anon:?}"
+    );
+    let store_mb = 320.0 * 240.0 * 48.0 * 20.0 / (1u64 << 20) as f64;
+    assert!(
+        rss.iter().zip(&anon).all(|(r, a)| r - a <= store_mb + 32.0),
+        "file pages beyond the store's {store_mb:.0} MB and the binary's"
     );
     assert!(
         ma.max(mb) <= 256.0,
