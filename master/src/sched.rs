@@ -376,15 +376,6 @@ impl Claims {
     fn any_in(&self, passes: Range<u64>) -> bool {
         self.by_pass.range(passes).next().is_some()
     }
-
-    /// Claimed step ranges held (for tests and memory checks).
-    pub fn len(&self) -> usize {
-        self.by_pass.values().map(|m| m.len()).sum()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
 }
 
 /// The job for `pixels` of passes `pass .. pass + passes`, or `None` when its sample indices would not

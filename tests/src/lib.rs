@@ -132,3 +132,19 @@ pub fn worker_command(url: &str, token: &Path, cache: &Path) -> std::process::Co
         .stderr(std::process::Stdio::null());
     c
 }
+
+/// Runs `gridlight-master bench grid` with `args` and returns its JSON line (panics, with its stderr,
+/// when it fails).
+pub fn bench_grid(args: &[&str]) -> serde_json::Value {
+    let out = std::process::Command::new(bin("gridlight-master"))
+        .args(["bench", "grid"])
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "bench grid failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).expect("one JSON line")
+}

@@ -1,9 +1,7 @@
 //! Deep jobs end to end: synthetic workers at a GPU's rate against a real master over loopback gRPC.
 //! Its own test binary: run beside the 256-worker load test it disturbed that test's memory samples.
 
-use std::process::Command;
-
-use gridlight_tests::bin;
+use gridlight_tests::bench_grid;
 
 /// Workers that render 100 M samples/s (and say so) get jobs of many passes per pixel over real gRPC:
 /// the master takes far more samples than pixel results, at under a byte a sample each way, and the
@@ -11,27 +9,21 @@ use gridlight_tests::bin;
 #[test]
 fn gpu_rate_workers_get_deep_jobs_over_the_wire() {
     let seconds = 6.0;
-    let out = Command::new(bin("gridlight-master"))
-        .args([
-            "bench",
-            "grid",
-            "--workers",
-            "4",
-            "--seconds",
-            &seconds.to_string(),
-        ])
-        .args(["--worker-rate", "100e6"])
+    let r = bench_grid(&[
+        "--workers",
+        "4",
+        "--seconds",
+        &seconds.to_string(),
+        "--worker-rate",
+        "100e6",
         // Small enough that the time left always holds many sweeps: depth is set by the rates.
-        .args(["--width", "160", "--height", "120", "--frames", "24"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "bench grid failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let r: serde_json::Value =
-        serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).expect("one JSON line");
+        "--width",
+        "160",
+        "--height",
+        "120",
+        "--frames",
+        "24",
+    ]);
     eprintln!(
         "4 workers at 100 M samples/s: {:.0} M samples/s accepted, {:.1} a result, wire {}",
         r["samples_per_s"].as_f64().unwrap() / 1e6,

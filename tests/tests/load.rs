@@ -3,9 +3,7 @@
 //! resident memory stays flat, and the ingest rate is printed (a figure, not a pass mark: speed
 //! goals live in `gridlight-master bench grid`).
 
-use std::process::Command;
-
-use gridlight_tests::bin;
+use gridlight_tests::bench_grid;
 
 fn median(v: &[f64]) -> f64 {
     let mut s = v.to_vec();
@@ -16,24 +14,7 @@ fn median(v: &[f64]) -> f64 {
 #[test]
 fn two_hundred_fifty_six_workers_keep_the_master_flat_and_error_free() {
     let seconds = 30.0;
-    let out = Command::new(bin("gridlight-master"))
-        .args([
-            "bench",
-            "grid",
-            "--workers",
-            "256",
-            "--seconds",
-            &seconds.to_string(),
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "bench grid failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let line = String::from_utf8_lossy(&out.stdout);
-    let r: serde_json::Value = serde_json::from_str(line.trim()).expect("one JSON line");
+    let r = bench_grid(&["--workers", "256", "--seconds", &seconds.to_string()]);
     eprintln!(
         "256 workers: {:.1} M pixel results/s ingested, master at {:.2} cores, RSS {:.0} MB at T/4, {:.0} MB max, {:.0} MB at the end",
         r["px_per_s"].as_f64().unwrap() / 1e6,
