@@ -10,7 +10,6 @@ use exr::prelude::{
 use serde::{Deserialize, Serialize};
 
 use crate::recon::Reconstructed;
-use crate::store::FrameSnapshot;
 
 #[derive(Debug, thiserror::Error)]
 pub enum OutputError {
@@ -62,7 +61,7 @@ pub struct Summary {
 /// 2^8 fall into buckets of 2^15 consecutive floats (8 mantissa bits), narrower than any step of the
 /// curve, so each bucket holds one byte value or two with the radiance where it steps up. Below and
 /// above the range the curve is flat (0 and 255). Byte for byte the curve's own result.
-pub(crate) fn tonemap(c: f32) -> u8 {
+pub fn tonemap(c: f32) -> u8 {
     if c.is_sign_negative() || !c.is_finite() {
         return tonemap_exact(c);
     }
@@ -141,14 +140,17 @@ fn tonemap_exact(c: f32) -> u8 {
     (s * 255.0 + 0.5) as u8
 }
 
-/// Writes `frame_NNNN.exr` and `frame_NNNN.png` for absolute frame number `frame`.
+/// Writes `frame_NNNN.exr` and `frame_NNNN.png` for absolute frame number `frame`: `spp` is the
+/// frame's sample counts as the store holds them, `rec` its reconstruction.
 pub fn write_frame(
     dir: &Path,
     frame: u32,
-    snap: &FrameSnapshot,
+    (width, height): (u32, u32),
+    spp: &[u32],
     rec: &Reconstructed,
 ) -> Result<(), OutputError> {
-    let (w, h) = (snap.width as usize, snap.height as usize);
+    let (w, h) = (width as usize, height as usize);
+    assert_eq!(spp.len(), w * h, "one count per pixel");
     let exr_path = dir.join(format!("frame_{frame:04}.exr"));
     let ch = |c: usize| FlatSamples::F32(rec.rgb.iter().map(|p| p[c]).collect());
     let list: SmallVec<[AnyChannel<FlatSamples>; 4]> = SmallVec::from_vec(vec![
@@ -158,8 +160,7 @@ pub fn write_frame(
         AnyChannel::new(
             "spp",
             FlatSamples::F32(
-                snap.spp
-                    .iter()
+                spp.iter()
                     .zip(&rec.filled)
                     .map(|(&s, &f)| if f { 0.0 } else { s as f32 })
                     .collect(),
@@ -189,11 +190,21 @@ pub fn write_frame(
     })?;
     let png_path = dir.join(format!("frame_{frame:04}.png"));
     let bytes: Vec<u8> = rec.rgb.iter().flat_map(|p| p.map(tonemap)).collect();
-    let png = image::RgbImage::from_raw(w as u32, h as u32, bytes).expect("buffer matches size");
-    atomically(&png_path, |tmp| {
-        png.save_with_format(tmp, image::ImageFormat::Png)
-            .map_err(|e| e.to_string())
-    })
+    atomically(&png_path, |tmp| write_png(tmp, w as u32, h as u32, &bytes))
+}
+
+/// An sRGB PNG with fdeflate's fast mode: 5–6 ms for a noisy 1024×768 frame against 83 ms for the
+/// image crate's default (`Balanced`), for files about 14 % larger (`examples/outputs.rs`
+/// measures both). 720 frames of the paper's size spend under 5 s on it instead of a minute.
+pub fn write_png(path: &Path, width: u32, height: u32, rgb8: &[u8]) -> Result<(), String> {
+    use image::ImageEncoder;
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    let file = std::fs::File::create(path).map_err(|e| e.to_string())?;
+    let mut out = std::io::BufWriter::with_capacity(1 << 20, file);
+    PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Adaptive)
+        .write_image(rgb8, width, height, image::ExtendedColorType::Rgb8)
+        .map_err(|e| e.to_string())?;
+    std::io::Write::flush(&mut out).map_err(|e| e.to_string())
 }
 
 /// Writes `path` through a temporary name beside it and renames it into place, so a full disk or a

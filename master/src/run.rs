@@ -3,8 +3,8 @@
 use std::path::Path;
 
 use crate::output::{self, OutputError, Summary};
-use crate::recon::{Reconstruction, each_frame};
-use crate::store::Store;
+use crate::recon::{Reconstructed, Reconstruction, each_frame};
+use crate::store::{FrameSnapshot, Store};
 
 /// Facts about the run that the store does not hold.
 #[derive(Clone, Debug)]
@@ -50,23 +50,99 @@ pub fn write_outputs(
     };
     let mut total = 0u64;
     let mut frames = store.frames()?;
-    each_frame(
-        k.frames,
-        how,
-        |f| frames.take(f).map_err(OutputError::from),
-        |f, cur, rec| {
-            output::write_frame(dir, k.first_frame + f, cur, rec)?;
-            let frame_total: u64 = cur.spp.iter().map(|&c| c as u64).sum();
-            total += frame_total;
-            s.min_spp = s.min_spp.min(*cur.spp.iter().min().unwrap());
-            s.max_spp = s.max_spp.max(*cur.spp.iter().max().unwrap());
-            s.reconstructed_pixels += rec.filled.iter().filter(|&&b| b).count() as u64;
-            s.frame_mean_spp
-                .push(frame_total as f64 / cur.spp.len() as f64);
-            Ok(())
-        },
-    )?;
+    let mut tally = |cur: &FrameSnapshot, rec: &Reconstructed| {
+        let frame_total: u64 = cur.spp.iter().map(|&c| c as u64).sum();
+        total += frame_total;
+        s.min_spp = s.min_spp.min(*cur.spp.iter().min().unwrap());
+        s.max_spp = s.max_spp.max(*cur.spp.iter().max().unwrap());
+        s.reconstructed_pixels += rec.filled.iter().filter(|&&b| b).count() as u64;
+        s.frame_mean_spp
+            .push(frame_total as f64 / cur.spp.len() as f64);
+    };
+    let size = (k.width, k.height);
+    let writers = output_writers();
+    if writers <= 1 {
+        each_frame(
+            k.frames,
+            how,
+            |f| frames.take(f).map_err(OutputError::from),
+            |f, cur, rec| {
+                output::write_frame(dir, k.first_frame + f, size, &cur.spp, rec)?;
+                tally(cur, rec);
+                Ok(())
+            },
+        )?;
+    } else {
+        // Reading the store back and reconstructing stay on this thread (frames come out in order,
+        // each needs its neighbours); encoding and writing, most of a frame's time once the store is
+        // read, go to `writers` threads behind a queue as deep as there are writers, so at most
+        // 2 × writers frames (about 13 MB each at 1024×768) wait or are being written.
+        let failed = std::sync::atomic::AtomicBool::new(false);
+        let (tx, rx) = std::sync::mpsc::sync_channel::<(u32, Vec<u32>, Reconstructed)>(writers);
+        let rx = std::sync::Mutex::new(rx);
+        std::thread::scope(|scope| -> Result<(), OutputError> {
+            let (rx, failed) = (&rx, &failed);
+            let handles = (0..writers)
+                .map(|i| {
+                    std::thread::Builder::new()
+                        .name(format!("output-writer-{i}"))
+                        .spawn_scoped(scope, move || -> Result<(), OutputError> {
+                            loop {
+                                let next = rx.lock().expect("no writer panics holding it").recv();
+                                let Ok((f, spp, rec)) = next else {
+                                    return Ok(());
+                                };
+                                if let Err(e) = output::write_frame(dir, f, size, &spp, &rec) {
+                                    failed.store(true, std::sync::atomic::Ordering::Relaxed);
+                                    return Err(e);
+                                }
+                            }
+                        })
+                        .map_err(|e| OutputError::Write {
+                            path: dir.display().to_string(),
+                            message: format!("cannot start an output writer: {e}"),
+                        })
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            let read = each_frame(
+                k.frames,
+                how,
+                |f| frames.take(f).map_err(|e| Some(OutputError::from(e))),
+                |f, cur, rec| {
+                    tally(cur, rec);
+                    // A writer that failed has its error returned below; stop reading.
+                    if failed.load(std::sync::atomic::Ordering::Relaxed)
+                        || tx
+                            .send((k.first_frame + f, cur.spp.clone(), rec.clone()))
+                            .is_err()
+                    {
+                        return Err(None);
+                    }
+                    Ok(())
+                },
+            );
+            drop(tx);
+            // A writer's error first: it is why the reading stopped, if it did.
+            for h in handles {
+                h.join().expect("an output writer panicked")?;
+            }
+            read.map_err(|e: Option<OutputError>| {
+                e.unwrap_or_else(|| OutputError::Write {
+                    path: dir.display().to_string(),
+                    message: "the output writers stopped".into(),
+                })
+            })
+        })?;
+    }
     s.mean_spp = total as f64 / store.pixels() as f64;
     output::write_summary(dir, &s)?;
     Ok(s)
+}
+
+/// Threads that encode and write frames: one per core this process may run on, at most four (past
+/// that the disk and the one reading thread set the pace). One core writes on the reading thread.
+pub fn output_writers() -> usize {
+    std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(4)
 }

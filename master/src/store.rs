@@ -998,8 +998,8 @@ pub struct Frames<'a> {
     store: &'a Store,
     /// Frames per group (walk order only).
     group: u32,
-    /// The group currently decoded, its first frame, and its frames.
-    current: Option<(u32, Vec<FrameSnapshot>)>,
+    /// The group currently decoded in `px`: its first frame and its number of frames.
+    current: Option<(u32, u32)>,
     buckets: Option<Buckets>,
     /// The decoded group and the bucket read, reused: a fresh allocation per group costs a page fault
     /// every 4 KiB.
@@ -1077,8 +1077,10 @@ impl<'a> Frames<'a> {
         let mut files = (0..groups)
             .map(|g| {
                 let p = Self::bucket_path(&b.dir, g);
+                // A whole number of entries and of pages: each write then fills whole pages, so
+                // the file system never zero-fills a page a later write completes.
                 File::create(&p)
-                    .map(|f| std::io::BufWriter::with_capacity(32 << 10, f))
+                    .map(|f| std::io::BufWriter::with_capacity(BUCKET_ENTRY << 12, f))
                     .map_err(Store::io(&p))
             })
             .collect::<Result<Vec<_>, _>>()?;
@@ -1161,65 +1163,105 @@ impl<'a> Frames<'a> {
                 }
                 Some(b) => {
                     let path = Self::bucket_path(&b.dir, first / self.group);
+                    let group_pixels = n as usize * frame_pixels;
+                    // Read in pieces into one reused buffer: the whole bucket at once would hold as
+                    // many bytes again as the decoded group.
                     let mut bytes = std::mem::take(&mut self.bytes);
-                    bytes.clear();
-                    {
-                        use std::io::Read;
-                        File::open(&path)
-                            .and_then(|mut f| f.read_to_end(&mut bytes))
-                            .map_err(Store::io(&path))?;
-                    }
-                    if bytes.len() != n as usize * frame_pixels * BUCKET_ENTRY {
-                        return Err(StoreError::Invalid {
-                            path,
-                            problem: format!("transpose bucket of {} bytes", bytes.len()),
-                        });
-                    }
-                    let at = |e: &[u8]| u32::from_le_bytes(e[..4].try_into().unwrap()) as usize;
-                    if bytes
-                        .chunks_exact(BUCKET_ENTRY)
-                        .any(|e| at(e) >= n as usize * frame_pixels)
-                    {
-                        return Err(StoreError::Invalid {
-                            path,
-                            problem: "transpose bucket names a pixel outside its group".into(),
-                        });
-                    }
-                    // Each entry is a cache miss: fetch a few ahead so several are in flight.
-                    const AHEAD: usize = 16;
-                    for (k, e) in bytes.chunks_exact(BUCKET_ENTRY).enumerate() {
-                        if let Some(a) =
-                            bytes.get((k + AHEAD) * BUCKET_ENTRY..(k + AHEAD + 1) * BUCKET_ENTRY)
-                        {
-                            prefetch(&px[at(a)]);
+                    bytes.resize(BUCKET_READ, 0);
+                    let mut file = File::open(&path).map_err(Store::io(&path))?;
+                    let invalid = |problem: String| StoreError::Invalid {
+                        path: path.clone(),
+                        problem,
+                    };
+                    let mut seen = 0usize;
+                    loop {
+                        let got = read_full(&mut file, &mut bytes).map_err(Store::io(&path))?;
+                        if got % BUCKET_ENTRY != 0 {
+                            return Err(invalid(format!(
+                                "transpose bucket ends inside an entry after {} bytes",
+                                seen * BUCKET_ENTRY + got
+                            )));
                         }
-                        let sum: [f32; 3] = bytemuck::pod_read_unaligned(&e[4..16]);
-                        let count = u32::from_le_bytes(e[16..].try_into().unwrap());
-                        px[at(e)] = cell(sum, count);
+                        let piece = &bytes[..got];
+                        seen += got / BUCKET_ENTRY;
+                        if seen > group_pixels {
+                            return Err(invalid(format!(
+                                "transpose bucket holds more than its group's {group_pixels} pixels"
+                            )));
+                        }
+                        let at = |e: &[u8]| u32::from_le_bytes(e[..4].try_into().unwrap()) as usize;
+                        if piece
+                            .chunks_exact(BUCKET_ENTRY)
+                            .any(|e| at(e) >= group_pixels)
+                        {
+                            return Err(invalid(
+                                "transpose bucket names a pixel outside its group".into(),
+                            ));
+                        }
+                        // Each entry is a cache miss: fetch a few ahead so several are in flight.
+                        const AHEAD: usize = 16;
+                        for (k, e) in piece.chunks_exact(BUCKET_ENTRY).enumerate() {
+                            if let Some(a) = piece
+                                .get((k + AHEAD) * BUCKET_ENTRY..(k + AHEAD + 1) * BUCKET_ENTRY)
+                            {
+                                prefetch(&px[at(a)]);
+                            }
+                            let sum: [f32; 3] = bytemuck::pod_read_unaligned(&e[4..16]);
+                            let count = u32::from_le_bytes(e[16..].try_into().unwrap());
+                            px[at(e)] = cell(sum, count);
+                        }
+                        if got < bytes.len() {
+                            break;
+                        }
+                    }
+                    if seen != group_pixels {
+                        return Err(invalid(format!(
+                            "transpose bucket of {} bytes, not {}",
+                            seen * BUCKET_ENTRY,
+                            group_pixels * BUCKET_ENTRY
+                        )));
                     }
                     // Read back once: give the disk back now.
+                    drop(file);
                     let _ = std::fs::remove_file(&path);
                     self.bytes = bytes;
                 }
             }
-            let snaps = px
-                .chunks(frame_pixels)
-                .map(|f| FrameSnapshot {
-                    width: k.width,
-                    height: k.height,
-                    mean: f
-                        .iter()
-                        .map(|c| [c[0], c[1], c[2]].map(f32::from_bits))
-                        .collect(),
-                    spp: f.iter().map(|c| c[3]).collect(),
-                })
-                .collect();
             self.px = px;
-            self.current = Some((first, snaps));
+            self.current = Some((first, n));
         }
-        let (_, snaps) = self.current.as_mut().expect("decoded above");
-        Ok(std::mem::take(&mut snaps[(f - first) as usize]))
+        // Frames leave the decoded group one at a time, as they are asked for.
+        let frame_pixels = (k.width * k.height) as usize;
+        let at = (f - first) as usize * frame_pixels;
+        let cells = &self.px[at..at + frame_pixels];
+        Ok(FrameSnapshot {
+            width: k.width,
+            height: k.height,
+            mean: cells
+                .iter()
+                .map(|c| [c[0], c[1], c[2]].map(f32::from_bits))
+                .collect(),
+            spp: cells.iter().map(|c| c[3]).collect(),
+        })
     }
+}
+
+/// Bytes of a transpose bucket read at once (a whole number of entries).
+const BUCKET_READ: usize = BUCKET_ENTRY << 18;
+
+/// Reads until `buf` is full or the file ends; the bytes read.
+fn read_full(file: &mut File, buf: &mut [u8]) -> std::io::Result<usize> {
+    use std::io::Read;
+    let mut got = 0;
+    while got < buf.len() {
+        match file.read(&mut buf[got..]) {
+            Ok(0) => break,
+            Ok(k) => got += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(got)
 }
 
 enum Command {

@@ -363,3 +363,47 @@ fn outputs_reconstruct_and_summarise() {
         .unwrap();
     assert!((0..48).all(|i| r.sample_data.value_by_flat_index(i).to_f32() == 3.0));
 }
+
+/// A frame that cannot be written stops the outputs with that frame's path in the error, whichever
+/// writer thread met it, and no summary claims a complete run.
+#[test]
+fn a_frame_that_cannot_be_written_is_an_error_naming_it() {
+    use gridlight_master::recon::Reconstruction;
+    use gridlight_master::run::{RunFacts, write_outputs};
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = Store::create(
+        &dir.path().join("run.store"),
+        keys(8, 6, 12),
+        RunState::default(),
+    )
+    .unwrap();
+    let mut b = ResultBatch::default();
+    for i in 0..8 * 6 * 12u64 {
+        b.pixels.push(i);
+        b.sums.push([1.0; 3]);
+        b.counts.push(1);
+    }
+    s.apply(&b).unwrap();
+    let out = dir.path().join("out");
+    // A non-empty folder where frame 5's EXR goes: renaming the finished file onto it fails.
+    std::fs::create_dir_all(out.join("frame_0005.exr").join("occupied")).unwrap();
+    let facts = RunFacts {
+        deadline_s: 10.0,
+        elapsed_s: 9.5,
+        passes: 1,
+        fps: 24.0,
+    };
+    let err = write_outputs(&s, &out, Reconstruction::Nearest, &facts)
+        .expect_err("frame 5 cannot be written")
+        .to_string();
+    assert!(err.contains("frame_0005.exr"), "{err}");
+    assert!(!out.join("summary.json").exists());
+    assert!(
+        out.join("frame_0000.png").is_file(),
+        "frames before it are written"
+    );
+    assert!(
+        !out.join("frame_0005.exr.partial").exists(),
+        "no torn file left"
+    );
+}

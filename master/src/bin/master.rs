@@ -289,9 +289,11 @@ fn bench_store(b: StoreBench) -> Result<()> {
     let store = ingest.finish()?;
     let secs = start.elapsed().as_secs_f64();
     assert_eq!(store.state().samples_accepted, applied);
+    let mut frames_open_s = None;
     let frames_read_s = if read_frames {
         let t = Instant::now();
         let mut frames = store.frames()?;
+        frames_open_s = Some(t.elapsed().as_secs_f64());
         let mut total = 0u64;
         for f in 0..store.keys().frames {
             total += frames.take(f)?.spp.iter().map(|&c| c as u64).sum::<u64>();
@@ -310,7 +312,7 @@ fn bench_store(b: StoreBench) -> Result<()> {
             "store_bytes": gridlight_master::store::DATA_OFFSET + volume.len() * gridlight_master::store::RECORD_SIZE,
             "job_pixels": job_pixels, "pixel_results": applied, "seconds": secs,
             "px_per_s": applied as f64 / secs, "rss_mb": peak_rss_mb(), "layout": layout,
-            "open_s": open_s, "frames_read_s": frames_read_s, "store_core": pinned.then_some(store_core), "cores": cores,
+            "open_s": open_s, "frames_read_s": frames_read_s, "frames_open_s": frames_open_s, "store_core": pinned.then_some(store_core), "cores": cores,
             "allocated": allocated,
         })
     );

@@ -463,20 +463,22 @@ impl std::fmt::Debug for Server {
 
 /// Time the outputs take to write, kept free before the deadline so they are done by it: the larger
 /// of a fixed estimate (reconstruction, EXR and PNG of 320×240×48 took about 0.5 s on one busy core)
-/// and this machine's measured speed ([`probe_frame_seconds`]) with a margin for a master that is
-/// still answering its workers while it writes, plus the store's own estimate of reading the frames
-/// back ([`crate::store::Store::read_back_seconds`]). It may take up to half the deadline (a paper-sized
-/// animation writes 720 frames); a run whose outputs need more than that is told so at its start,
-/// and the deadline then holds only if the estimate was pessimistic.
+/// and this machine's measured speed ([`probe_frame_seconds`]: one frame's reconstruction, done in
+/// frame order, and its encoding, spread over [`crate::run::output_writers`] threads) with a margin
+/// of 2 for a master that is still answering its workers while it writes, plus the store's own
+/// estimate of reading the frames back ([`crate::store::Store::read_back_seconds`]). It may take up to
+/// half the deadline (a paper-sized animation writes 720 frames); a run whose outputs need more than
+/// that is told so at its start, and the deadline then holds only if the estimate was pessimistic.
 fn finish_reserve(
     pixels: u64,
     frames: u32,
-    frame_seconds: f64,
+    (reconstruct_s, write_s): (f64, f64),
     read_back: f64,
     deadline: f64,
 ) -> f64 {
     let fixed = 0.3 + pixels as f64 * 300e-9;
-    let measured = 0.3 + 2.0 * frames as f64 * frame_seconds;
+    let writers = crate::run::output_writers() as f64;
+    let measured = 0.3 + 2.0 * frames as f64 * (reconstruct_s + write_s / writers);
     let wanted = fixed.max(measured) + read_back;
     if wanted > deadline * 0.5 {
         eprintln!(
@@ -490,10 +492,10 @@ fn finish_reserve(
     wanted.min(deadline * 0.5)
 }
 
-/// Seconds this machine takes to reconstruct and write one W×H frame (EXR and PNG), measured on a
-/// half-sampled synthetic frame in a scratch folder under `out` (removed again); 0 if it cannot be
-/// measured (the fixed estimate then stands).
-fn probe_frame_seconds(out: &std::path::Path, width: u32, height: u32) -> f64 {
+/// Seconds this machine takes to reconstruct one W×H frame and to write it (EXR and PNG), measured
+/// on a half-sampled synthetic frame in a scratch folder under `out` (removed again); zeros if it
+/// cannot be measured (the fixed estimate then stands).
+fn probe_frame_seconds(out: &std::path::Path, width: u32, height: u32) -> (f64, f64) {
     use crate::store::FrameSnapshot;
     let n = width as usize * height as usize;
     let snap = |phase: usize| FrameSnapshot {
@@ -507,7 +509,7 @@ fn probe_frame_seconds(out: &std::path::Path, width: u32, height: u32) -> f64 {
     let (prev, cur, next) = (snap(1), snap(0), snap(1));
     let dir = out.join(format!(".reserve-probe-{}", std::process::id()));
     if std::fs::create_dir_all(&dir).is_err() {
-        return 0.0;
+        return (0.0, 0.0);
     }
     let t = std::time::Instant::now();
     let rec = crate::recon::reconstruct(
@@ -516,10 +518,16 @@ fn probe_frame_seconds(out: &std::path::Path, width: u32, height: u32) -> f64 {
         Some(&next),
         Reconstruction::SpatioTemporal,
     );
-    let ok = crate::output::write_frame(&dir, 0, &cur, &rec).is_ok();
-    let secs = t.elapsed().as_secs_f64();
+    let reconstruct_s = t.elapsed().as_secs_f64();
+    let t = std::time::Instant::now();
+    let ok = crate::output::write_frame(&dir, 0, (width, height), &cur.spp, &rec).is_ok();
+    let write_s = t.elapsed().as_secs_f64();
     let _ = std::fs::remove_dir_all(&dir);
-    if ok { secs } else { 0.0 }
+    if ok {
+        (reconstruct_s, write_s)
+    } else {
+        (0.0, 0.0)
+    }
 }
 
 impl Server {
