@@ -8,7 +8,8 @@
 //! - [`clock::Clock`]: wall or virtual time.
 //! - [`fault::FaultInjector`]: the paper's RF/TF rejection models, MT19937-seeded.
 //! - [`store::Store`]: the memory-mapped per-pixel sums and counts with a torn-write-safe header, fed by
-//!   [`store::Ingestor`] (a bounded queue and a named consumer thread).
+//!   [`store::Ingestor`] (a bounded queue and a named consumer thread); [`peek::FrameReader`] reads
+//!   frames for monitors beside it.
 //! - [`recon`] and [`output`]: filling unsampled pixels and writing EXR/PNG frames and `summary.json`.
 //!
 //! - [`control`]: the gRPC control plane — run specs, the coordinator (leases, validation, faults) and
@@ -23,6 +24,7 @@ pub mod control;
 pub mod experiment;
 pub mod fault;
 pub mod output;
+pub mod peek;
 pub mod recon;
 pub mod run;
 pub mod sched;

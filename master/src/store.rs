@@ -51,7 +51,7 @@ fn advise(map: &MmapMut, layout: &Layout) {
 }
 
 /// Record order of a store.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub enum Layout {
     /// Frame, then row, then column: the volume index is the record.
     FrameMajor,
@@ -557,6 +557,11 @@ impl Store {
         &self.path
     }
 
+    /// The order the records are kept in.
+    pub fn record_layout(&self) -> &Layout {
+        &self.layout
+    }
+
     pub fn keys(&self) -> &RunKeys {
         &self.header.keys
     }
@@ -951,7 +956,7 @@ impl Store {
 }
 
 /// Bytes of records the process may keep mapped; beyond it, pages are given back as they are used.
-const RESIDENT_BUDGET: u64 = 128 << 20;
+pub(crate) const RESIDENT_BUDGET: u64 = 128 << 20;
 
 /// Gives back the mapped pages of records a front-to-back read has passed, a chunk at a time, when the
 /// store is larger than the resident budget (reads of a smaller one keep their pages).

@@ -150,6 +150,7 @@ async fn spp_map(m: &mut Monitor, frame: u32) -> Vec<f32> {
         height: 0,
         format: v1::FrameFormat::RgbF16 as i32,
         ev: 0.0,
+        preview: false,
     })
     .await
     .unwrap()
@@ -771,4 +772,69 @@ async fn a_virtual_grid_advances_by_work_over_speed() {
         (0.25..=0.36).contains(&q),
         "a 10× frame kept {q} of the samples"
     );
+}
+
+/// A run whose store is far larger than memory (frames spread over the whole file): a monitor's
+/// preview reads every step-th pixel (about 2^16 of them) beside the ingestion thread and answers at
+/// that size; without `preview` the frame comes whole. The preview's pixels are the whole frame's.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn previews_of_a_paper_sized_store_read_a_subset_of_the_pixels() {
+    // 640×480 × 24 = 7.4 M pixels, 147 MB of records: over the store's 128 MiB resident budget.
+    let args = RunArgs {
+        frames: Some("0..24".into()),
+        width: Some(640),
+        height: Some(480),
+        deadline: Some("8s".into()),
+        ..RunArgs::default()
+    };
+    let run = start(args, Timing::default(), None, false).await;
+    let (mut w, mut m) = clients(&run.url, TOKEN).await;
+    let (session, me, _) = register(&mut w).await;
+    for _ in 0..20 {
+        let j = job(&mut w, session, me).await;
+        let r = w.submit_result(result(session, me, &j, 0.5)).await.unwrap();
+        assert!(r.into_inner().accepted);
+    }
+    let ask = |preview: bool| v1::FrameRequest {
+        frame: 7,
+        width: 640,
+        height: 480,
+        format: v1::FrameFormat::RgbF16 as i32,
+        ev: 0.0,
+        preview,
+    };
+    // Results are applied behind a queue: read until two whole frames agree.
+    let mut whole = m.get_frame(ask(false)).await.unwrap().into_inner();
+    let mut preview;
+    loop {
+        preview = m.get_frame(ask(true)).await.unwrap().into_inner();
+        let again = m.get_frame(ask(false)).await.unwrap().into_inner();
+        if again.spp == whole.spp {
+            break;
+        }
+        whole = again;
+    }
+    assert_eq!((whole.width, whole.height), (640, 480));
+    assert!(whole.spp.iter().any(|&s| s > 0.0), "frame 7 has samples");
+    // ⌈√(640·480 / 2^16)⌉ = 3: one pixel in the middle of each 3×3 block.
+    assert_eq!((preview.width, preview.height), (214, 160));
+    for j in 0..160usize {
+        for i in 0..214usize {
+            let (x, y) = ((3 * i + 1).min(639), (3 * j + 1).min(479));
+            assert_eq!(
+                preview.spp[j * 214 + i],
+                whole.spp[y * 640 + x],
+                "preview pixel ({i}, {j})"
+            );
+        }
+    }
+    let e = m
+        .get_frame(v1::FrameRequest {
+            frame: 24,
+            ..ask(true)
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::OutOfRange);
+    run.task.abort();
 }

@@ -362,3 +362,61 @@ fn bench_store_prints_its_figures() {
         );
     }
 }
+
+fn filled(dir: &std::path::Path, layout: &str, (w, h, f): (u32, u32, u32)) -> Store {
+    let mut s = Store::create(
+        &dir.join("s.store"),
+        keys(w, h, f, layout),
+        RunState::default(),
+    )
+    .unwrap();
+    let n = w as u64 * h as u64 * f as u64;
+    let mut b = batch((0..n).collect(), 3, 1);
+    b.counts = (0..n).map(|i| 1 + (i % 3) as u32).collect();
+    s.apply(&b).unwrap();
+    s
+}
+
+/// A monitor's reader (pread beside ingestion) sees what the ingestion thread's snapshot sees, in
+/// both layouts.
+#[test]
+fn the_frame_reader_reads_what_a_snapshot_holds() {
+    let _one = alone();
+    for layout in ["frame-major", "walk"] {
+        let dir = tempfile::tempdir().unwrap();
+        let s = filled(dir.path(), layout, (37, 23, 5));
+        let r = gridlight_master::peek::FrameReader::new(&s).unwrap();
+        assert!(
+            !r.frames_are_scattered(),
+            "a small store is read through its snapshots"
+        );
+        for f in 0..5 {
+            assert_eq!(r.read(f, 1).unwrap(), s.snapshot(f), "{layout} frame {f}");
+        }
+    }
+}
+
+/// A stepped read takes the pixel in the middle of each step × step block (clamped to the frame).
+#[test]
+fn a_stepped_read_takes_the_middle_of_each_block() {
+    let _one = alone();
+    let dir = tempfile::tempdir().unwrap();
+    let s = filled(dir.path(), "walk", (37, 23, 5));
+    let r = gridlight_master::peek::FrameReader::new(&s).unwrap();
+    let full = s.snapshot(3);
+    for step in [2u32, 3, 4, 16, 64] {
+        let p = r.read(3, step).unwrap();
+        assert_eq!(
+            (p.width, p.height),
+            (37u32.div_ceil(step), 23u32.div_ceil(step))
+        );
+        for j in 0..p.height {
+            for i in 0..p.width {
+                let (x, y) = ((i * step + step / 2).min(36), (j * step + step / 2).min(22));
+                let (o, src) = ((j * p.width + i) as usize, (y * 37 + x) as usize);
+                assert_eq!(p.mean[o], full.mean[src], "step {step} ({i}, {j})");
+                assert_eq!(p.spp[o], full.spp[src], "step {step} ({i}, {j})");
+            }
+        }
+    }
+}

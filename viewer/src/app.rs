@@ -93,6 +93,8 @@ struct Shown {
     empty: Vec<bool>,
     /// At the run's full size (its histogram and RMSE are the run's).
     full: bool,
+    /// The size asked for it: a preview of a paper-sized run comes back smaller than asked.
+    asked: (u32, u32),
     received: Instant,
     /// Changes whenever a new version arrives, so the texture knows to rebuild.
     version: u64,
@@ -108,6 +110,7 @@ impl Shown {
             spp: f.spp.clone(),
             empty: f.reconstructed.clone(),
             full: true,
+            asked: (f.width, f.height),
             received: Instant::now(),
             version,
         }
@@ -195,8 +198,11 @@ enum Source {
         live: Live,
         conn: Connection,
         then_open: Option<PathBuf>,
-        /// The frame request in flight: (frame, for the RMSE sweep, sent at).
-        in_flight: Option<(u32, bool, Instant)>,
+        /// The frame request in flight: (frame, for the RMSE sweep, sent at, size asked).
+        in_flight: Option<(u32, bool, Instant, (u32, u32))>,
+        /// The frame the user asked to see at full resolution (key R or the button): fetched whole,
+        /// not as a preview, and not refreshed while it stays on screen.
+        full_wanted: Option<(u32, Instant)>,
         /// When the run was first seen finished: frames fetched before it are fetched once more.
         finished_at: Option<Instant>,
         sweep_next: u32,
@@ -292,6 +298,7 @@ impl ViewerApp {
                     conn: Connection::Connecting,
                     then_open,
                     in_flight: None,
+                    full_wanted: None,
                     finished_at: None,
                     sweep_next: 0,
                     last_outputs_check: Instant::now(),
@@ -463,10 +470,15 @@ impl ViewerApp {
             Event::Frame(f) => {
                 let sweep = match &mut self.source {
                     Source::Live { in_flight, .. } => {
-                        in_flight.take().is_some_and(|(n, s, _)| n == f.frame && s)
+                        let asked = in_flight.map(|(n, _, _, a)| (n == f.frame).then_some(a));
+                        let sweep = in_flight
+                            .take()
+                            .is_some_and(|(n, s, _, _)| n == f.frame && s);
+                        (sweep, asked.flatten())
                     }
-                    Source::Outputs { .. } => false,
+                    Source::Outputs { .. } => (false, None),
                 };
+                let (sweep, asked) = sweep;
                 let d = match decode(&f) {
                     Ok(d) => d,
                     Err(e) => {
@@ -505,6 +517,7 @@ impl ViewerApp {
                         spp: d.spp,
                         empty,
                         full,
+                        asked: asked.unwrap_or((w as u32, h as u32)),
                         received: Instant::now(),
                         version,
                     },
@@ -537,7 +550,7 @@ impl ViewerApp {
         let (run_w, run_h, first, frames) = (run.width, run.height, run.first_frame, run.frames);
         let fitted = fit(self.view_size, run_w as f32 / run_h as f32) * self.zoom * ppp;
         let (rw, rh) = request_size((run_w, run_h), (fitted.x, fitted.y));
-        let cached = self.cache.get(&f).map(|c| (c.w, c.h, c.received));
+        let cached = self.cache.get(&f).map(|c| (c.asked, c.full, c.received));
         let has_reference = self.reference.is_some();
         if has_reference {
             let _ = self.reference_of(f);
@@ -554,44 +567,60 @@ impl ViewerApp {
                 in_flight,
                 finished_at,
                 sweep_next,
+                full_wanted,
                 ..
             } => {
                 if *conn != Connection::Connected {
                     return;
                 }
-                if let Some((_, _, at)) = in_flight {
+                if full_wanted.is_some_and(|(w, _)| w != f) {
+                    *full_wanted = None;
+                }
+                if let Some((_, _, at, _)) = in_flight {
                     if at.elapsed() < Duration::from_secs(10) {
                         return;
                     }
                     *in_flight = None;
                 }
+                let whole = full_wanted.map(|(_, asked_at)| asked_at);
+                let (rw, rh) = if whole.is_some() {
+                    (run_w, run_h)
+                } else {
+                    (rw, rh)
+                };
                 let stale = match cached {
                     None => true,
-                    Some((w, h, at)) => {
-                        (w as u32, h as u32) != (rw, rh)
-                            || match finished_at {
-                                Some(fin) => at < *fin,
-                                None => at.elapsed() > REFRESH,
-                            }
+                    Some((asked, full, at)) => {
+                        if let (Some(asked_at), true) = (whole, full) {
+                            // Asked for whole: kept as it came until asked again.
+                            at < asked_at || finished_at.is_some_and(|fin| at < fin)
+                        } else {
+                            asked != (rw, rh)
+                                || match finished_at {
+                                    Some(fin) => at < *fin,
+                                    None => at.elapsed() > REFRESH,
+                                }
+                        }
                     }
                 };
-                let ask = |frame: u32, width: u32, height: u32| v1::FrameRequest {
+                let ask = |frame: u32, width: u32, height: u32, preview: bool| v1::FrameRequest {
                     frame,
                     width,
                     height,
                     format: v1::FrameFormat::RgbF16 as i32,
                     ev: 0.0,
+                    preview,
                 };
                 if stale {
-                    if live.request(ask(f, rw, rh)) {
-                        *in_flight = Some((f, false, Instant::now()));
+                    if live.request(ask(f, rw, rh, whole.is_none())) {
+                        *in_flight = Some((f, false, Instant::now(), (rw, rh)));
                     }
                 } else if has_reference && finished_at.is_none() {
                     // Full size: the RMSE of a box-filtered frame would hide the noise it measures.
                     let n = first + *sweep_next % frames.max(1);
                     *sweep_next = (*sweep_next + 1) % frames.max(1);
-                    if live.request(ask(n, 0, 0)) {
-                        *in_flight = Some((n, true, Instant::now()));
+                    if live.request(ask(n, 0, 0, false)) {
+                        *in_flight = Some((n, true, Instant::now(), (run_w, run_h)));
                     }
                 }
             }
@@ -644,6 +673,9 @@ impl ViewerApp {
     fn keys(&mut self, ctx: &egui::Context) {
         if ctx.egui_wants_keyboard_input() {
             return;
+        }
+        if ctx.input(|i| i.key_pressed(Key::R)) {
+            self.ask_full_resolution();
         }
         let Some(t) = &mut self.timeline else { return };
         ctx.input(|i| {
@@ -814,7 +846,39 @@ impl ViewerApp {
                 self.zoom = 1.0;
                 self.pan = Vec2::ZERO;
             }
+            if let Source::Live { full_wanted, .. } = &self.source {
+                let shown = self
+                    .timeline
+                    .as_ref()
+                    .and_then(|t| self.cache.get(&t.frame()));
+                let label = match (full_wanted, shown) {
+                    (Some((_, at)), Some(c)) if c.full && c.received >= *at => "full resolution ✓",
+                    (Some(_), _) => "full resolution…",
+                    _ => "full resolution",
+                };
+                if ui
+                    .button(label)
+                    .on_hover_text(
+                        "key R: fetch this frame whole, every pixel (a paper-sized run shows \
+                         previews read from a subset of its pixels; this takes seconds there)",
+                    )
+                    .clicked()
+                {
+                    self.ask_full_resolution();
+                }
+            }
         });
+    }
+
+    /// The frame on screen, fetched whole once more and kept until the frame changes.
+    fn ask_full_resolution(&mut self) {
+        let Some(f) = self.timeline.as_ref().map(|t| t.frame()) else {
+            return;
+        };
+        if let Source::Live { full_wanted, .. } = &mut self.source {
+            // What is on screen stays there until the whole frame arrives.
+            *full_wanted = Some((f, Instant::now()));
+        }
     }
 
     fn timeline_ui(&mut self, ui: &mut egui::Ui) {

@@ -114,6 +114,7 @@ fn progress_flows_and_frames_come_on_request() {
         height: 1,
         format: v1::FrameFormat::Rgba8 as i32,
         ev: 0.0,
+        preview: false,
     }));
     let seen = wait(&mut live, |e| matches!(e, Event::Frame(_)));
     let Some(Event::Frame(f)) = seen.last() else {

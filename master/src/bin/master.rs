@@ -180,6 +180,11 @@ struct StoreBench {
     /// Afterwards, read every frame back as the outputs do and time it (`frames_read_s`).
     #[arg(long)]
     read_frames: bool,
+    /// Afterwards, time what a viewer asks of a live run: the middle frame as the ingestion thread
+    /// snapshots it (`snapshot_s`, the peer), and through the monitor's reader, whole (`peek_full_s`)
+    /// and as a 256-pixel-wide preview (`peek_preview_s`, `peek_preview_step`).
+    #[arg(long)]
+    peek: bool,
 }
 
 fn bench_store(b: StoreBench) -> Result<()> {
@@ -192,6 +197,7 @@ fn bench_store(b: StoreBench) -> Result<()> {
         dir,
         layout,
         read_frames,
+        peek,
     } = b;
     let volume = Volume::new(width, height, frames)?;
     // The store gets one core of its own: the last. The synthetic producer (what network threads do
@@ -289,6 +295,31 @@ fn bench_store(b: StoreBench) -> Result<()> {
     let store = ingest.finish()?;
     let secs = start.elapsed().as_secs_f64();
     assert_eq!(store.state().samples_accepted, applied);
+    let mut peek_figures = serde_json::Map::new();
+    if peek {
+        let f = store.keys().frames / 2;
+        let reader = gridlight_master::peek::FrameReader::new(&store)?;
+        let step = (width / 256).max(1);
+        let time = |read: &mut dyn FnMut() -> Result<u64>| -> Result<f64> {
+            let t = Instant::now();
+            std::hint::black_box(read()?);
+            Ok(t.elapsed().as_secs_f64())
+        };
+        let sum = |s: &gridlight_master::store::FrameSnapshot| {
+            s.spp.iter().map(|&c| c as u64).sum::<u64>()
+        };
+        let preview = time(&mut || Ok(sum(&reader.read(f, step)?)))?;
+        let full = time(&mut || Ok(sum(&reader.read(f, 1)?)))?;
+        let snapshot = time(&mut || Ok(sum(&store.snapshot(f))))?;
+        for (k, v) in [
+            ("peek_preview_s", serde_json::json!(preview)),
+            ("peek_preview_step", serde_json::json!(step)),
+            ("peek_full_s", serde_json::json!(full)),
+            ("snapshot_s", serde_json::json!(snapshot)),
+        ] {
+            peek_figures.insert(k.into(), v);
+        }
+    }
     let mut frames_open_s = None;
     let frames_read_s = if read_frames {
         let t = Instant::now();
@@ -305,17 +336,18 @@ fn bench_store(b: StoreBench) -> Result<()> {
     };
     drop(store);
     std::fs::remove_file(&path).ok();
-    println!(
-        "{}",
-        serde_json::json!({
-            "bench": "store", "width": width, "height": height, "frames": frames,
-            "store_bytes": gridlight_master::store::DATA_OFFSET + volume.len() * gridlight_master::store::RECORD_SIZE,
-            "job_pixels": job_pixels, "pixel_results": applied, "seconds": secs,
-            "px_per_s": applied as f64 / secs, "rss_mb": peak_rss_mb(), "layout": layout,
-            "open_s": open_s, "frames_read_s": frames_read_s, "frames_open_s": frames_open_s, "store_core": pinned.then_some(store_core), "cores": cores,
-            "allocated": allocated,
-        })
-    );
+    let mut line = serde_json::json!({
+        "bench": "store", "width": width, "height": height, "frames": frames,
+        "store_bytes": gridlight_master::store::DATA_OFFSET + volume.len() * gridlight_master::store::RECORD_SIZE,
+        "job_pixels": job_pixels, "pixel_results": applied, "seconds": secs,
+        "px_per_s": applied as f64 / secs, "rss_mb": peak_rss_mb(), "layout": layout,
+        "open_s": open_s, "frames_read_s": frames_read_s, "frames_open_s": frames_open_s, "store_core": pinned.then_some(store_core), "cores": cores,
+        "allocated": allocated,
+    });
+    line.as_object_mut()
+        .expect("an object")
+        .extend(peek_figures);
+    println!("{line}");
     Ok(())
 }
 

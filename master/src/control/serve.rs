@@ -94,6 +94,9 @@ pub struct Shared {
     in_flight: AtomicUsize,
     /// The simulated grid, when the run's clock is virtual.
     grid: Option<Mutex<VirtualGrid>>,
+    /// Monitors' frames of a store too large to snapshot on the ingestion thread (see
+    /// [`crate::peek`]); `None` where snapshots are cheap.
+    reader: Option<crate::peek::FrameReader>,
 }
 
 impl std::fmt::Debug for Shared {
@@ -431,17 +434,52 @@ impl monitor_server::Monitor for MonitorSvc {
         if !r.ev.is_finite() || r.ev.abs() > 64.0 {
             return Err(Status::invalid_argument("ev must be finite, within ±64"));
         }
-        let ingest = self.0.ingest.clone();
         let rel = r.frame - spec.frames.start;
-        let snap = tokio::task::spawn_blocking(move || ingest.snapshot(rel))
+        let snap = if self.0.reader.is_some() {
+            // A paper-sized store: read beside the ingestion thread; a preview reads only every
+            // step-th pixel, at most about PREVIEW_PIXELS (the box filter below then averages what
+            // was read down to the size asked, where that is smaller still).
+            let (sw, sh) = (spec.width, spec.height);
+            let (w, h) = (
+                if r.width == 0 { sw } else { r.width.min(sw) },
+                if r.height == 0 { sh } else { r.height.min(sh) },
+            );
+            let step = if r.preview {
+                let budget = ((sw as f64 * sh as f64 / PREVIEW_PIXELS as f64)
+                    .sqrt()
+                    .ceil()) as u32;
+                (sw / w).min(sh / h).max(budget).max(1)
+            } else {
+                1
+            };
+            let shared = self.0.clone();
+            tokio::task::spawn_blocking(move || {
+                shared
+                    .reader
+                    .as_ref()
+                    .expect("checked above")
+                    .read(rel, step)
+            })
             .await
             .map_err(|e| Status::internal(e.to_string()))?
-            .map_err(|_| Status::unavailable("the run's store is closed"))?;
+            .map_err(|e| Status::internal(format!("reading frame {}: {e}", r.frame)))?
+        } else {
+            let ingest = self.0.ingest.clone();
+            tokio::task::spawn_blocking(move || ingest.snapshot(rel))
+                .await
+                .map_err(|e| Status::internal(e.to_string()))?
+                .map_err(|_| Status::unavailable("the run's store is closed"))?
+        };
         Ok(Response::new(frame_image(
             r.frame, &snap, r.width, r.height, format, r.ev,
         )))
     }
 }
+
+/// Pixels a preview of a paper-sized run reads (`FrameRequest.preview`): 0.7 s for a 1024×768 frame
+/// of a 1024×768 × 720 store on this project's 2-core machine (`bench store --peek`), against 6–8 s
+/// for every pixel.
+const PREVIEW_PIXELS: u64 = 1 << 16;
 
 /// A run being served; [`Server::run`] drives it to its end.
 pub struct Server {
@@ -661,6 +699,8 @@ impl Server {
             counters,
         );
         store.write_state()?;
+        let reader = crate::peek::FrameReader::new(&store).map_err(ServeError::from)?;
+        let reader = reader.frames_are_scattered().then_some(reader);
         let ingestor = Ingestor::start(store, 64, Duration::from_secs(2));
         let shared = Arc::new(Shared {
             coord: Mutex::new(coord),
@@ -669,6 +709,7 @@ impl Server {
             scene: pkg,
             spec,
             in_flight: AtomicUsize::new(0),
+            reader,
             grid: cfg
                 .grid
                 .clone()
