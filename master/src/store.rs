@@ -933,12 +933,13 @@ impl Store {
 
     /// About how long [`Store::frames`] takes to read every frame back, from figures measured on a
     /// 2-core machine (`bench store --read-frames`): frame-major 14 ns a pixel, walk order transposed
-    /// in memory 85 ns, bucketed through files 250 ns; with a margin.
+    /// in memory 85 ns, bucketed through files 104 ns (59 s for 1024×768×720, 40 of them bucketing);
+    /// with a margin.
     pub fn read_back_seconds(&self) -> f64 {
         let per_pixel = match &self.layout {
             Layout::FrameMajor => 20e-9,
             Layout::Walk(_) if self.pixels * 16 <= FRAME_GROUP_BUDGET => 120e-9,
-            Layout::Walk(_) => 350e-9,
+            Layout::Walk(_) => 160e-9,
         };
         self.pixels as f64 * per_pixel
     }
