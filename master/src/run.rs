@@ -79,11 +79,14 @@ pub fn write_outputs(
         // 2 × writers frames (about 13 MB each at 1024×768) wait or are being written.
         let failed = std::sync::atomic::AtomicBool::new(false);
         let (tx, rx) = std::sync::mpsc::sync_channel::<(u32, Vec<u32>, Reconstructed)>(writers);
-        let rx = std::sync::Mutex::new(rx);
+        // The writers own the queue's far end: when the last one has stopped (each stops at its
+        // first error), it is dropped and a send here fails instead of waiting on a full queue.
+        let rx = std::sync::Arc::new(std::sync::Mutex::new(rx));
         std::thread::scope(|scope| -> Result<(), OutputError> {
-            let (rx, failed) = (&rx, &failed);
+            let failed = &failed;
             let handles = (0..writers)
                 .map(|i| {
+                    let rx = rx.clone();
                     std::thread::Builder::new()
                         .name(format!("output-writer-{i}"))
                         .spawn_scoped(scope, move || -> Result<(), OutputError> {
@@ -104,6 +107,7 @@ pub fn write_outputs(
                         })
                 })
                 .collect::<Result<Vec<_>, _>>()?;
+            drop(rx);
             let read = each_frame(
                 k.frames,
                 how,

@@ -407,3 +407,41 @@ fn a_frame_that_cannot_be_written_is_an_error_naming_it() {
         "no torn file left"
     );
 }
+
+/// When every writer thread has stopped at an error, the outputs end with that error. (The reading
+/// side once waited on a full queue nobody emptied; whether this test meets that depends on timing —
+/// `tests/tests/disk.rs`'s full-disk run met it every time.)
+#[test]
+fn outputs_end_when_every_writer_has_failed() {
+    use gridlight_master::recon::Reconstruction;
+    use gridlight_master::run::{RunFacts, write_outputs};
+    let dir = tempfile::tempdir().unwrap();
+    let s = Store::create(
+        &dir.path().join("run.store"),
+        keys(512, 384, 40),
+        RunState::default(),
+    )
+    .unwrap();
+    let out = dir.path().join("out");
+    // Frames large enough that the reading side fills the queue before a writer meets its error.
+    for f in 0..40 {
+        std::fs::create_dir_all(out.join(format!("frame_{f:04}.exr")).join("occupied")).unwrap();
+    }
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let facts = RunFacts {
+            deadline_s: 10.0,
+            elapsed_s: 9.5,
+            passes: 1,
+            fps: 24.0,
+        };
+        let _ = tx.send(
+            write_outputs(&s, &out, Reconstruction::Nearest, &facts).map_err(|e| e.to_string()),
+        );
+    });
+    let got = rx
+        .recv_timeout(std::time::Duration::from_secs(60))
+        .expect("write_outputs returned within 60 s");
+    let err = got.expect_err("no frame can be written");
+    assert!(err.contains("frame_00"), "{err}");
+}
