@@ -26,6 +26,7 @@
 use std::fs::{File, OpenOptions};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -1287,7 +1288,74 @@ enum Command {
 #[derive(Debug)]
 pub struct Ingestor {
     tx: SyncSender<Command>,
+    gate: Arc<Gate>,
     thread: Option<JoinHandle<Result<Store, StoreError>>>,
+}
+
+/// Bytes of result batches that may wait in the ingestion queue. The queue's length alone does not
+/// bound its memory: a batch of a 2^20-pixel job is 20 MB, and 64 of them waiting while the store
+/// thread waits on write-back would be over a gigabyte. One batch is always let in, however large.
+const QUEUED_BYTES: u64 = 32 << 20;
+
+/// Admission by bytes to the ingestion queue (see [`QUEUED_BYTES`]).
+#[derive(Debug, Default)]
+struct Gate {
+    /// Bytes queued, and whether the consumer has stopped (then nobody waits any more).
+    state: Mutex<(u64, bool)>,
+    freed: Condvar,
+}
+
+impl Gate {
+    fn lock(&self) -> std::sync::MutexGuard<'_, (u64, bool)> {
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Waits until `n` more bytes fit (or nothing is queued, or the consumer has stopped).
+    fn enter(&self, n: u64) {
+        let mut st = self.lock();
+        while !st.1 && st.0 > 0 && st.0 + n > QUEUED_BYTES {
+            st = self.freed.wait(st).unwrap_or_else(|e| e.into_inner());
+        }
+        st.0 += n;
+    }
+
+    fn leave(&self, n: u64) {
+        let mut st = self.lock();
+        st.0 = st.0.saturating_sub(n);
+        self.freed.notify_all();
+    }
+
+    fn close(&self) {
+        self.lock().1 = true;
+        self.freed.notify_all();
+    }
+}
+
+/// Closes the gate when the consumer ends, however it ends.
+struct CloseOnDrop(Arc<Gate>);
+
+impl Drop for CloseOnDrop {
+    fn drop(&mut self) {
+        self.0.close();
+    }
+}
+
+impl ResultBatch {
+    /// Bytes this batch holds (for the queue's bound).
+    fn queued_bytes(&self) -> u64 {
+        (self.pixels.len() * 8 + self.sums.len() * 12 + self.counts.len() * 4) as u64
+    }
+}
+
+impl PackedBatch {
+    /// Bytes this batch holds (for the queue's bound).
+    fn queued_bytes(&self) -> u64 {
+        let counts = match &self.counts {
+            Counts::Each(_) => 0,
+            Counts::PerPixel(v) => v.len() * 4,
+        };
+        (self.pixels.len() * 8 + self.sums.len() + counts) as u64
+    }
 }
 
 impl std::fmt::Debug for Command {
@@ -1312,12 +1380,15 @@ impl Ingestor {
     /// least every `flush_every`.
     pub fn start(store: Store, queue: usize, flush_every: Duration) -> Ingestor {
         let (tx, rx) = sync_channel(queue.max(1));
+        let gate = Arc::new(Gate::default());
+        let consumer_gate = gate.clone();
         let thread = std::thread::Builder::new()
             .name("store-ingest".into())
-            .spawn(move || consume(store, rx, flush_every))
+            .spawn(move || consume(store, rx, flush_every, consumer_gate))
             .expect("spawn the ingestion thread");
         Ingestor {
             tx,
+            gate,
             thread: Some(thread),
         }
     }
@@ -1326,6 +1397,7 @@ impl Ingestor {
     pub fn handle(&self) -> IngestHandle {
         IngestHandle {
             tx: self.tx.clone(),
+            gate: self.gate.clone(),
         }
     }
 
@@ -1368,18 +1440,21 @@ impl Ingestor {
 #[derive(Clone, Debug)]
 pub struct IngestHandle {
     tx: SyncSender<Command>,
+    gate: Arc<Gate>,
 }
 
 impl IngestHandle {
     /// Queues a batch; blocks while the queue is full (backpressure).
     /// Queues a packed batch; blocks while the queue is full (backpressure).
     pub fn submit_packed(&self, batch: PackedBatch) -> Result<(), IngestorGone> {
+        self.gate.enter(batch.queued_bytes());
         self.tx
             .send(Command::ApplyPacked(batch))
             .map_err(|_| IngestorGone)
     }
 
     pub fn submit(&self, batch: ResultBatch) -> Result<(), IngestorGone> {
+        self.gate.enter(batch.queued_bytes());
         self.tx
             .send(Command::Apply(batch))
             .map_err(|_| IngestorGone)
@@ -1441,7 +1516,9 @@ fn consume(
     mut store: Store,
     rx: Receiver<Command>,
     flush_every: Duration,
+    gate: Arc<Gate>,
 ) -> Result<Store, StoreError> {
+    let _close = CloseOnDrop(gate.clone());
     let mut last_flush = Instant::now();
     let mut dirty = false;
     // Pages dirtied since they were last given back.
@@ -1466,6 +1543,7 @@ fn consume(
                 if let Err(e) = store.apply(&b) {
                     eprintln!("store: batch refused: {e}");
                 }
+                gate.leave(b.queued_bytes());
                 dirty = true;
                 touched += store.pages_touched(b.pixels.len());
             }
@@ -1473,6 +1551,7 @@ fn consume(
                 if let Err(e) = store.apply_packed(&b) {
                     eprintln!("store: batch refused: {e}");
                 }
+                gate.leave(b.queued_bytes());
                 dirty = true;
                 touched += store.pages_touched(b.pixels.len());
             }
@@ -1512,4 +1591,43 @@ fn consume(
     }
     store.flush()?;
     Ok(store)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The queue's byte bound: one batch always enters, however large; a second waits until the
+    /// first has been applied; a stopped consumer lets every waiter through.
+    #[test]
+    fn the_ingest_gate_bounds_queued_bytes() {
+        let gate = Arc::new(Gate::default());
+        gate.enter(3 * QUEUED_BYTES); // alone: admitted
+        let entered = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let waiter = {
+            let (gate, entered) = (gate.clone(), entered.clone());
+            std::thread::spawn(move || {
+                gate.enter(1);
+                entered.store(true, std::sync::atomic::Ordering::SeqCst);
+            })
+        };
+        std::thread::sleep(Duration::from_millis(100));
+        assert!(
+            !entered.load(std::sync::atomic::Ordering::SeqCst),
+            "over the bound: waits"
+        );
+        gate.leave(3 * QUEUED_BYTES);
+        waiter.join().unwrap();
+        assert!(entered.load(std::sync::atomic::Ordering::SeqCst));
+        gate.leave(1);
+        // Full again; closing releases a waiter.
+        gate.enter(QUEUED_BYTES);
+        let waiter = {
+            let gate = gate.clone();
+            std::thread::spawn(move || gate.enter(QUEUED_BYTES))
+        };
+        std::thread::sleep(Duration::from_millis(50));
+        gate.close();
+        waiter.join().unwrap();
+    }
 }
