@@ -17,7 +17,7 @@
 
 use std::fs::File;
 use std::os::unix::fs::FileExt;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use crate::store::{DATA_OFFSET, FrameSnapshot, Layout, RECORD_SIZE, Record, Store, StoreError};
 
@@ -30,6 +30,7 @@ pub struct FrameReader {
     height: u32,
     frames: u32,
     layout: Layout,
+    scattered: bool,
 }
 
 /// Records closer than this (in bytes) are read in one piece: a gap this small costs less to read
@@ -56,19 +57,14 @@ impl FrameReader {
             height: k.height,
             frames: k.frames,
             layout: store.record_layout().clone(),
+            scattered: matches!(store.record_layout(), Layout::Walk(_)) && store.budget_bound(),
         })
-    }
-
-    pub fn path(&self) -> &Path {
-        &self.path
     }
 
     /// Whether a full frame's records are spread over a file larger than memory should hold (a walk
     /// store beyond the resident budget): then a monitor should read previews through this reader.
     pub fn frames_are_scattered(&self) -> bool {
-        matches!(self.layout, Layout::Walk(_))
-            && self.width as u64 * self.height as u64 * self.frames as u64 * RECORD_SIZE
-                > crate::store::RESIDENT_BUDGET
+        self.scattered
     }
 
     /// Frame `frame` (0-based within the run) sampled every `step` pixels (`step` ≥ 1; 1 is every

@@ -620,7 +620,7 @@ impl Store {
     }
 
     /// Whether the records are larger than the resident budget (so pages must be given back).
-    fn budget_bound(&self) -> bool {
+    pub(crate) fn budget_bound(&self) -> bool {
         self.pixels * RECORD_SIZE > RESIDENT_BUDGET
     }
 
@@ -958,7 +958,7 @@ impl Store {
 }
 
 /// Bytes of records the process may keep mapped; beyond it, pages are given back as they are used.
-pub(crate) const RESIDENT_BUDGET: u64 = 128 << 20;
+const RESIDENT_BUDGET: u64 = 128 << 20;
 
 /// Gives back the mapped pages of records a front-to-back read has passed, a chunk at a time, when the
 /// store is larger than the resident budget (reads of a smaller one keep their pages).

@@ -468,17 +468,13 @@ impl ViewerApp {
                 self.set_run(r);
             }
             Event::Frame(f) => {
-                let sweep = match &mut self.source {
-                    Source::Live { in_flight, .. } => {
-                        let asked = in_flight.map(|(n, _, _, a)| (n == f.frame).then_some(a));
-                        let sweep = in_flight
-                            .take()
-                            .is_some_and(|(n, s, _, _)| n == f.frame && s);
-                        (sweep, asked.flatten())
-                    }
+                let (sweep, asked) = match &mut self.source {
+                    Source::Live { in_flight, .. } => match in_flight.take() {
+                        Some((n, sweep, _, asked)) if n == f.frame => (sweep, Some(asked)),
+                        _ => (false, None),
+                    },
                     Source::Outputs { .. } => (false, None),
                 };
-                let (sweep, asked) = sweep;
                 let d = match decode(&f) {
                     Ok(d) => d,
                     Err(e) => {
