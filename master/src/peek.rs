@@ -2,9 +2,10 @@
 //!
 //! A store snapshot ([`crate::store::IngestHandle::snapshot`]) is taken on the ingestion thread, in
 //! order with the results queued before it — what the experiments need. At the paper's size that is
-//! the wrong tool for a viewer: in walk order one frame's records lie one in every `frames` across the
-//! whole file (for 1024×768 × 720, one record every 14 KB of an 11 GB file), so a full frame costs
-//! seconds, and the ingestion thread would stop taking results while it runs. A [`FrameReader`] reads
+//! the wrong tool for a viewer: even grouped, a frame's records lie among its group's (one in four of a
+//! 63 MB range for 1024×768 × 720; in plain walk order one every 14 KB of the whole 11 GB file), so a
+//! full frame costs a large read, and the ingestion thread would stop taking results while it runs.
+//! A [`FrameReader`] reads
 //! the store's file on the caller's thread with `pread`, never through the ingestion thread's mapping:
 //! results keep flowing, and nothing it reads counts towards the process's resident memory. It reads
 //! either every pixel or a regular subset (one pixel in the middle of each `step`×`step` block), which
@@ -12,8 +13,9 @@
 //! ahead which ranges come next so that disk reads overlap.
 //!
 //! A record the ingestion thread is writing at that moment may be read half old, half new (its sum
-//! updated, its count not yet): such a pixel is off in one preview and right in the next. The store
-//! itself is never written here.
+//! updated, its count not yet): such a pixel is off in one preview and right in the next. Results a
+//! grouped store still holds in its write windows (at most one window per group, written back as its
+//! front moves on and at every flush) are not seen until then. The store itself is never written here.
 
 use std::fs::File;
 use std::os::unix::fs::FileExt;

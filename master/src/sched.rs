@@ -499,8 +499,9 @@ impl Scheduler for Mqs {
             now,
         )?;
         // take_run's pixels are consecutive cells of one pass's walk: consecutive records, wrapping
-        // from the last to the first once at most. One rank names them all.
-        job.first_record = self.order.as_ref().map(|o| o.rank(job.pixels[0]));
+        // from the last to the first once at most, where records follow the walk. One rank names them
+        // all (grouped records are one run per group: the store finds those itself).
+        job.first_record = self.order.as_ref().and_then(|o| o.run_start(job.pixels[0]));
         self.next_pass = self.next_pass.max(pass + passes);
         Some(job)
     }

@@ -7,11 +7,14 @@
 //!                                  sample count (u32), luminance sum of squares (f32) — 20 bytes
 //! ```
 //!
-//! Layouts ([`Layout`]): `walk` (MQS) keeps record r for the r-th pixel of the volume's Sobol walk
-//! ([`crate::walk::WalkOrder`]), so an MQS job — a run of consecutive walk positions — lands on one or two
-//! contiguous byte ranges and ingestion is sequential however large the store; frames come back out by
-//! one sequential read that buckets records by frame group ([`Store::frames`]). `frame-major` (ETPF,
-//! whose jobs stay inside one frame, and stores of earlier versions) keeps frame, row, column order.
+//! Layouts ([`Layout`]): `walk` (MQS, a volume whose decoded frames fit one group) keeps record r for
+//! the r-th pixel of the volume's Sobol walk ([`crate::walk::WalkOrder`]), so an MQS job — a run of
+//! consecutive walk positions — lands on one or two contiguous byte ranges and ingestion is sequential
+//! however large the store. `walk-grouped-N` (MQS, a larger volume) cuts the frames into groups of N,
+//! stored one after another, each in walk order: a job lands on one contiguous range per group (a few
+//! hundred bytes each at the paper's size) and frames come back out one group at a time, by one
+//! front-to-back read of the group's records ([`Store::frames`]). `frame-major` (ETPF, whose jobs stay
+//! inside one frame, and stores of earlier versions) keeps frame, row, column order.
 //!
 //! A header update goes to the slot the current one is not in, so a write torn by a crash leaves the
 //! previous header intact. Data is flushed before the header that describes it. The header's scheduler
@@ -35,6 +38,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::fault::FaultModel;
 use crate::sched::{Method, SchedulerState};
+use crate::volume::Volume;
 
 pub const MAGIC: &[u8; 8] = b"GRIDLSTR";
 pub const VERSION: u32 = 1;
@@ -47,6 +51,7 @@ pub const DATA_OFFSET: u64 = 2 * SLOT as u64;
 fn advise(map: &MmapMut, layout: &Layout) {
     let _ = map.advise(match layout {
         Layout::FrameMajor => memmap2::Advice::Random,
+        Layout::Walk(w) if w.is_grouped() => memmap2::Advice::Random,
         Layout::Walk(_) => memmap2::Advice::Normal,
     });
 }
@@ -56,45 +61,77 @@ fn advise(map: &MmapMut, layout: &Layout) {
 pub enum Layout {
     /// Frame, then row, then column: the volume index is the record.
     FrameMajor,
-    /// The order of the volume's Sobol walk from position 0.
+    /// The order of the volume's Sobol walk from position 0 (`walk`), or that order within groups of
+    /// frames stored one after another (`walk-grouped-N`, N frames a group: a power of two).
     Walk(std::sync::Arc<crate::walk::WalkOrder>),
 }
 
 impl Layout {
     pub const FRAME_MAJOR: &'static str = "frame-major";
     pub const WALK: &'static str = "walk";
+    /// Prefix of the grouped walk layouts' names; the frames per group follow it.
+    pub const WALK_GROUPED: &'static str = "walk-grouped-";
 
     /// The layout named in a store's keys.
     fn of(keys: &RunKeys, path: &Path) -> Result<Layout, StoreError> {
-        match keys.layout.as_str() {
+        let invalid = |problem: String| StoreError::Invalid {
+            path: path.into(),
+            problem,
+        };
+        let volume = || {
+            crate::volume::Volume::new(keys.width, keys.height, keys.frames)
+                .map_err(|e| invalid(e.to_string()))
+        };
+        let name = keys.layout.as_str();
+        match name {
             Self::FRAME_MAJOR => Ok(Layout::FrameMajor),
-            Self::WALK => {
-                let v = crate::volume::Volume::new(keys.width, keys.height, keys.frames).map_err(
-                    |e| StoreError::Invalid {
-                        path: path.into(),
-                        problem: e.to_string(),
-                    },
-                )?;
+            Self::WALK => Ok(Layout::Walk(std::sync::Arc::new(
+                crate::walk::WalkOrder::new(&volume()?),
+            ))),
+            _ if name.starts_with(Self::WALK_GROUPED) => {
+                let v = volume()?;
+                let per: u32 = name[Self::WALK_GROUPED.len()..]
+                    .parse()
+                    .ok()
+                    .filter(|n: &u32| n.is_power_of_two() && *n < 1 << v.padded_bits()[2])
+                    .ok_or_else(|| {
+                        invalid(format!(
+                            "record layout {name:?}: the frames per group must be a power of two \
+                             below the padded frame count {}",
+                            1u32 << v.padded_bits()[2]
+                        ))
+                    })?;
                 Ok(Layout::Walk(std::sync::Arc::new(
-                    crate::walk::WalkOrder::new(&v),
+                    crate::walk::WalkOrder::grouped(&v, per),
                 )))
             }
-            other => Err(StoreError::Invalid {
-                path: path.into(),
-                problem: format!(
-                    "unknown record layout {other:?} (this build knows \"{}\" and \"{}\")",
-                    Self::FRAME_MAJOR,
-                    Self::WALK
-                ),
-            }),
+            other => Err(invalid(format!(
+                "unknown record layout {other:?} (this build knows \"{}\", \"{}\" and \"{}N\")",
+                Self::FRAME_MAJOR,
+                Self::WALK,
+                Self::WALK_GROUPED
+            ))),
         }
     }
 
-    /// The layout a run of `method` keeps its records in.
-    pub fn for_method(method: Method) -> &'static str {
+    /// The layout a run of `method` keeps a `width`×`height`×`frames` volume's records in: ETPF
+    /// frame-major; MQS in walk order, grouped by frames when the whole volume's decoded frames would
+    /// not fit the outputs' 64 MiB group budget (each group as many frames as do, a power of two: the outputs
+    /// then read the store one group at a time, front to back).
+    pub fn for_method(method: Method, width: u32, height: u32, frames: u32) -> String {
+        let frame_bytes = width as u64 * height as u64 * 16;
         match method {
-            Method::Mqs => Self::WALK,
-            Method::Etpf => Self::FRAME_MAJOR,
+            Method::Etpf => Self::FRAME_MAJOR.into(),
+            Method::Mqs if frame_bytes * frames as u64 <= FRAME_GROUP_BUDGET => Self::WALK.into(),
+            Method::Mqs => {
+                let fit = (FRAME_GROUP_BUDGET / frame_bytes.max(1)).max(1);
+                let per = 1u64 << (63 - fit.leading_zeros());
+                if per >= frames as u64 {
+                    Self::WALK.into()
+                } else {
+                    format!("{}{per}", Self::WALK_GROUPED)
+                }
+            }
         }
     }
 }
@@ -119,7 +156,7 @@ pub struct RunKeys {
     pub height: u32,
     pub frames: u32,
     pub first_frame: u32,
-    /// Record order: "walk" or "frame-major" (see [`Layout`]).
+    /// Record order: "walk", "walk-grouped-N" or "frame-major" (see [`Layout`]).
     pub layout: String,
     /// Identifies the scene and render settings (the master hashes them).
     pub scene_hash: u64,
@@ -380,6 +417,295 @@ pub struct Store {
     /// see [`Store::recycle_pages`].
     written: Option<(u64, u64)>,
     written_before: Option<(u64, u64)>,
+    /// A grouped walk-order store's write windows (see [`Windows`]).
+    windows: Option<Windows>,
+}
+
+impl Drop for Store {
+    /// Results still in write windows reach the file (an unwinding master keeps them; a killed one
+    /// loses at most one window per group since its last write-back, and the counters are recounted
+    /// from the records on reopening).
+    fn drop(&mut self) {
+        if let Err(e) = self.sync_windows() {
+            eprintln!("store: {e}");
+        }
+    }
+}
+
+/// Records a window holds: 80 KB, a whole number of pages (windows start on multiples of
+/// [`WINDOW_ALIGN`] records, 20 KB = 5 pages, so no two windows share a page).
+const WINDOW: usize = 4096;
+const WINDOW_ALIGN: u64 = 1024;
+/// How far behind its group's window a job's run may start and still be a straggler of the same
+/// front (records): more than a few hundred workers' runs in flight, less than a pass's jump.
+const STRAGGLER_SPAN: u64 = 1 << 17;
+
+/// The write windows of a grouped walk-order store: one per group of frames, over the records its
+/// job fronts are writing, read and written back with `pread`/`pwrite`.
+///
+/// Each MQS job writes one short run of records in every group (a few hundred bytes at the paper's
+/// size), so ~180 write fronts advance through the file at once. Through the mapping every page a
+/// front enters costs two faults and the kernel's per-page work: measured, 8–10 M results/s against
+/// 50 M for the one front of records in walk order (whose readahead brings large folios). A window is
+/// read once and written back once as 80 KB, whatever number of jobs pass through it.
+#[derive(Debug)]
+struct Windows {
+    /// First record of each group's window (`u64::MAX`: none).
+    first: Vec<u64>,
+    /// Records in each group's window (the store's last window may be short).
+    len: Vec<u32>,
+    dirty: Vec<bool>,
+    /// Whether any window is dirty (reads of the records must see them: [`Store::sync_windows`]).
+    any_dirty: bool,
+    /// The bytes each group wrote back since the last recycle, and in the interval before (the same
+    /// cycle as [`Store::recycle_pages`]).
+    written: Vec<Option<(u64, u64)>>,
+    written_before: Vec<Option<(u64, u64)>>,
+    /// Per group: no record from here on was ever written (a fresh store's group start, moved on by
+    /// each write; `u64::MAX` for a store that was opened, whose records are all read). A window there
+    /// starts as zeros instead of being read: on a fresh store's first pass, reading the file's
+    /// unwritten blocks only has the kernel zero pages.
+    untouched: Vec<u64>,
+    /// Each group's records: a window never reaches past them (two windows must never hold the same
+    /// record: the older copy would be written back over the newer).
+    bounds: Vec<(u64, u64)>,
+    /// groups × [`WINDOW`] records.
+    buf: Vec<Record>,
+    /// Records read and written in place ([`Windows::in_place`]), reused.
+    side: Vec<Record>,
+    /// The store's file opened again for the windows' reads and writes, marked random-access so that a
+    /// window's read does not trigger readahead (~180 interleaved fronts defeat it: measured, it zeroed
+    /// more than the windows read).
+    file: File,
+}
+
+impl Windows {
+    /// Windows of `path`'s groups; `fresh` for a store just created (all zeros), whose groups start at
+    /// the records `starts`.
+    fn new(path: &Path, bounds: Vec<(u64, u64)>, fresh: bool) -> Result<Windows, StoreError> {
+        let groups = bounds.len();
+        let file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(path)
+            .map_err(|e| Self::io(path, e))?;
+        #[cfg(target_os = "linux")]
+        {
+            use std::os::fd::AsRawFd;
+            // SAFETY: advice on our own open file.
+            unsafe { libc::posix_fadvise(file.as_raw_fd(), 0, 0, libc::POSIX_FADV_RANDOM) };
+        }
+        Ok(Windows {
+            first: vec![u64::MAX; groups],
+            len: vec![0; groups],
+            dirty: vec![false; groups],
+            any_dirty: false,
+            written: vec![None; groups],
+            written_before: vec![None; groups],
+            untouched: if fresh {
+                bounds.iter().map(|b| b.0).collect()
+            } else {
+                vec![u64::MAX; groups]
+            },
+            bounds,
+            buf: vec![Record::default(); groups * WINDOW],
+            side: Vec::new(),
+            file,
+        })
+    }
+
+    fn io(path: &Path, e: std::io::Error) -> StoreError {
+        StoreError::Io {
+            path: path.into(),
+            source: e,
+        }
+    }
+
+    /// Writes group `g`'s window back if dirty.
+    fn write_back(&mut self, path: &Path, g: usize) -> Result<(), StoreError> {
+        use std::os::unix::fs::FileExt;
+        if !self.dirty[g] {
+            return Ok(());
+        }
+        let (first, len) = (self.first[g], self.len[g] as u64);
+        let recs = &self.buf[g * WINDOW..g * WINDOW + len as usize];
+        let off = DATA_OFFSET + first * RECORD_SIZE;
+        self.file
+            .write_all_at(bytemuck::cast_slice(recs), off)
+            .map_err(|e| Self::io(path, e))?;
+        self.dirty[g] = false;
+        self.touch(g, first + len);
+        let end = off + len * RECORD_SIZE;
+        self.written[g] = Some(match self.written[g] {
+            Some((a, b)) => (a.min(off), b.max(end)),
+            None => (off, end),
+        });
+        Ok(())
+    }
+
+    /// Records of group `g` before `end` may have been written.
+    #[inline]
+    fn touch(&mut self, g: usize, end: u64) {
+        if self.untouched[g] != u64::MAX {
+            self.untouched[g] = self.untouched[g].max(end);
+        }
+    }
+
+    /// Makes group `g`'s window cover records `a .. b` (`b − a` ≤ what a window holds from `a`'s
+    /// aligned start), writing the old one back. What the old window shares with the new one is
+    /// copied over, what no write ever reached is zeros, only the rest is read.
+    fn cover(&mut self, path: &Path, g: usize, a: u64, b: u64) -> Result<(), StoreError> {
+        use std::os::unix::fs::FileExt;
+        let (of, ol) = (self.first[g], self.len[g] as u64);
+        if of != u64::MAX && a >= of && b <= of + ol {
+            return Ok(());
+        }
+        // A window only moves on: a job that finished after later ones (a straggler: with 64 workers
+        // half the jobs are) writes behind it, through the mapping. Moving back for it and on again
+        // would read and write two windows per straggler and group (measured: as many moves back as
+        // on, 13 GB read in 40 s). A far jump back is a new pass's front: the window follows it.
+        if of != u64::MAX && a < of && of - a <= STRAGGLER_SPAN {
+            return Ok(());
+        }
+        self.write_back(path, g)?;
+        let (lo, hi) = self.bounds[g];
+        debug_assert!(lo <= a && b <= hi, "a front inside its group");
+        let first = (a / WINDOW_ALIGN * WINDOW_ALIGN).max(lo);
+        let len = (hi - first).min(WINDOW as u64);
+        debug_assert!(b <= first + len);
+        let slot = g * WINDOW;
+        // Records first .. kept are the old window's tail (a front moving on).
+        let kept = if of != u64::MAX && of <= first && first < of + ol {
+            let n = (of + ol).min(first + len) - first;
+            let from = slot + (first - of) as usize;
+            self.buf.copy_within(from..from + n as usize, slot);
+            first + n
+        } else {
+            first
+        };
+        let read_end = (first + len).min(self.untouched[g]).max(kept);
+        let buf = &mut self.buf[slot..slot + len as usize];
+        if read_end > kept {
+            let part = &mut buf[(kept - first) as usize..(read_end - first) as usize];
+            self.file
+                .read_exact_at(
+                    bytemuck::cast_slice_mut(part),
+                    DATA_OFFSET + kept * RECORD_SIZE,
+                )
+                .map_err(|e| Self::io(path, e))?;
+        }
+        buf[(read_end - first) as usize..].fill(Record::default());
+        self.first[g] = first;
+        self.len[g] = len as u32;
+        // The front will want the next window soon: have the kernel read it now, so that its read is
+        // a copy from the page cache rather than a wait on the disk (no readahead does it here).
+        let (next, next_end) = (
+            first + len,
+            (first + len + WINDOW as u64).min(hi).min(self.untouched[g]),
+        );
+        #[cfg(target_os = "linux")]
+        if next_end > next {
+            use std::os::fd::AsRawFd;
+            // SAFETY: advice on our own open file's range; it waits for nothing.
+            unsafe {
+                libc::posix_fadvise(
+                    self.file.as_raw_fd(),
+                    (DATA_OFFSET + next * RECORD_SIZE) as libc::off_t,
+                    ((next_end - next) * RECORD_SIZE) as libc::off_t,
+                    libc::POSIX_FADV_WILLNEED,
+                )
+            };
+        }
+        Ok(())
+    }
+
+    /// After a budget's worth of writes (as [`Store::recycle_pages`]): starts writing back what the
+    /// windows wrote since the last call, and drops from the page cache what they wrote before that
+    /// (on disk by now).
+    fn recycle(&mut self) {
+        #[cfg(target_os = "linux")]
+        {
+            use std::os::fd::AsRawFd;
+            let fd = self.file.as_raw_fd();
+            for g in 0..self.first.len() {
+                // Stragglers still write up to STRAGGLER_SPAN behind the window, through the
+                // mapping: their pages stay cached (dropped, each would be a wait on the disk).
+                let floor = match self.first[g] {
+                    u64::MAX => u64::MAX,
+                    f => DATA_OFFSET + f.saturating_sub(STRAGGLER_SPAN) * RECORD_SIZE,
+                };
+                let mut keep = None;
+                // SAFETY: advice and write-back start on our own open file's ranges; neither waits,
+                // and dirty pages are never dropped.
+                unsafe {
+                    if let Some((a, b)) = self.written_before[g].take()
+                        && b - a <= RESIDENT_BUDGET
+                    {
+                        let end = b.min(floor);
+                        if end > a {
+                            libc::posix_fadvise(
+                                fd,
+                                a as libc::off_t,
+                                (end - a) as libc::off_t,
+                                libc::POSIX_FADV_DONTNEED,
+                            );
+                        }
+                        if b > end {
+                            keep = Some((end.max(a), b));
+                        }
+                    }
+                    if let Some((a, b)) = self.written[g].take() {
+                        libc::sync_file_range(
+                            fd,
+                            a as libc::off_t,
+                            (b - a) as libc::off_t,
+                            libc::SYNC_FILE_RANGE_WRITE,
+                        );
+                        keep = Some(match keep {
+                            Some((c, d)) => (a.min(c), b.max(d)),
+                            None => (a, b),
+                        });
+                    }
+                }
+                self.written_before[g] = keep;
+            }
+        }
+    }
+
+    /// Records `first .. first + ks.len()`, outside any window: read, `add(record, ks[j])` to each,
+    /// written back.
+    fn in_place(
+        &mut self,
+        path: &Path,
+        first: u64,
+        ks: &[u32],
+        mut add: impl FnMut(&mut Record, usize),
+    ) -> Result<(), StoreError> {
+        use std::os::unix::fs::FileExt;
+        let off = DATA_OFFSET + first * RECORD_SIZE;
+        self.side.clear();
+        self.side.resize(ks.len(), Record::default());
+        self.file
+            .read_exact_at(bytemuck::cast_slice_mut(&mut self.side), off)
+            .map_err(|e| Self::io(path, e))?;
+        for (r, &k) in self.side.iter_mut().zip(ks) {
+            add(r, k as usize);
+        }
+        self.file
+            .write_all_at(bytemuck::cast_slice(&self.side), off)
+            .map_err(|e| Self::io(path, e))
+    }
+
+    /// Writes every dirty window back (they stay loaded).
+    fn sync(&mut self, path: &Path) -> Result<(), StoreError> {
+        if self.any_dirty {
+            for g in 0..self.first.len() {
+                self.write_back(path, g)?;
+            }
+            self.any_dirty = false;
+        }
+        Ok(())
+    }
 }
 
 impl Store {
@@ -473,7 +799,9 @@ impl Store {
             layout,
             written: None,
             written_before: None,
+            windows: None,
         };
+        store.windows = store.new_windows(true)?;
         store.write_header()?;
         Ok(store)
     }
@@ -544,11 +872,13 @@ impl Store {
             layout,
             written: None,
             written_before: None,
+            windows: None,
         };
+        store.windows = store.new_windows(false)?;
         if !store.header.state.clean {
             // Records may be ahead of the last header: count what they hold.
             let mut total = 0u64;
-            store.scan(|_, r| total += r.count as u64);
+            store.scan(|_, r| total += r.count as u64)?;
             store.header.state.samples_accepted = total;
         }
         Ok(store)
@@ -583,8 +913,48 @@ impl Store {
         self.pixels
     }
 
-    /// The records in the store's layout order (see [`Store::record_of`]).
+    /// Reads of the records must come after the windows' write-back: a read before it would miss
+    /// results silently, so it is a bug that stops here instead.
+    fn assert_synced(&self) {
+        assert!(
+            self.windows.as_ref().is_none_or(|w| !w.any_dirty),
+            "records of {} read with results still in its write windows (sync_windows first)",
+            self.path.display()
+        );
+    }
+
+    fn new_windows(&self, fresh: bool) -> Result<Option<Windows>, StoreError> {
+        let k = &self.header.keys;
+        match &self.layout {
+            Layout::Walk(w) if w.is_grouped() => {
+                let padded = Volume::new(k.width, k.height, k.frames)
+                    .map_or(1, |v| 1u32 << v.padded_bits()[2]);
+                let groups = (padded / w.frames_per_group()).max(1);
+                let bounds = (0..groups)
+                    .map(|g| {
+                        let r = w.group_records(g);
+                        (r.start, r.end)
+                    })
+                    .collect();
+                Windows::new(&self.path, bounds, fresh).map(Some)
+            }
+            _ => Ok(None),
+        }
+    }
+
+    /// Writes a grouped store's write windows back into the file, so that reads of the records see
+    /// every result applied (flushes do this; so must any read of the records between flushes).
+    pub fn sync_windows(&mut self) -> Result<(), StoreError> {
+        match &mut self.windows {
+            Some(w) => w.sync(&self.path),
+            None => Ok(()),
+        }
+    }
+
+    /// The records in the store's layout order (see [`Store::record_of`]). A grouped store's windows
+    /// must have been written back ([`Store::sync_windows`], or any flush).
     pub fn records(&self) -> &[Record] {
+        self.assert_synced();
         bytemuck::cast_slice(&self.map[DATA_OFFSET as usize..])
     }
 
@@ -609,14 +979,14 @@ impl Store {
         &self.header.keys.layout
     }
 
-    /// Reads every record once, front to back, releasing mapped pages as it goes so a scan of a store
-    /// larger than memory keeps the process small: `each(record index, record)`.
-    fn scan(&self, mut each: impl FnMut(u64, &Record)) {
-        let mut behind = ReleaseBehind::new(self);
-        for (i, r) in self.records().iter().enumerate() {
-            behind.at(i as u64);
-            each(i as u64, r);
+    /// Reads every record once, front to back, with large reads beside the mapping, so a scan of a
+    /// store larger than memory keeps the process small: `each(record index, record)`.
+    fn scan(&self, mut each: impl FnMut(u64, &Record)) -> Result<(), StoreError> {
+        let mut reader = RecordReader::new(self);
+        for i in 0..self.pixels {
+            each(i, reader.get(i)?);
         }
+        Ok(())
     }
 
     /// Whether the records are larger than the resident budget (so pages must be given back).
@@ -645,13 +1015,20 @@ impl Store {
     }
 
     /// Samples per frame, read sequentially whatever the layout.
-    pub fn frame_samples(&self) -> Vec<u64> {
+    pub fn frame_samples(&self) -> Result<Vec<u64>, StoreError> {
+        self.assert_synced();
         let k = &self.header.keys;
         let mut out = vec![0u64; k.frames as usize];
         match &self.layout {
+            Layout::Walk(w) if w.is_grouped() => {
+                let mut reader = RecordReader::new(self);
+                for g in 0..k.frames.div_ceil(w.frames_per_group()) {
+                    reader.group(w, g, |_, v, r| out[v.frame as usize] += r.count as u64)?;
+                }
+            }
             Layout::FrameMajor => {
                 let n = k.width as u64 * k.height as u64;
-                self.scan(|i, r| out[(i / n) as usize] += r.count as u64);
+                self.scan(|i, r| out[(i / n) as usize] += r.count as u64)?;
             }
             Layout::Walk(w) => {
                 let recs = self.records();
@@ -662,11 +1039,7 @@ impl Store {
                 });
             }
         }
-        out
-    }
-
-    fn records_mut(&mut self) -> &mut [Record] {
-        bytemuck::cast_slice_mut(&mut self.map[DATA_OFFSET as usize..])
+        Ok(out)
     }
 
     /// Adds a batch of results. Every index is checked first, so a bad batch changes nothing.
@@ -713,6 +1086,9 @@ impl Store {
         let Layout::Walk(w) = &self.layout else {
             return false;
         };
+        if w.is_grouped() {
+            return false;
+        }
         let (Some(&a), Some(&z)) = (pixels.first(), pixels.last()) else {
             return false;
         };
@@ -747,7 +1123,7 @@ impl Store {
         }
         let walk = self.walk_order();
         let mut written = self.written;
-        let recs = self.records_mut();
+        let recs: &mut [Record] = bytemuck::cast_slice_mut(&mut self.map[DATA_OFFSET as usize..]);
         match (walk, first_record) {
             (None, _) => {
                 // Results are scattered over the volume: one cache miss per pixel. Prefetching a few
@@ -784,6 +1160,69 @@ impl Store {
                     accumulate(r, sum(head + j), count(head + j));
                 }
             }
+            // Grouped records: a job is one run per group, written into that group's window (see
+            // [`Windows`]), one group after another. A record no window holds (a straggler's, a run
+            // longer than a window, a batch that is not a job) goes through the mapping; one a window
+            // holds, never.
+            (Some(w), None) if w.is_grouped() => {
+                let win = self.windows.as_mut().expect("a grouped store has windows");
+                let path = &self.path;
+                let mut failed = None;
+                w.ranks_in_groups(
+                    pixels,
+                    |_, _, _| unreachable!("grouped records come by group"),
+                    |g, r0, ks| {
+                        if failed.is_some() {
+                            return;
+                        }
+                        let (g, n) = (g as usize, ks.len() as u64);
+                        if n <= WINDOW as u64 - WINDOW_ALIGN
+                            && let Err(e) = win.cover(path, g, r0, r0 + n)
+                        {
+                            failed = Some(e);
+                            return;
+                        }
+                        // The part of the run the window holds, if any: ks[lo..hi].
+                        let (f, l) = (win.first[g], win.len[g] as u64);
+                        let (lo, hi) = if f == u64::MAX {
+                            (0, 0)
+                        } else {
+                            let lo = f.clamp(r0, r0 + n) - r0;
+                            (lo, (f + l).clamp(r0, r0 + n) - r0)
+                        };
+                        for (j, &k) in ks.iter().enumerate().take(hi as usize).skip(lo as usize) {
+                            let i = g * WINDOW + (r0 + j as u64 - f) as usize;
+                            accumulate(&mut win.buf[i], sum(k as usize), count(k as usize));
+                        }
+                        if hi > lo {
+                            win.dirty[g] = true;
+                            win.any_dirty = true;
+                        }
+                        // The rest (a straggler's run behind the window, a run too long for it)
+                        // is read, added to and written back in place: through the mapping, each
+                        // of its pages would cost two faults and stay resident.
+                        for (a, b) in [(0, lo), (hi, n)] {
+                            if b > a
+                                && let Err(e) = win.in_place(
+                                    path,
+                                    r0 + a,
+                                    &ks[a as usize..b as usize],
+                                    |r, k| accumulate(r, sum(k), count(k)),
+                                )
+                            {
+                                failed = Some(e);
+                                return;
+                            }
+                        }
+                        if lo > 0 || hi < n {
+                            win.touch(g, r0 + n);
+                        }
+                    },
+                );
+                if let Some(e) = failed {
+                    return Err(e);
+                }
+            }
             // A job's pixels are consecutive in the walk: consecutive records, written front to back.
             (Some(w), None) => w.ranks(pixels, |k, rank, n| {
                 let run = &mut recs[rank as usize..rank as usize + n];
@@ -798,16 +1237,22 @@ impl Store {
     }
 
     /// Pages a batch of `n` results may dirty: one per result when results are scattered, their
-    /// bytes' worth (plus the ends of two runs) when they are consecutive records.
+    /// bytes' worth plus the ends of each run when they are runs of records (two runs in walk order,
+    /// one per group of frames grouped).
     pub fn pages_touched(&self, n: usize) -> usize {
         match &self.layout {
             Layout::FrameMajor => n,
-            Layout::Walk(_) => (n * RECORD_SIZE as usize).div_ceil(4096) + 2,
+            Layout::Walk(w) => {
+                let groups = self.header.keys.frames.div_ceil(w.frames_per_group()) as usize;
+                let runs = if w.is_grouped() { groups } else { 1 };
+                ((n * RECORD_SIZE as usize).div_ceil(4096) + 2 * runs).min(n)
+            }
         }
     }
 
     /// Writes the records to disk, then the header (to the other slot), then releases mapped pages.
     pub fn flush(&mut self) -> Result<(), StoreError> {
+        self.sync_windows()?;
         self.map.flush().map_err(Self::io(&self.path))?;
         self.write_header()?;
         self.release_pages();
@@ -849,6 +1294,9 @@ impl Store {
     /// dropped too early is read back from disk: no data can be lost, only time.
     pub fn recycle_pages(&mut self) {
         self.release_pages();
+        if let Some(w) = &mut self.windows {
+            w.recycle();
+        }
         #[cfg(target_os = "linux")]
         {
             use std::os::fd::AsRawFd;
@@ -892,6 +1340,7 @@ impl Store {
     /// they are read in record order and released behind, so the process stays small however large the
     /// store; for every frame at once use [`Store::frames`].
     pub fn snapshot(&self, frame: u32) -> FrameSnapshot {
+        self.assert_synced();
         let k = &self.header.keys;
         let n = (k.width * k.height) as usize;
         let start = frame as usize * n;
@@ -914,6 +1363,27 @@ impl Store {
                     put(i, r);
                 }
             }
+            Layout::Walk(w) if w.is_grouped() => {
+                // The frame's group is one range of records: read it front to back (through the
+                // mapping only if the file cannot be read, where a bad page faults either way).
+                let g = frame / w.frames_per_group();
+                let read = RecordReader::new(self).group(w, g, |_, v, r| {
+                    if v.frame == frame {
+                        put((v.y * k.width + v.x) as usize, r);
+                    }
+                });
+                if let Err(e) = read {
+                    eprintln!("store: {e}; reading frame {frame} through the mapping");
+                    w.for_each_in_group(g, |rank, v| {
+                        if v.frame == frame {
+                            put((v.y * k.width + v.x) as usize, &recs[rank as usize]);
+                        }
+                    });
+                    if self.budget_bound() {
+                        self.release_pages();
+                    }
+                }
+            }
             Layout::Walk(w) => {
                 let mut order: Vec<(u64, u32)> = (0..n)
                     .map(|i| (w.rank((start + i) as u64), i as u32))
@@ -934,11 +1404,12 @@ impl Store {
 
     /// About how long [`Store::frames`] takes to read every frame back, from figures measured on a
     /// 2-core machine (`bench store --read-frames`): frame-major 14 ns a pixel, walk order transposed
-    /// in memory 85 ns, bucketed through files 104 ns (59 s for 1024×768×720, 40 of them bucketing);
-    /// with a margin.
+    /// in memory 85 ns, bucketed through files 104 ns (59 s for 1024×768×720, 40 of them bucketing),
+    /// grouped 50 ns (28 s for 1024×768×720 written all over, from disk); with a margin.
     pub fn read_back_seconds(&self) -> f64 {
         let per_pixel = match &self.layout {
             Layout::FrameMajor => 20e-9,
+            Layout::Walk(w) if w.is_grouped() => GROUPED_READ_S,
             Layout::Walk(_) if self.pixels * 16 <= FRAME_GROUP_BUDGET => 120e-9,
             Layout::Walk(_) => 160e-9,
         };
@@ -960,6 +1431,103 @@ impl Store {
 /// Bytes of records the process may keep mapped; beyond it, pages are given back as they are used.
 const RESIDENT_BUDGET: u64 = 128 << 20;
 
+/// Records read front to back with large `pread`s into one reused buffer rather than through the
+/// mapping: nothing of the store gets mapped, and the kernel's readahead follows the one sequential
+/// reader (a grouped store's mapping is marked random-access for its write fronts' sake).
+struct RecordReader<'a> {
+    store: &'a Store,
+    buf: Vec<Record>,
+    /// Records `start .. start + buf.len()` are in `buf`.
+    start: u64,
+    /// Records from here to `zero_end` were never written (a fresh store's group beyond its fronts):
+    /// they are zeros, not read.
+    zero_from: u64,
+    zero_end: u64,
+}
+
+static ZERO_RECORD: Record = Record {
+    sum: [0.0; 3],
+    count: 0,
+    lum_sq: 0.0,
+};
+
+impl<'a> RecordReader<'a> {
+    /// Records per read: 5 MB.
+    const PIECE: u64 = 1 << 18;
+
+    fn new(store: &'a Store) -> Self {
+        RecordReader {
+            store,
+            buf: Vec::new(),
+            start: 0,
+            zero_from: u64::MAX,
+            zero_end: u64::MAX,
+        }
+    }
+
+    /// Record `rank` (reads are fastest in increasing order).
+    #[inline]
+    fn get(&mut self, rank: u64) -> Result<&Record, StoreError> {
+        if rank < self.start || rank >= self.start + self.buf.len() as u64 {
+            use std::os::unix::fs::FileExt;
+            if rank >= self.zero_from && rank < self.zero_end {
+                return Ok(&ZERO_RECORD);
+            }
+            let n = Self::PIECE
+                .min(self.store.pixels - rank)
+                .min(if rank < self.zero_from {
+                    self.zero_from - rank
+                } else {
+                    u64::MAX
+                }) as usize;
+            self.buf.resize(n, Record::default());
+            self.store
+                .file
+                .read_exact_at(
+                    bytemuck::cast_slice_mut(&mut self.buf),
+                    DATA_OFFSET + rank * RECORD_SIZE,
+                )
+                .map_err(Store::io(&self.store.path))?;
+            self.start = rank;
+        }
+        Ok(&self.buf[(rank - self.start) as usize])
+    }
+
+    /// Each record of group `g` of a grouped store in order: `each(rank, voxel, record)`.
+    fn group(
+        &mut self,
+        w: &crate::walk::WalkOrder,
+        g: u32,
+        mut each: impl FnMut(u64, crate::volume::Voxel, &Record),
+    ) -> Result<(), StoreError> {
+        self.zeros_of(w, g);
+        let mut failed = None;
+        w.for_each_in_group(g, |rank, v| {
+            if failed.is_none() {
+                match self.get(rank) {
+                    Ok(r) => each(rank, v, r),
+                    Err(e) => failed = Some(e),
+                }
+            }
+        });
+        failed.map_or(Ok(()), Err)
+    }
+
+    /// Where group `g`'s never-written records start (see [`Windows::untouched`]).
+    fn zeros_of(&mut self, w: &crate::walk::WalkOrder, g: u32) {
+        let end = w.group_records(g).end;
+        match self
+            .store
+            .windows
+            .as_ref()
+            .map(|win| win.untouched[g as usize])
+        {
+            Some(from) if from < end => (self.zero_from, self.zero_end) = (from, end),
+            _ => (self.zero_from, self.zero_end) = (u64::MAX, u64::MAX),
+        }
+    }
+}
+
 /// Gives back the mapped pages of records a front-to-back read has passed, a chunk at a time, when the
 /// store is larger than the resident budget (reads of a smaller one keep their pages).
 struct ReleaseBehind<'a> {
@@ -972,7 +1540,15 @@ impl<'a> ReleaseBehind<'a> {
     const CHUNK: u64 = 1 << 22;
 
     fn new(store: &'a Store) -> Self {
-        ReleaseBehind { store, released: 0 }
+        Self::from(store, 0)
+    }
+
+    /// For a read that starts at record `rank`.
+    fn from(store: &'a Store, rank: u64) -> Self {
+        ReleaseBehind {
+            store,
+            released: rank / Self::CHUNK * Self::CHUNK,
+        }
     }
 
     /// The read has reached record `rank` (ranks never decrease).
@@ -990,21 +1566,29 @@ impl<'a> ReleaseBehind<'a> {
 /// Bytes of decoded frames [`Frames`] holds at once (mean RGB and spp, 16 bytes a pixel).
 const FRAME_GROUP_BUDGET: u64 = 64 << 20;
 
+/// Seconds a pixel to read a grouped walk-order store back (see [`Store::read_back_seconds`]).
+const GROUPED_READ_S: f64 = 60e-9;
+
 /// Bytes a pixel takes in a transpose bucket: its index in the group (u32), RGB sum, count.
 const BUCKET_ENTRY: usize = 20;
 
 /// Frames of a store in order 0, 1, …: [`Frames::take`].
 ///
-/// Frame-major stores are read frame by frame. A walk-order store is transposed: when all frames fit
-/// the group budget, one sequential walk fills them in memory; otherwise one sequential read of the
-/// records buckets them by frame group into temporary files beside the store (a store's size of disk,
-/// released as each group is read back), and each group is then read back whole. Without the disk for
-/// that, frames are read one by one ([`Store::snapshot`]): slower, never wrong.
+/// Frame-major stores are read frame by frame. A grouped walk-order store (what MQS runs too large
+/// for one group keep) is read a group of frames at a time, each group one front-to-back read of its
+/// own range of records. A walk-order store in one group is transposed: when all frames fit the group
+/// budget, one sequential walk fills them in memory; otherwise (a store of an older build, or a budget
+/// a test forces) one sequential read of the records buckets them by frame group into temporary files
+/// beside the store (a store's size of disk, released as each group is read back), and each group is
+/// then read back whole. Without the disk for that, frames are read one by one
+/// ([`Store::snapshot`]): slower, never wrong.
 #[derive(Debug)]
 pub struct Frames<'a> {
     store: &'a Store,
     /// Frames per group (walk order only).
     group: u32,
+    /// The groups are the store's own (a grouped walk layout): each is read from its range of records.
+    own_groups: bool,
     /// The group currently decoded in `px`: its first frame and its number of frames.
     current: Option<(u32, u32)>,
     buckets: Option<Buckets>,
@@ -1012,6 +1596,8 @@ pub struct Frames<'a> {
     /// every 4 KiB.
     px: Vec<[u32; 4]>,
     bytes: Vec<u8>,
+    /// The reader's buffer of records (grouped stores), reused.
+    records: Vec<Record>,
 }
 
 #[derive(Debug)]
@@ -1037,18 +1623,30 @@ fn free_bytes(dir: &Path) -> Option<u64> {
 
 impl<'a> Frames<'a> {
     fn new(store: &'a Store, budget: u64) -> Result<Frames<'a>, StoreError> {
+        store.assert_synced();
         let k = &store.header.keys;
         let frame_bytes = k.width as u64 * k.height as u64 * 16;
         let group = (budget / frame_bytes).clamp(1, k.frames as u64) as u32;
+        let own = match &store.layout {
+            Layout::Walk(w)
+                if w.is_grouped() && w.frames_per_group() as u64 * frame_bytes <= budget =>
+            {
+                Some(w.frames_per_group())
+            }
+            _ => None,
+        };
         let mut frames = Frames {
             store,
-            group,
+            group: own.unwrap_or(group),
+            own_groups: own.is_some(),
             current: None,
             buckets: None,
             px: Vec::new(),
             bytes: Vec::new(),
+            records: Vec::new(),
         };
         if let Layout::Walk(_) = store.layout
+            && own.is_none()
             && group < k.frames
         {
             let dir = store
@@ -1156,6 +1754,41 @@ impl<'a> Frames<'a> {
                 ]
             };
             match &self.buckets {
+                None if self.own_groups => {
+                    // The group's records, front to back.
+                    let Layout::Walk(w) = &store.layout else {
+                        unreachable!()
+                    };
+                    let g = first / self.group;
+                    let mut reader = RecordReader::new(store);
+                    std::mem::swap(&mut reader.buf, &mut self.records);
+                    reader.zeros_of(w, g);
+                    let base = first as u64 * frame_pixels as u64;
+                    let mut failed = None;
+                    // Each pixel lands somewhere in the group's frames (tens of MB): fetch ahead.
+                    w.blocks_in_group(g, |rank, pixels| {
+                        if failed.is_some() {
+                            return;
+                        }
+                        const AHEAD: usize = 16;
+                        for (j, &i) in pixels.iter().enumerate() {
+                            if let Some(&a) = pixels.get(j + AHEAD) {
+                                prefetch(&px[(a - base) as usize]);
+                            }
+                            match reader.get(rank + j as u64) {
+                                Ok(r) => px[(i - base) as usize] = cell(r.sum, r.count),
+                                Err(e) => {
+                                    failed = Some(e);
+                                    return;
+                                }
+                            }
+                        }
+                    });
+                    self.records = reader.buf;
+                    if let Some(e) = failed {
+                        return Err(e);
+                    }
+                }
                 None => {
                     // Everything fits: one walk over the records.
                     let Layout::Walk(w) = &store.layout else {
@@ -1556,6 +2189,7 @@ fn consume(
                 touched += store.pages_touched(b.pixels.len());
             }
             Some(Command::Snapshot(f, reply)) => {
+                store.sync_windows()?;
                 let _ = reply.send(store.snapshot(f));
             }
             Some(Command::State(f, reply)) => {

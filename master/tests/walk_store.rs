@@ -96,11 +96,34 @@ fn assert_same(a: &FrameSnapshot, b: &FrameSnapshot, what: &str) {
     assert_eq!(a.mean, b.mean, "{what}: mean");
 }
 
+/// Jobs larger than a grouped store's write windows (a deep GPU job): runs of thousands of records
+/// per group, one of them across the end of a pass's walk.
+fn big_jobs(v: &Volume) -> Vec<ResultBatch> {
+    let sizing = JobSizing {
+        min_pixels: 9000,
+        max_pixels: 9000,
+        initial_rate: 1e12,
+        ..JobSizing::default()
+    };
+    let mut mqs = Mqs::new(v.clone(), 1, 1e9, sizing, None);
+    let mut out = Vec::new();
+    // Past pass 0 (a whole pass) into pass 1, which starts mid-walk and wraps.
+    let mut taken = 0;
+    while taken < v.len() + v.len() / 2 {
+        let job = mqs.next_job(0, 0.0).unwrap();
+        taken += job.pixels.len() as u64;
+        out.push(batch(job.pixels, 500 + out.len() as u64, 1));
+    }
+    out
+}
+
 #[test]
 fn walk_order_holds_exactly_what_frame_major_holds() {
     let _alone = alone();
     let dir = tempfile::tempdir().unwrap();
-    let (w, h, f) = (24, 16, 10);
+    // Groups of 4 frames hold 10 560 records (three write windows each, the groups' bounds not on the
+    // windows' alignment).
+    let (w, h, f) = (60, 44, 10);
     let v = Volume::new(w, h, f).unwrap();
     let mut fm = Store::create(
         &dir.path().join("fm.store"),
@@ -108,56 +131,128 @@ fn walk_order_holds_exactly_what_frame_major_holds() {
         RunState::default(),
     )
     .unwrap();
-    let walk_path = dir.path().join("walk.store");
-    let mut walk =
-        Store::create(&walk_path, keys(w, h, f, Layout::WALK), RunState::default()).unwrap();
-    assert_eq!(walk.layout(), "walk");
-    for b in batches(&v) {
-        fm.apply(&b).unwrap();
-        walk.apply(&b).unwrap();
+    let all: Vec<ResultBatch> = batches(&v).into_iter().chain(big_jobs(&v)).collect();
+    for b in &all {
+        fm.apply(b).unwrap();
     }
-    assert!(matches!(
-        walk.apply(&batch(vec![3, v.len()], 0, 1)),
-        Err(StoreError::OutOfRange { .. })
-    ));
-    assert_eq!(fm.state().samples_accepted, walk.state().samples_accepted);
-    // Records are a permutation: the record of each pixel holds that pixel's sums.
-    for i in 0..v.len() {
-        assert_eq!(
-            walk.records()[walk.record_of(i) as usize],
-            fm.records()[i as usize],
-            "pixel {i}"
-        );
-    }
-    assert_eq!(walk.frame_samples(), fm.frame_samples());
-    for frame in 0..f {
-        assert_same(&walk.snapshot(frame), &fm.snapshot(frame), "snapshot");
-    }
-    // Frames in order: the one-walk transpose (all frames fit), and the bucketed one (one frame per
-    // group, through files beside the store that are gone afterwards).
-    for budget in [u64::MAX, 1, (w * h * 16 * 3) as u64] {
-        let mut frames = walk.frames_with_budget(budget).unwrap();
-        for frame in 0..f {
-            assert_same(
-                &frames.take(frame).unwrap(),
-                &fm.snapshot(frame),
-                &format!("frames(budget {budget}) frame {frame}"),
+    for layout in ["walk", "walk-grouped-4", "walk-grouped-1"] {
+        let walk_path = dir.path().join(format!("{layout}.store"));
+        let mut walk =
+            Store::create(&walk_path, keys(w, h, f, layout), RunState::default()).unwrap();
+        assert_eq!(walk.layout(), layout);
+        for b in &all {
+            walk.apply(b).unwrap();
+        }
+        assert!(matches!(
+            walk.apply(&batch(vec![3, v.len()], 0, 1)),
+            Err(StoreError::OutOfRange { .. })
+        ));
+        assert_eq!(fm.state().samples_accepted, walk.state().samples_accepted);
+        walk.sync_windows().unwrap();
+        // Records are a permutation: the record of each pixel holds that pixel's sums.
+        for i in 0..v.len() {
+            assert_eq!(
+                walk.records()[walk.record_of(i) as usize],
+                fm.records()[i as usize],
+                "{layout}: pixel {i}"
             );
         }
-        drop(frames);
-        let leftovers: Vec<_> = std::fs::read_dir(dir.path())
-            .unwrap()
-            .map(|e| e.unwrap().file_name().into_string().unwrap())
-            .filter(|n| n.contains("transpose"))
-            .collect();
-        assert!(leftovers.is_empty(), "transpose files left: {leftovers:?}");
+        assert_eq!(walk.frame_samples().unwrap(), fm.frame_samples().unwrap());
+        for frame in 0..f {
+            assert_same(&walk.snapshot(frame), &fm.snapshot(frame), "snapshot");
+        }
+        // Frames in order: the store's own groups, the one-walk transpose (all frames fit), and the
+        // bucketed one (one frame per group, through files beside the store that are gone
+        // afterwards).
+        for budget in [u64::MAX, 64 << 20, 1, (w * h * 16 * 3) as u64] {
+            let mut frames = walk.frames_with_budget(budget).unwrap();
+            for frame in 0..f {
+                assert_same(
+                    &frames.take(frame).unwrap(),
+                    &fm.snapshot(frame),
+                    &format!("{layout}: frames(budget {budget}) frame {frame}"),
+                );
+            }
+            drop(frames);
+            let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+                .unwrap()
+                .map(|e| e.unwrap().file_name().into_string().unwrap())
+                .filter(|n| n.contains("transpose"))
+                .collect();
+            assert!(leftovers.is_empty(), "transpose files left: {leftovers:?}");
+        }
+        // The layout is part of the store: reopened, the same records are found, and further
+        // results (now read into the windows from the file) add to them.
+        walk.close().unwrap();
+        let mut walk = Store::open(&walk_path).unwrap();
+        assert_eq!(walk.layout(), layout);
+        for frame in 0..f {
+            assert_same(&walk.snapshot(frame), &fm.snapshot(frame), "reopened");
+        }
+        for b in &all {
+            walk.apply(b).unwrap();
+        }
+        walk.flush().unwrap();
+        let mut twice = Store::create(
+            &dir.path().join(format!("{layout}-twice.store")),
+            keys(w, h, f, Layout::FRAME_MAJOR),
+            RunState::default(),
+        )
+        .unwrap();
+        for b in all.iter().chain(&all) {
+            twice.apply(b).unwrap();
+        }
+        for frame in 0..f {
+            assert_same(
+                &walk.snapshot(frame),
+                &twice.snapshot(frame),
+                "reopened, added to",
+            );
+        }
     }
-    // The layout is part of the store: reopened, the same records are found.
-    walk.close().unwrap();
-    let walk = Store::open(&walk_path).unwrap();
-    assert_eq!(walk.layout(), "walk");
-    for frame in 0..f {
-        assert_same(&walk.snapshot(frame), &fm.snapshot(frame), "reopened");
+}
+
+/// Reading a grouped store's records while results sit in its write windows is a bug that stops,
+/// not a silently stale frame.
+#[test]
+#[should_panic(expected = "still in its write windows")]
+fn a_grouped_store_is_not_read_past_its_windows() {
+    let dir = tempfile::tempdir().unwrap();
+    let v = Volume::new(64, 48, 10).unwrap();
+    let mut s = Store::create(
+        &dir.path().join("g.store"),
+        keys(64, 48, 10, "walk-grouped-4"),
+        RunState::default(),
+    )
+    .unwrap();
+    s.apply(&batches(&v)[0]).unwrap();
+    let _ = s.snapshot(0);
+}
+
+/// The layout an MQS run gets: walk order while the volume's frames fit one group of the outputs'
+/// budget, grouped by a power of two of frames beyond; ETPF frame-major.
+#[test]
+fn mqs_runs_get_a_grouped_store_when_their_frames_do_not_fit_one_group() {
+    assert_eq!(Layout::for_method(Method::Mqs, 320, 240, 48), "walk");
+    assert_eq!(
+        Layout::for_method(Method::Mqs, 1024, 768, 720),
+        "walk-grouped-4"
+    );
+    assert_eq!(
+        Layout::for_method(Method::Mqs, 1920, 1080, 240),
+        "walk-grouped-2"
+    );
+    assert_eq!(Layout::for_method(Method::Mqs, 1024, 768, 5), "walk");
+    assert_eq!(
+        Layout::for_method(Method::Etpf, 1024, 768, 720),
+        "frame-major"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    for bad in ["walk-grouped-3", "walk-grouped-16", "walk-grouped-x"] {
+        let p = dir.path().join("bad.store");
+        let e = Store::create(&p, keys(64, 48, 10, bad), RunState::default()).unwrap_err();
+        assert!(e.to_string().contains("power of two"), "{bad}: {e}");
+        assert!(!p.exists());
     }
 }
 
@@ -165,20 +260,26 @@ fn walk_order_holds_exactly_what_frame_major_holds() {
 fn a_crashed_walk_store_is_recounted() {
     let _alone = alone();
     let dir = tempfile::tempdir().unwrap();
-    let p = dir.path().join("run.store");
-    let v = Volume::new(17, 13, 5).unwrap();
-    let mut s = Store::create(&p, keys(17, 13, 5, Layout::WALK), RunState::default()).unwrap();
-    s.flush().unwrap();
-    let mut total = 0;
-    for b in batches(&v) {
-        total += b.samples();
-        s.apply(&b).unwrap();
+    for layout in [Layout::WALK, "walk-grouped-2"] {
+        let p = dir.path().join(format!("{layout}.store"));
+        let v = Volume::new(17, 13, 5).unwrap();
+        let mut s = Store::create(&p, keys(17, 13, 5, layout), RunState::default()).unwrap();
+        s.flush().unwrap();
+        let mut total = 0;
+        for b in batches(&v) {
+            total += b.samples();
+            s.apply(&b).unwrap();
+        }
+        // Dropped without close: the header still says 0 samples.
+        drop(s);
+        let s = Store::open(&p).unwrap();
+        assert_eq!(s.state().samples_accepted, total, "{layout}");
+        assert_eq!(
+            s.frame_samples().unwrap().iter().sum::<u64>(),
+            total,
+            "{layout}"
+        );
     }
-    // Dropped without close: the header still says 0 samples.
-    drop(s);
-    let s = Store::open(&p).unwrap();
-    assert_eq!(s.state().samples_accepted, total);
-    assert_eq!(s.frame_samples().iter().sum::<u64>(), total);
 }
 
 #[test]

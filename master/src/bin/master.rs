@@ -174,8 +174,10 @@ struct StoreBench {
     /// Folder for the (sparse) store file; default: the system temp folder.
     #[arg(long)]
     dir: Option<PathBuf>,
-    /// Record order: `walk` (what MQS runs use) or `frame-major` (ETPF's, and the old one).
-    #[arg(long, default_value = "walk")]
+    /// Record order: `mqs` (what an MQS run of this size uses: `walk`, or `walk-grouped-N` when the
+    /// volume's frames do not fit one group), or a layout by name: `walk`, `walk-grouped-N` (N frames
+    /// a group, a power of two), `frame-major` (ETPF's, and the old one).
+    #[arg(long, default_value = "mqs")]
     layout: String,
     /// Afterwards, read every frame back as the outputs do and time it (`frames_read_s`).
     #[arg(long)]
@@ -200,6 +202,11 @@ fn bench_store(b: StoreBench) -> Result<()> {
         peek,
     } = b;
     let volume = Volume::new(width, height, frames)?;
+    let layout = if layout == "mqs" {
+        gridlight_master::store::Layout::for_method(Method::Mqs, width, height, frames)
+    } else {
+        layout
+    };
     // The store gets one core of its own: the last. The synthetic producer (what network threads do
     // in a master) runs on the others where there are others.
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -280,7 +287,7 @@ fn bench_store(b: StoreBench) -> Result<()> {
         if pixels.is_empty() {
             continue;
         }
-        let first_record = order.as_ref().map(|_| record);
+        let first_record = order.as_ref().filter(|o| !o.is_grouped()).map(|_| record);
         record = (record + pixels.len() as u64) % volume.len();
         applied += pixels.len() as u64;
         let n = pixels.len();

@@ -629,7 +629,7 @@ impl Server {
         let frame_pixels = k.width as u64 * k.height as u64;
         // A new store is empty: scanning it (gigabytes for a long animation) would only find zeros.
         let frame_samples: Vec<u64> = if cfg.resume {
-            store.frame_samples()
+            store.frame_samples()?
         } else {
             vec![0; k.frames as usize]
         };

@@ -462,7 +462,12 @@ impl RunSpec {
             height: self.height,
             frames: self.frames.len() as u32,
             first_frame: self.frames.start,
-            layout: crate::store::Layout::for_method(self.method).into(),
+            layout: crate::store::Layout::for_method(
+                self.method,
+                self.width,
+                self.height,
+                self.frames.len() as u32,
+            ),
             scene_hash: fnv1a(hashed.to_string().as_bytes()),
             method: self.method,
             faults: self.faults,
