@@ -432,9 +432,9 @@ impl Drop for Store {
     }
 }
 
-/// Records a window holds: 80 KB, a whole number of pages (windows start on multiples of
+/// Records a window holds: 160 KB, a whole number of pages (windows start on multiples of
 /// [`WINDOW_ALIGN`] records, 20 KB = 5 pages, so no two windows share a page).
-const WINDOW: usize = 4096;
+const WINDOW: usize = 8192;
 const WINDOW_ALIGN: u64 = 1024;
 /// How far behind its group's window a job's run may start and still be a straggler of the same
 /// front (records): more than a few hundred workers' runs in flight, less than a pass's jump.
