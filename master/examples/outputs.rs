@@ -4,8 +4,12 @@
 //!     cargo run --release -p gridlight-master --example outputs -- [WIDTH HEIGHT]
 //!
 //! The frame is synthetic noise over a gradient, fully sampled (the usual case at scale): a noisy
-//! frame is what a deadline leaves, and noise is what makes encoders slow.
+//! frame is what a deadline leaves, and noise is what makes encoders slow. Reconstruction is also
+//! timed on a sparse frame (a quarter of the pixels sampled: a paper-sized run on a small grid), with
+//! the search as it was written before (a queue of indices, a division and bounds checks per
+//! neighbour) as the peer.
 
+use std::collections::VecDeque;
 use std::time::Instant;
 
 use gridlight_master::output::{tonemap, write_frame, write_png};
@@ -23,6 +27,43 @@ fn best_ms(n: usize, mut f: impl FnMut()) -> f64 {
             t.elapsed().as_secs_f64() * 1e3
         })
         .fold(f64::INFINITY, f64::min)
+}
+
+/// The in-frame search before it ran on a padded copy (the peer; same seeds, same order, same
+/// result).
+fn nearest_before(cur: &FrameSnapshot) -> Vec<[f32; 3]> {
+    let (w, h) = (cur.width as usize, cur.height as usize);
+    let mut rgb = cur.mean.clone();
+    let mut known: Vec<bool> = cur.spp.iter().map(|&s| s > 0).collect();
+    let mut seed = vec![false; w * h];
+    for i in (0..w * h).filter(|&i| !known[i]) {
+        let (x, y) = (i % w, i / w);
+        for ny in y.saturating_sub(1)..(y + 2).min(h) {
+            for nx in x.saturating_sub(1)..(x + 2).min(w) {
+                let j = ny * w + nx;
+                seed[j] |= known[j];
+            }
+        }
+    }
+    let mut queue: VecDeque<usize> = (0..w * h).filter(|&i| seed[i]).collect();
+    while let Some(i) = queue.pop_front() {
+        let (x, y) = ((i % w) as i64, (i / w) as i64);
+        for dy in -1..=1i64 {
+            for dx in -1..=1i64 {
+                let (nx, ny) = (x + dx, y + dy);
+                if (dx, dy) == (0, 0) || nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                    continue;
+                }
+                let j = ny as usize * w + nx as usize;
+                if !known[j] {
+                    known[j] = true;
+                    rgb[j] = rgb[i];
+                    queue.push_back(j);
+                }
+            }
+        }
+    }
+    rgb
 }
 
 fn main() {
@@ -66,6 +107,28 @@ fn main() {
         ))
     });
     let rec = rec.unwrap();
+    let mut sparse = frame(&mut rnd);
+    for c in sparse.spp.iter_mut() {
+        if rnd() >= 0.25 {
+            *c = 0;
+        }
+    }
+    for (m, &c) in sparse.mean.iter_mut().zip(&sparse.spp) {
+        if c == 0 {
+            *m = [0.0; 3];
+        }
+    }
+    let mut got = None;
+    let sparse_ms = best_ms(reps, || {
+        got = Some(reconstruct(&sparse, None, None, Reconstruction::Nearest))
+    });
+    let mut before = Vec::new();
+    let sparse_before_ms = best_ms(reps, || before = nearest_before(&sparse));
+    assert_eq!(
+        got.unwrap().rgb,
+        before,
+        "the same reconstruction as before"
+    );
     let mut rgb8 = Vec::new();
     let tonemap_ms = best_ms(reps, || {
         rgb8 = rec.rgb.iter().flat_map(|p| p.map(tonemap)).collect();
@@ -94,6 +157,9 @@ fn main() {
         serde_json::json!({
             "width": w, "height": h,
             "reconstruct_ms": recon_ms,
+            "reconstruct_sparse_ms": sparse_ms,
+            "reconstruct_sparse_before_ms": sparse_before_ms,
+            "reconstruct_sparse_speedup": sparse_before_ms / sparse_ms,
             "tonemap_ms": tonemap_ms,
             "png_default_ms": png_default_ms, "png_default_bytes": png_default_bytes,
             "png_fast_ms": png_fast_ms, "png_fast_bytes": png_fast_bytes,

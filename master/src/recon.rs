@@ -1,8 +1,6 @@
 //! Filling pixels that received no sample: nearest neighbour within the frame (the paper), or a
 //! spatio-temporal variant that first borrows the same pixel from the neighbouring frames.
 
-use std::collections::VecDeque;
-
 use crate::store::FrameSnapshot;
 
 #[derive(
@@ -86,45 +84,52 @@ pub fn reconstruct(
     // whose wave reaches it. Only known pixels beside an unknown one can start a wave; the others
     // would leave the queue having reached nobody, so leaving them out changes no result (the seeds
     // keep their order) — and a frame sampled everywhere, the usual case at scale, needs no search.
-    let mut seed = vec![false; w * h];
-    let mut any_unknown = false;
-    for i in (0..w * h).filter(|&i| !known[i]) {
-        any_unknown = true;
-        let (x, y) = (i % w, i / w);
-        for ny in y.saturating_sub(1)..(y + 2).min(h) {
-            for nx in x.saturating_sub(1)..(x + 2).min(w) {
-                let j = ny * w + nx;
-                seed[j] |= known[j];
+    // The search runs on a copy of `known` padded by one known pixel all round: a neighbour needs no
+    // bounds check and no division (a sparse paper-sized frame is 786 k pixels to visit, 720 times
+    // over in the outputs).
+    if known.iter().all(|&k| k) {
+        return Reconstructed { rgb, filled };
+    }
+    let pw = w + 2;
+    let mut kp = vec![true; pw * (h + 2)];
+    for y in 0..h {
+        kp[(y + 1) * pw + 1..(y + 1) * pw + 1 + w].copy_from_slice(&known[y * w..(y + 1) * w]);
+    }
+    // Neighbour offsets in the order the search visits them (row above, own row, row below; left to
+    // right), in the padded and in the frame's own layout.
+    let (pwi, wi) = (pw as isize, w as isize);
+    let off_p: [isize; 8] = [-pwi - 1, -pwi, -pwi + 1, -1, 1, pwi - 1, pwi, pwi + 1];
+    let off_u: [isize; 8] = [-wi - 1, -wi, -wi + 1, -1, 1, wi - 1, wi, wi + 1];
+    let mut queue: Vec<(u32, u32)> = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            let p = (y + 1) * pw + x + 1;
+            if kp[p] && off_p.iter().any(|&o| !kp[(p as isize + o) as usize]) {
+                queue.push((p as u32, (y * w + x) as u32));
             }
         }
     }
-    let mut queue: VecDeque<usize> = if any_unknown {
-        (0..w * h).filter(|&i| seed[i]).collect()
-    } else {
-        VecDeque::new()
-    };
-    while let Some(i) = queue.pop_front() {
-        let (x, y) = ((i % w) as i64, (i / w) as i64);
-        for dy in -1..=1i64 {
-            for dx in -1..=1i64 {
-                let (nx, ny) = (x + dx, y + dy);
-                if (dx, dy) == (0, 0) || nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
-                    continue;
-                }
-                let j = ny as usize * w + nx as usize;
-                if !known[j] {
-                    known[j] = true;
-                    filled[j] = true;
-                    rgb[j] = rgb[i];
-                    queue.push_back(j);
-                }
+    let mut head = 0;
+    while head < queue.len() {
+        let (p, u) = queue[head];
+        head += 1;
+        for k in 0..8 {
+            let q = (p as isize + off_p[k]) as usize;
+            if !kp[q] {
+                kp[q] = true;
+                let v = (u as isize + off_u[k]) as usize;
+                filled[v] = true;
+                rgb[v] = rgb[u as usize];
+                queue.push((q as u32, v as u32));
             }
         }
     }
     // A frame with no sample at all stays black, marked reconstructed.
-    for i in 0..w * h {
-        if !known[i] {
-            filled[i] = true;
+    for y in 0..h {
+        for x in 0..w {
+            if !kp[(y + 1) * pw + x + 1] {
+                filled[y * w + x] = true;
+            }
         }
     }
     Reconstructed { rgb, filled }
@@ -133,6 +138,7 @@ pub fn reconstruct(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::collections::VecDeque;
 
     fn frame(w: u32, h: u32, samples: &[(usize, [f32; 3])]) -> FrameSnapshot {
         let mut f = FrameSnapshot {
@@ -177,10 +183,14 @@ mod tests {
 
     #[test]
     fn seeding_only_beside_holes_changes_nothing() {
-        // Frames from nearly empty to nearly full, each pixel's value its own index (ties visible).
-        let (w, h) = (37u32, 23u32);
+        // Frames from nearly empty to nearly full, each pixel's value its own index (ties visible),
+        // on shapes with edges everywhere.
         let mut state = 0x2545_f491_u32;
-        for density in [1u32, 5, 30, 70, 97, 100] {
+        for (w, h, density) in [37u32, 1, 64]
+            .into_iter()
+            .zip([23u32, 50, 1])
+            .flat_map(|(w, h)| [0u32, 1, 5, 30, 70, 97, 100].map(|d| (w, h, d)))
+        {
             let mut f = frame(w, h, &[]);
             for i in 0..(w * h) as usize {
                 state ^= state << 13;
@@ -192,7 +202,16 @@ mod tests {
                 }
             }
             let r = reconstruct(&f, None, None, Reconstruction::Nearest);
-            assert_eq!(r.rgb, search_from_every_sample(&f), "{density} % sampled");
+            assert_eq!(
+                r.rgb,
+                search_from_every_sample(&f),
+                "{w}x{h}, {density} % sampled"
+            );
+            let holes: Vec<bool> = f.spp.iter().map(|&s| s == 0).collect();
+            assert_eq!(
+                r.filled, holes,
+                "{w}x{h}, {density} %: exactly the holes are filled"
+            );
         }
     }
 
