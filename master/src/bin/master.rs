@@ -701,140 +701,173 @@ fn bench_grid(b: GridBench) -> Result<()> {
     // The master's resident memory through the run: it must stay flat however many workers there are.
     let rss = rss_sampler(master.id(), Duration::from_millis(250));
     let rt = runtime()?;
-    let ((pixels, accepted), elapsed, registered, errors, wire) = rt.block_on(async {
-        // Each synthetic worker has its own connection, as real ones do.
-        let mut channels = Vec::new();
-        for _ in 0..workers {
-            channels.push(loop {
-                match tonic::transport::Endpoint::from_shared(url.clone())?
-                    .tcp_nodelay(true)
-                    .connect()
-                    .await
-                {
-                    Ok(c) => break c,
-                    Err(_) => tokio::time::sleep(Duration::from_millis(50)).await,
-                }
-            });
-        }
-        // One payload, sliced per job: the workers cost the master what real ones would.
-        let sums = bytes::Bytes::from(vec![
-            0u8;
-            job_pixels.max(gridlight_proto::MAX_JOB_PIXELS) * 12
-        ]);
-        let t = Instant::now();
-        let mut tasks = Vec::new();
-        for i in 0..workers {
-            let token = token.clone();
-            let mut c = WorkerClient::with_interceptor(
-                channels.pop().expect("one per worker"),
-                token.client_interceptor(),
-            )
-            .max_decoding_message_size(gridlight_proto::MAX_MESSAGE_BYTES)
-            .max_encoding_message_size(gridlight_proto::MAX_MESSAGE_BYTES);
-            let sums = sums.clone();
-            tasks.push(tokio::spawn(async move {
-                let r = c
-                    .register(v1::RegisterRequest {
-                        name: format!("synthetic-{i}"),
-                        protocol: gridlight_proto::PROTOCOL_VERSION,
-                        ..Default::default()
-                    })
-                    .await?
-                    .into_inner();
-                // Pixel results the master answered, and those it accepted.
-                let (mut pixels, mut accepted) = (0u64, 0u64);
-                // Protobuf bytes of job replies (master → worker) and results (worker → master).
-                let mut wire = (0u64, 0u64);
-                // An RPC failing before the deadline is an error; after it, the master is leaving.
-                let error = |e: tonic::Status| {
-                    // DeadlineExceeded is the master saying the run is over (it stops taking results
-                    // a little before the deadline, to write the outputs by it).
-                    (e.code() != tonic::Code::DeadlineExceeded
-                        && t.elapsed().as_secs_f64() < seconds - 0.5)
-                        .then(|| format!("{:?}: {}", e.code(), e.message()))
-                };
-                let mut failed = None;
-                loop {
-                    let reply = match c
-                        .get_job(v1::GetJobRequest {
-                            session: r.session,
-                            worker_id: r.worker_id,
-                        })
+    let ((pixels, accepted), elapsed, registered, errors, wire, submit_s_max) =
+        rt.block_on(async {
+            // Each synthetic worker has its own connection, as real ones do.
+            let mut channels = Vec::new();
+            for _ in 0..workers {
+                channels.push(loop {
+                    match tonic::transport::Endpoint::from_shared(url.clone())?
+                        .tcp_nodelay(true)
+                        .connect()
                         .await
                     {
-                        Ok(r) => {
-                            let r = r.into_inner();
-                            wire.0 += prost::Message::encoded_len(&r) as u64;
-                            r.reply
-                        }
-                        Err(e) => {
-                            failed = error(e);
-                            break;
-                        }
-                    };
-                    let job = match reply {
-                        Some(v1::get_job_reply::Reply::Job(j)) => j,
-                        Some(v1::get_job_reply::Reply::RetryAfterMs(ms)) => {
-                            tokio::time::sleep(Duration::from_millis(ms as u64)).await;
-                            continue;
-                        }
-                        _ => break,
-                    };
-                    let n = job.pixels.len() / 4;
-                    let samples = n as u64 * job.spp as u64;
-                    let render_seconds = if worker_rate > 0.0 {
-                        let s = samples as f64 / worker_rate;
-                        tokio::time::sleep(Duration::from_secs_f64(s)).await;
-                        s
-                    } else {
-                        0.0
-                    };
-                    let req = v1::SubmitResultRequest {
-                        session: r.session,
-                        worker_id: r.worker_id,
-                        job_id: job.job_id,
-                        sums: sums.slice(..n * 12),
-                        counts: bytes::Bytes::new(),
-                        work: Some(v1::WorkCounters {
-                            samples,
+                        Ok(c) => break c,
+                        Err(_) => tokio::time::sleep(Duration::from_millis(50)).await,
+                    }
+                });
+            }
+            // One payload, sliced per job: the workers cost the master what real ones would.
+            let sums = bytes::Bytes::from(vec![
+                0u8;
+                job_pixels.max(gridlight_proto::MAX_JOB_PIXELS) * 12
+            ]);
+            let t = Instant::now();
+            let mut tasks = Vec::new();
+            for i in 0..workers {
+                let token = token.clone();
+                let mut c = WorkerClient::with_interceptor(
+                    channels.pop().expect("one per worker"),
+                    token.client_interceptor(),
+                )
+                .max_decoding_message_size(gridlight_proto::MAX_MESSAGE_BYTES)
+                .max_encoding_message_size(gridlight_proto::MAX_MESSAGE_BYTES);
+                let sums = sums.clone();
+                tasks.push(tokio::spawn(async move {
+                    let r = c
+                        .register(v1::RegisterRequest {
+                            name: format!("synthetic-{i}"),
+                            protocol: gridlight_proto::PROTOCOL_VERSION,
                             ..Default::default()
-                        }),
-                        render_seconds,
-                    };
-                    let len = prost::Message::encoded_len(&req) as u64;
-                    match c.submit_result(req).await {
-                        Ok(r) => {
-                            pixels += n as u64;
-                            if r.into_inner().accepted {
-                                accepted += n as u64;
+                        })
+                        .await?
+                        .into_inner();
+                    // Heartbeats on their own task, as a real worker sends them (`worker connect`): a
+                    // worker waiting on a slow SubmitResult is still alive.
+                    let beat = {
+                        let mut c = c.clone();
+                        let (session, worker_id) = (r.session, r.worker_id);
+                        let every = Duration::from_millis(
+                            r.heartbeat_interval_ms.clamp(100, 60_000) as u64,
+                        );
+                        tokio::spawn(async move {
+                            loop {
+                                tokio::time::sleep(every).await;
+                                let _ = c
+                                    .heartbeat(v1::HeartbeatRequest { session, worker_id })
+                                    .await;
                             }
-                            wire.1 += len;
-                        }
-                        Err(e) => {
-                            failed = error(e);
-                            break;
+                        })
+                    };
+                    // Pixel results the master answered, and those it accepted.
+                    let (mut pixels, mut accepted) = (0u64, 0u64);
+                    // Protobuf bytes of job replies (master → worker) and results (worker → master).
+                    let mut wire = (0u64, 0u64);
+                    // An RPC failing before the deadline is an error; after it, the master is leaving.
+                    let error = |e: tonic::Status| {
+                        // DeadlineExceeded is the master saying the run is over (it stops taking results
+                        // a little before the deadline, to write the outputs by it).
+                        (e.code() != tonic::Code::DeadlineExceeded
+                            && t.elapsed().as_secs_f64() < seconds - 0.5)
+                            .then(|| format!("{:?}: {}", e.code(), e.message()))
+                    };
+                    let mut failed = None;
+                    // The longest a result waited for its answer (the ingest queue's back-pressure).
+                    let mut slowest = 0f64;
+                    loop {
+                        let reply = match c
+                            .get_job(v1::GetJobRequest {
+                                session: r.session,
+                                worker_id: r.worker_id,
+                            })
+                            .await
+                        {
+                            Ok(r) => {
+                                let r = r.into_inner();
+                                wire.0 += prost::Message::encoded_len(&r) as u64;
+                                r.reply
+                            }
+                            Err(e) => {
+                                failed = error(e);
+                                break;
+                            }
+                        };
+                        let job = match reply {
+                            Some(v1::get_job_reply::Reply::Job(j)) => j,
+                            Some(v1::get_job_reply::Reply::RetryAfterMs(ms)) => {
+                                tokio::time::sleep(Duration::from_millis(ms as u64)).await;
+                                continue;
+                            }
+                            _ => break,
+                        };
+                        let n = job.pixels.len() / 4;
+                        let samples = n as u64 * job.spp as u64;
+                        let render_seconds = if worker_rate > 0.0 {
+                            let s = samples as f64 / worker_rate;
+                            tokio::time::sleep(Duration::from_secs_f64(s)).await;
+                            s
+                        } else {
+                            0.0
+                        };
+                        let req = v1::SubmitResultRequest {
+                            session: r.session,
+                            worker_id: r.worker_id,
+                            job_id: job.job_id,
+                            sums: sums.slice(..n * 12),
+                            counts: bytes::Bytes::new(),
+                            work: Some(v1::WorkCounters {
+                                samples,
+                                ..Default::default()
+                            }),
+                            render_seconds,
+                        };
+                        let len = prost::Message::encoded_len(&req) as u64;
+                        let sent = Instant::now();
+                        let res = c.submit_result(req).await;
+                        slowest = slowest.max(sent.elapsed().as_secs_f64());
+                        match res {
+                            Ok(r) => {
+                                pixels += n as u64;
+                                if r.into_inner().accepted {
+                                    accepted += n as u64;
+                                }
+                                wire.1 += len;
+                            }
+                            Err(e) => {
+                                failed = error(e);
+                                break;
+                            }
                         }
                     }
-                }
-                anyhow::Ok(((pixels, accepted), failed, wire))
-            }));
-        }
-        let (mut total, mut registered, mut errors, mut wire) = ((0, 0), 0, Vec::new(), (0, 0));
-        for t in tasks {
-            match t.await? {
-                Ok((p, failed, w)) => {
-                    total.0 += p.0;
-                    total.1 += p.1;
-                    registered += 1;
-                    errors.extend(failed);
-                    wire.0 += w.0;
-                    wire.1 += w.1;
-                }
-                Err(e) => errors.push(format!("register: {e}")),
+                    beat.abort();
+                    anyhow::Ok(((pixels, accepted), failed, wire, slowest))
+                }));
             }
-        }
-        anyhow::Ok((total, t.elapsed().as_secs_f64(), registered, errors, wire))
-    })?;
+            let (mut total, mut registered, mut errors, mut wire) = ((0, 0), 0, Vec::new(), (0, 0));
+            let mut slowest = 0f64;
+            for t in tasks {
+                match t.await? {
+                    Ok((p, failed, w, slow)) => {
+                        slowest = slowest.max(slow);
+                        total.0 += p.0;
+                        total.1 += p.1;
+                        registered += 1;
+                        errors.extend(failed);
+                        wire.0 += w.0;
+                        wire.1 += w.1;
+                    }
+                    Err(e) => errors.push(format!("register: {e}")),
+                }
+            }
+            anyhow::Ok((
+                total,
+                t.elapsed().as_secs_f64(),
+                registered,
+                errors,
+                wire,
+                slowest,
+            ))
+        })?;
     let cpu = cpu_seconds(master.id());
     let rss = rss.finish();
     let st = master.wait()?;
@@ -858,6 +891,8 @@ fn bench_grid(b: GridBench) -> Result<()> {
             "samples_per_s": s.samples_accepted as f64 / s.elapsed_s,
             "samples_per_result": s.samples_accepted as f64 / accepted.max(1) as f64,
             "output_s": s.finish_s,
+            // The longest any result waited for its answer: how long the store held the queue.
+            "submit_s_max": submit_s_max,
             "wire_bytes_per_sample": {
                 "to_workers": wire.0 as f64 / s.samples_accepted.max(1) as f64,
                 "to_master": wire.1 as f64 / s.samples_accepted.max(1) as f64,
