@@ -38,7 +38,6 @@ use serde::{Deserialize, Serialize};
 
 use crate::fault::FaultModel;
 use crate::sched::{Method, SchedulerState};
-use crate::volume::Volume;
 
 pub const MAGIC: &[u8; 8] = b"GRIDLSTR";
 pub const VERSION: u32 = 1;
@@ -447,7 +446,7 @@ const STRAGGLER_SPAN: u64 = 1 << 17;
 /// size), so ~180 write fronts advance through the file at once. Through the mapping every page a
 /// front enters costs two faults and the kernel's per-page work: measured, 8–10 M results/s against
 /// 50 M for the one front of records in walk order (whose readahead brings large folios). A window is
-/// read once and written back once as 80 KB, whatever number of jobs pass through it.
+/// read once and written back once, whatever number of jobs pass through it.
 #[derive(Debug)]
 struct Windows {
     /// First record of each group's window (`u64::MAX`: none).
@@ -480,8 +479,8 @@ struct Windows {
 }
 
 impl Windows {
-    /// Windows of `path`'s groups; `fresh` for a store just created (all zeros), whose groups start at
-    /// the records `starts`.
+    /// Windows of `path`'s groups, group g holding records `bounds[g].0 .. bounds[g].1`; `fresh` for a
+    /// store just created (all zeros).
     fn new(path: &Path, bounds: Vec<(u64, u64)>, fresh: bool) -> Result<Windows, StoreError> {
         let groups = bounds.len();
         let file = OpenOptions::new()
@@ -561,7 +560,7 @@ impl Windows {
             return Ok(());
         }
         // A window only moves on: a job that finished after later ones (a straggler: with 64 workers
-        // half the jobs are) writes behind it, through the mapping. Moving back for it and on again
+        // half the jobs are) is added to behind it, in place (`in_place`). Moving back for it and on again
         // would read and write two windows per straggler and group (measured: as many moves back as
         // on, 13 GB read in 40 s). A far jump back is a new pass's front: the window follows it.
         if of != u64::MAX && a < of && of - a <= STRAGGLER_SPAN {
@@ -628,8 +627,8 @@ impl Windows {
             use std::os::fd::AsRawFd;
             let fd = self.file.as_raw_fd();
             for g in 0..self.first.len() {
-                // Stragglers still write up to STRAGGLER_SPAN behind the window, through the
-                // mapping: their pages stay cached (dropped, each would be a wait on the disk).
+                // Stragglers still write up to STRAGGLER_SPAN behind the window, in place: their
+                // pages stay cached (dropped, each would be a wait on the disk).
                 let floor = match self.first[g] {
                     u64::MAX => u64::MAX,
                     f => DATA_OFFSET + f.saturating_sub(STRAGGLER_SPAN) * RECORD_SIZE,
@@ -924,13 +923,9 @@ impl Store {
     }
 
     fn new_windows(&self, fresh: bool) -> Result<Option<Windows>, StoreError> {
-        let k = &self.header.keys;
         match &self.layout {
             Layout::Walk(w) if w.is_grouped() => {
-                let padded = Volume::new(k.width, k.height, k.frames)
-                    .map_or(1, |v| 1u32 << v.padded_bits()[2]);
-                let groups = (padded / w.frames_per_group()).max(1);
-                let bounds = (0..groups)
+                let bounds = (0..w.groups())
                     .map(|g| {
                         let r = w.group_records(g);
                         (r.start, r.end)
@@ -1162,8 +1157,7 @@ impl Store {
             }
             // Grouped records: a job is one run per group, written into that group's window (see
             // [`Windows`]), one group after another. A record no window holds (a straggler's, a run
-            // longer than a window, a batch that is not a job) goes through the mapping; one a window
-            // holds, never.
+            // longer than a window, a batch that is not a job) is added to in place, in the file.
             (Some(w), None) if w.is_grouped() => {
                 let win = self.windows.as_mut().expect("a grouped store has windows");
                 let path = &self.path;
@@ -1540,15 +1534,7 @@ impl<'a> ReleaseBehind<'a> {
     const CHUNK: u64 = 1 << 22;
 
     fn new(store: &'a Store) -> Self {
-        Self::from(store, 0)
-    }
-
-    /// For a read that starts at record `rank`.
-    fn from(store: &'a Store, rank: u64) -> Self {
-        ReleaseBehind {
-            store,
-            released: rank / Self::CHUNK * Self::CHUNK,
-        }
+        ReleaseBehind { store, released: 0 }
     }
 
     /// The read has reached record `rank` (ranks never decrease).

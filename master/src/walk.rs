@@ -523,8 +523,9 @@ impl WalkOrder {
         positions.clear();
         positions.extend(cells.iter().map(|&c| self.walk.position_of(c)));
         let grouped = self.grouped.as_ref();
-        let tbits = self.grid.m - (self.grid.m - self.grid.f_shift - self.group_shift);
-        let ngroups = 1usize << (self.grid.m - tbits);
+        // A grouped position is (group, walk order inside it): the group is its top bits.
+        let tbits = self.grid.f_shift + self.group_shift;
+        let ngroups = self.groups() as usize;
         let mut start = 0;
         while start < positions.len() {
             let mut end = start + 1;
@@ -600,11 +601,21 @@ impl WalkOrder {
     /// order, which is also their order in the walk: `each(rank, voxel)` with consecutive ranks.
     pub fn for_each_in_group(&self, group: u32, mut each: impl FnMut(u64, Voxel)) {
         let g = self.grid;
-        let o = self.records();
-        let group_blocks = 1u64 << (g.m - g.r - (g.m - g.f_shift - self.group_shift));
-        let from = group as u64 * group_blocks;
-        let to = (from + group_blocks).min(1 << (g.m - g.r));
-        o.for_each_in(from..to, |rank, c| each(rank, g.voxel(c)));
+        self.records()
+            .for_each_in(self.group_blocks(group), |rank, c| each(rank, g.voxel(c)));
+    }
+
+    /// Groups of frames the padded grid holds (those past the volume's frames hold no record).
+    pub fn groups(&self) -> u32 {
+        1 << (self.grid.m - self.grid.f_shift - self.group_shift)
+    }
+
+    /// The rank-table blocks of group `group` (blocks never straddle two groups).
+    fn group_blocks(&self, group: u32) -> std::ops::Range<u64> {
+        let g = self.grid;
+        let per = 1u64 << (g.f_shift + self.group_shift - g.r);
+        let from = group as u64 * per;
+        from.min(1 << (g.m - g.r))..(from + per).min(1 << (g.m - g.r))
     }
 
     /// As [`WalkOrder::for_each_in_group`], up to 2^[`BLOCK_BITS`] pixels at a time:
@@ -613,11 +624,8 @@ impl WalkOrder {
     pub fn blocks_in_group(&self, group: u32, mut each: impl FnMut(u64, &[u64])) {
         let g = self.grid;
         let o = self.records();
-        let group_blocks = 1u64 << (g.m - g.r - (g.m - g.f_shift - self.group_shift));
-        let from = group as u64 * group_blocks;
-        let to = (from + group_blocks).min(1 << (g.m - g.r));
         let mut index = Vec::with_capacity(o.low.len());
-        o.blocks_in(from..to, |rank, cells| {
+        o.blocks_in(self.group_blocks(group), |rank, cells| {
             index.clear();
             index.extend(cells.iter().map(|&c| {
                 let v = g.voxel(c);
@@ -629,12 +637,10 @@ impl WalkOrder {
 
     /// Records of group `group`: `first .. end`.
     pub fn group_records(&self, group: u32) -> std::ops::Range<u64> {
-        let g = self.grid;
         let o = self.records();
-        let group_blocks = 1u64 << (g.m - g.r - (g.m - g.f_shift - self.group_shift));
         let at = |b: u64| o.before.get(b as usize).map_or(self.len(), |&r| r as u64);
-        let from = group as u64 * group_blocks;
-        at(from)..at(from + group_blocks)
+        let blocks = self.group_blocks(group);
+        at(blocks.start)..at(blocks.end)
     }
 
     /// Appends to `out` the volume indices of the pixels met walking on from position `*pos`, until
