@@ -1,6 +1,8 @@
 //! Filling pixels that received no sample: nearest neighbour within the frame (the paper), or a
 //! spatio-temporal variant that first borrows the same pixel from the neighbouring frames.
 
+use std::sync::Arc;
+
 use crate::store::FrameSnapshot;
 
 #[derive(
@@ -20,31 +22,69 @@ pub struct Reconstructed {
     pub filled: Vec<bool>,
 }
 
+/// A frame with its neighbours, as [`each_window`] hands them out: shared, so a frame can be
+/// reconstructed on another thread while the next ones are read.
+#[derive(Clone, Debug)]
+pub struct FrameWindow {
+    pub prev: Option<Arc<FrameSnapshot>>,
+    pub cur: Arc<FrameSnapshot>,
+    pub next: Option<Arc<FrameSnapshot>>,
+}
+
+impl FrameWindow {
+    pub fn reconstruct(&self, how: Reconstruction) -> Reconstructed {
+        reconstruct(&self.cur, self.prev.as_deref(), self.next.as_deref(), how)
+    }
+}
+
+/// Reads frames `0..frames` in order, each once: `snapshot(f)` supplies frame `f`, `each(f, window)`
+/// receives it with its neighbours. Stops at the first error of either.
+pub fn each_window<E>(
+    frames: u32,
+    mut snapshot: impl FnMut(u32) -> Result<FrameSnapshot, E>,
+    mut each: impl FnMut(u32, FrameWindow) -> Result<(), E>,
+) -> Result<(), E> {
+    if frames == 0 {
+        return Ok(());
+    }
+    let mut prev: Option<Arc<FrameSnapshot>> = None;
+    let mut cur = Arc::new(snapshot(0)?);
+    for f in 0..frames {
+        let next = if f + 1 < frames {
+            Some(Arc::new(snapshot(f + 1)?))
+        } else {
+            None
+        };
+        each(
+            f,
+            FrameWindow {
+                prev: prev.take(),
+                cur: cur.clone(),
+                next: next.clone(),
+            },
+        )?;
+        prev = Some(cur);
+        match next {
+            Some(n) => cur = n,
+            None => break,
+        }
+    }
+    Ok(())
+}
+
 /// Reconstructs frames `0..frames` in order, each with its neighbours, holding three snapshots at a
 /// time: `snapshot(f)` supplies frame `f`, `each(f, snapshot, reconstruction)` receives it. Stops at the
 /// first error of either.
 pub fn each_frame<E>(
     frames: u32,
     how: Reconstruction,
-    mut snapshot: impl FnMut(u32) -> Result<FrameSnapshot, E>,
+    snapshot: impl FnMut(u32) -> Result<FrameSnapshot, E>,
     mut each: impl FnMut(u32, &FrameSnapshot, &Reconstructed) -> Result<(), E>,
 ) -> Result<(), E> {
-    if frames == 0 {
-        return Ok(());
-    }
-    let mut prev: Option<FrameSnapshot> = None;
-    let mut cur = snapshot(0)?;
-    for f in 0..frames {
-        let next = if f + 1 < frames {
-            Some(snapshot(f + 1)?)
-        } else {
-            None
-        };
-        let rec = reconstruct(&cur, prev.as_ref(), next.as_ref(), how);
-        each(f, &cur, &rec)?;
-        prev = Some(std::mem::replace(&mut cur, next.unwrap_or_default()));
-    }
-    Ok(())
+    each_window(frames, snapshot, |f, w| {
+        let rec = w.reconstruct(how);
+        each(f, &w.cur, &rec)
+    })
 }
 
 /// Reconstructs `cur`; `prev`/`next` are the neighbouring frames when they exist.

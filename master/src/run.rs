@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use crate::output::{self, OutputError, Summary};
-use crate::recon::{Reconstructed, Reconstruction, each_frame};
+use crate::recon::{FrameWindow, Reconstructed, Reconstruction, each_frame, each_window};
 use crate::store::{FrameSnapshot, Store};
 
 /// Facts about the run that the store does not hold.
@@ -49,15 +49,19 @@ pub fn write_outputs(
         ..Summary::default()
     };
     let mut total = 0u64;
+    let reconstructed = std::sync::atomic::AtomicU64::new(0);
     let mut frames = store.frames()?;
-    let mut tally = |cur: &FrameSnapshot, rec: &Reconstructed| {
+    let mut tally = |cur: &FrameSnapshot| {
         let frame_total: u64 = cur.spp.iter().map(|&c| c as u64).sum();
         total += frame_total;
         s.min_spp = s.min_spp.min(*cur.spp.iter().min().unwrap());
         s.max_spp = s.max_spp.max(*cur.spp.iter().max().unwrap());
-        s.reconstructed_pixels += rec.filled.iter().filter(|&&b| b).count() as u64;
         s.frame_mean_spp
             .push(frame_total as f64 / cur.spp.len() as f64);
+    };
+    let count_filled = |rec: &Reconstructed| {
+        let n = rec.filled.iter().filter(|&&b| b).count() as u64;
+        reconstructed.fetch_add(n, std::sync::atomic::Ordering::Relaxed);
     };
     let size = (k.width, k.height);
     let writers = output_writers();
@@ -68,22 +72,24 @@ pub fn write_outputs(
             |f| frames.take(f).map_err(OutputError::from),
             |f, cur, rec| {
                 output::write_frame(dir, k.first_frame + f, size, &cur.spp, rec)?;
-                tally(cur, rec);
+                tally(cur);
+                count_filled(rec);
                 Ok(())
             },
         )?;
     } else {
-        // Reading the store back and reconstructing stay on this thread (frames come out in order,
-        // each needs its neighbours); encoding and writing, most of a frame's time once the store is
-        // read, go to `writers` threads behind a queue as deep as there are writers, so at most
-        // 2 × writers frames (about 13 MB each at 1024×768) wait or are being written.
+        // Reading the store back stays on this thread (frames come out in order, each read once);
+        // reconstructing, encoding and writing, most of a frame's time, go to `writers` threads
+        // behind a queue as deep as there are writers. Each queued frame shares its neighbours'
+        // snapshots (about 12.6 MB a frame at 1024×768), so about 2 × writers + 2 frames are held.
         let failed = std::sync::atomic::AtomicBool::new(false);
-        let (tx, rx) = std::sync::mpsc::sync_channel::<(u32, Vec<u32>, Reconstructed)>(writers);
+        let (tx, rx) = std::sync::mpsc::sync_channel::<(u32, FrameWindow)>(writers);
         // The writers own the queue's far end: when the last one has stopped (each stops at its
         // first error), it is dropped and a send here fails instead of waiting on a full queue.
         let rx = std::sync::Arc::new(std::sync::Mutex::new(rx));
         std::thread::scope(|scope| -> Result<(), OutputError> {
             let failed = &failed;
+            let count_filled = &count_filled;
             let handles = (0..writers)
                 .map(|i| {
                     let rx = rx.clone();
@@ -92,10 +98,13 @@ pub fn write_outputs(
                         .spawn_scoped(scope, move || -> Result<(), OutputError> {
                             loop {
                                 let next = rx.lock().expect("no writer panics holding it").recv();
-                                let Ok((f, spp, rec)) = next else {
+                                let Ok((f, window)) = next else {
                                     return Ok(());
                                 };
-                                if let Err(e) = output::write_frame(dir, f, size, &spp, &rec) {
+                                let rec = window.reconstruct(how);
+                                count_filled(&rec);
+                                let spp = &window.cur.spp;
+                                if let Err(e) = output::write_frame(dir, f, size, spp, &rec) {
                                     failed.store(true, std::sync::atomic::Ordering::Relaxed);
                                     return Err(e);
                                 }
@@ -108,17 +117,14 @@ pub fn write_outputs(
                 })
                 .collect::<Result<Vec<_>, _>>()?;
             drop(rx);
-            let read = each_frame(
+            let read = each_window(
                 k.frames,
-                how,
                 |f| frames.take(f).map_err(|e| Some(OutputError::from(e))),
-                |f, cur, rec| {
-                    tally(cur, rec);
+                |f, window| {
+                    tally(&window.cur);
                     // A writer that failed has its error returned below; stop reading.
                     if failed.load(std::sync::atomic::Ordering::Relaxed)
-                        || tx
-                            .send((k.first_frame + f, cur.spp.clone(), rec.clone()))
-                            .is_err()
+                        || tx.send((k.first_frame + f, window)).is_err()
                     {
                         return Err(None);
                     }
@@ -138,6 +144,7 @@ pub fn write_outputs(
             })
         })?;
     }
+    s.reconstructed_pixels = reconstructed.into_inner();
     s.mean_spp = total as f64 / store.pixels() as f64;
     output::write_summary(dir, &s)?;
     Ok(s)

@@ -364,6 +364,77 @@ fn outputs_reconstruct_and_summarise() {
     assert!((0..48).all(|i| r.sample_data.value_by_flat_index(i).to_f32() == 3.0));
 }
 
+/// The written frames are the reconstruction of the store's frames, each with its own neighbours,
+/// whichever thread reconstructed it: every frame's EXR equals `recon::each_frame` of the store bit for
+/// bit (a frame given the wrong neighbours borrows other pixels and differs).
+#[test]
+fn written_frames_equal_the_reconstruction_of_their_neighbourhood() {
+    use gridlight_master::recon::{Reconstruction, reconstruct};
+    use gridlight_master::run::{RunFacts, write_outputs};
+    let dir = tempfile::tempdir().unwrap();
+    let (w, h, frames) = (9u32, 7u32, 11u32);
+    let mut s = Store::create(
+        &dir.path().join("run.store"),
+        keys(w, h, frames),
+        RunState::default(),
+    )
+    .unwrap();
+    // A third of the pixels, differently in each frame, with values that say where they came from.
+    let mut b = ResultBatch::default();
+    for i in 0..(w * h * frames) as u64 {
+        if i.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 62 == 0 {
+            b.pixels.push(i);
+            b.sums.push([i as f32, (i % 13) as f32, 1.0]);
+            b.counts.push(1 + (i % 3) as u32);
+        }
+    }
+    s.apply(&b).unwrap();
+    let out = dir.path().join("out");
+    let facts = RunFacts {
+        deadline_s: 10.0,
+        elapsed_s: 9.5,
+        passes: 1,
+        fps: 24.0,
+    };
+    let sum = write_outputs(&s, &out, Reconstruction::SpatioTemporal, &facts).unwrap();
+    // Each frame from the store's own snapshots of it and its neighbours, not through the windows.
+    let snaps: Vec<_> = (0..frames).map(|f| s.snapshot(f)).collect();
+    let mut expected = Vec::new();
+    let mut filled = 0u64;
+    for f in 0..frames as usize {
+        let rec = reconstruct(
+            &snaps[f],
+            f.checked_sub(1).map(|p| &snaps[p]),
+            snaps.get(f + 1),
+            Reconstruction::SpatioTemporal,
+        );
+        filled += rec.filled.iter().filter(|&&f| f).count() as u64;
+        expected.push(rec.rgb);
+    }
+    assert_eq!(sum.reconstructed_pixels, filled);
+    for (f, want) in expected.iter().enumerate() {
+        let img =
+            exr::prelude::read_first_flat_layer_from_file(out.join(format!("frame_{f:04}.exr")))
+                .unwrap();
+        let channel = |name: &str| {
+            let c = img
+                .layer_data
+                .channel_data
+                .list
+                .iter()
+                .find(|c| c.name.to_string() == name)
+                .unwrap();
+            (0..want.len())
+                .map(|i| c.sample_data.value_by_flat_index(i).to_f32())
+                .collect::<Vec<f32>>()
+        };
+        let (r, g, bl) = (channel("R"), channel("G"), channel("B"));
+        for (i, p) in want.iter().enumerate() {
+            assert_eq!([r[i], g[i], bl[i]], *p, "frame {f} pixel {i}");
+        }
+    }
+}
+
 /// A frame that cannot be written stops the outputs with that frame's path in the error, whichever
 /// writer thread met it, and no summary claims a complete run.
 #[test]

@@ -501,8 +501,8 @@ impl std::fmt::Debug for Server {
 
 /// Time the outputs take to write, kept free before the deadline so they are done by it: the larger
 /// of a fixed estimate (reconstruction, EXR and PNG of 320×240×48 took about 0.5 s on one busy core)
-/// and this machine's measured speed ([`probe_frame_seconds`]: one frame's reconstruction, done in
-/// frame order, and its encoding, spread over [`crate::run::output_writers`] threads) with a margin
+/// and this machine's measured speed ([`probe_frame_seconds`]: one frame's reconstruction and its
+/// encoding, spread over [`crate::run::output_writers`] threads) with a margin
 /// of 2 for a master that is still answering its workers while it writes, plus the store's own
 /// estimate of reading the frames back ([`crate::store::Store::read_back_seconds`]). It may take up to
 /// half the deadline (a paper-sized animation writes 720 frames); a run whose outputs need more than
@@ -516,7 +516,7 @@ fn finish_reserve(
 ) -> f64 {
     let fixed = 0.3 + pixels as f64 * 300e-9;
     let writers = crate::run::output_writers() as f64;
-    let measured = 0.3 + 2.0 * frames as f64 * (reconstruct_s + write_s / writers);
+    let measured = 0.3 + 2.0 * frames as f64 * (reconstruct_s + write_s) / writers;
     let wanted = fixed.max(measured) + read_back;
     if wanted > deadline * 0.5 {
         eprintln!(
@@ -531,20 +531,27 @@ fn finish_reserve(
 }
 
 /// Seconds this machine takes to reconstruct one W×H frame and to write it (EXR and PNG), measured
-/// on a half-sampled synthetic frame in a scratch folder under `out` (removed again); zeros if it
-/// cannot be measured (the fixed estimate then stands).
+/// on a synthetic frame in a scratch folder under `out` (removed again); zeros if it cannot be
+/// measured (the fixed estimate then stands). The frame is the costly case a short run at a large
+/// size ends with: a quarter of its pixels sampled, scattered, its neighbours sampled elsewhere, so
+/// most holes are searched for in the frame (a half-sampled frame reconstructs 4 × faster).
 fn probe_frame_seconds(out: &std::path::Path, width: u32, height: u32) -> (f64, f64) {
     use crate::store::FrameSnapshot;
     let n = width as usize * height as usize;
-    let snap = |phase: usize| FrameSnapshot {
+    let snap = |phase: u64| FrameSnapshot {
         width,
         height,
         mean: (0..n)
             .map(|i| [(i % 7) as f32 * 0.1, 0.5, (i % 3) as f32])
             .collect(),
-        spp: (0..n).map(|i| ((i + phase) % 2) as u32 * 4).collect(),
+        spp: (0..n as u64)
+            .map(|i| {
+                let h = (i ^ phase << 40).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 62;
+                if h == 0 { 1 } else { 0 }
+            })
+            .collect(),
     };
-    let (prev, cur, next) = (snap(1), snap(0), snap(1));
+    let (prev, cur, next) = (snap(1), snap(0), snap(2));
     let dir = out.join(format!(".reserve-probe-{}", std::process::id()));
     if std::fs::create_dir_all(&dir).is_err() {
         return (0.0, 0.0);
