@@ -275,16 +275,14 @@ fn nested_uniform_scramble(x: u32, seed: u32) -> u32 {
     return reverseBits(laine_karras(reverseBits(x), seed));
 }
 
+// All 32 columns, each masked by its bit, rather than a loop until the index's last set bit: the
+// trip count is the same on every lane, so `params.sobol[k]` is one load for the whole SIMD group
+// instead of a gather per lane, and no lane waits on another's highest bit (a scrambled index has
+// bits everywhere, so the loop ran ~32 times anyway). The same XOR of the same columns.
 fn sobol4(index: u32) -> vec4<u32> {
     var r = vec4<u32>(0u);
-    var i = index;
-    var k = 0u;
-    while (i != 0u) {
-        if ((i & 1u) != 0u) {
-            r ^= params.sobol[k];
-        }
-        i >>= 1u;
-        k += 1u;
+    for (var k = 0u; k < 32u; k++) {
+        r ^= params.sobol[k] & vec4<u32>(0u - ((index >> k) & 1u));
     }
     return r;
 }
