@@ -2,11 +2,12 @@
 //!
 //! - [`Mqs`] (the paper's method): jobs are consecutive runs of the current pass's Sobol walk over the
 //!   whole volume; pass k renders samples `k·spp .. (k+1)·spp` of every pixel it reaches. A lost job
-//!   costs a few samples everywhere and is never retried.
+//!   costs a few samples everywhere, and only those: its exact work is handed out again ahead of new
+//!   work ([`Redo`]), so no pixel's sample indices get holes (no waiting, no redundancy).
 //! - [`Etpf`]: the deadline is cut into F equal slices; during slice f only frame f is rendered, split
 //!   quasi-randomly by a 2-D Sobol walk, with passes repeated until the slice ends.
 //!
-//! Both size jobs per worker from its measured rate ([`JobSizer`]) and never hand out a job that the rate
+//! Both re-issue rejected and lost work first, and size jobs per worker from its measured rate ([`JobSizer`]) and never hand out a job that the rate
 //! estimate says cannot return before the deadline (or, for ETPF, the slice's end).
 //!
 //! A fast worker (a GPU at 100 M samples/s) would swamp its connection and the master with one result
@@ -256,12 +257,101 @@ impl JobSizer {
     }
 }
 
-fn finish_job(sizer: &mut JobSizer, job: &Job, outcome: Outcome) {
+fn finish_job(sizer: &mut JobSizer, redo: &mut Redo, job: &Job, outcome: Outcome) {
     match outcome {
         Outcome::Accepted { at } | Outcome::Rejected { at } => {
             sizer.observe(job.worker, job.samples(), at - job.issued_at)
         }
         Outcome::Lost => {}
+    }
+    if !matches!(outcome, Outcome::Accepted { .. }) {
+        redo.push(job);
+    }
+}
+
+/// Work whose result was rejected or lost, handed out again — the same pixels with the same sample
+/// indices — before any new work. Each pixel's accepted samples then stay the prefix 0..n of its
+/// sequence, apart from work in flight or waiting here: an Owen-scrambled Sobol sequence with holes
+/// punched at random loses its stratification, so a lost job would otherwise cost far more than its
+/// samples. Nothing is waited for and nothing is rendered twice: a re-issued job is one more job (it
+/// may be lost or rejected again, and then comes back here).
+#[derive(Debug, Default)]
+pub struct Redo {
+    queue: std::collections::VecDeque<Job>,
+}
+
+impl Redo {
+    fn push(&mut self, job: &Job) {
+        if !job.pixels.is_empty() {
+            self.queue.push_back(job.clone());
+        }
+    }
+
+    /// Jobs waiting to be handed out again, and their samples.
+    pub fn pending(&self) -> (usize, u64) {
+        (self.queue.len(), self.queue.iter().map(Job::samples).sum())
+    }
+
+    /// The oldest waiting work as a new job for `worker`: as many of its pixels as `fit(spp)` says
+    /// the worker can render at that many samples each, from the front (the rest stays in front). A
+    /// deep job's work that no longer fits a slower worker at full depth is cut by samples as well
+    /// (halving the depth until some pixels fit; the later samples of those pixels wait in front), so
+    /// lost work never waits while new work goes out. `records` is the volume's length: a piece of a
+    /// walk run names its records from where it starts.
+    fn take(
+        &mut self,
+        fit: impl Fn(u32) -> usize,
+        records: u64,
+        sizer: &JobSizer,
+        next_id: &mut u64,
+        worker: WorkerId,
+        now: f64,
+    ) -> Option<Job> {
+        let front = self.queue.front_mut()?;
+        let mut spp = front.spp;
+        let mut n = fit(spp);
+        while n == 0 && spp > 1 {
+            spp = spp.div_ceil(2);
+            n = fit(spp);
+        }
+        if n == 0 {
+            return None;
+        }
+        let pixels = if n >= front.pixels.len() {
+            std::mem::take(&mut front.pixels)
+        } else {
+            let rest = front.pixels.split_off(n);
+            std::mem::replace(&mut front.pixels, rest)
+        };
+        let first_record = front.first_record;
+        front.first_record = first_record.map(|r| (r + pixels.len() as u64) % records);
+        let first_sample = front.first_sample;
+        let later = (spp < front.spp).then(|| Job {
+            pixels: pixels.clone(),
+            first_sample: first_sample + spp,
+            spp: front.spp - spp,
+            first_record,
+            ..front.clone()
+        });
+        if front.pixels.is_empty() {
+            self.queue.pop_front();
+        }
+        if let Some(later) = later {
+            self.queue.push_front(later);
+        }
+        let id = *next_id;
+        *next_id += 1;
+        let expected = sizer.expected_seconds(worker, pixels.len() as u64 * spp as u64);
+        Some(Job {
+            id,
+            worker,
+            pixels,
+            first_sample,
+            spp,
+            issued_at: now,
+            expected_at: now + expected,
+            first_record,
+        })
     }
 }
 
@@ -422,6 +512,7 @@ pub struct Mqs {
     order: Option<std::sync::Arc<crate::walk::WalkOrder>>,
     /// Walk steps of later passes that deep jobs took.
     claims: Claims,
+    redo: Redo,
 }
 
 impl Mqs {
@@ -448,6 +539,7 @@ impl Mqs {
             next_pass: pass,
             order: None,
             claims: Claims::default(),
+            redo: Redo::default(),
         }
     }
 
@@ -458,6 +550,11 @@ impl Mqs {
     /// The pass jobs currently come from.
     pub fn current_pass(&self) -> u64 {
         self.pass
+    }
+
+    /// Rejected or lost work waiting to be handed out again: (jobs, samples).
+    pub fn redo_pending(&self) -> (usize, u64) {
+        self.redo.pending()
     }
 }
 
@@ -470,10 +567,24 @@ impl Scheduler for Mqs {
             self.deadline,
             self.volume.len(),
         );
+        if now >= self.deadline {
+            return None;
+        }
+        let (sizer, deadline) = (&self.sizer, self.deadline);
+        if let Some(job) = self.redo.take(
+            |spp| sizer.pixels_for(worker, spp, now, deadline),
+            self.volume.len(),
+            &self.sizer,
+            &mut self.next_job_id,
+            worker,
+            now,
+        ) {
+            return Some(job);
+        }
         let n = self
             .sizer
             .pixels_for(worker, depth * self.spp_per_pass, now, self.deadline);
-        if n == 0 || now >= self.deadline {
+        if n == 0 {
             return None;
         }
         let volume = &self.volume;
@@ -507,7 +618,7 @@ impl Scheduler for Mqs {
     }
 
     fn on_outcome(&mut self, job: &Job, outcome: Outcome) {
-        finish_job(&mut self.sizer, job, outcome);
+        finish_job(&mut self.sizer, &mut self.redo, job, outcome);
     }
 
     fn retry_at(&self, _now: f64) -> Option<f64> {
@@ -556,6 +667,7 @@ pub struct Etpf {
     next_pass: Vec<u64>,
     walker: Walker,
     next_job_id: u64,
+    redo: Redo,
 }
 
 impl Etpf {
@@ -585,7 +697,13 @@ impl Etpf {
             next_pass,
             walker,
             next_job_id,
+            redo: Redo::default(),
         }
+    }
+
+    /// Rejected or lost work waiting to be handed out again: (jobs, samples).
+    pub fn redo_pending(&self) -> (usize, u64) {
+        self.redo.pending()
     }
 
     fn slice_of(&self, now: f64) -> u32 {
@@ -606,6 +724,19 @@ impl Scheduler for Etpf {
             self.walker = self.frame_volume.walker(self.pass[f as usize]);
         }
         let slice_end = (f + 1) as f64 * self.deadline / self.volume.frames as f64;
+        // Another frame's lost work too: its pixels' sample indices stay contiguous, and it costs
+        // the current slice only what the loss cost that frame's.
+        let (sizer, limit) = (&self.sizer, slice_end.min(self.deadline));
+        if let Some(job) = self.redo.take(
+            |spp| sizer.pixels_for(worker, spp, now, limit),
+            self.volume.len(),
+            &self.sizer,
+            &mut self.next_job_id,
+            worker,
+            now,
+        ) {
+            return Some(job);
+        }
         let n = self
             .sizer
             .pixels_for(worker, self.spp_per_pass, now, slice_end.min(self.deadline));
@@ -636,7 +767,7 @@ impl Scheduler for Etpf {
     }
 
     fn on_outcome(&mut self, job: &Job, outcome: Outcome) {
-        finish_job(&mut self.sizer, job, outcome);
+        finish_job(&mut self.sizer, &mut self.redo, job, outcome);
     }
 
     fn retry_at(&self, now: f64) -> Option<f64> {
