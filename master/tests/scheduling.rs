@@ -473,7 +473,7 @@ fn lost_and_rejected_work_is_reissued_so_every_pixels_samples_stay_a_prefix() {
             let done = now + job.samples() as f64 / speeds[w];
             free_at[w] = done;
             s.observe_render(w as u64, job.samples(), job.samples() as f64 / speeds[w]);
-            let outcome = if jobs % 5 == 0 {
+            let outcome = if jobs.is_multiple_of(5) {
                 lost += job.samples();
                 Outcome::Lost
             } else if done > deadline || inject.reject(done, deadline) {
@@ -489,9 +489,14 @@ fn lost_and_rejected_work_is_reissued_so_every_pixels_samples_stay_a_prefix() {
                     if a.len() < end {
                         a.resize(end, false);
                     }
-                    for i in job.first_sample as usize..end {
-                        assert!(!a[i], "{method:?}: pixel {p} sample {i} accepted twice");
-                        a[i] = true;
+                    for (i, seen) in a
+                        .iter_mut()
+                        .enumerate()
+                        .take(end)
+                        .skip(job.first_sample as usize)
+                    {
+                        assert!(!*seen, "{method:?}: pixel {p} sample {i} accepted twice");
+                        *seen = true;
                     }
                 }
             } else {
