@@ -370,6 +370,7 @@ fn take_run(
     pass: &mut u64,
     n: usize,
     claims: &mut Claims,
+    start: impl Fn(u64) -> Walker,
     index: impl Fn(Voxel) -> u64,
 ) -> (Vec<u64>, u64, u64, Range<u64>) {
     let mut pixels = Vec::with_capacity(n.min(volume.len() as usize));
@@ -380,7 +381,7 @@ fn take_run(
         claims.skip(volume, *pass, walker);
         if walker.done(volume) {
             *pass += 1;
-            *walker = volume.walker(*pass);
+            *walker = start(*pass);
             claims.drop_before(*pass);
             continue;
         }
@@ -594,6 +595,7 @@ impl Scheduler for Mqs {
             &mut self.pass,
             n,
             &mut self.claims,
+            |p| volume.walker(p),
             |v| volume.index(v),
         );
         if passes == 1 && depth > 1 {
@@ -653,6 +655,20 @@ impl Scheduler for Mqs {
     }
 }
 
+/// The start of pass `pass` of frame `frame`'s 2-D walk: each frame's walk starts at its own offset,
+/// so frames cut short by their slice have holes in different places and the spatio-temporal
+/// reconstruction can borrow from a neighbouring frame (with one offset for all, every frame of a pass
+/// had the same hole pattern).
+fn frame_walker(frame_volume: &Volume, frame: u32, pass: u64) -> Walker {
+    let p = frame_volume.padded_len();
+    let shift = (frame as u64 + 1).wrapping_mul(0xD1B5_4A32_D192_ED03) >> 17;
+    Walker::at(
+        frame_volume,
+        (frame_volume.pass_offset(pass) + shift) % p,
+        0,
+    )
+}
+
 /// Equal Time Per Frame: the deadline in F equal slices, each frame rendered only in its own.
 #[derive(Debug)]
 pub struct Etpf {
@@ -685,7 +701,7 @@ impl Etpf {
             Some(s) if s.next_pass.len() == f => (s.next_pass.clone(), s.next_job_id),
             _ => (vec![0; f], state.map_or(0, |s| s.next_job_id)),
         };
-        let walker = frame_volume.walker(next_pass[0]);
+        let walker = frame_walker(&frame_volume, 0, next_pass[0]);
         Etpf {
             volume,
             frame_volume,
@@ -721,7 +737,7 @@ impl Scheduler for Etpf {
         if f != self.frame {
             self.frame = f;
             self.pass[f as usize] = self.next_pass[f as usize];
-            self.walker = self.frame_volume.walker(self.pass[f as usize]);
+            self.walker = frame_walker(&self.frame_volume, f, self.pass[f as usize]);
         }
         let slice_end = (f + 1) as f64 * self.deadline / self.volume.frames as f64;
         // Another frame's lost work too: its pixels' sample indices stay contiguous, and it costs
@@ -752,6 +768,7 @@ impl Scheduler for Etpf {
             &mut self.pass[fi],
             n,
             &mut Claims::default(),
+            |p| frame_walker(&self.frame_volume, f, p),
             |v| volume.index(Voxel { frame: f, ..v }),
         );
         let job = make_job(

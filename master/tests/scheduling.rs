@@ -535,3 +535,36 @@ fn lost_and_rejected_work_is_reissued_so_every_pixels_samples_stay_a_prefix() {
         );
     }
 }
+
+/// ETPF frames whose slice ends inside a pass have their holes in different places: each frame's walk
+/// starts at its own offset (with one offset for all, every frame had the same hole pattern, and the
+/// spatio-temporal reconstruction had nothing to borrow from a neighbour).
+#[test]
+fn etpf_frames_cut_short_have_different_hole_patterns() {
+    let v = Volume::new(32, 32, 8).unwrap();
+    // 1024 pixels a frame, 8 slices of 2 s at 256 samples/s: about half a pass each.
+    let run = simulate(Method::Etpf, &v, 16.0, &[256.0], FaultModel::None);
+    let n = 32 * 32;
+    let masks: Vec<Vec<bool>> = run
+        .spp
+        .chunks(n)
+        .map(|c| c.iter().map(|&s| s > 0).collect())
+        .collect();
+    for f in 0..7 {
+        let (a, b) = (&masks[f], &masks[f + 1]);
+        let sampled = |m: &Vec<bool>| m.iter().filter(|&&x| x).count();
+        assert!(
+            (200..900).contains(&sampled(a)),
+            "frame {f}: {} of {n} pixels sampled (the slice should cut a pass)",
+            sampled(a)
+        );
+        let both = a.iter().zip(b).filter(|(x, y)| **x && **y).count();
+        let overlap = both as f64 / sampled(a).min(sampled(b)) as f64;
+        assert!(
+            overlap < 0.85,
+            "frames {f} and {}: {:.0} % of the sampled pixels coincide",
+            f + 1,
+            overlap * 100.0
+        );
+    }
+}
