@@ -154,14 +154,26 @@ fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
         );
         // Without faults every pixel holds the first s samples of its scrambled Sobol sequence, like a
         // plain render: the pooled RMSE matches within ±30 %, each frame within a factor of two.
-        // Rejected jobs punch holes into those sequences, which costs their stratification: the
-        // error then sits between the QMC figure and plain Monte Carlo's (measured 1.1–1.8×).
+        // Rejected jobs are handed out again, so under RF50 the pixels' sequences stay contiguous
+        // too, apart from what was still in flight at the end: measured 1.09–1.19 in two runs (before
+        // the re-issue, when each rejection punched holes into the sequences, 1.1–1.8 and once 2.9).
         let (pooled_band, frame_band) = if faults == "nf" {
             (0.7..1.3, 0.5..2.0)
         } else {
-            // Per frame: a few hundred pixels and a handful of jobs (measured up to 3.0).
-            (0.8..2.5, 0.4..5.0)
+            // Per frame: a few hundred pixels and a handful of jobs (measured up to 1.8).
+            (0.7..1.7, 0.4..5.0)
         };
+        if method == "mqs" {
+            // Lost work comes back ahead of new work, so MQS's plane stays as flat under RF50 as
+            // without faults: every frame's mean spp within 2 % of every other's (measured 0.1 %).
+            let (lo, hi) = spp
+                .iter()
+                .fold((f64::MAX, 0.0f64), |(l, h), &x| (l.min(x), h.max(x)));
+            assert!(
+                hi <= lo * 1.02,
+                "{method}/{faults}: frame mean spp from {lo:.1} to {hi:.1}"
+            );
+        }
         assert!(
             pooled_band.contains(&ratio),
             "{method}/{faults}: pooled RMSE ratio {ratio:.3}"
