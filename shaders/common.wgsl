@@ -38,6 +38,11 @@ struct Params {
     frame_count: u32,
     // Capacity of each half of `rays`.
     queue_capacity: u32,
+    // SAMPLER_OWEN_SOBOL or SAMPLER_INDEPENDENT.
+    sampler: u32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
     env: vec4<f32>,
     // x: camera near distance, y: distance used for rays to infinity, z: directional-light disc area.
     extent: vec4<f32>,
@@ -292,8 +297,30 @@ fn to_unit(x: vec4<u32>) -> vec4<f32> {
     return vec4<f32>(x >> vec4<u32>(8u)) * (1.0 / 16777216.0);
 }
 
+const SAMPLER_OWEN_SOBOL: u32 = 0u;
+const SAMPLER_INDEPENDENT: u32 = 1u;
+
+// PCG4D (Jarzynski & Olano 2020, "Hash Functions for GPU Rendering"): four well-mixed words from four.
+fn pcg4d(v_in: vec4<u32>) -> vec4<u32> {
+    var v = v_in * 1664525u + 1013904223u;
+    v.x += v.y * v.w;
+    v.y += v.z * v.x;
+    v.z += v.x * v.y;
+    v.w += v.y * v.z;
+    v ^= v >> vec4<u32>(16u);
+    v.x += v.y * v.w;
+    v.y += v.z * v.x;
+    v.z += v.x * v.y;
+    v.w += v.y * v.z;
+    return v;
+}
+
 // Sample `index` of the 4-D group `group` of the pixel sequence `pixel_seed`, as 32-bit fixed point.
 fn sample4_bits(pixel_seed: u32, group: u32, index: u32) -> vec4<u32> {
+    if (params.sampler == SAMPLER_INDEPENDENT) {
+        // pixel_seed already hashes (seed, frame, x, y); the group names the dimensions.
+        return pcg4d(vec4<u32>(pixel_seed, group, index, 0x2545f491u));
+    }
     let seed = hash_combine(pixel_seed, group);
     let s = sobol4(nested_uniform_scramble(index, seed));
     return vec4<u32>(

@@ -63,6 +63,15 @@ impl FaultModel {
     }
 
     /// Rejection probability at time `t` of a run with deadline `deadline`.
+    /// The rate averaged over the deadline: the expected rejected fraction of a steady grid's results.
+    pub fn mean_rate(&self) -> f64 {
+        match *self {
+            FaultModel::None => 0.0,
+            FaultModel::Random { p } => p,
+            FaultModel::TimeVarying { first, second } => 0.5 * (first + second),
+        }
+    }
+
     pub fn rate(&self, t: f64, deadline: f64) -> f64 {
         match *self {
             FaultModel::None => 0.0,

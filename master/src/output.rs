@@ -33,6 +33,19 @@ pub struct Summary {
     pub samples_accepted: u64,
     pub samples_rejected: u64,
     pub samples_lost: u64,
+    /// Results accepted, rejected and lost.
+    #[serde(default)]
+    pub jobs_accepted: u64,
+    #[serde(default)]
+    pub jobs_rejected: u64,
+    #[serde(default)]
+    pub jobs_lost: u64,
+    /// The rejected results the fault model leads one to expect (Σ of its rate at each returned
+    /// result) and the variance of that count (Σ p(1 − p)).
+    #[serde(default)]
+    pub rejections_expected: f64,
+    #[serde(default)]
+    pub rejections_variance: f64,
     pub passes: u64,
     pub spp_per_pass: u32,
     pub min_spp: u32,
@@ -53,6 +66,12 @@ pub struct Summary {
     /// The animation's frame rate.
     #[serde(default)]
     pub fps: f32,
+    /// How pixels without samples were filled: `nearest` or `spatio-temporal`.
+    #[serde(default)]
+    pub reconstruction: String,
+    /// How samples were drawn: `owen-sobol` or `independent`.
+    #[serde(default)]
+    pub sampler: String,
 }
 
 /// Reinhard then sRGB, to 8 bits: the PNG previews and the monitor's RGBA8 frames.

@@ -166,6 +166,9 @@ pub struct RunKeys {
     /// What workers render: enough to serve the run again on resume.
     #[serde(default)]
     pub scene: SceneKeys,
+    /// How the outputs fill pixels without samples (stores from before the key: the default).
+    #[serde(default)]
+    pub reconstruction: crate::recon::Reconstruction,
 }
 
 /// The scene and render settings of a run, as the master serves them to workers.
@@ -183,6 +186,9 @@ pub struct SceneKeys {
     pub camera_path: String,
     pub up: String,
     pub yfov: f32,
+    /// `owen-sobol` or `independent`; empty in stores from before the key (which drew Owen-Sobol).
+    #[serde(default)]
+    pub sampler: String,
 }
 
 /// What changes during a run.
@@ -194,6 +200,18 @@ pub struct RunState {
     pub samples_accepted: u64,
     pub samples_rejected: u64,
     pub samples_lost: u64,
+    /// Results accepted, rejected and lost (stores from before these keys: 0).
+    #[serde(default)]
+    pub jobs_accepted: u64,
+    #[serde(default)]
+    pub jobs_rejected: u64,
+    #[serde(default)]
+    pub jobs_lost: u64,
+    /// Σ of the fault model's rate at each returned result, and Σ p(1 − p).
+    #[serde(default)]
+    pub rejections_expected: f64,
+    #[serde(default)]
+    pub rejections_variance: f64,
     pub scheduler: SchedulerState,
     /// True once the run was closed after its last change; false while results may be unflushed.
     pub clean: bool,

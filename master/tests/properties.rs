@@ -182,6 +182,7 @@ proptest! {
         let mut answered: HashSet<u64> = HashSet::new();
         let mut left: HashSet<u64> = HashSet::new();
         let mut taken_samples = 0u64;
+        let mut taken_jobs = 0u64;
         let mut per_worker_jobs: HashMap<u64, usize> = HashMap::new();
         let mut now = 0.0;
         for op in ops {
@@ -228,6 +229,7 @@ proptest! {
                                     if let Verdict::Accepted(b) = verdict {
                                         prop_assert_eq!(b.pixels.len(), n);
                                         taken_samples += n as u64 * spp as u64;
+                                        taken_jobs += 1;
                                     }
                                 }
                                 Err(e) => prop_assert!(false, "commit refused after precheck: {}", e),
@@ -277,6 +279,10 @@ proptest! {
         }
         let k = c.counters();
         prop_assert_eq!(k.accepted, taken_samples);
+        // Jobs are counted once each: every answered one accepted or rejected, the rest lost or out.
+        prop_assert_eq!(k.jobs_accepted, taken_jobs);
+        prop_assert_eq!(k.jobs_accepted + k.jobs_rejected, answered.len() as u64);
+        prop_assert!(k.jobs_accepted + k.jobs_rejected + k.jobs_lost <= issued.len() as u64);
         prop_assert_eq!(c.frame_mean_spp().iter().sum::<f64>() * 16.0 * 8.0, taken_samples as f64);
     }
 }
@@ -294,6 +300,7 @@ fn keys() -> RunKeys {
         seed: 3,
         spp_per_pass: 1,
         scene: Default::default(),
+        reconstruction: Default::default(),
     }
 }
 

@@ -21,6 +21,7 @@ fn keys(w: u32, h: u32, f: u32) -> RunKeys {
         seed: 5,
         spp_per_pass: 2,
         scene: Default::default(),
+        reconstruction: Default::default(),
     }
 }
 
@@ -389,50 +390,61 @@ fn written_frames_equal_the_reconstruction_of_their_neighbourhood() {
         }
     }
     s.apply(&b).unwrap();
-    let out = dir.path().join("out");
     let facts = RunFacts {
         deadline_s: 10.0,
         elapsed_s: 9.5,
         passes: 1,
         fps: 24.0,
     };
-    let sum = write_outputs(&s, &out, Reconstruction::SpatioTemporal, &facts).unwrap();
-    // Each frame from the store's own snapshots of it and its neighbours, not through the windows.
-    let snaps: Vec<_> = (0..frames).map(|f| s.snapshot(f)).collect();
-    let mut expected = Vec::new();
-    let mut filled = 0u64;
-    for f in 0..frames as usize {
-        let rec = reconstruct(
-            &snaps[f],
-            f.checked_sub(1).map(|p| &snaps[p]),
-            snaps.get(f + 1),
-            Reconstruction::SpatioTemporal,
-        );
-        filled += rec.filled.iter().filter(|&&f| f).count() as u64;
-        expected.push(rec.rgb);
-    }
-    assert_eq!(sum.reconstructed_pixels, filled);
-    for (f, want) in expected.iter().enumerate() {
-        let img =
-            exr::prelude::read_first_flat_layer_from_file(out.join(format!("frame_{f:04}.exr")))
-                .unwrap();
-        let channel = |name: &str| {
-            let c = img
-                .layer_data
-                .channel_data
-                .list
-                .iter()
-                .find(|c| c.name.to_string() == name)
-                .unwrap();
-            (0..want.len())
-                .map(|i| c.sample_data.value_by_flat_index(i).to_f32())
-                .collect::<Vec<f32>>()
-        };
-        let (r, g, bl) = (channel("R"), channel("G"), channel("B"));
-        for (i, p) in want.iter().enumerate() {
-            assert_eq!([r[i], g[i], bl[i]], *p, "frame {f} pixel {i}");
+    let mut images = Vec::new();
+    for how in [Reconstruction::SpatioTemporal, Reconstruction::Nearest] {
+        let out = dir.path().join(how.label());
+        let sum = write_outputs(&s, &out, how, &facts).unwrap();
+        assert_eq!(sum.reconstruction, how.label());
+        let written: gridlight_master::output::Summary =
+            serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(written.reconstruction, how.label());
+        // Each frame from the store's own snapshots of it and its neighbours, not through the windows.
+        let snaps: Vec<_> = (0..frames).map(|f| s.snapshot(f)).collect();
+        let mut expected = Vec::new();
+        let mut filled = 0u64;
+        for f in 0..frames as usize {
+            let rec = reconstruct(
+                &snaps[f],
+                f.checked_sub(1).map(|p| &snaps[p]),
+                snaps.get(f + 1),
+                how,
+            );
+            filled += rec.filled.iter().filter(|&&f| f).count() as u64;
+            expected.push(rec.rgb);
         }
+        assert_eq!(sum.reconstructed_pixels, filled);
+        for (f, want) in expected.iter().enumerate() {
+            let img = exr::prelude::read_first_flat_layer_from_file(
+                out.join(format!("frame_{f:04}.exr")),
+            )
+            .unwrap();
+            let channel = |name: &str| {
+                let c = img
+                    .layer_data
+                    .channel_data
+                    .list
+                    .iter()
+                    .find(|c| c.name.to_string() == name)
+                    .unwrap();
+                (0..want.len())
+                    .map(|i| c.sample_data.value_by_flat_index(i).to_f32())
+                    .collect::<Vec<f32>>()
+            };
+            let (r, g, bl) = (channel("R"), channel("G"), channel("B"));
+            for (i, p) in want.iter().enumerate() {
+                assert_eq!([r[i], g[i], bl[i]], *p, "{how:?} frame {f} pixel {i}");
+            }
+        }
+        images.push(expected);
     }
+    // The flag reaches the pixels: the paper's nearest fill differs from borrowing a neighbour frame's.
+    assert_ne!(images[0], images[1]);
 }
 
 /// A frame that cannot be written stops the outputs with that frame's path in the error, whichever

@@ -32,6 +32,7 @@ fn keys(w: u32, h: u32, f: u32, layout: &str) -> RunKeys {
         seed: 5,
         spp_per_pass: 1,
         scene: Default::default(),
+        reconstruction: Default::default(),
     }
 }
 

@@ -488,6 +488,13 @@ impl Renderer {
             tlas_nodes_per_frame: a.tlas_nodes_per_frame,
             frame_count: scene.frame_count(),
             queue_capacity: options.wave_paths,
+            sampler: match s.sampler {
+                crate::SamplerKind::OwenSobol => 0,
+                crate::SamplerKind::Independent => 1,
+            },
+            pad0: 0,
+            pad1: 0,
+            pad2: 0,
             env: [scene.env[0], scene.env[1], scene.env[2], 0.0],
             extent: [a.near, a.diagonal * 4.0, 0.0, 0.0],
             sobol: crate::sobol::shader_table(),

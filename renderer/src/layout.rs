@@ -29,6 +29,7 @@ gpu_structs! {
         first_sample: u32, wave_base: u32, wave_count: u32, n_pixels: u32,
         seed: u32, lambert: u32, n_instances: u32, n_punctual: u32,
         n_lights: u32, tlas_nodes_per_frame: u32, frame_count: u32, queue_capacity: u32,
+        sampler: u32, pad0: u32, pad1: u32, pad2: u32,
         env: [f32; 4],
         extent: [f32; 4],
         sobol: [[u32; 4]; 32],

@@ -7,7 +7,7 @@ use common::*;
 use glam::Vec3;
 use gridlight_renderer::{
     CameraOverride, LookAt, MaterialMode, PixelBatch, PixelRef, RenderSettings, Renderer,
-    RendererOptions, Scene, SceneSource, SceneSpec,
+    RendererOptions, SamplerKind, Scene, SceneSource, SceneSpec,
 };
 use serde_json::json;
 
@@ -21,6 +21,7 @@ fn spec(path: std::path::PathBuf, w: u32, h: u32, max_depth: u32) -> SceneSpec {
             max_depth,
             materials: MaterialMode::Lambert,
             seed: 3,
+            sampler: Default::default(),
         },
     )
 }
@@ -172,6 +173,7 @@ fn batch_invariance_is_bit_exact() {
             max_depth: 6,
             materials: MaterialMode::Pbr,
             seed: 11,
+            sampler: Default::default(),
         },
     );
     s.env = [0.1, 0.2, 0.3];
@@ -567,6 +569,7 @@ fn a_sample_does_not_depend_on_the_frame_range() {
         max_depth: 5,
         materials: MaterialMode::Pbr,
         seed: 7,
+        sampler: Default::default(),
     };
     let frame_of = |source: SceneSource, range: std::ops::Range<u32>, f: u32| {
         let mut s = SceneSpec::new(source, range, settings.clone());
@@ -617,4 +620,98 @@ fn a_sample_does_not_depend_on_the_frame_range() {
             );
         }
     }
+}
+
+/// Per-pixel estimates of one point under a square emitter: every pixel (a 0.01° lens) sees the same
+/// floor point, so the spread of the pixels' means is the estimator's variance at `spp` samples.
+fn point_estimates(sampler: SamplerKind, spps: &[u32]) -> (f64, Vec<(f64, f64)>) {
+    let gpu = gpu();
+    let (rho, le, h) = (0.5f32, 2.0f32, 0.5f32);
+    let (x, z) = ((-0.4f32, 0.9f32), (-0.6f32, 0.7f32));
+    let mut g = GltfBuilder::default();
+    let floor = g.material([rho; 3], [0.0; 3]);
+    let s = 4.0;
+    g.mesh(
+        &[[-s, 0.0, -s], [-s, 0.0, s], [s, 0.0, s], [s, 0.0, -s]],
+        None,
+        &[0, 1, 2, 0, 2, 3],
+        Some(floor),
+    );
+    let m = g.material([0.0; 3], [le; 3]);
+    let (p, i) = emitter_grid(x, z, h, 1, 1, 0.0);
+    g.mesh(&p, None, &i, Some(m));
+    let path = g.write(&output_dir("sampler_convergence"), "scene.gltf");
+    let mut sp = spec(path, 64, 64, 2);
+    sp.settings.sampler = sampler;
+    sp.camera = CameraOverride::LookAt(LookAt {
+        eye: Vec3::new(0.05, 0.2, 0.02),
+        target: Vec3::ZERO,
+        up: Vec3::Z,
+        yfov: 0.01,
+    });
+    let scene = Scene::build(&sp).unwrap();
+    let mut r = Renderer::new(&gpu.device, &gpu.queue, &scene).unwrap();
+    let pixels: Vec<PixelRef> = (0..64)
+        .flat_map(|y| (0..64).map(move |x| PixelRef { frame: 0, x, y }))
+        .collect();
+    let stats = spps
+        .iter()
+        .map(|&spp| {
+            let res = r
+                .render(&PixelBatch {
+                    pixels: pixels.clone(),
+                    first_sample: 0,
+                    spp,
+                })
+                .unwrap();
+            let v: Vec<f64> = res.sums.iter().map(|s| s[0] as f64 / spp as f64).collect();
+            let mean = v.iter().sum::<f64>() / v.len() as f64;
+            let var = v.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / (v.len() - 1) as f64;
+            (mean, var)
+        })
+        .collect();
+    let f = rect_form_factor(x.0 as f64, x.1 as f64, z.0 as f64, z.1 as f64, h as f64);
+    (rho as f64 * le as f64 * f, stats)
+}
+
+/// `independent` draws every sample from a hash: unbiased, and its variance falls as 1/n exactly
+/// (whichever indices a pixel holds); Owen-scrambled Sobol is as noisy at one sample and far less at
+/// 64. Over 4096 pixels the variance estimates carry a few % of noise; the bands are ±25–33 %.
+#[test]
+fn independent_samples_converge_as_one_over_n_and_owen_sobol_faster() {
+    let spps = [1u32, 4, 64];
+    let (want, ind) = point_estimates(SamplerKind::Independent, &spps);
+    let (_, sob) = point_estimates(SamplerKind::OwenSobol, &spps);
+    eprintln!("exact {want:.5}; independent (mean, var) {ind:?}; owen-sobol {sob:?}");
+    for (k, &spp) in spps.iter().enumerate() {
+        for (name, st) in [("independent", ind[k]), ("owen-sobol", sob[k])] {
+            let se = (st.1 / 4096.0).sqrt();
+            assert!(
+                (st.0 - want).abs() < 5.0 * se + 1e-4 * want,
+                "{name} at {spp} spp: mean {} vs exact {want} (standard error {se})",
+                st.0
+            );
+        }
+    }
+    let ratio = |a: (f64, f64), b: (f64, f64)| a.1 / b.1;
+    let r4 = ratio(ind[0], ind[1]);
+    let r64 = ratio(ind[0], ind[2]);
+    assert!(
+        (3.0..5.3).contains(&r4),
+        "independent variance 1 → 4 spp fell ×{r4} (want ×4)"
+    );
+    assert!(
+        (48.0..85.0).contains(&r64),
+        "independent variance 1 → 64 spp fell ×{r64} (want ×64)"
+    );
+    let one = ratio(ind[0], sob[0]);
+    assert!(
+        (0.75..1.33).contains(&one),
+        "at 1 spp the samplers' variances differ ×{one}"
+    );
+    let at64 = ratio(ind[2], sob[2]);
+    assert!(
+        at64 > 4.0,
+        "at 64 spp Owen-Sobol's variance is only ×{at64} below independent's"
+    );
 }

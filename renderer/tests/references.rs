@@ -108,6 +108,7 @@ fn matches_mitsuba_references() {
                 max_depth: r.max_depth,
                 materials: MaterialMode::Lambert,
                 seed: 0,
+                sampler: Default::default(),
             },
         );
         spec.env = [r.env; 3];

@@ -135,9 +135,25 @@ fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
         assert_eq!(
             keys,
             [
-                "avg_rmse", "faults", "max_spp", "mean_spp", "method", "min_spp"
+                "avg_rmse",
+                "faults",
+                "flagged",
+                "jobs",
+                "loss_factor",
+                "max_spp",
+                "mean_spp",
+                "method",
+                "min_spp",
+                "reconstruction",
+                "rejected_fraction",
+                "sampler"
             ]
         );
+        assert_eq!(r["sampler"], "owen-sobol");
+        assert_eq!(r["reconstruction"], "spatio-temporal");
+        // Enough results for a fault model's rate to mean something, and realised near it.
+        assert!(r["jobs"].as_u64().unwrap() >= 200, "{r}");
+        assert!(r["flagged"].is_null(), "{r}");
     }
     // A virtual worker does its share of the reference's work in the deadline: 50 % × 64 spp each.
     let budget = WORKERS * DEADLINE * REFERENCE_SPP;
@@ -161,6 +177,16 @@ fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
         "RF50 keeps {ratio} of NF's samples"
     );
     assert!(mqs_rf50["avg_rmse"].as_f64().unwrap() > mqs_nf["avg_rmse"].as_f64().unwrap());
+    // Lost work re-issued keeps each pixel's indices a prefix: the faults cost about their samples
+    // (holes in the sequences cost ×2.6–3.4 here before).
+    for f in ["rf50", "tf50"] {
+        let l = row(&rows, "mqs", f)["loss_factor"].as_f64().unwrap();
+        assert!(l <= 1.3, "MQS-{f} loss factor {l}");
+        let q = row(&rows, "mqs", f)["rejected_fraction"].as_f64().unwrap();
+        assert!((0.35..=0.65).contains(&q), "MQS-{f} rejected {q}");
+    }
+    assert_eq!(mqs_nf["loss_factor"].as_f64(), Some(1.0));
+    assert_eq!(mqs_nf["rejected_fraction"].as_f64(), Some(0.0));
 
     let results = json(&a.join("results.json"));
     for r in results["table2"].as_array().unwrap() {
@@ -203,6 +229,80 @@ fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
     check_chart(&a, "rmse_per_frame", "MQS-NF");
     check_chart(&a, "count_vs_spp", "ETPF-TF50");
     check_chart(&a, "speed_accuracy", "ideal");
+}
+
+/// Both samplers in one command: every run made with each, side by side in the table, the report
+/// and the charts; independent samples, the paper's setting, also cost only their samples.
+#[test]
+fn both_samplers_run_side_by_side_with_the_nearest_reconstruction() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("s");
+    experiment(
+        &out,
+        &tmp.path().join("cache"),
+        &[
+            ("--methods", "mqs"),
+            ("--faults", "nf,rf50"),
+            ("--sampler", "owen-sobol,independent"),
+            ("--reconstruction", "nearest"),
+        ],
+    );
+    let rows = json(&out.join("table2.json"));
+    let rows = rows.as_array().unwrap();
+    let got: Vec<(&str, &str, &str)> = rows
+        .iter()
+        .map(|r| {
+            assert_eq!(r["reconstruction"], "nearest", "{r}");
+            (
+                r["sampler"].as_str().unwrap(),
+                r["method"].as_str().unwrap(),
+                r["faults"].as_str().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        got,
+        [
+            ("owen-sobol", "mqs", "nf"),
+            ("owen-sobol", "mqs", "rf50"),
+            ("independent", "mqs", "nf"),
+            ("independent", "mqs", "rf50"),
+        ]
+    );
+    // The same deadline and grid: about the same samples, and low discrepancy pays at the same spp.
+    let (sob, ind) = (&rows[0], &rows[2]);
+    let spp = |r: &Value| r["mean_spp"].as_f64().unwrap();
+    assert!((spp(sob) / spp(ind) - 1.0).abs() < 0.1, "{sob} {ind}");
+    let rmse = |r: &Value| r["avg_rmse"].as_f64().unwrap();
+    assert!(
+        rmse(ind) > 1.5 * rmse(sob),
+        "independent {ind} vs Owen-Sobol {sob}"
+    );
+    for r in [&rows[1], &rows[3]] {
+        let l = r["loss_factor"].as_f64().unwrap();
+        assert!(l <= 1.3, "{r}");
+    }
+    let results = json(&out.join("results.json"));
+    for r in results["table2"].as_array().unwrap() {
+        recount(r);
+        assert_eq!(r["summary"]["reconstruction"], "nearest");
+        assert_eq!(r["summary"]["sampler"], r["sampler"]);
+    }
+    // Each run in its own folder.
+    assert!(out.join("runs/mqs-rf50-independent/summary.json").is_file());
+    assert!(out.join("runs/mqs-rf50-owen-sobol/summary.json").is_file());
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        report.contains("reconstruction of pixels without samples: nearest"),
+        "{report}"
+    );
+    assert!(report.contains("[independent] "), "{report}");
+    assert!(
+        report.contains("What Owen-Sobol buys over independent samples, MQS-NF"),
+        "{report}"
+    );
+    check_chart(&out, "speed_accuracy", "MQS-RF50 (indep.)");
 }
 
 #[test]
@@ -267,6 +367,14 @@ fn bad_experiment_arguments_are_refused_clearly() {
         (
             vec!["--clock", "wall", "--stress"],
             "--stress runs on the simulated grid",
+        ),
+        (
+            vec!["--sampler", "owen-sobol,sobol"],
+            "unknown sampler 'sobol'",
+        ),
+        (
+            vec!["--reconstruction", "bilinear"],
+            "unknown reconstruction 'bilinear'",
         ),
     ] {
         let o = Command::new(bin("gridlight-master"))

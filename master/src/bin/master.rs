@@ -227,6 +227,7 @@ fn bench_store(b: StoreBench) -> Result<()> {
         seed: 0,
         spp_per_pass: 1,
         scene: Default::default(),
+        reconstruction: Default::default(),
     };
     let state = RunState {
         scheduler: SchedulerState::default(),

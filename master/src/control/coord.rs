@@ -110,9 +110,30 @@ struct WorkerEntry {
 /// Counters of the run so far.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Counters {
+    /// Samples.
     pub accepted: u64,
     pub rejected: u64,
     pub lost: u64,
+    /// Jobs: a fault model's rate is a rate per result, so its realised rate is counted in jobs.
+    pub jobs_accepted: u64,
+    pub jobs_rejected: u64,
+    pub jobs_lost: u64,
+    /// The fault model's rate at each returned result, summed, and Σ p(1 − p): the mean and variance
+    /// of the rejected count (a time-varying model's rate depends on when each result came back).
+    pub rejections_expected: f64,
+    pub rejections_variance: f64,
+}
+
+impl Counters {
+    /// Job counts into the store's state (the samples go their own ways: the accepted through the
+    /// ingestor, which counts what it wrote).
+    pub fn jobs_into(&self, s: &mut crate::store::RunState) {
+        s.jobs_accepted = self.jobs_accepted;
+        s.jobs_rejected = self.jobs_rejected;
+        s.jobs_lost = self.jobs_lost;
+        s.rejections_expected = self.rejections_expected;
+        s.rejections_variance = self.rejections_variance;
+    }
 }
 
 /// What the reaper found.
@@ -290,6 +311,7 @@ impl Coordinator {
     fn lose(&mut self, id: u64) {
         if let Some(l) = self.leases.remove(&id) {
             self.counters.lost += l.job.samples();
+            self.counters.jobs_lost += 1;
             self.sched.on_outcome(&l.job, Outcome::Lost);
             self.expired.insert(id);
         }
@@ -391,6 +413,9 @@ impl Coordinator {
             w.jobs_done += 1;
         }
         let samples = counts.total(l.job.pixels.len());
+        let p = self.faults.model().rate(now, self.deadline);
+        self.counters.rejections_expected += p;
+        self.counters.rejections_variance += p * (1.0 - p);
         let rejected = self.faults.reject(now, self.deadline);
         let outcome = if rejected {
             Outcome::Rejected { at: now }
@@ -403,6 +428,7 @@ impl Coordinator {
             .observe_render(worker, l.job.samples(), render_seconds);
         if rejected {
             self.counters.rejected += samples;
+            self.counters.jobs_rejected += 1;
             return Ok(Verdict::Rejected);
         }
         let mut l = l;
@@ -413,6 +439,7 @@ impl Coordinator {
             first_record: l.job.first_record,
         };
         self.counters.accepted += samples;
+        self.counters.jobs_accepted += 1;
         let divide = FrameOf::new(self.frame_pixels);
         let frame = |p: u64| divide.frame(p);
         // One loop per count kind: the hot case (spp each) has no per-pixel branch.

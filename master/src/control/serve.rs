@@ -680,6 +680,11 @@ impl Server {
             accepted: st.samples_accepted,
             rejected: st.samples_rejected,
             lost: st.samples_lost,
+            jobs_accepted: st.jobs_accepted,
+            jobs_rejected: st.jobs_rejected,
+            jobs_lost: st.jobs_lost,
+            rejections_expected: st.rejections_expected,
+            rejections_variance: st.rejections_variance,
         };
         let mut session_bytes = [0u8; 8];
         getrandom::fill(&mut session_bytes)
@@ -810,6 +815,7 @@ impl Server {
                 let _ = shared.ingest.update_state(move |s| {
                     s.samples_rejected = counters.rejected;
                     s.samples_lost = counters.lost;
+                    counters.jobs_into(s);
                 });
             }
             // (On a virtual grid the simulation may be the one that reached the deadline.)
@@ -837,17 +843,19 @@ impl Server {
         let _ = shared.ingest.update_state(move |s| {
             s.samples_rejected = counters.rejected;
             s.samples_lost = counters.lost;
+            counters.jobs_into(s);
             s.scheduler = scheduler;
         });
         let out = cfg.out.clone();
         let virtual_time = cfg.grid.is_some().then(|| shared.coord().now());
         let spec_fps = shared.spec.fps;
+        let reconstruction = shared.spec.reconstruction;
         let summary = tokio::task::spawn_blocking(move || -> Result<Summary, ServeError> {
             let store = ingestor.finish()?;
             let written = write_outputs(
                 &store,
                 &out,
-                Reconstruction::SpatioTemporal,
+                reconstruction,
                 &RunFacts {
                     deadline_s,
                     elapsed_s: virtual_time

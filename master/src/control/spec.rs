@@ -9,6 +9,7 @@ use gridlight_proto::bundle::{Bundle, sha256_hex};
 use serde::Deserialize;
 
 use crate::fault::FaultModel;
+use crate::recon::Reconstruction;
 use crate::sched::Method;
 use crate::store::{RunKeys, SceneKeys, fnv1a};
 
@@ -68,7 +69,19 @@ pub struct RunArgs {
     /// Seed of the sample sequences and of the fault model [default: 0].
     #[arg(long)]
     pub seed: Option<u32>,
+    /// owen-sobol (low discrepancy) or independent (a hash per sample: the paper's independent
+    /// samples) [default: owen-sobol].
+    #[arg(long)]
+    pub sampler: Option<String>,
+    /// How the outputs fill pixels that got no sample: nearest (the paper's: the nearest sampled pixel
+    /// of the frame) or spatio-temporal (the same pixel in a neighbouring frame first)
+    /// [default: spatio-temporal]. On --resume it may be given again to change the outputs.
+    #[arg(long)]
+    pub reconstruction: Option<String>,
 }
+
+/// What `--sampler` is when not given.
+pub const DEFAULT_SAMPLER: &str = "owen-sobol";
 
 /// A run, resolved and checked.
 #[derive(Clone, Debug, PartialEq)]
@@ -90,6 +103,9 @@ pub struct RunSpec {
     pub method: Method,
     pub faults: FaultModel,
     pub seed: u32,
+    /// `owen-sobol` or `independent`.
+    pub sampler: String,
+    pub reconstruction: Reconstruction,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -218,6 +234,8 @@ impl RunArgs {
             method: self.method.or(file.method),
             faults: self.faults.or(file.faults),
             seed: self.seed.or(file.seed),
+            sampler: self.sampler.or(file.sampler),
+            reconstruction: self.reconstruction.or(file.reconstruction),
         }
     }
 
@@ -258,6 +276,14 @@ impl RunArgs {
             },
             faults: FaultModel::parse(self.faults.as_deref().unwrap_or("nf")).map_err(invalid)?,
             seed: self.seed.unwrap_or(0),
+            sampler: self
+                .sampler
+                .clone()
+                .unwrap_or_else(|| DEFAULT_SAMPLER.into()),
+            reconstruction: match &self.reconstruction {
+                Some(r) => Reconstruction::parse(r).map_err(invalid)?,
+                None => Reconstruction::default(),
+            },
         };
         spec.check()?;
         Ok(spec)
@@ -283,6 +309,13 @@ impl RunArgs {
             method: keys.method,
             faults: keys.faults,
             seed: keys.seed as u32,
+            // Stores from before the key drew Owen-scrambled Sobol samples.
+            sampler: if s.sampler.is_empty() {
+                DEFAULT_SAMPLER.into()
+            } else {
+                s.sampler.clone()
+            },
+            reconstruction: keys.reconstruction,
         };
         // Resolve what was given on top of the stored run and compare key by key.
         let given = RunArgs {
@@ -311,6 +344,11 @@ impl RunArgs {
             method: self.method.clone().or(Some(stored.method.label().into())),
             faults: self.faults.clone().or(Some(stored.faults.label())),
             seed: self.seed.or(Some(stored.seed)),
+            sampler: self.sampler.clone().or(Some(stored.sampler.clone())),
+            reconstruction: self
+                .reconstruction
+                .clone()
+                .or(Some(stored.reconstruction.label().into())),
         }
         .resolve()?;
         let mut mismatches = Vec::new();
@@ -346,6 +384,7 @@ impl RunArgs {
             given.materials.clone(),
             stored.materials.clone(),
         );
+        cmp("sampler", given.sampler.clone(), stored.sampler.clone());
         cmp(
             "env",
             format!("{:?}", given.env),
@@ -376,7 +415,12 @@ impl RunArgs {
             Some(d) => parse_duration(d)?,
             None => 0.0,
         };
-        Ok(RunSpec { deadline, ..stored })
+        // The reconstruction only shapes the outputs: given again, it changes them.
+        Ok(RunSpec {
+            deadline,
+            reconstruction: given.reconstruction,
+            ..stored
+        })
     }
 }
 
@@ -393,6 +437,12 @@ impl RunSpec {
         }
         if self.max_depth == 0 || self.max_depth > 64 {
             return Err(invalid("--max-depth must be between 1 and 64"));
+        }
+        if !matches!(self.sampler.as_str(), "owen-sobol" | "independent") {
+            return Err(invalid(format!(
+                "unknown sampler '{}' (owen-sobol or independent)",
+                self.sampler
+            )));
         }
         if !matches!(self.materials.as_str(), "pbr" | "lambert") {
             return Err(invalid(format!(
@@ -448,6 +498,7 @@ impl RunSpec {
             camera_path: self.camera_path.clone(),
             up: self.up.clone(),
             yfov: self.yfov,
+            sampler: self.sampler.clone(),
         }
     }
 
@@ -474,6 +525,7 @@ impl RunSpec {
             seed: self.seed as u64,
             spp_per_pass: self.spp_per_pass,
             scene,
+            reconstruction: self.reconstruction,
         }
     }
 
@@ -495,6 +547,7 @@ impl RunSpec {
             up: self.up.clone(),
             yfov: self.yfov,
             seed: self.seed,
+            sampler: self.sampler.clone(),
         }
     }
 }
@@ -603,6 +656,74 @@ mod tests {
         assert!(
             e.to_string().contains("--width 64 (the run has 320)"),
             "{e}"
+        );
+    }
+
+    #[test]
+    fn sampler_and_reconstruction_resolve_check_and_resume() {
+        let d = RunArgs::default().resolve().unwrap();
+        assert_eq!(d.sampler, "owen-sobol");
+        assert_eq!(d.reconstruction, Reconstruction::SpatioTemporal);
+        let spec = RunArgs {
+            sampler: Some("independent".into()),
+            reconstruction: Some("nearest".into()),
+            ..Default::default()
+        }
+        .resolve()
+        .unwrap();
+        assert_eq!(spec.sampler, "independent");
+        assert_eq!(spec.reconstruction, Reconstruction::Nearest);
+        let pkg = spec.package().unwrap();
+        assert_eq!(spec.scene_info(&pkg).sampler, "independent");
+        for (bad, says) in [
+            (
+                RunArgs {
+                    sampler: Some("sobol".into()),
+                    ..Default::default()
+                },
+                "unknown sampler 'sobol'",
+            ),
+            (
+                RunArgs {
+                    reconstruction: Some("bilinear".into()),
+                    ..Default::default()
+                },
+                "unknown reconstruction 'bilinear'",
+            ),
+        ] {
+            let e = bad.resolve().unwrap_err().to_string();
+            assert!(e.contains(says), "{e}");
+        }
+        let keys = spec.run_keys(&pkg);
+        let back = RunArgs::default().resume(&keys).unwrap();
+        assert_eq!(back.sampler, "independent");
+        assert_eq!(back.reconstruction, Reconstruction::Nearest);
+        // The sampler is what the samples are: a resumed run cannot change it...
+        let e = RunArgs {
+            sampler: Some("owen-sobol".into()),
+            ..Default::default()
+        }
+        .resume(&keys)
+        .unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("--sampler owen-sobol (the run has independent)"),
+            "{e}"
+        );
+        // ...while the reconstruction only shapes the outputs: given again, it changes them.
+        let again = RunArgs {
+            reconstruction: Some("spatio-temporal".into()),
+            ..Default::default()
+        }
+        .resume(&keys)
+        .unwrap();
+        assert_eq!(again.reconstruction, Reconstruction::SpatioTemporal);
+        // A store from before the sampler key drew Owen-Sobol samples.
+        let mut old = keys.clone();
+        old.scene.sampler.clear();
+        assert_eq!(
+            RunArgs::default().resume(&old).unwrap().sampler,
+            "owen-sobol"
         );
     }
 }

@@ -21,13 +21,17 @@ fn squared_error(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
 
 /// RMSE of the whole animation as the store holds it now, reconstructed as the outputs would be;
 /// `None` while no pixel has a sample.
-pub fn store_rmse(ingest: &IngestHandle, reference: &[Vec<[f32; 3]>]) -> Option<f64> {
+pub fn store_rmse(
+    ingest: &IngestHandle,
+    reference: &[Vec<[f32; 3]>],
+    how: Reconstruction,
+) -> Option<f64> {
     let mut total = 0.0;
     let mut n = 0usize;
     let mut any = false;
     each_frame(
         reference.len() as u32,
-        Reconstruction::SpatioTemporal,
+        how,
         |f| ingest.snapshot(f),
         |f, cur, rec| {
             any |= cur.spp.iter().any(|&s| s > 0);

@@ -120,6 +120,13 @@ pub struct ExperimentArgs {
     /// Seed of the runs' samples and faults (the reference uses an independent one).
     #[arg(long, default_value_t = 0)]
     pub seed: u32,
+    /// Comma-separated samplers: owen-sobol, independent (the paper's). With both, every Table 2 run
+    /// is made with each and they are charted side by side; the stress scenarios use the first.
+    #[arg(long, default_value = "owen-sobol")]
+    pub sampler: String,
+    /// How the outputs fill pixels without samples: nearest (the paper's) or spatio-temporal.
+    #[arg(long, default_value = "spatio-temporal")]
+    pub reconstruction: String,
     /// Also run the stability scenarios (stress.json/.md).
     #[arg(long)]
     pub stress: bool,
@@ -171,16 +178,21 @@ pub struct Plan {
     pub base: RunSpec,
     pub methods: Vec<Method>,
     pub faults: Vec<FaultModel>,
+    /// `owen-sobol` / `independent`, in the order given.
+    pub samplers: Vec<String>,
     pub speeds: Vec<f64>,
     pub worker_exe: PathBuf,
     pub cache: PathBuf,
 }
 
 /// One run's measurements.
-#[derive(Clone, Debug, Serialize, serde::Deserialize)]
+#[derive(Clone, Debug, Default, Serialize, serde::Deserialize)]
 pub struct RunResult {
     pub method: String,
     pub faults: String,
+    /// `owen-sobol` or `independent` (results from before the key: Owen-Sobol).
+    #[serde(default = "default_sampler")]
+    pub sampler: String,
     pub scenario: String,
     pub dir: PathBuf,
     pub deadline_s: f64,
@@ -202,6 +214,10 @@ pub struct RunResult {
     /// No pixel holds more samples than the passes handed out.
     pub within_passes: bool,
     pub wall_seconds: f64,
+}
+
+fn default_sampler() -> String {
+    crate::control::spec::DEFAULT_SAMPLER.into()
 }
 
 fn parse_list<T>(
@@ -252,6 +268,15 @@ impl Plan {
         worker_exe: PathBuf,
         command: String,
     ) -> Result<Plan, ExperimentError> {
+        let mut samplers: Vec<String> = Vec::new();
+        for s in parse_list(&args.sampler, "--sampler", |s| match s {
+            "owen-sobol" | "independent" => Ok(s.to_string()),
+            _ => Err(format!("unknown sampler '{s}' (owen-sobol, independent)")),
+        })? {
+            if !samplers.contains(&s) {
+                samplers.push(s);
+            }
+        }
         let methods = parse_list(&args.methods, "--methods", |m| match m {
             "mqs" => Ok(Method::Mqs),
             "etpf" => Ok(Method::Etpf),
@@ -317,6 +342,7 @@ impl Plan {
             yfov: args.yfov,
             max_depth: args.max_depth,
             seed: Some(args.seed),
+            reconstruction: Some(args.reconstruction.clone()),
             ..RunArgs::default()
         }
         .resolve()?;
@@ -339,6 +365,7 @@ impl Plan {
             base,
             methods,
             faults,
+            samplers,
             speeds,
             worker_exe,
             cache,
@@ -443,14 +470,32 @@ pub fn run(plan: &Plan) -> Result<Vec<RunResult>, ExperimentError> {
         .build()
         .map_err(|e| ExperimentError::Invalid(format!("tokio: {e}")))?;
     let mut results = Vec::new();
-    for &m in &plan.methods {
-        for &f in &plan.faults {
-            let sc = Scenario {
-                name: "table2".into(),
-                ..Scenario::default()
-            };
-            let r = rt.block_on(run_one(plan, &reference, m, f, &sc, &out.join("runs")))?;
-            results.push(r);
+    // Runs in all, for the progress lines' "run k of n".
+    let n_runs = plan.samplers.len() * plan.methods.len() * plan.faults.len()
+        + if plan.args.stress {
+            plan.stress_scenarios().len() * plan.methods.len()
+        } else {
+            0
+        };
+    let mut k = 0;
+    for sampler in &plan.samplers {
+        for &m in &plan.methods {
+            for &f in &plan.faults {
+                let sc = Scenario {
+                    name: "table2".into(),
+                    ..Scenario::default()
+                };
+                k += 1;
+                let r = rt.block_on(run_one(
+                    plan,
+                    &reference,
+                    (m, f, sampler),
+                    &sc,
+                    &out.join("runs"),
+                    &(k, n_runs),
+                ))?;
+                results.push(r);
+            }
         }
     }
     let mut stress = Vec::new();
@@ -458,13 +503,14 @@ pub fn run(plan: &Plan) -> Result<Vec<RunResult>, ExperimentError> {
         for sc in plan.stress_scenarios() {
             for &m in &plan.methods {
                 let f = sc.faults.unwrap_or(FaultModel::None);
+                k += 1;
                 stress.push(rt.block_on(run_one(
                     plan,
                     &reference,
-                    m,
-                    f,
+                    (m, f, &plan.samplers[0]),
                     &sc,
                     &out.join("stress"),
+                    &(k, n_runs),
                 ))?);
             }
         }
@@ -503,17 +549,20 @@ fn probe_times(deadline: f64, n: usize) -> Vec<f64> {
 async fn run_one(
     plan: &Plan,
     reference: &Reference,
-    method: Method,
-    faults: FaultModel,
+    (method, faults, sampler): (Method, FaultModel, &str),
     sc: &Scenario,
     root: &Path,
+    progress: &(usize, usize),
 ) -> Result<RunResult, ExperimentError> {
     let wall = Instant::now();
-    let label = if sc.name == "table2" {
+    let mut label = if sc.name == "table2" {
         format!("{}-{}", method.label(), faults.label())
     } else {
         format!("{}-{}", sc.name, method.label())
     };
+    if plan.samplers.len() > 1 {
+        label = format!("{label}-{sampler}");
+    }
     let dir = root.join(&label);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).map_err(|e| ExperimentError::io(&dir, e))?;
@@ -530,6 +579,7 @@ async fn run_one(
         method,
         faults,
         deadline,
+        sampler: sampler.into(),
         ..plan.base.clone()
     };
     let curve: Arc<Mutex<Vec<(f64, f64)>>> = Arc::default();
@@ -537,8 +587,9 @@ async fn run_one(
     let probe: Probe = {
         let curve = curve.clone();
         let frames = frames.clone();
+        let how = plan.base.reconstruction;
         Arc::new(move |t, ingest| {
-            if let Some(e) = metrics::store_rmse(ingest, &frames) {
+            if let Some(e) = metrics::store_rmse(ingest, &frames, how) {
                 curve.lock().unwrap().push((t, e));
             }
         })
@@ -571,12 +622,21 @@ async fn run_one(
     let frames = plan.base.frames.len() as f64;
     let pass_seconds = plan.base.width as f64 * plan.base.height as f64 * frames
         / reference.stats.samples_per_second();
+    // A fault model's rate is per result: at least ~240 results (where the volume allows) keep the
+    // realised fraction near its nominal one. The ingestion balance (results/s the master absorbs)
+    // would cap a short deadline at a few dozen jobs: it is raised so that it allows them.
+    let min_jobs = 240.0;
     let sizing = JobSizing {
         target_seconds: (deadline / 40.0)
             .min(deadline / frames / 4.0)
             .min(pass_seconds / 16.0)
+            .min(deadline * workers as f64 / min_jobs)
             .min(2.0),
         initial_rate: reference.stats.samples_per_second(),
+        min_pixels: 16,
+        max_results_per_second: JobSizing::default()
+            .max_results_per_second
+            .max(2.0 * min_jobs / deadline.max(1e-9)),
         ..JobSizing::default()
     };
     let timing = if virt {
@@ -647,20 +707,42 @@ async fn run_one(
     let follow = {
         let shared = shared.clone();
         let bar = bar.clone();
+        let label = label.clone();
+        let (k, n) = *progress;
         tokio::spawn(async move {
+            use std::io::IsTerminal;
+            // Without a terminal the bar is hidden: the same line every 10 s.
+            let log = !std::io::stderr().is_terminal();
+            let mut last_log = Instant::now();
             loop {
                 let p = shared.progress();
                 let mean =
                     p.frame_mean_spp.iter().sum::<f64>() / p.frame_mean_spp.len().max(1) as f64;
-                bar.set_position((p.elapsed_s * 1000.0) as u64);
-                bar.set_message(format!(
-                    "{:.2}/{:.2} s{} · mean {mean:.1} spp · rejected {} · lost {}",
+                // Wall seconds left for this run, from its pace so far (virtual seconds need not pass
+                // at wall speed).
+                let w = wall.elapsed().as_secs_f64();
+                let eta = if p.elapsed_s > 0.0 {
+                    format!(
+                        " · about {:.0} s left",
+                        w * (p.deadline_s - p.elapsed_s).max(0.0) / p.elapsed_s
+                    )
+                } else {
+                    String::new()
+                };
+                let line = format!(
+                    "run {k} of {n} · {:.2}/{:.2} s{} · mean {mean:.1} spp · rejected {} · lost {}{eta}",
                     p.elapsed_s,
                     p.deadline_s,
                     if virt { " virtual" } else { "" },
                     p.samples_rejected,
                     p.samples_lost
-                ));
+                );
+                if log && (last_log.elapsed().as_secs_f64() >= 10.0 || p.finished) {
+                    last_log = Instant::now();
+                    eprintln!("{label}: {line}");
+                }
+                bar.set_position((p.elapsed_s * 1000.0) as u64);
+                bar.set_message(line);
                 if p.finished {
                     break;
                 }
@@ -712,6 +794,7 @@ async fn run_one(
     let r = RunResult {
         method: method.label().into(),
         faults: faults.label(),
+        sampler: sampler.into(),
         scenario: sc.name.clone(),
         dir: dir.clone(),
         deadline_s: deadline,

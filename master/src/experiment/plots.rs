@@ -102,14 +102,29 @@ fn colour(r: &RunResult, i: usize) -> RGBColor {
         "tf50" => 3,
         _ => i % 4,
     };
-    if r.method == "mqs" { MQS[k] } else { ETPF[k] }
+    let c = if r.method == "mqs" { MQS[k] } else { ETPF[k] };
+    // Independent samples in a paler shade of the same run's colour.
+    if r.sampler == "independent" {
+        RGBColor(
+            ((c.0 as u16 + 255) / 2) as u8,
+            ((c.1 as u16 + 255) / 2) as u8,
+            ((c.2 as u16 + 255) / 2) as u8,
+        )
+    } else {
+        c
+    }
 }
 
 fn label(r: &RunResult) -> String {
-    if r.scenario == "table2" {
+    let l = if r.scenario == "table2" {
         format!("{}-{}", r.method.to_uppercase(), r.faults.to_uppercase())
     } else {
         format!("{} {}", r.method.to_uppercase(), r.scenario)
+    };
+    if r.sampler == "independent" {
+        l + " (indep.)"
+    } else {
+        l
     }
 }
 

@@ -10,15 +10,89 @@ use super::metrics::mean_std;
 use super::reference::Reference;
 use super::{ClockKind, ExperimentError, Plan, RunResult};
 
-/// A row of the paper's Table 2.
+/// A row of the paper's Table 2, with what tells a fault's cost apart from its lost samples.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct Table2Row {
     pub method: String,
     pub faults: String,
+    pub sampler: String,
+    pub reconstruction: String,
     pub avg_rmse: f64,
     pub min_spp: u32,
     pub mean_spp: f64,
     pub max_spp: u32,
+    /// The run's whole-animation RMSE over the one its method's NF run had at the same mean spp
+    /// (1 for NF itself; `None` without an NF run to compare with, or outside its snapshots).
+    pub loss_factor: Option<f64>,
+    /// Results the run's workers returned or lost (accepted + rejected + lost).
+    pub jobs: u64,
+    /// Rejected results over returned ones.
+    pub rejected_fraction: f64,
+    /// Why the run is left out of the findings: its realised rejected fraction lies outside the 99 %
+    /// binomial band of its fault model's rate.
+    pub flagged: Option<String>,
+}
+
+/// z of the two-sided 99 % normal band.
+const Z99: f64 = 2.5758;
+
+/// The realised rejected count against the 99 % band of the fault model's: each returned result is a
+/// Bernoulli trial at the model's rate when it came back (TF50's second half holds more, smaller
+/// jobs than its first), so the count has mean Σp and variance Σp(1 − p) (`expected`, `variance`;
+/// a summary without them: the model's mean rate over the deadline for every result).
+fn binomial_flag(
+    faults: &str,
+    rejected: u64,
+    returned: u64,
+    (expected, variance): (f64, f64),
+) -> Option<String> {
+    let (mean, var) = if expected > 0.0 || variance > 0.0 {
+        (expected, variance)
+    } else {
+        let p = crate::fault::FaultModel::parse(faults).ok()?.mean_rate();
+        (p * returned as f64, p * (1.0 - p) * returned as f64)
+    };
+    let n = returned.max(1) as f64;
+    // The count is an integer: half a result either side of the band is still inside it.
+    let half = Z99 * var.sqrt() + 0.5;
+    ((rejected as f64 - mean).abs() > half).then(|| {
+        format!(
+            "{rejected} of {returned} results rejected = {:.1} %, outside the 99 % band {:.1}–{:.1} % of the fault model's {:.1} % at the times they came back",
+            100.0 * rejected as f64 / n,
+            100.0 * ((mean - half) / n).max(0.0),
+            100.0 * ((mean + half) / n).min(1.0),
+            100.0 * mean / n
+        )
+    })
+}
+
+/// The pooled RMSE `run`'s method had without faults at mean spp `spp`. MQS's NF snapshots are whole
+/// animations at a uniform spp, so its curve answers directly; ETPF's hold finished and empty frames,
+/// so its NF run's end point is carried along the MQS-NF curve's shape (or 1/√spp without one).
+fn nf_rmse_at(runs: &[RunResult], run: &RunResult, spp: f64) -> Option<f64> {
+    let same = |m: &str| {
+        runs.iter().find(|r| {
+            r.method == m
+                && r.faults == "nf"
+                && r.sampler == run.sampler
+                && r.summary.reconstruction == run.summary.reconstruction
+        })
+    };
+    let nf = same(&run.method)?;
+    if run.method == "mqs" {
+        return rmse_at_spp(nf, spp).or_else(|| (spp == nf.mean_spp).then_some(nf.rmse_all));
+    }
+    match same("mqs") {
+        Some(m) => Some(nf.rmse_all * rmse_at_spp(m, spp)? / rmse_at_spp(m, nf.mean_spp)?),
+        None => Some(nf.rmse_all * (nf.mean_spp / spp.max(1e-12)).sqrt()),
+    }
+}
+
+fn loss_factor(runs: &[RunResult], r: &RunResult) -> Option<f64> {
+    if r.faults == "nf" {
+        return Some(1.0);
+    }
+    Some(r.rmse_all / nf_rmse_at(runs, r, r.mean_spp)?)
 }
 
 /// A row of the stability table.
@@ -57,13 +131,28 @@ fn json(v: &impl Serialize) -> String {
 
 pub fn table2(runs: &[RunResult]) -> Vec<Table2Row> {
     runs.iter()
-        .map(|r| Table2Row {
-            method: r.method.clone(),
-            faults: r.faults.clone(),
-            avg_rmse: r.avg_rmse,
-            min_spp: r.min_spp,
-            mean_spp: r.mean_spp,
-            max_spp: r.max_spp,
+        .map(|r| {
+            let s = &r.summary;
+            let returned = s.jobs_accepted + s.jobs_rejected;
+            Table2Row {
+                method: r.method.clone(),
+                faults: r.faults.clone(),
+                sampler: r.sampler.clone(),
+                reconstruction: s.reconstruction.clone(),
+                avg_rmse: r.avg_rmse,
+                min_spp: r.min_spp,
+                mean_spp: r.mean_spp,
+                max_spp: r.max_spp,
+                loss_factor: loss_factor(runs, r),
+                jobs: returned + s.jobs_lost,
+                rejected_fraction: s.jobs_rejected as f64 / returned.max(1) as f64,
+                flagged: binomial_flag(
+                    &r.faults,
+                    s.jobs_rejected,
+                    returned,
+                    (s.rejections_expected, s.rejections_variance),
+                ),
+            }
         })
         .collect()
 }
@@ -136,12 +225,24 @@ fn rmse_at_spp(r: &RunResult, spp: f64) -> Option<f64> {
     let at = |t: f64| r.mean_spp * t / t_end;
     let pts: Vec<(f64, f64)> = r.curve.iter().map(|&(t, e)| (at(t).ln(), e.ln())).collect();
     let x = spp.ln();
-    pts.windows(2)
-        .find(|w| w[0].0 <= x && x <= w[1].0)
-        .map(|w| {
-            let f = (x - w[0].0) / (w[1].0 - w[0].0).max(1e-12);
-            (w[0].1 + f * (w[1].1 - w[0].1)).exp()
-        })
+    let along = |w: &[(f64, f64)]| {
+        let f = (x - w[0].0) / (w[1].0 - w[0].0).max(1e-12);
+        (w[0].1 + f * (w[1].1 - w[0].1)).exp()
+    };
+    if let Some(w) = pts.windows(2).find(|w| w[0].0 <= x && x <= w[1].0) {
+        return Some(along(w));
+    }
+    // A little past either end (another run's mean spp a few % above this one's final): along the
+    // end segment's slope, no further than 25 % in spp.
+    let reach = 1.25f64.ln();
+    let (first, last) = (pts.first()?, pts.last()?);
+    if pts.len() >= 2 && x > last.0 && x - last.0 <= reach {
+        return Some(along(&pts[pts.len() - 2..]));
+    }
+    if pts.len() >= 2 && x < first.0 && first.0 - x <= reach {
+        return Some(along(&pts[..2]));
+    }
+    None
 }
 
 /// The paper's claims, each with this run's numbers and whether it holds. `cost_ratio`: the
@@ -209,26 +310,7 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<(String, Option<bool
             ));
         }
     }
-    // Sample loss alone would cost RF50 about √2; the rest is the per-pixel sequence losing its
-    // stratification (see the README's notes on holes).
-    if let Some(nf) = find(runs, "mqs", "nf") {
-        for f in ["rf25", "rf50", "tf50"] {
-            let Some(r) = find(runs, "mqs", f) else {
-                continue;
-            };
-            if let Some(at) = rmse_at_spp(nf, r.mean_spp) {
-                let q = r.rmse_all / at;
-                v.push((
-                    format!("MQS-{} costs only its lost samples", f.to_uppercase()),
-                    Some(q <= 1.15),
-                    format!(
-                        "at {:.1} mean spp its RMSE is {:.5}; MQS-NF had {at:.5} when it reached the same spp: ×{q:.2}",
-                        r.mean_spp, r.rmse_all
-                    ),
-                ));
-            }
-        }
-    }
+    // Whether each fault costs only its samples: `loss_findings`, from the table's loss factors.
     if let Some(m) = find(runs, "mqs", "nf") {
         let cv = pixel_cv(m);
         v.push((
@@ -241,16 +323,16 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<(String, Option<bool
         ));
     }
     if let (Some(m), Some(n)) = (find(runs, "mqs", "rf50"), find(runs, "mqs", "nf")) {
+        // The paper saw a Gaussian-like spread under RF: its rejected samples were gone for good.
+        // Re-issued ahead of new work, they keep every pixel within the work in flight of the others.
         let cv = pixel_cv(m);
+        let nf_cv = pixel_cv(n);
         v.push((
-            "MQS's spp plane is Gaussian-like under RF".into(),
-            Some(cv > pixel_cv(n)),
+            "MQS's spp plane stays as flat under RF50 as under NF (the paper's Gaussian-like spread came from work never re-issued)".into(),
+            Some(cv <= 1.5 * nf_cv + 0.02),
             format!(
-                "RF50: pixel spp {}..{} around {:.1}, coefficient of variation {cv:.3} (NF {:.3}): one mode, wider",
-                m.min_spp,
-                m.max_spp,
-                m.mean_spp,
-                pixel_cv(n)
+                "RF50: pixel spp {}..{} around {:.1}, coefficient of variation {cv:.3} (NF {nf_cv:.3}; as flat: ≤ 1.5 × NF's + 0.02)",
+                m.min_spp, m.max_spp, m.mean_spp
             ),
         ));
     }
@@ -269,22 +351,92 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<(String, Option<bool
 
 fn md_table2(rows: &[Table2Row]) -> String {
     let mut s = String::from(
-        "| method | faults | avg RMSE | min spp | mean spp | max spp |\n|---|---|---:|---:|---:|---:|\n",
+        "| method | faults | sampler | reconstruction | avg RMSE | min spp | mean spp | max spp | loss factor | jobs | rejected |\n|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     for r in rows {
         let _ = writeln!(
             s,
-            "| {} | {} | {:.5} | {} | {:.1} | {} |",
+            "| {} | {} | {} | {} | {:.5} | {} | {:.1} | {} | {} | {} | {:.1} %{} |",
             r.method.to_uppercase(),
             r.faults.to_uppercase(),
+            r.sampler,
+            r.reconstruction,
             r.avg_rmse,
             r.min_spp,
             r.mean_spp,
-            r.max_spp
+            r.max_spp,
+            r.loss_factor.map_or("–".into(), |l| format!("{l:.2}")),
+            r.jobs,
+            100.0 * r.rejected_fraction,
+            if r.flagged.is_some() {
+                " **flagged**"
+            } else {
+                ""
+            }
         );
     }
     s
 }
+
+/// One line per fault model run: whether it cost only its lost samples.
+fn loss_findings(rows: &[Table2Row]) -> Vec<(String, Option<bool>, String)> {
+    rows.iter()
+        .filter(|r| r.faults != "nf" && r.flagged.is_none())
+        .map(|r| {
+            (
+                format!(
+                    "{}-{} ({}) costs only its lost samples (loss factor ≤ {LOSS_FACTOR_MAX})",
+                    r.method.to_uppercase(),
+                    r.faults.to_uppercase(),
+                    r.sampler
+                ),
+                r.loss_factor.map(|l| l <= LOSS_FACTOR_MAX),
+                match r.loss_factor {
+                    Some(l) => format!(
+                        "pooled RMSE {l:.2}× that of {}-NF at the same mean spp ({:.1})",
+                        r.method.to_uppercase(),
+                        r.mean_spp
+                    ),
+                    None => format!(
+                        "no {}-NF run whose snapshots reach mean spp {:.1}",
+                        r.method.to_uppercase(),
+                        r.mean_spp
+                    ),
+                },
+            )
+        })
+        .collect()
+}
+
+/// Where a method and fault model ran with both samplers: the RMSE independent samples had at the
+/// same deadline over Owen-Sobol's (no claim of the paper's: a measurement, so no verdict).
+fn sampler_findings(runs: &[RunResult]) -> Vec<(String, Option<bool>, String)> {
+    runs.iter()
+        .filter(|r| r.sampler == "owen-sobol")
+        .filter_map(|o| {
+            let i = runs.iter().find(|r| {
+                r.sampler == "independent" && r.method == o.method && r.faults == o.faults
+            })?;
+            Some((
+                format!(
+                    "What Owen-Sobol buys over independent samples, {}-{}",
+                    o.method.to_uppercase(),
+                    o.faults.to_uppercase()
+                ),
+                None,
+                format!(
+                    "avg RMSE {:.5} independent vs {:.5} Owen-Sobol at the same deadline = ×{:.2}",
+                    i.avg_rmse,
+                    o.avg_rmse,
+                    i.avg_rmse / o.avg_rmse.max(1e-30)
+                ),
+            ))
+        })
+        .collect()
+}
+
+/// A fault costs only its samples when the run's RMSE is within this of NF's at the same spp.
+pub const LOSS_FACTOR_MAX: f64 = 1.15;
 
 fn md_stress(rows: &[StressRow]) -> String {
     let mut s = String::from(
@@ -324,12 +476,25 @@ pub fn write_all(
     let rows = table2(runs);
     write(&dir.join("table2.json"), &json(&rows))?;
     write(&dir.join("table2.md"), &md_table2(&rows))?;
-    let mut csv = String::from("method,faults,avg_rmse,min_spp,mean_spp,max_spp\n");
+    let mut csv = String::from(
+        "method,faults,sampler,reconstruction,avg_rmse,min_spp,mean_spp,max_spp,loss_factor,jobs,rejected_fraction,flagged\n",
+    );
     for r in &rows {
         let _ = writeln!(
             csv,
-            "{},{},{},{},{},{}",
-            r.method, r.faults, r.avg_rmse, r.min_spp, r.mean_spp, r.max_spp
+            "{},{},{},{},{},{},{},{},{},{},{},{}",
+            r.method,
+            r.faults,
+            r.sampler,
+            r.reconstruction,
+            r.avg_rmse,
+            r.min_spp,
+            r.mean_spp,
+            r.max_spp,
+            r.loss_factor.map_or(String::new(), |l| l.to_string()),
+            r.jobs,
+            r.rejected_fraction,
+            r.flagged.is_some()
         );
     }
     write(&dir.join("table2.csv"), &csv)?;
@@ -415,17 +580,104 @@ pub fn write_all(
     );
     let _ = writeln!(
         r,
-        "- RMSE: per frame over pixels and R, G, B of the reconstructed output against the reference; avg = mean over frames\n"
+        "- sampler{}: {}",
+        if plan.samplers.len() > 1 { "s" } else { "" },
+        plan.samplers
+            .iter()
+            .map(|s| match s.as_str() {
+                "independent" =>
+                    "independent (a hash per sample and dimension: the paper's setting)",
+                _ => "owen-sobol (Owen-scrambled Sobol per pixel)",
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    let _ = writeln!(
+        r,
+        "- reconstruction of pixels without samples: {} ({})",
+        b.reconstruction.label(),
+        match b.reconstruction {
+            crate::recon::Reconstruction::Nearest =>
+                "the paper's: the nearest sampled pixel of the same frame",
+            crate::recon::Reconstruction::SpatioTemporal =>
+                "the same pixel in the previous or next frame where sampled there, else the nearest in the frame",
+        }
+    );
+    let _ = writeln!(
+        r,
+        "- RMSE: per frame over pixels and R, G, B of the reconstructed output against the reference; avg = mean over frames"
+    );
+    let _ = writeln!(
+        r,
+        "- loss factor: the run's RMSE over every pixel of every frame, over the one its method's NF run had at the same mean spp (from the NF run's store snapshots, interpolated log–log; ETPF's NF snapshots hold finished and empty frames, so its NF end point is carried along MQS-NF's curve); 1 = the faults cost only their samples. jobs: results returned or lost; rejected: rejected results over returned ones, flagged when outside the 99 % binomial band of the fault model's rate\n"
     );
     let _ = writeln!(r, "## Table 2\n\n{}", md_table2(&rows));
     let _ = writeln!(r, "## Findings\n");
-    for (claim, holds, numbers) in findings(runs, cmax / cmin.max(1e-12)) {
+    // A run whose faults did not happen at their nominal rate says nothing about the model.
+    let kept: Vec<RunResult> = runs
+        .iter()
+        .zip(&rows)
+        .filter(|(_, row)| row.flagged.is_none())
+        .map(|(x, _)| x.clone())
+        .collect();
+    for (x, row) in runs.iter().zip(&rows) {
+        if let Some(why) = &row.flagged {
+            let _ = writeln!(
+                r,
+                "- {}-{} is left out of the findings: {why}",
+                x.method.to_uppercase(),
+                x.faults.to_uppercase()
+            );
+        }
+    }
+    let few: Vec<String> = rows
+        .iter()
+        .filter(|row| row.jobs < 200)
+        .map(|row| {
+            format!(
+                "{}-{} ({})",
+                row.method.to_uppercase(),
+                row.faults.to_uppercase(),
+                row.jobs
+            )
+        })
+        .collect();
+    if !few.is_empty() {
+        let _ = writeln!(
+            r,
+            "- fewer than 200 jobs (the volume or the deadline allowed no more): {}",
+            few.join(", ")
+        );
+    }
+    // The paper's claims within each sampler's runs; then what each fault cost; then what
+    // low-discrepancy sampling buys where both samplers ran.
+    let mut all = Vec::new();
+    for sampler in &plan.samplers {
+        let of: Vec<RunResult> = kept
+            .iter()
+            .filter(|x| &x.sampler == sampler)
+            .cloned()
+            .collect();
+        for (claim, holds, numbers) in findings(&of, cmax / cmin.max(1e-12)) {
+            let claim = if plan.samplers.len() > 1 {
+                format!("[{sampler}] {claim}")
+            } else {
+                claim
+            };
+            all.push((claim, holds, numbers));
+        }
+    }
+    all.extend(loss_findings(&rows));
+    for (claim, holds, numbers) in all {
         let mark = match holds {
             Some(true) => "holds",
             Some(false) => "**does not hold**",
             None => "n/a",
         };
         let _ = writeln!(r, "- {claim}: {mark} — {numbers}");
+    }
+    for (what, _, numbers) in sampler_findings(&kept) {
+        let _ = writeln!(r, "- {what}: {numbers}");
     }
     let _ = writeln!(
         r,
@@ -480,4 +732,89 @@ pub fn write_all(
         );
     }
     write(&dir.join("report.md"), &r)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn realised_rates_outside_the_99_percent_band_are_flagged() {
+        // RF50 over 400 results: the band is 50 % ± 6.4 %.
+        assert_eq!(binomial_flag("rf50", 200, 400, (0.0, 0.0)), None);
+        assert_eq!(binomial_flag("rf50", 225, 400, (0.0, 0.0)), None);
+        assert!(binomial_flag("rf50", 230, 400, (0.0, 0.0)).is_some());
+        assert!(binomial_flag("rf50", 170, 400, (0.0, 0.0)).is_some());
+        // TF50's mean rate is 50 %.
+        assert_eq!(binomial_flag("tf50", 205, 400, (0.0, 0.0)), None);
+        // The report's example: 67 % of a handful of jobs is inside the band of so few...
+        assert_eq!(binomial_flag("rf50", 4, 6, (0.0, 0.0)), None);
+        // ...and far outside it over 240.
+        assert!(
+            binomial_flag("rf50", 161, 240, (0.0, 0.0))
+                .unwrap()
+                .contains("outside the 99 % band")
+        );
+        assert_eq!(binomial_flag("nf", 0, 300, (0.0, 0.0)), None);
+        // TF50 whose results came back mostly in its second half (rate 75 %): 60 % rejected is what
+        // the model predicts there, though outside the band of its 50 % mean rate.
+        let (early, late) = (100.0, 300.0);
+        let expected = (0.25 * early + 0.75 * late, 0.25 * 0.75 * (early + late));
+        assert!(binomial_flag("tf50", 240, 400, (0.0, 0.0)).is_some());
+        assert_eq!(binomial_flag("tf50", 250, 400, expected), None);
+        assert!(binomial_flag("tf50", 200, 400, expected).is_some());
+        assert!(binomial_flag("nf", 1, 300, (0.0, 0.0)).is_some());
+    }
+
+    /// A run at uniform spp whose snapshots fall as 1/√spp.
+    fn run(method: &str, faults: &str, mean_spp: f64, rmse_all: f64, curve: bool) -> RunResult {
+        RunResult {
+            method: method.into(),
+            faults: faults.into(),
+            mean_spp,
+            rmse_all,
+            curve: if curve {
+                (1..=8)
+                    .map(|i| (i as f64, rmse_all * (8.0 / i as f64).sqrt()))
+                    .collect()
+            } else {
+                Vec::new()
+            },
+            ..RunResult::default()
+        }
+    }
+
+    #[test]
+    fn the_loss_factor_compares_with_nf_at_the_same_mean_spp() {
+        let runs = vec![
+            run("mqs", "nf", 16.0, 0.01, true),
+            // Half the samples, √2 the error: exactly what losing the samples costs.
+            run("mqs", "rf50", 8.0, 0.01 * 2f64.sqrt(), false),
+            // Twice that: the lost samples cost more than their count.
+            run(
+                "mqs",
+                "rf25",
+                12.0,
+                2.0 * 0.01 * (16.0f64 / 12.0).sqrt(),
+                false,
+            ),
+            // ETPF-NF ends 6 % above MQS-NF's last snapshot: along its end segment.
+            run("etpf", "nf", 17.0, 0.012, true),
+            run("etpf", "rf50", 8.5, 0.012 * 2f64.sqrt(), false),
+        ];
+        let rows = table2(&runs);
+        let l: Vec<f64> = rows.iter().map(|r| r.loss_factor.unwrap()).collect();
+        assert!((l[0] - 1.0).abs() < 1e-12, "{l:?}");
+        assert!((l[1] - 1.0).abs() < 1e-9, "{l:?}");
+        assert!((l[2] - 2.0).abs() < 1e-9, "{l:?}");
+        assert!((l[3] - 1.0).abs() < 1e-12, "{l:?}");
+        // ETPF along MQS-NF's curve through ETPF-NF's end point.
+        assert!((l[4] - 1.0).abs() < 1e-9, "{l:?}");
+        let found = loss_findings(&rows);
+        assert_eq!(found.len(), 3);
+        assert_eq!(found[0].1, Some(true));
+        assert_eq!(found[1].1, Some(false));
+        // Without an NF run there is nothing to compare with.
+        assert_eq!(table2(&runs[1..2])[0].loss_factor, None);
+    }
 }

@@ -56,6 +56,37 @@ pub enum MaterialMode {
     Lambert,
 }
 
+/// How a pixel's samples are drawn. Either way a sample is a pure function of (seed, frame, pixel,
+/// sample index, dimension).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum SamplerKind {
+    /// Owen-scrambled Sobol per pixel (low discrepancy: error falls faster than 1/√n while each
+    /// pixel's samples are a prefix of its sequence).
+    #[default]
+    OwenSobol,
+    /// Every sample from a hash of (seed, frame, x, y, sample index, dimension): the independent
+    /// samples of the paper's renderer, whose error falls as 1/√n whichever indices a pixel holds.
+    Independent,
+}
+
+impl SamplerKind {
+    /// The name `--sampler` takes and the wire carries.
+    pub fn label(&self) -> &'static str {
+        match self {
+            SamplerKind::OwenSobol => "owen-sobol",
+            SamplerKind::Independent => "independent",
+        }
+    }
+
+    pub fn parse(s: &str) -> Result<SamplerKind, String> {
+        match s {
+            "owen-sobol" => Ok(SamplerKind::OwenSobol),
+            "independent" => Ok(SamplerKind::Independent),
+            _ => Err(format!("unknown sampler '{s}' (owen-sobol or independent)")),
+        }
+    }
+}
+
 impl fmt::Display for MaterialMode {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
@@ -75,6 +106,7 @@ pub struct RenderSettings {
     pub materials: MaterialMode,
     /// Global seed of the per-pixel sample sequences.
     pub seed: u32,
+    pub sampler: SamplerKind,
 }
 
 impl Default for RenderSettings {
@@ -85,6 +117,7 @@ impl Default for RenderSettings {
             max_depth: 8,
             materials: MaterialMode::Pbr,
             seed: 0,
+            sampler: SamplerKind::OwenSobol,
         }
     }
 }

@@ -18,7 +18,7 @@ use gridlight_proto::{MAX_CHUNK, MAX_MESSAGE_BYTES, PROTOCOL_VERSION, payload};
 use gridlight_renderer::scene::camera::parse_floats;
 use gridlight_renderer::{
     CameraOverride, Gpu, MaterialMode, PixelBatch, PixelRef, RenderSettings, Renderer,
-    RendererOptions, Scene, SceneSource, SceneSpec,
+    RendererOptions, SamplerKind, Scene, SceneSource, SceneSpec,
 };
 use tonic::Code;
 use tonic::service::interceptor::InterceptedService;
@@ -570,6 +570,11 @@ fn build_scene(info: &v1::SceneInfo, dir: &Path) -> Result<Scene> {
         "lambert" => MaterialMode::Lambert,
         m => bail!("unknown materials '{m}'"),
     };
+    // An empty name is a master from before the field: its runs drew Owen-scrambled Sobol samples.
+    let sampler = match info.sampler.as_str() {
+        "" => SamplerKind::OwenSobol,
+        s => SamplerKind::parse(s).map_err(anyhow::Error::msg)?,
+    };
     let spec = SceneSpec {
         source,
         frames: info.first_frame..info.first_frame + info.frame_count,
@@ -582,6 +587,7 @@ fn build_scene(info: &v1::SceneInfo, dir: &Path) -> Result<Scene> {
             max_depth: info.max_depth,
             materials,
             seed: info.seed,
+            sampler,
         },
     };
     Ok(Scene::build(&spec)?)

@@ -6,6 +6,7 @@
 
 mod connect;
 
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -15,7 +16,7 @@ use glam::Vec3;
 use gridlight_renderer::scene::camera::{DEFAULT_YFOV_DEG, parse_floats};
 use gridlight_renderer::{
     CameraOverride, Gpu, LookAt, MaterialMode, PixelBatch, PixelRef, RenderSettings, Renderer,
-    RendererOptions, Scene, SceneSource, SceneSpec,
+    RendererOptions, SamplerKind, Scene, SceneSource, SceneSpec,
 };
 
 #[derive(Parser)]
@@ -79,6 +80,9 @@ struct SceneArgs {
     camera_path: Option<String>,
     #[arg(long, default_value_t = 0)]
     seed: u32,
+    /// owen-sobol (low discrepancy) or independent (the paper's independent samples).
+    #[arg(long, value_enum, default_value_t = SamplerKind::OwenSobol)]
+    sampler: SamplerKind,
 }
 
 #[derive(Args)]
@@ -184,6 +188,7 @@ fn build_scene(
             max_depth: a.max_depth,
             materials: a.materials,
             seed: a.seed,
+            sampler: a.sampler,
         },
     };
     let t = Instant::now();
@@ -227,6 +232,11 @@ fn render(args: RenderArgs) -> Result<()> {
         .expect("valid template"),
     );
     let start = Instant::now();
+    // Without a terminal (a batch system, the experiment's log) the bar is hidden: a line every 10 s.
+    let log = !std::io::stderr().is_terminal();
+    let mut last_log = Instant::now();
+    let total = frames.len() as u64 * w as u64 * h as u64 * args.spp as u64;
+    let mut done = 0u64;
     let mut work = gridlight_renderer::WorkCounters::default();
     let mut per_frame = Vec::with_capacity(frames.len());
     // Samples per batch: enough to keep the device busy, small enough for a responsive progress bar.
@@ -257,6 +267,18 @@ fn render(args: RenderArgs) -> Result<()> {
             frame_work += r.work;
             batch.first_sample += batch.spp;
             bar.inc(n as u64 * batch.spp as u64);
+            done += n as u64 * batch.spp as u64;
+            if log && last_log.elapsed().as_secs_f64() >= 10.0 {
+                last_log = Instant::now();
+                let t = start.elapsed().as_secs_f64();
+                eprintln!(
+                    "render: {:.1} % of {total} samples, frame {frame} ({} of {}), {t:.0} s elapsed, about {:.0} s left",
+                    100.0 * done as f64 / total as f64,
+                    frame - frames[0] + 1,
+                    frames.len(),
+                    t * (total - done) as f64 / done.max(1) as f64
+                );
+            }
         }
         work += frame_work;
         per_frame.push(serde_json::json!({
@@ -343,6 +365,7 @@ fn bench(args: BenchArgs) -> Result<()> {
         yfov: DEFAULT_YFOV_DEG,
         camera_path: None,
         seed: 0,
+        sampler: SamplerKind::OwenSobol,
     };
     if args.only.as_deref().is_none_or(|o| o == "cornell") {
         cases.push(("builtin:cornell".into(), base.clone()));
