@@ -80,6 +80,8 @@ fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
     let reference = tmp.path().join("ref");
     render(&reference, 256, 1);
     let deadline = 10.0;
+    // MQS-NF's spread of pixel spp (max − min over every pixel of every frame, from the EXRs).
+    let mut nf_spread = None;
     for (method, faults) in [("mqs", "nf"), ("mqs", "rf50"), ("etpf", "rf50")] {
         let out = tmp.path().join(format!("{method}-{faults}"));
         let t = Instant::now();
@@ -164,6 +166,29 @@ fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
             (0.7..1.7, 0.4..5.0)
         };
         if method == "mqs" {
+            // Per pixel, from the outputs' spp channel: under RF50 every pixel stays within the work
+            // that was in flight (or waiting to go out again) at the end of every other.
+            let (mut lo, mut hi) = (u32::MAX, 0u32);
+            for f in 0..12 {
+                for &v in &frame(&out, f).channels["spp"] {
+                    lo = lo.min(v as u32);
+                    hi = hi.max(v as u32);
+                }
+            }
+            eprintln!("{method}/{faults}: pixel spp {lo}..{hi}");
+            match faults {
+                "nf" => nf_spread = Some(hi - lo),
+                _ => {
+                    let nf = nf_spread.expect("MQS-NF ran first");
+                    // Two workers, one-pass jobs at this rate: a pass or two each in flight or
+                    // waiting (measured 121..123 against NF's 249..249; holes punched at random
+                    // would spread ~±3σ = ±24 passes around 122).
+                    assert!(
+                        hi - lo <= nf + 4,
+                        "{method}/{faults}: pixel spp {lo}..{hi}, NF's spread {nf}"
+                    );
+                }
+            }
             // Lost work comes back ahead of new work, so MQS's plane stays as flat under RF50 as
             // without faults: every frame's mean spp within 2 % of every other's (measured 0.1 %).
             let (lo, hi) = spp
