@@ -19,29 +19,37 @@ fn squared_error(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
         .sum()
 }
 
-/// RMSE of the whole animation as the store holds it now, reconstructed as the outputs would be;
-/// `None` while no pixel has a sample.
+/// RMSE of the whole animation as the store holds it now, reconstructed as the outputs would be, and
+/// the mean spp it holds; `None` while no pixel has a sample.
 pub fn store_rmse(
     ingest: &IngestHandle,
     reference: &[Vec<[f32; 3]>],
     how: Reconstruction,
-) -> Option<f64> {
+) -> Option<(f64, f64)> {
     let mut total = 0.0;
     let mut n = 0usize;
     let mut any = false;
+    let (mut samples, mut pixels) = (0u64, 0u64);
     each_frame(
         reference.len() as u32,
         how,
         |f| ingest.snapshot(f),
         |f, cur, rec| {
             any |= cur.spp.iter().any(|&s| s > 0);
+            samples += cur.spp.iter().map(|&s| s as u64).sum::<u64>();
+            pixels += cur.spp.len() as u64;
             total += squared_error(&rec.rgb, &reference[f as usize]);
             n += rec.rgb.len() * 3;
             Ok(())
         },
     )
     .ok()?;
-    any.then(|| (total / n.max(1) as f64).sqrt())
+    any.then(|| {
+        (
+            (total / n.max(1) as f64).sqrt(),
+            samples as f64 / pixels.max(1) as f64,
+        )
+    })
 }
 
 /// A finished run's frames as written (reconstructed colour and sample counts).

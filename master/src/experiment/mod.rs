@@ -206,6 +206,9 @@ pub struct RunResult {
     pub frame_mean_spp: Vec<f64>,
     /// (seconds since the start, whole-animation RMSE) from store snapshots during the run.
     pub curve: Vec<(f64, f64)>,
+    /// The mean spp the store held at each snapshot of `curve` (results from before the key: empty).
+    #[serde(default)]
+    pub curve_spp: Vec<f64>,
     /// Per frame, pixels per spp (index = spp).
     pub spp_hist: Vec<Vec<u64>>,
     pub summary: Summary,
@@ -582,15 +585,16 @@ async fn run_one(
         sampler: sampler.into(),
         ..plan.base.clone()
     };
-    let curve: Arc<Mutex<Vec<(f64, f64)>>> = Arc::default();
+    // (t, RMSE, mean spp the store held then).
+    let curve: Arc<Mutex<Vec<(f64, f64, f64)>>> = Arc::default();
     let frames = Arc::new(reference.frames.clone());
     let probe: Probe = {
         let curve = curve.clone();
         let frames = frames.clone();
         let how = plan.base.reconstruction;
         Arc::new(move |t, ingest| {
-            if let Some(e) = metrics::store_rmse(ingest, &frames, how) {
-                curve.lock().unwrap().push((t, e));
+            if let Some((e, spp)) = metrics::store_rmse(ingest, &frames, how) {
+                curve.lock().unwrap().push((t, e, spp));
             }
         })
     };
@@ -789,8 +793,10 @@ async fn run_one(
     let spp_sum: u64 = outputs.spp.iter().flatten().map(|&s| s as u64).sum();
     let cap = summary.passes * summary.spp_per_pass as u64;
     let max_pixel = outputs.spp.iter().flatten().copied().max().unwrap_or(0) as u64;
-    let mut curve = curve.lock().unwrap().clone();
-    curve.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut snapshots = curve.lock().unwrap().clone();
+    snapshots.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let curve: Vec<(f64, f64)> = snapshots.iter().map(|s| (s.0, s.1)).collect();
+    let curve_spp: Vec<f64> = snapshots.iter().map(|s| s.2).collect();
     let r = RunResult {
         method: method.label().into(),
         faults: faults.label(),
@@ -806,6 +812,7 @@ async fn run_one(
         max_spp: summary.max_spp,
         frame_mean_spp: summary.frame_mean_spp.clone(),
         curve,
+        curve_spp,
         spp_hist: metrics::spp_histograms(&outputs.spp),
         samples_conserved: spp_sum == summary.samples_accepted,
         within_passes: max_pixel <= cap,

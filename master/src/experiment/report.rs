@@ -219,11 +219,27 @@ fn halves_ratio(r: &RunResult) -> f64 {
 }
 
 /// The whole-animation RMSE a run had when its mean spp was `spp`, interpolated log–log along its
-/// snapshots (its spp grows in proportion to time: a busy grid without faults).
+/// snapshots (a run from before `curve_spp`: its spp taken to grow in proportion to time).
 fn rmse_at_spp(r: &RunResult, spp: f64) -> Option<f64> {
     let t_end = r.curve.last()?.0;
-    let at = |t: f64| r.mean_spp * t / t_end;
-    let pts: Vec<(f64, f64)> = r.curve.iter().map(|&(t, e)| (at(t).ln(), e.ln())).collect();
+    // The snapshots' own mean spp where recorded: results still queued for the store at a snapshot
+    // (a virtual grid outruns its ingestion) are not in it yet, so spp ∝ t would place each snapshot
+    // at more samples than it held.
+    let measured = r.curve_spp.len() == r.curve.len();
+    let pts: Vec<(f64, f64)> = r
+        .curve
+        .iter()
+        .enumerate()
+        .filter(|&(i, _)| !measured || r.curve_spp[i] > 0.0)
+        .map(|(i, &(t, e))| {
+            let spp = if measured {
+                r.curve_spp[i]
+            } else {
+                r.mean_spp * t / t_end
+            };
+            (spp.ln(), e.ln())
+        })
+        .collect();
     let x = spp.ln();
     let along = |w: &[(f64, f64)]| {
         let f = (x - w[0].0) / (w[1].0 - w[0].0).max(1e-12);
@@ -816,5 +832,39 @@ mod tests {
         assert_eq!(found[1].1, Some(false));
         // Without an NF run there is nothing to compare with.
         assert_eq!(table2(&runs[1..2])[0].loss_factor, None);
+    }
+
+    #[test]
+    fn snapshots_are_placed_at_the_spp_they_held() {
+        // The store lags the grid by one sample per pixel at every snapshot before the last.
+        let held = |t: f64| if t < 8.0 { 2.0 * t - 1.0 } else { 16.0 };
+        let c = 0.04;
+        let nf = RunResult {
+            method: "mqs".into(),
+            faults: "nf".into(),
+            mean_spp: 16.0,
+            rmse_all: c / 4.0,
+            curve: (1..=8)
+                .map(|i| (i as f64, c / held(i as f64).sqrt()))
+                .collect(),
+            curve_spp: (1..=8).map(|i| held(i as f64)).collect(),
+            ..RunResult::default()
+        };
+        let rf = RunResult {
+            method: "mqs".into(),
+            faults: "rf50".into(),
+            mean_spp: 7.0,
+            rmse_all: c / 7f64.sqrt(),
+            ..RunResult::default()
+        };
+        let l = table2(&[nf.clone(), rf.clone()])[1].loss_factor.unwrap();
+        assert!((l - 1.0).abs() < 1e-9, "{l}");
+        // Placed at spp ∝ t instead, the lagging snapshots would make the fault look cheaper.
+        let old = RunResult {
+            curve_spp: Vec::new(),
+            ..nf
+        };
+        let l = table2(&[old, rf])[1].loss_factor.unwrap();
+        assert!(l < 0.97, "{l}");
     }
 }
