@@ -226,7 +226,7 @@ fn rmse_at_spp(r: &RunResult, spp: f64) -> Option<f64> {
     // (a virtual grid outruns its ingestion) are not in it yet, so spp ∝ t would place each snapshot
     // at more samples than it held.
     let measured = r.curve_spp.len() == r.curve.len();
-    let pts: Vec<(f64, f64)> = r
+    let mut pts: Vec<(f64, f64)> = r
         .curve
         .iter()
         .enumerate()
@@ -240,6 +240,14 @@ fn rmse_at_spp(r: &RunResult, spp: f64) -> Option<f64> {
             (spp.ln(), e.ln())
         })
         .collect();
+    // Even the last snapshot, at the deadline, may precede results still queued: the written outputs
+    // are the run's end point.
+    if measured
+        && r.rmse_all > 0.0
+        && pts.last().is_some_and(|l| r.mean_spp.ln() > l.0 + 1e-9)
+    {
+        pts.push((r.mean_spp.ln(), r.rmse_all.ln()));
+    }
     let x = spp.ln();
     let along = |w: &[(f64, f64)]| {
         let f = (x - w[0].0) / (w[1].0 - w[0].0).max(1e-12);
