@@ -242,10 +242,7 @@ fn rmse_at_spp(r: &RunResult, spp: f64) -> Option<f64> {
         .collect();
     // Even the last snapshot, at the deadline, may precede results still queued: the written outputs
     // are the run's end point.
-    if measured
-        && r.rmse_all > 0.0
-        && pts.last().is_some_and(|l| r.mean_spp.ln() > l.0 + 1e-9)
-    {
+    if measured && r.rmse_all > 0.0 && pts.last().is_some_and(|l| r.mean_spp.ln() > l.0 + 1e-9) {
         pts.push((r.mean_spp.ln(), r.rmse_all.ln()));
     }
     let x = spp.ln();
