@@ -255,6 +255,31 @@ impl JobSizer {
     pub fn expected_seconds(&self, worker: WorkerId, samples: u64) -> f64 {
         samples as f64 / self.rate(worker)
     }
+
+    /// A job with the next id, expected back when `worker`'s rate says (new work and re-issued alike).
+    fn issue(
+        &self,
+        next_id: &mut u64,
+        worker: WorkerId,
+        pixels: Vec<u64>,
+        (first_sample, spp): (u32, u32),
+        now: f64,
+        first_record: Option<u64>,
+    ) -> Job {
+        let id = *next_id;
+        *next_id += 1;
+        let expected = self.expected_seconds(worker, pixels.len() as u64 * spp as u64);
+        Job {
+            id,
+            worker,
+            pixels,
+            first_sample,
+            spp,
+            issued_at: now,
+            expected_at: now + expected,
+            first_record,
+        }
+    }
 }
 
 fn finish_job(sizer: &mut JobSizer, redo: &mut Redo, job: &Job, outcome: Outcome) {
@@ -339,19 +364,14 @@ impl Redo {
         if let Some(later) = later {
             self.queue.push_front(later);
         }
-        let id = *next_id;
-        *next_id += 1;
-        let expected = sizer.expected_seconds(worker, pixels.len() as u64 * spp as u64);
-        Some(Job {
-            id,
+        Some(sizer.issue(
+            next_id,
             worker,
             pixels,
-            first_sample,
-            spp,
-            issued_at: now,
-            expected_at: now + expected,
+            (first_sample, spp),
+            now,
             first_record,
-        })
+        ))
     }
 }
 
@@ -482,19 +502,7 @@ fn make_job(
     let first_sample = u32::try_from(pass * spp_per_pass as u64).ok()?;
     let spp = u32::try_from(passes * spp_per_pass as u64).ok()?;
     first_sample.checked_add(spp)?;
-    let id = *next_id;
-    *next_id += 1;
-    let expected = sizer.expected_seconds(worker, pixels.len() as u64 * spp as u64);
-    Some(Job {
-        id,
-        worker,
-        pixels,
-        first_sample,
-        spp,
-        issued_at: now,
-        expected_at: now + expected,
-        first_record: None,
-    })
+    Some(sizer.issue(next_id, worker, pixels, (first_sample, spp), now, None))
 }
 
 /// The paper's Multi-frame Quasi-random Scheduler.

@@ -399,6 +399,11 @@ fn md_table2(rows: &[Table2Row]) -> String {
     s
 }
 
+/// "MQS-RF50": how the report names a method and fault model.
+fn run_name(method: &str, faults: &str) -> String {
+    format!("{}-{}", method.to_uppercase(), faults.to_uppercase())
+}
+
 /// One line per fault model run: whether it cost only its lost samples.
 fn loss_findings(rows: &[Table2Row]) -> Vec<(String, Option<bool>, String)> {
     rows.iter()
@@ -406,9 +411,8 @@ fn loss_findings(rows: &[Table2Row]) -> Vec<(String, Option<bool>, String)> {
         .map(|r| {
             (
                 format!(
-                    "{}-{} ({}) costs only its lost samples (loss factor ≤ {LOSS_FACTOR_MAX})",
-                    r.method.to_uppercase(),
-                    r.faults.to_uppercase(),
+                    "{} ({}) costs only its lost samples (loss factor ≤ {LOSS_FACTOR_MAX})",
+                    run_name(&r.method, &r.faults),
                     r.sampler
                 ),
                 r.loss_factor.map(|l| l <= LOSS_FACTOR_MAX),
@@ -440,9 +444,8 @@ fn sampler_findings(runs: &[RunResult]) -> Vec<(String, Option<bool>, String)> {
             })?;
             Some((
                 format!(
-                    "What Owen-Sobol buys over independent samples, {}-{}",
-                    o.method.to_uppercase(),
-                    o.faults.to_uppercase()
+                    "What Owen-Sobol buys over independent samples, {}",
+                    run_name(&o.method, &o.faults)
                 ),
                 None,
                 format!(
@@ -645,23 +648,15 @@ pub fn write_all(
         if let Some(why) = &row.flagged {
             let _ = writeln!(
                 r,
-                "- {}-{} is left out of the findings: {why}",
-                x.method.to_uppercase(),
-                x.faults.to_uppercase()
+                "- {} is left out of the findings: {why}",
+                run_name(&x.method, &x.faults)
             );
         }
     }
     let few: Vec<String> = rows
         .iter()
         .filter(|row| row.jobs < 200)
-        .map(|row| {
-            format!(
-                "{}-{} ({})",
-                row.method.to_uppercase(),
-                row.faults.to_uppercase(),
-                row.jobs
-            )
-        })
+        .map(|row| format!("{} ({})", run_name(&row.method, &row.faults), row.jobs))
         .collect();
     if !few.is_empty() {
         let _ = writeln!(
