@@ -10,6 +10,8 @@
 //! - [`store::Store`]: the memory-mapped per-pixel sums and counts with a torn-write-safe header, fed by
 //!   [`store::Ingestor`] (a bounded queue and a named consumer thread); [`peek::FrameReader`] reads
 //!   frames for monitors beside it.
+//! - [`ledger::Ledger`]: the work ledger beside the store — every job issued and every result applied —
+//!   from which a resumed run hands out again exactly the work a stop cut off ([`ledger::Replayed`]).
 //! - [`recon`] and [`output`]: filling unsampled pixels and writing EXR/PNG frames and `summary.json`.
 //!
 //! - [`control`]: the gRPC control plane — run specs, the coordinator (leases, validation, faults) and
@@ -23,6 +25,7 @@ pub mod clock;
 pub mod control;
 pub mod experiment;
 pub mod fault;
+pub mod ledger;
 pub mod output;
 pub mod peek;
 pub mod recon;

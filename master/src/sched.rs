@@ -41,6 +41,35 @@ pub struct Job {
     /// MQS job is a run of consecutive walk positions, so the scheduler knows where its results go and
     /// the store need not work it out pixel by pixel. `None`: the store maps each pixel itself.
     pub first_record: Option<u64>,
+    /// Where its work lies in the walks, in a few numbers: what the work ledger writes down, so that
+    /// a resumed run can hand out again exactly the work a stop cut off.
+    pub origin: Origin,
+}
+
+/// A job's pixels are `pixels.len()` consecutive cells of one walk, after the first `skip` cells of a
+/// run that starts at padded position `start`; for new work, where the walk stands after it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Origin {
+    /// `None`: the whole volume's walk (MQS); `Some(f)`: frame f's 2-D walk (ETPF).
+    pub frame: Option<u32>,
+    pub start: u64,
+    pub skip: u64,
+    /// The rejected or lost job whose work this hands out again (`None`: new work).
+    pub redo_of: Option<u64>,
+    /// New work: the walk's position after it, and the steps it claimed in later passes.
+    pub cursor: Option<Cursor>,
+}
+
+/// Where a walk stands (pass, position, steps taken in the pass) after a job of new work, and — for a
+/// deep job — the later passes `pass + 1 .. claim_until` whose walks step over its steps
+/// `claim_from .. steps` of this pass.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Cursor {
+    pub pass: u64,
+    pub pos: u64,
+    pub steps: u64,
+    pub claim_from: u64,
+    pub claim_until: u64,
 }
 
 impl Job {
@@ -81,6 +110,11 @@ pub trait Scheduler: Send {
     /// `worker` reports that `samples` took it `seconds` to render (its own clock, without the round
     /// trip): the rate that decides how deep its jobs may be.
     fn observe_render(&mut self, _worker: WorkerId, _samples: u64, _seconds: f64) {}
+    /// Takes up what the work ledger says a stopped run left: its outstanding work goes first (in
+    /// the order it was issued), each walk continues where it stood, later passes keep the steps deep
+    /// jobs claimed, and job ids go on after the highest issued. Called once, before the first job
+    /// (and after [`Scheduler::use_walk_order`]). An error: the ledger does not fit this run.
+    fn restore(&mut self, replayed: &crate::ledger::Replayed) -> Result<(), String>;
 }
 
 /// Persisted scheduler progress. On resume every walk restarts at a pass that was never begun, so the
@@ -265,6 +299,7 @@ impl JobSizer {
         (first_sample, spp): (u32, u32),
         now: f64,
         first_record: Option<u64>,
+        origin: Origin,
     ) -> Job {
         let id = *next_id;
         *next_id += 1;
@@ -278,6 +313,7 @@ impl JobSizer {
             issued_at: now,
             expected_at: now + expected,
             first_record,
+            origin,
         }
     }
 }
@@ -351,13 +387,25 @@ impl Redo {
         let first_record = front.first_record;
         front.first_record = first_record.map(|r| (r + pixels.len() as u64) % records);
         let first_sample = front.first_sample;
+        let skip = front.origin.skip;
+        front.origin.skip += pixels.len() as u64;
         let later = (spp < front.spp).then(|| Job {
             pixels: pixels.clone(),
             first_sample: first_sample + spp,
             spp: front.spp - spp,
             first_record,
+            origin: Origin {
+                skip,
+                ..front.origin
+            },
             ..front.clone()
         });
+        let origin = Origin {
+            skip,
+            redo_of: Some(front.id),
+            cursor: None,
+            ..front.origin
+        };
         if front.pixels.is_empty() {
             self.queue.pop_front();
         }
@@ -371,8 +419,72 @@ impl Redo {
             (first_sample, spp),
             now,
             first_record,
+            origin,
         ))
     }
+
+    /// Work a stopped run left outstanding ([`crate::ledger::Replayed::pieces`]), queued in order with
+    /// its pixels rebuilt from the walks; `records` names a piece's first record where jobs do.
+    fn restore(
+        &mut self,
+        pieces: &[crate::ledger::Piece],
+        walk: impl Fn(&crate::ledger::Piece) -> Result<Vec<u64>, String>,
+        records: impl Fn(u64) -> Option<u64>,
+    ) -> Result<(), String> {
+        for p in pieces {
+            let pixels = walk(p)?;
+            let first_record = pixels.first().and_then(|&q| records(q));
+            self.queue.push_back(Job {
+                id: p.job,
+                worker: 0,
+                pixels,
+                first_sample: p.first_sample,
+                spp: p.spp,
+                issued_at: 0.0,
+                expected_at: 0.0,
+                first_record,
+                origin: Origin {
+                    frame: p.frame,
+                    start: p.start,
+                    skip: p.skip,
+                    redo_of: None,
+                    cursor: None,
+                },
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The `count` pixels (mapped by `index`) after the first `skip` cells of `volume`'s walk from padded
+/// position `start`, or an error when the walk has fewer (the ledger does not describe this volume).
+fn walk_cells(
+    volume: &Volume,
+    start: u64,
+    skip: u64,
+    count: u64,
+    index: impl Fn(Voxel) -> u64,
+) -> Result<Vec<u64>, String> {
+    if start >= volume.padded_len() {
+        return Err(format!(
+            "walk position {start} is outside this volume's walk"
+        ));
+    }
+    let mut w = Walker::at(volume, start, 0);
+    let mut out = Vec::with_capacity(count as usize);
+    let mut seen = 0u64;
+    while (out.len() as u64) < count {
+        let Some(v) = w.next(volume) else {
+            return Err(format!(
+                "a run of {count} cells after {skip} from walk position {start} leaves this volume's walk"
+            ));
+        };
+        if seen >= skip {
+            out.push(index(v));
+        }
+        seen += 1;
+    }
+    Ok(out)
 }
 
 /// Up to `n` pixel-samples' worth of pixels (mapped by `index`) from the walk of pass `*pass`, and the
@@ -383,7 +495,8 @@ impl Redo {
 /// that keeps jobs large instead of one round trip per pass, and no pixel gets a pass twice.
 ///
 /// The run never enters walk steps that `claims` holds for its pass (deep jobs took them already) and
-/// stops where the next claim begins; it also returns the walk steps it covered.
+/// stops where the next claim begins; it also returns the walk steps it covered and the padded
+/// position it started at.
 fn take_run(
     volume: &Volume,
     walker: &mut Walker,
@@ -392,11 +505,12 @@ fn take_run(
     claims: &mut Claims,
     start: impl Fn(u64) -> Walker,
     index: impl Fn(Voxel) -> u64,
-) -> (Vec<u64>, u64, u64, Range<u64>) {
+) -> (Vec<u64>, u64, u64, Range<u64>, u64) {
     let mut pixels = Vec::with_capacity(n.min(volume.len() as usize));
     let mut first = *pass;
     let mut passes = 1;
     let mut steps = 0..0;
+    let mut start_pos = walker.pos;
     while pixels.is_empty() {
         claims.skip(volume, *pass, walker);
         if walker.done(volume) {
@@ -420,6 +534,7 @@ fn take_run(
         let take = if passes > 1 { len } else { n };
         let end = claims.next_start(volume, first, walker.steps);
         steps.start = walker.steps;
+        start_pos = walker.pos;
         while pixels.len() < take {
             match walker.next_before(volume, end) {
                 Some(v) => pixels.push(index(v)),
@@ -429,7 +544,7 @@ fn take_run(
         steps.end = walker.steps;
     }
     *pass = first + passes - 1;
-    (pixels, first, passes, steps)
+    (pixels, first, passes, steps, start_pos)
 }
 
 /// Walk steps of later passes that deep jobs already took, per pass: start step → end step (steps of
@@ -498,11 +613,20 @@ fn make_job(
     (pixels, pass, passes): (Vec<u64>, u64, u64),
     spp_per_pass: u32,
     now: f64,
+    origin: Origin,
 ) -> Option<Job> {
     let first_sample = u32::try_from(pass * spp_per_pass as u64).ok()?;
     let spp = u32::try_from(passes * spp_per_pass as u64).ok()?;
     first_sample.checked_add(spp)?;
-    Some(sizer.issue(next_id, worker, pixels, (first_sample, spp), now, None))
+    Some(sizer.issue(
+        next_id,
+        worker,
+        pixels,
+        (first_sample, spp),
+        now,
+        None,
+        origin,
+    ))
 }
 
 /// The paper's Multi-frame Quasi-random Scheduler.
@@ -597,7 +721,7 @@ impl Scheduler for Mqs {
             return None;
         }
         let volume = &self.volume;
-        let (pixels, pass, mut passes, steps) = take_run(
+        let (pixels, pass, mut passes, steps, start) = take_run(
             volume,
             &mut self.walker,
             &mut self.pass,
@@ -606,11 +730,26 @@ impl Scheduler for Mqs {
             |p| volume.walker(p),
             |v| volume.index(v),
         );
+        let mut claim_until = pass + 1;
         if passes == 1 && depth > 1 {
             passes = depth as u64;
+            claim_until = pass + passes;
             self.claims
-                .claim(volume, pass, steps, pass + 1..pass + passes);
+                .claim(volume, pass, steps.clone(), pass + 1..claim_until);
         }
+        let origin = Origin {
+            frame: None,
+            start,
+            skip: 0,
+            redo_of: None,
+            cursor: Some(Cursor {
+                pass: self.pass,
+                pos: self.walker.pos,
+                steps: self.walker.steps,
+                claim_from: steps.start,
+                claim_until,
+            }),
+        };
         let mut job = make_job(
             &self.sizer,
             &mut self.next_job_id,
@@ -618,6 +757,7 @@ impl Scheduler for Mqs {
             (pixels, pass, passes),
             self.spp_per_pass,
             now,
+            origin,
         )?;
         // take_run's pixels are consecutive cells of one pass's walk: consecutive records, wrapping
         // from the last to the first once at most, where records follow the walk. One rank names them
@@ -661,6 +801,47 @@ impl Scheduler for Mqs {
     fn observe_render(&mut self, worker: WorkerId, samples: u64, seconds: f64) {
         self.sizer.observe_render(worker, samples, seconds);
     }
+
+    fn restore(&mut self, r: &crate::ledger::Replayed) -> Result<(), String> {
+        let volume = &self.volume;
+        if let Some(p) = r.pieces.iter().find(|p| p.frame.is_some()) {
+            return Err(format!(
+                "job {} came from a frame's walk (ETPF), not MQS's",
+                p.job
+            ));
+        }
+        let order = self.order.clone();
+        self.redo.restore(
+            &r.pieces,
+            |p| walk_cells(volume, p.start, p.skip, p.count, |v| volume.index(v)),
+            |q| order.as_ref().and_then(|o| o.run_start(q)),
+        )?;
+        if let Some(c) = r.cursors.get(&None) {
+            if c.pos >= volume.padded_len() || c.steps > volume.padded_len() {
+                return Err(format!(
+                    "walk position {} is outside this volume's walk",
+                    c.pos
+                ));
+            }
+            self.pass = c.pass;
+            self.walker = Walker::at(volume, c.pos, c.steps);
+        }
+        for (pass, steps, passes) in &r.claims {
+            if passes.end > self.pass {
+                self.claims
+                    .claim(volume, *pass, steps.clone(), passes.clone());
+            }
+        }
+        self.claims.drop_before(self.pass);
+        if r.cursors.contains_key(&None) {
+            // Jobs came from the cursor's pass (a pass-deep job's later passes are in the header).
+            self.next_pass = self.next_pass.max(self.pass + 1);
+        }
+        if let Some(m) = r.max_id {
+            self.next_job_id = self.next_job_id.max(m + 1);
+        }
+        Ok(())
+    }
 }
 
 /// The start of pass `pass` of frame `frame`'s 2-D walk: each frame's walk starts at its own offset,
@@ -686,10 +867,11 @@ pub struct Etpf {
     spp_per_pass: u32,
     deadline: f64,
     sizer: JobSizer,
-    frame: u32,
     pass: Vec<u64>,
     next_pass: Vec<u64>,
-    walker: Walker,
+    /// Each frame's walk where it stands: a frame whose slice comes again (a resumed run with a later
+    /// deadline) continues its pass instead of leaving the rest of it unrendered.
+    walkers: Vec<Walker>,
     next_job_id: u64,
     redo: Redo,
 }
@@ -709,17 +891,18 @@ impl Etpf {
             Some(s) if s.next_pass.len() == f => (s.next_pass.clone(), s.next_job_id),
             _ => (vec![0; f], state.map_or(0, |s| s.next_job_id)),
         };
-        let walker = frame_walker(&frame_volume, 0, next_pass[0]);
+        let walkers = (0..f)
+            .map(|i| frame_walker(&frame_volume, i as u32, next_pass[i]))
+            .collect();
         Etpf {
             volume,
             frame_volume,
             spp_per_pass,
             deadline,
             sizer: JobSizer::new(sizing),
-            frame: 0,
             pass: next_pass.clone(),
             next_pass,
-            walker,
+            walkers,
             next_job_id,
             redo: Redo::default(),
         }
@@ -742,11 +925,6 @@ impl Scheduler for Etpf {
             return None;
         }
         let f = self.slice_of(now);
-        if f != self.frame {
-            self.frame = f;
-            self.pass[f as usize] = self.next_pass[f as usize];
-            self.walker = frame_walker(&self.frame_volume, f, self.pass[f as usize]);
-        }
         let slice_end = (f + 1) as f64 * self.deadline / self.volume.frames as f64;
         // Another frame's lost work too: its pixels' sample indices stay contiguous, and it costs
         // the current slice only what the loss cost that frame's.
@@ -770,15 +948,29 @@ impl Scheduler for Etpf {
         let fi = f as usize;
         let volume = &self.volume;
         // ETPF's jobs stay one pass deep: its slices are short, and a frame's walk is small.
-        let (pixels, pass, passes, _) = take_run(
+        let (pixels, pass, passes, _, start) = take_run(
             &self.frame_volume,
-            &mut self.walker,
+            &mut self.walkers[fi],
             &mut self.pass[fi],
             n,
             &mut Claims::default(),
             |p| frame_walker(&self.frame_volume, f, p),
             |v| volume.index(Voxel { frame: f, ..v }),
         );
+        let w = self.walkers[fi];
+        let origin = Origin {
+            frame: Some(f),
+            start,
+            skip: 0,
+            redo_of: None,
+            cursor: Some(Cursor {
+                pass: self.pass[fi],
+                pos: w.pos,
+                steps: w.steps,
+                claim_from: w.steps,
+                claim_until: self.pass[fi] + 1,
+            }),
+        };
         let job = make_job(
             &self.sizer,
             &mut self.next_job_id,
@@ -786,6 +978,7 @@ impl Scheduler for Etpf {
             (pixels, pass, passes),
             self.spp_per_pass,
             now,
+            origin,
         )?;
         self.next_pass[fi] = self.next_pass[fi].max(self.pass[fi] + 1);
         Some(job)
@@ -819,6 +1012,44 @@ impl Scheduler for Etpf {
 
     fn forget(&mut self, worker: WorkerId) {
         self.sizer.forget(worker);
+    }
+
+    fn restore(&mut self, r: &crate::ledger::Replayed) -> Result<(), String> {
+        let (fv, volume) = (&self.frame_volume, &self.volume);
+        let frames = volume.frames;
+        let frame_of = |f: Option<u32>, what: &str| match f {
+            Some(f) if f < frames => Ok(f),
+            Some(f) => Err(format!("{what} names frame {f} of a run of {frames}")),
+            None => Err(format!(
+                "{what} came from the volume's walk (MQS), not a frame's"
+            )),
+        };
+        for p in &r.pieces {
+            frame_of(p.frame, &format!("job {}", p.job))?;
+        }
+        self.redo.restore(
+            &r.pieces,
+            |p| {
+                let f = p.frame.expect("checked above");
+                walk_cells(fv, p.start, p.skip, p.count, |v| {
+                    volume.index(Voxel { frame: f, ..v })
+                })
+            },
+            |_| None,
+        )?;
+        for (&f, c) in &r.cursors {
+            let f = frame_of(f, "a walk position")? as usize;
+            if c.pos >= fv.padded_len() || c.steps > fv.padded_len() {
+                return Err(format!("walk position {} is outside a frame's walk", c.pos));
+            }
+            self.pass[f] = c.pass;
+            self.walkers[f] = Walker::at(fv, c.pos, c.steps);
+            self.next_pass[f] = self.next_pass[f].max(c.pass + 1);
+        }
+        if let Some(m) = r.max_id {
+            self.next_job_id = self.next_job_id.max(m + 1);
+        }
+        Ok(())
     }
 }
 

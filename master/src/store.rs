@@ -19,7 +19,8 @@
 //! A header update goes to the slot the current one is not in, so a write torn by a crash leaves the
 //! previous header intact. Data is flushed before the header that describes it. The header's scheduler
 //! state names the first pass that no job has been issued from and is persisted *before* such a job goes
-//! out, so a resumed run starts at a fresh pass and never reuses a sample index. Counters are recounted
+//! out, so a run resumed without its work ledger ([`crate::ledger`], which lets it continue exactly
+//! where it stood) starts at a fresh pass and never reuses a sample index. Counters are recounted
 //! from the records when a run was not closed cleanly, so they always equal what the records hold.
 //!
 //! Ingestion ([`Ingestor`]): network threads hand results to a bounded channel; one named consumer
@@ -238,6 +239,8 @@ pub enum StoreError {
     Version { path: PathBuf, found: u32 },
     #[error("{path}: both header copies are damaged (torn write or corruption)")]
     Torn { path: PathBuf },
+    #[error("the work ledger: {0}")]
+    Ledger(String),
     #[error("{path}: {problem}")]
     Invalid { path: PathBuf, problem: String },
     #[error("{path}: already exists; resume the run or choose another output folder")]
@@ -392,6 +395,8 @@ pub struct PackedBatch {
     /// [`crate::sched::Job::first_record`]); the store checks both ends and maps the batch itself
     /// when they do not match.
     pub first_record: Option<u64>,
+    /// The job it answers: written to the work ledger as done, and synced, before it is applied.
+    pub job: Option<u64>,
 }
 
 impl Counts {
@@ -1917,6 +1922,8 @@ enum Command {
         Option<SyncSender<Result<(), String>>>,
     ),
     Flush(SyncSender<Result<(), String>>),
+    /// Appended to the work ledger (in order with the results: a job's issue before its result).
+    Ledger(crate::ledger::Entry),
     /// Ends the consumer even while other handles exist.
     Stop,
 }
@@ -2003,6 +2010,7 @@ impl std::fmt::Debug for Command {
             Command::Snapshot(..) => "Snapshot",
             Command::State(..) => "State",
             Command::Flush(_) => "Flush",
+            Command::Ledger(_) => "Ledger",
             Command::Stop => "Stop",
         })
     }
@@ -2016,12 +2024,24 @@ impl Ingestor {
     /// Starts the consumer thread; at most `queue` result batches wait, and the store is flushed at
     /// least every `flush_every`.
     pub fn start(store: Store, queue: usize, flush_every: Duration) -> Ingestor {
+        Self::start_with_ledger(store, None, queue, flush_every)
+    }
+
+    /// [`Ingestor::start`] keeping the run's work ledger too ([`crate::ledger`]): ledger entries are
+    /// appended in order with the results, and a job's result is applied only once its `Done` is
+    /// durable.
+    pub fn start_with_ledger(
+        store: Store,
+        ledger: Option<crate::ledger::Ledger>,
+        queue: usize,
+        flush_every: Duration,
+    ) -> Ingestor {
         let (tx, rx) = sync_channel(queue.max(1));
         let gate = Arc::new(Gate::default());
         let consumer_gate = gate.clone();
         let thread = std::thread::Builder::new()
             .name("store-ingest".into())
-            .spawn(move || consume(store, rx, flush_every, consumer_gate))
+            .spawn(move || consume(store, ledger, rx, flush_every, consumer_gate))
             .expect("spawn the ingestion thread");
         Ingestor {
             tx,
@@ -2134,6 +2154,14 @@ impl IngestHandle {
         self.tx.send(Command::Flush(tx)).map_err(|_| IngestorGone)?;
         rx.recv().map_err(|_| IngestorGone)
     }
+
+    /// Appends to the work ledger, in order with the results queued before it (dropped when the
+    /// store keeps no ledger).
+    pub fn record(&self, entry: crate::ledger::Entry) -> Result<(), IngestorGone> {
+        self.tx
+            .send(Command::Ledger(entry))
+            .map_err(|_| IngestorGone)
+    }
 }
 
 impl Drop for Ingestor {
@@ -2149,13 +2177,20 @@ impl Drop for Ingestor {
 /// Pages results may dirty before the mapped pages are given back: 32 Ki × 4 KiB = the resident budget.
 const MAX_PAGES_BETWEEN_RELEASES: usize = (RESIDENT_BUDGET / 4096) as usize;
 
+/// Commands the consumer takes at once: their ledger entries share one sync.
+const GROUP: usize = 64;
+
 fn consume(
     mut store: Store,
+    mut ledger: Option<crate::ledger::Ledger>,
     rx: Receiver<Command>,
     flush_every: Duration,
     gate: Arc<Gate>,
 ) -> Result<Store, StoreError> {
     let _close = CloseOnDrop(gate.clone());
+    let ledger_error = |e: crate::ledger::LedgerError| StoreError::Ledger(e.to_string());
+    let mut group: std::collections::VecDeque<Command> = std::collections::VecDeque::new();
+    let mut entries = Vec::new();
     let mut last_flush = Instant::now();
     let mut dirty = false;
     // Pages dirtied since they were last given back.
@@ -2169,12 +2204,48 @@ fn consume(
         } else {
             flush_every
         };
-        let cmd = match rx.recv_timeout(wait) {
-            Ok(c) => Some(c),
-            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => None,
-            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
-        };
+        if group.is_empty() {
+            match rx.recv_timeout(wait) {
+                Ok(c) => group.push_back(c),
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+            }
+            // Group commit: what else is waiting shares the ledger's one sync.
+            while group.len() < GROUP {
+                match rx.try_recv() {
+                    Ok(c) => group.push_back(c),
+                    Err(_) => break,
+                }
+            }
+            if let Some(l) = ledger.as_mut() {
+                entries.clear();
+                for c in &group {
+                    match c {
+                        // What follows a stop is never applied: it must not be called done.
+                        Command::Stop => break,
+                        Command::Ledger(e) => entries.push(*e),
+                        Command::ApplyPacked(b) => {
+                            if let Some(id) = b.job {
+                                entries.push(crate::ledger::Entry::Done(id));
+                            }
+                        }
+                        _ => {}
+                    }
+                }
+                l.append(&entries).map_err(ledger_error)?;
+                // Before any of these results reaches the records: a result in the records is done
+                // in the ledger, however the process or the machine stops.
+                if entries
+                    .iter()
+                    .any(|e| matches!(e, crate::ledger::Entry::Done(_)))
+                {
+                    l.sync().map_err(ledger_error)?;
+                }
+            }
+        }
+        let cmd = group.pop_front();
         match cmd {
+            Some(Command::Ledger(_)) => {}
             Some(Command::Apply(b)) => {
                 // An out-of-range batch was validated away upstream; here it is refused whole.
                 if let Err(e) = store.apply(&b) {
@@ -2207,7 +2278,10 @@ fn consume(
             }
             Some(Command::Stop) => break,
             Some(Command::Flush(reply)) => {
-                let r = store.flush().map_err(|e| e.to_string());
+                let r = match ledger.as_mut().map(|l| l.sync()) {
+                    Some(Err(e)) => Err(e.to_string()),
+                    _ => store.flush().map_err(|e| e.to_string()),
+                };
                 last_flush = Instant::now();
                 dirty = false;
                 touched = 0;
@@ -2216,6 +2290,9 @@ fn consume(
             None => {}
         }
         if dirty && last_flush.elapsed() >= flush_every {
+            if let Some(l) = ledger.as_mut() {
+                l.sync().map_err(ledger_error)?;
+            }
             store.flush()?;
             last_flush = Instant::now();
             dirty = false;
@@ -2226,6 +2303,9 @@ fn consume(
             store.recycle_pages();
             touched = 0;
         }
+    }
+    if let Some(l) = ledger.as_mut() {
+        l.sync().map_err(ledger_error)?;
     }
     store.flush()?;
     Ok(store)

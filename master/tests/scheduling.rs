@@ -401,139 +401,193 @@ fn job_depth_follows_the_reported_render_rate_and_the_time_left() {
 /// outstanding. MQS (with a fast worker's deep jobs too) and ETPF; RF50 plus every fifth job lost.
 #[test]
 fn lost_and_rejected_work_is_reissued_so_every_pixels_samples_stay_a_prefix() {
-    use std::collections::HashMap;
-    let v = Volume::new(24, 16, 6).unwrap();
-    for (method, speeds) in [
+    for (method, speeds) in prefix_cases() {
+        prefix_run(method, &speeds, &[]);
+    }
+}
+
+/// The same across stops of the master: at each stop the scheduler is dropped with a job in flight
+/// and lost work queued, and a new one takes up the work ledger ([`Replayed`]) and the header's
+/// pass (its job ids from the ledger alone). The resumed scheduler hands out exactly the work the stop
+/// cut off, first, and its walks continue where they stood — so the prefix property holds across
+/// the stops (before the ledger, the interrupted pass's rest and the work in flight became holes).
+#[test]
+fn a_resumed_scheduler_hands_out_exactly_what_a_stop_cut_off() {
+    for (method, speeds) in prefix_cases() {
+        prefix_run(method, &speeds, &[37, 90, 91, 150]);
+    }
+}
+
+fn prefix_cases() -> [(Method, Vec<f64>); 3] {
+    [
         (Method::Mqs, vec![3000.0, 5000.0]),
         (Method::Mqs, vec![3000.0, 400_000.0]),
         (Method::Etpf, vec![3000.0, 5000.0]),
-    ] {
-        let deadline = 40.0;
-        let sizing = JobSizing {
-            target_seconds: deadline / 60.0,
-            min_pixels: 8,
-            initial_rate: speeds[0],
-            ..JobSizing::default()
+    ]
+}
+
+/// One run of [`lost_and_rejected_work_is_reissued_so_every_pixels_samples_stay_a_prefix`], the
+/// master stopping right after handing out the jobs numbered in `stops`.
+fn prefix_run(method: Method, speeds: &[f64], stops: &[u64]) {
+    use gridlight_master::ledger::{Entry, RECORD, Replayed};
+    use gridlight_master::sched::SchedulerState;
+    use std::collections::HashMap;
+    let v = Volume::new(24, 16, 6).unwrap();
+    let deadline = 40.0;
+    let sizing = JobSizing {
+        target_seconds: deadline / 60.0,
+        min_pixels: 8,
+        initial_rate: speeds[0],
+        ..JobSizing::default()
+    };
+    let mut s: Box<dyn Scheduler> = method.scheduler(v.clone(), 1, deadline, sizing.clone(), None);
+    let mut ledger: Vec<Entry> = Vec::new();
+    let mut inject = FaultInjector::new(FaultModel::Random { p: 0.5 }, 7);
+    // Per pixel: accepted indices, and how far the work handed out reaches.
+    let mut accepted: Vec<Vec<bool>> = vec![Vec::new(); v.len() as usize];
+    let mut handed: Vec<u32> = vec![0; v.len() as usize];
+    // (pixel, first sample) → spp of work rejected or lost, not yet handed out again.
+    let mut waiting: HashMap<(u64, u32), u32> = HashMap::new();
+    let (mut reissued, mut lost, mut rejected, mut restored) = (0u64, 0u64, 0u64, 0u64);
+    let mut free_at = vec![0.0f64; speeds.len()];
+    let mut idle = vec![false; speeds.len()];
+    let mut jobs = 0u64;
+    while let Some(w) = (0..speeds.len())
+        .filter(|&w| !idle[w])
+        .min_by(|&a, &b| free_at[a].total_cmp(&free_at[b]).then(a.cmp(&b)))
+    {
+        let now = free_at[w];
+        let Some(job) = s.next_job(w as u64, now) else {
+            match s.retry_at(now) {
+                Some(t) => free_at[w] = t,
+                None => idle[w] = true,
+            }
+            continue;
         };
-        let mut s: Box<dyn Scheduler> = method.scheduler(v.clone(), 1, deadline, sizing, None);
-        let mut inject = FaultInjector::new(FaultModel::Random { p: 0.5 }, 7);
-        // Per pixel: accepted indices, and how far the work handed out reaches.
-        let mut accepted: Vec<Vec<bool>> = vec![Vec::new(); v.len() as usize];
-        let mut handed: Vec<u32> = vec![0; v.len() as usize];
-        // (pixel, first sample) → spp of work rejected or lost, not yet handed out again.
-        let mut waiting: HashMap<(u64, u32), u32> = HashMap::new();
-        let (mut reissued, mut lost, mut rejected) = (0u64, 0u64, 0u64);
-        let mut free_at = vec![0.0f64; speeds.len()];
-        let mut idle = vec![false; speeds.len()];
-        let mut jobs = 0u64;
-        while let Some(w) = (0..speeds.len())
-            .filter(|&w| !idle[w])
-            .min_by(|&a, &b| free_at[a].total_cmp(&free_at[b]).then(a.cmp(&b)))
-        {
-            let now = free_at[w];
-            let Some(job) = s.next_job(w as u64, now) else {
-                match s.retry_at(now) {
-                    Some(t) => free_at[w] = t,
-                    None => idle[w] = true,
-                }
-                continue;
-            };
-            jobs += 1;
-            let redo = job
-                .pixels
-                .iter()
-                .all(|&p| waiting.contains_key(&(p, job.first_sample)));
-            if redo {
-                for &p in &job.pixels {
-                    // A deep job's lost work may come back to a slower worker cut by samples too.
-                    let spp = waiting.remove(&(p, job.first_sample)).unwrap();
-                    assert!(
-                        job.spp <= spp,
-                        "{method:?}: pixel {p} re-issued beyond its lost work"
-                    );
-                    if job.spp < spp {
-                        waiting.insert((p, job.first_sample + job.spp), spp - job.spp);
-                    }
-                }
-                reissued += job.samples();
-            } else {
+        jobs += 1;
+        ledger.push(Entry::issue(&job));
+        let redo = job
+            .pixels
+            .iter()
+            .all(|&p| waiting.contains_key(&(p, job.first_sample)));
+        if redo {
+            for &p in &job.pixels {
+                // A deep job's lost work may come back to a slower worker cut by samples too.
+                let spp = waiting.remove(&(p, job.first_sample)).unwrap();
                 assert!(
-                    waiting.is_empty(),
-                    "{method:?}: new work while {} pixels' lost work waits",
-                    waiting.len()
+                    job.spp <= spp,
+                    "{method:?}: pixel {p} re-issued beyond its lost work"
                 );
-                for &p in &job.pixels {
-                    assert_eq!(
-                        job.first_sample, handed[p as usize],
-                        "{method:?}: pixel {p}'s new samples do not continue its sequence"
-                    );
-                    handed[p as usize] = job.first_sample + job.spp;
+                if job.spp < spp {
+                    waiting.insert((p, job.first_sample + job.spp), spp - job.spp);
                 }
             }
-            let done = now + job.samples() as f64 / speeds[w];
-            free_at[w] = done;
-            s.observe_render(w as u64, job.samples(), job.samples() as f64 / speeds[w]);
-            let outcome = if jobs.is_multiple_of(5) {
-                lost += job.samples();
-                Outcome::Lost
-            } else if done > deadline || inject.reject(done, deadline) {
-                rejected += job.samples();
-                Outcome::Rejected { at: done }
-            } else {
-                Outcome::Accepted { at: done }
+            reissued += job.samples();
+        } else {
+            assert!(
+                waiting.is_empty(),
+                "{method:?}: new work (job {jobs}) while {} pixels' lost work waits",
+                waiting.len()
+            );
+            for &p in &job.pixels {
+                assert_eq!(
+                    job.first_sample, handed[p as usize],
+                    "{method:?}: pixel {p}'s new samples do not continue its sequence (job {jobs})"
+                );
+                handed[p as usize] = job.first_sample + job.spp;
+            }
+        }
+        if stops.contains(&jobs) {
+            // The master stops with this job in flight: its work waits, as the queue's does.
+            for &p in &job.pixels {
+                waiting.insert((p, job.first_sample), job.spp);
+            }
+            let bytes: Vec<u8> = ledger.iter().flat_map(|e| e.encode()).collect();
+            assert_eq!(bytes.len(), ledger.len() * RECORD);
+            let replayed = Replayed::from_records(&bytes).unwrap();
+            assert_eq!(
+                replayed.samples(),
+                waiting.values().map(|&n| n as u64).sum::<u64>(),
+                "{method:?}: the ledger's outstanding work is what waits"
+            );
+            let header = SchedulerState {
+                next_job_id: 0,
+                ..s.state()
             };
-            if matches!(outcome, Outcome::Accepted { .. }) {
-                for &p in &job.pixels {
-                    let a = &mut accepted[p as usize];
-                    let end = (job.first_sample + job.spp) as usize;
-                    if a.len() < end {
-                        a.resize(end, false);
-                    }
-                    for (i, seen) in a
-                        .iter_mut()
-                        .enumerate()
-                        .take(end)
-                        .skip(job.first_sample as usize)
-                    {
-                        assert!(!*seen, "{method:?}: pixel {p} sample {i} accepted twice");
-                        *seen = true;
-                    }
+            s = method.scheduler(v.clone(), 1, deadline, sizing.clone(), Some(&header));
+            s.restore(&replayed).unwrap();
+            restored += replayed.samples();
+            continue;
+        }
+        let done = now + job.samples() as f64 / speeds[w];
+        free_at[w] = done;
+        s.observe_render(w as u64, job.samples(), job.samples() as f64 / speeds[w]);
+        let outcome = if jobs.is_multiple_of(5) {
+            lost += job.samples();
+            Outcome::Lost
+        } else if done > deadline || inject.reject(done, deadline) {
+            rejected += job.samples();
+            Outcome::Rejected { at: done }
+        } else {
+            Outcome::Accepted { at: done }
+        };
+        if matches!(outcome, Outcome::Accepted { .. }) {
+            ledger.push(Entry::Done(job.id));
+            for &p in &job.pixels {
+                let a = &mut accepted[p as usize];
+                let end = (job.first_sample + job.spp) as usize;
+                if a.len() < end {
+                    a.resize(end, false);
                 }
-            } else {
-                for &p in &job.pixels {
-                    waiting.insert((p, job.first_sample), job.spp);
+                for (i, seen) in a
+                    .iter_mut()
+                    .enumerate()
+                    .take(end)
+                    .skip(job.first_sample as usize)
+                {
+                    assert!(!*seen, "{method:?}: pixel {p} sample {i} accepted twice");
+                    *seen = true;
                 }
             }
-            s.on_outcome(&job, outcome);
-        }
-        assert!(
-            reissued > 0 && lost > 0 && rejected > 0,
-            "{method:?}: the run must exercise re-issue"
-        );
-        // Every pixel: indices below what was handed out are accepted, or waiting (the deadline came
-        // before they could be handed out again).
-        let mut holes = 0u64;
-        for p in 0..v.len() {
-            let a = &accepted[p as usize];
-            for i in 0..handed[p as usize] {
-                if !a.get(i as usize).copied().unwrap_or(false) {
-                    let waits = waiting
-                        .iter()
-                        .any(|(&(q, first), &spp)| q == p && (first..first + spp).contains(&i));
-                    assert!(
-                        waits,
-                        "{method:?}: pixel {p} lacks sample {i}, which is not waiting"
-                    );
-                    holes += 1;
-                }
+        } else {
+            for &p in &job.pixels {
+                waiting.insert((p, job.first_sample), job.spp);
             }
         }
-        let total: u64 = handed.iter().map(|&h| h as u64).sum();
-        assert!(
-            (holes as f64) < 0.2 * total as f64,
-            "{method:?}: {holes} of {total} samples still missing at the end"
-        );
+        s.on_outcome(&job, outcome);
     }
+    assert!(
+        reissued > 0 && lost > 0 && rejected > 0,
+        "{method:?}: the run must exercise re-issue"
+    );
+    assert_eq!(
+        restored > 0,
+        !stops.is_empty(),
+        "{method:?}: the stops must leave work outstanding"
+    );
+    // Every pixel: indices below what was handed out are accepted, or waiting (the deadline came
+    // before they could be handed out again).
+    let mut holes = 0u64;
+    for p in 0..v.len() {
+        let a = &accepted[p as usize];
+        for i in 0..handed[p as usize] {
+            if !a.get(i as usize).copied().unwrap_or(false) {
+                let waits = waiting
+                    .iter()
+                    .any(|(&(q, first), &spp)| q == p && (first..first + spp).contains(&i));
+                assert!(
+                    waits,
+                    "{method:?}: pixel {p} lacks sample {i}, which is not waiting"
+                );
+                holes += 1;
+            }
+        }
+    }
+    let total: u64 = handed.iter().map(|&h| h as u64).sum();
+    assert!(
+        (holes as f64) < 0.2 * total as f64,
+        "{method:?}: {holes} of {total} samples still missing at the end"
+    );
 }
 
 /// ETPF frames whose slice ends inside a pass have their holes in different places: each frame's walk

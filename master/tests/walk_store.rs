@@ -386,6 +386,7 @@ fn named_records_are_used_when_right_and_caught_when_wrong() {
         ),
         counts: Counts::Each(1),
         first_record,
+        job: None,
     };
     let mut wraps = 0;
     for k in 0..30u64 {

@@ -297,6 +297,7 @@ fn bench_store(b: StoreBench) -> Result<()> {
             sums: sums.slice(..12 * n),
             counts: gridlight_master::store::Counts::Each(1),
             first_record,
+            job: None,
         })?;
     }
     drop(handle);

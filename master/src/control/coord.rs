@@ -437,6 +437,7 @@ impl Coordinator {
             sums,
             counts,
             first_record: l.job.first_record,
+            job: Some(job_id),
         };
         self.counters.accepted += samples;
         self.counters.jobs_accepted += 1;

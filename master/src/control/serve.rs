@@ -1,7 +1,7 @@
 //! `gridlight-master serve`: the gRPC services over the coordinator, the store behind its ingestion
 //! thread, and the run's life: start or resume, hand out work until the deadline, write the outputs.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::pin::Pin;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -20,6 +20,7 @@ use super::spec::{RunSpec, ScenePackage};
 use super::virtual_grid::{REAL_WORKER_ID, VirtualGrid, VirtualGridConfig};
 use crate::clock::{Clock, VirtualClock, WallClock};
 use crate::fault::FaultInjector;
+use crate::ledger::Ledger;
 use crate::output::Summary;
 use crate::recon::Reconstruction;
 use crate::run::{RunFacts, write_outputs};
@@ -29,6 +30,8 @@ use crate::volume::Volume;
 
 /// The store's file name inside the output folder.
 pub const STORE_FILE: &str = "run.store";
+/// The work ledger beside the store ([`crate::ledger`]).
+pub const LEDGER_FILE: &str = "run.ledger";
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
@@ -231,6 +234,13 @@ impl worker_server::Worker for WorkerSvc {
             // Durable before the job leaves; the lock is held so no other job of the pass overtakes.
             persist_scheduler(&self.0.ingest, state)?;
         }
+        if let Decision::Job { job, .. } = &decision {
+            // In the ledger before the job leaves, so before its result can be applied.
+            self.0
+                .ingest
+                .record(crate::ledger::Entry::issue(job))
+                .map_err(|_| Status::unavailable("the store is closing"))?;
+        }
         drop(c);
         use v1::get_job_reply::Reply;
         let reply = match decision {
@@ -377,6 +387,52 @@ pub(crate) fn wire_job(job: &crate::sched::Job, lease_ms: u32) -> v1::Job {
             .into(),
         first_sample: job.first_sample,
         spp: job.spp,
+    }
+}
+
+/// The run's work ledger: a new one for a new run; on resume the old one, whose outstanding work,
+/// walk positions and claims the scheduler takes up. A store from before ledgers resumes as it
+/// did (at a fresh pass) with a new ledger; a damaged one is refused — resuming past it could count
+/// work twice.
+fn open_ledger(
+    out: &Path,
+    resume: bool,
+    sched: &mut dyn crate::sched::Scheduler,
+) -> Result<Ledger, ServeError> {
+    let path = out.join(LEDGER_FILE);
+    let refuse = |e: String| {
+        ServeError::Other(format!(
+            "{e}
+move {} aside to resume without it: work that was in flight when the run stopped is then not handed out again (a hole in those pixels' sample sequences, nothing counted twice)",
+            path.display()
+        ))
+    };
+    if !resume {
+        return Ledger::create(&path).map_err(|e| ServeError::Other(e.to_string()));
+    }
+    match Ledger::resume(&path) {
+        Ok(Some((ledger, replayed))) => {
+            sched
+                .restore(&replayed)
+                .map_err(|e| refuse(format!("{}: does not fit this run: {e}", path.display())))?;
+            if !replayed.pieces.is_empty() {
+                eprintln!(
+                    "resume: {} samples of work the run left outstanding ({} pieces) go out first",
+                    replayed.samples(),
+                    replayed.pieces.len()
+                );
+            }
+            Ok(ledger)
+        }
+        Ok(None) => {
+            eprintln!(
+                "resume: {} has no work ledger (a run of an earlier version): it goes on at a fresh pass",
+                out.display()
+            );
+            Ledger::create(&path).map_err(|e| ServeError::Other(e.to_string()))
+        }
+        Err(e @ crate::ledger::LedgerError::Io { .. }) => Err(ServeError::Other(e.to_string())),
+        Err(e) => Err(refuse(e.to_string())),
     }
 }
 
@@ -668,6 +724,12 @@ impl Server {
         if let Some(order) = store.walk_order() {
             sched.use_walk_order(order);
         }
+        // A simulated run is never resumed: it keeps no ledger (nor durable pass headers).
+        let ledger = if cfg.grid.is_some() {
+            None
+        } else {
+            Some(open_ledger(&cfg.out, cfg.resume, sched.as_mut())?)
+        };
         let virtual_clock = VirtualClock::new();
         let clock: Box<dyn Clock> = if cfg.grid.is_some() {
             Box::new(virtual_clock.clone())
@@ -713,7 +775,7 @@ impl Server {
         store.write_state()?;
         let reader = crate::peek::FrameReader::new(&store).map_err(ServeError::from)?;
         let reader = reader.frames_are_scattered().then_some(reader);
-        let ingestor = Ingestor::start(store, 64, Duration::from_secs(2));
+        let ingestor = Ingestor::start_with_ledger(store, ledger, 64, Duration::from_secs(2));
         let shared = Arc::new(Shared {
             coord: Mutex::new(coord),
             ingest: ingestor.handle(),
