@@ -12,7 +12,8 @@
 use std::collections::VecDeque;
 use std::time::Instant;
 
-use gridlight_master::output::{tonemap, write_frame, write_png};
+use gridlight_frames::write_png;
+use gridlight_master::output::{tonemap, write_frame};
 use gridlight_master::recon::{Reconstruction, reconstruct};
 use gridlight_master::store::FrameSnapshot;
 use image::ImageEncoder;
@@ -147,7 +148,7 @@ fn main() {
     let (png_fast_ms, png_fast_bytes) = png(CompressionType::Fast);
     let dir = tempfile::tempdir().unwrap();
     let png_file_ms = best_ms(reps, || {
-        write_png(&dir.path().join("f.png"), w, h, &rgb8).unwrap();
+        write_png(&dir.path().join("f.png"), (w, h), &rgb8).unwrap();
     });
     let write_frame_ms = best_ms(reps, || {
         write_frame(dir.path(), 0, (w, h), &cur.spp, &rec).unwrap();

@@ -337,32 +337,18 @@ fn outputs_reconstruct_and_summarise() {
     for f in 0..3 {
         assert!(out.join(format!("frame_{f:04}.png")).is_file());
         let img =
-            exr::prelude::read_first_flat_layer_from_file(out.join(format!("frame_{f:04}.exr")))
-                .unwrap();
-        let names: Vec<String> = img
-            .layer_data
-            .channel_data
-            .list
-            .iter()
-            .map(|c| c.name.to_string())
-            .collect();
+            gridlight_frames::read_exr(&gridlight_frames::frame_path(&out, f, "exr")).unwrap();
+        let names: Vec<&str> = img.channels.iter().map(|(n, _)| n.as_str()).collect();
         for n in ["R", "G", "B", "spp", "reconstructed"] {
             assert!(
-                names.iter().any(|x| x == n),
+                names.iter().any(|x| *x == n),
                 "frame {f} lacks channel {n}: {names:?}"
             );
         }
     }
     // Frame 1's single sample fills the whole frame by nearest neighbour.
-    let img = exr::prelude::read_first_flat_layer_from_file(out.join("frame_0001.exr")).unwrap();
-    let r = img
-        .layer_data
-        .channel_data
-        .list
-        .iter()
-        .find(|c| c.name.to_string() == "R")
-        .unwrap();
-    assert!((0..48).all(|i| r.sample_data.value_by_flat_index(i).to_f32() == 3.0));
+    let img = gridlight_frames::read_exr(&out.join("frame_0001.exr")).unwrap();
+    assert!(img.channel("R").unwrap()[..48].iter().all(|&r| r == 3.0));
 }
 
 /// The written frames are the reconstruction of the store's frames, each with its own neighbours,
@@ -420,22 +406,10 @@ fn written_frames_equal_the_reconstruction_of_their_neighbourhood() {
         }
         assert_eq!(sum.reconstructed_pixels, filled);
         for (f, want) in expected.iter().enumerate() {
-            let img = exr::prelude::read_first_flat_layer_from_file(
-                out.join(format!("frame_{f:04}.exr")),
-            )
-            .unwrap();
-            let channel = |name: &str| {
-                let c = img
-                    .layer_data
-                    .channel_data
-                    .list
-                    .iter()
-                    .find(|c| c.name.to_string() == name)
+            let img =
+                gridlight_frames::read_exr(&gridlight_frames::frame_path(&out, f as u32, "exr"))
                     .unwrap();
-                (0..want.len())
-                    .map(|i| c.sample_data.value_by_flat_index(i).to_f32())
-                    .collect::<Vec<f32>>()
-            };
+            let channel = |name: &str| img.channel(name).unwrap().to_vec();
             let (r, g, bl) = (channel("R"), channel("G"), channel("B"));
             for (i, p) in want.iter().enumerate() {
                 assert_eq!([r[i], g[i], bl[i]], *p, "{how:?} frame {f} pixel {i}");

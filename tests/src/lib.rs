@@ -32,35 +32,34 @@ pub fn bin(name: &str) -> PathBuf {
     p
 }
 
-/// An EXR's channels by name, as f32.
+/// An EXR's channels by name, as f32 (read through the frame-file contract, [`gridlight_frames`]).
 #[derive(Debug)]
 pub struct Exr {
     pub channels: HashMap<String, Vec<f32>>,
 }
 
+impl Exr {
+    /// Interleaved R, G, B.
+    pub fn rgb(&self) -> Vec<[f32; 3]> {
+        let (r, g, b) = (
+            &self.channels["R"],
+            &self.channels["G"],
+            &self.channels["B"],
+        );
+        (0..r.len()).map(|i| [r[i], g[i], b[i]]).collect()
+    }
+}
+
 pub fn read_exr(path: &Path) -> Exr {
-    let image = exr::prelude::read_first_flat_layer_from_file(path)
-        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let layer = image.layer_data;
-    let n = layer.size.area();
+    let e = gridlight_frames::read_exr(path).unwrap_or_else(|e| panic!("{e}"));
     Exr {
-        channels: layer
-            .channel_data
-            .list
-            .iter()
-            .map(|c| {
-                let v = (0..n)
-                    .map(|i| c.sample_data.value_by_flat_index(i).to_f32())
-                    .collect();
-                (c.name.to_string(), v)
-            })
-            .collect(),
+        channels: e.channels.into_iter().collect(),
     }
 }
 
 /// Absolute frame `f` of the outputs in `dir`.
 pub fn frame(dir: &Path, f: u32) -> Exr {
-    read_exr(&dir.join(format!("frame_{f:04}.exr")))
+    read_exr(&gridlight_frames::frame_path(dir, f, "exr"))
 }
 
 pub fn summary(dir: &Path) -> serde_json::Value {

@@ -19,15 +19,7 @@ const H: u32 = 24;
 const FRAMES: &str = "0..12";
 
 fn rmse(a: &Exr, b: &Exr) -> f64 {
-    let mut s = 0.0;
-    let mut n = 0usize;
-    for c in ["R", "G", "B"] {
-        for (x, y) in a.channels[c].iter().zip(&b.channels[c]) {
-            s += ((x - y) as f64).powi(2);
-            n += 1;
-        }
-    }
-    (s / n as f64).sqrt()
+    gridlight_frames::rmse(&a.rgb(), &b.rgb())
 }
 
 fn render(out: &Path, spp: u32, seed: u32) {

@@ -108,4 +108,55 @@ fn crate_layers_hold() {
             "the viewer talks to the master only through proto"
         );
     }
+    // The frame-file contract sits at the bottom beside proto: files only, no GPU, no UI, no wire.
+    let frames = of("gridlight-frames");
+    for banned in ["wgpu", "egui", "eframe", "tonic"] {
+        assert!(
+            !frames.contains(banned),
+            "gridlight-frames must not depend on {banned}"
+        );
+    }
+    assert!(
+        !frames.iter().any(|d| d.starts_with("gridlight-")),
+        "gridlight-frames depends on another gridlight crate: {frames:?}"
+    );
+    // Everyone who writes or reads the frame files does it through it.
+    for name in [
+        "gridlight-renderer",
+        "gridlight-master",
+        "gridlight-viewer",
+        "gridlight-tests",
+    ] {
+        assert!(
+            of(name).contains("gridlight-frames"),
+            "{name} reads or writes frame files without gridlight-frames"
+        );
+    }
+    // Only the frame-file contract decodes EXRs.
+    for name in ["gridlight-master", "gridlight-viewer", "gridlight-renderer"] {
+        assert!(
+            !direct(name).contains("exr"),
+            "{name} uses the exr crate itself: frame files go through gridlight-frames"
+        );
+    }
+}
+
+/// The packages `name` lists as its own normal dependencies (not what they pull in).
+fn direct(name: &str) -> BTreeSet<String> {
+    let manifest = gridlight_tests::workspace_root()
+        .join(name.trim_start_matches("gridlight-"))
+        .join("Cargo.toml");
+    let text = std::fs::read_to_string(&manifest).expect("the package's manifest");
+    let deps = text
+        .split("[dependencies]")
+        .nth(1)
+        .unwrap_or("")
+        .split("\n[")
+        .next()
+        .unwrap_or("");
+    deps.lines()
+        .filter_map(|l| l.split(['=', '.']).next())
+        .map(|k| k.trim().to_owned())
+        .filter(|k| !k.is_empty() && !k.starts_with('#'))
+        .collect()
 }

@@ -124,14 +124,7 @@ pub fn abs_error(a: &[[f32; 3]], b: &[[f32; 3]]) -> Option<Vec<f32>> {
 
 /// RMSE over the pixels and channels (as the experiments compute it), or `None` when sizes differ.
 pub fn rmse(a: &[[f32; 3]], b: &[[f32; 3]]) -> Option<f64> {
-    (a.len() == b.len() && !a.is_empty()).then(|| {
-        let s: f64 = a
-            .iter()
-            .zip(b)
-            .map(|(x, y)| (0..3).map(|c| ((x[c] - y[c]) as f64).powi(2)).sum::<f64>())
-            .sum();
-        (s / (a.len() * 3) as f64).sqrt()
-    })
+    (a.len() == b.len() && !a.is_empty()).then(|| gridlight_frames::rmse(a, b))
 }
 
 #[cfg(test)]

@@ -4,8 +4,6 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
-
 #[derive(Debug, thiserror::Error)]
 pub enum OutputsError {
     #[error("{path}: {message}")]
@@ -16,41 +14,7 @@ pub enum OutputsError {
     Frame { path: String, message: String },
 }
 
-/// The part of `summary.json` the viewer shows.
-#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
-pub struct Summary {
-    pub method: String,
-    pub faults: String,
-    pub width: u32,
-    pub height: u32,
-    pub first_frame: u32,
-    pub frames: u32,
-    #[serde(default)]
-    pub deadline_s: f64,
-    #[serde(default)]
-    pub passes: u64,
-    #[serde(default)]
-    pub samples_accepted: u64,
-    #[serde(default)]
-    pub samples_rejected: u64,
-    #[serde(default)]
-    pub samples_lost: u64,
-    #[serde(default)]
-    pub frame_mean_spp: Vec<f64>,
-    /// Absent in older outputs (the timeline then plays at 24 fps).
-    #[serde(default)]
-    pub fps: f32,
-}
-
-/// One frame: linear RGB, samples per pixel, and which pixels were reconstructed (row-major).
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct Frame {
-    pub width: u32,
-    pub height: u32,
-    pub rgb: Vec<[f32; 3]>,
-    pub spp: Vec<f32>,
-    pub reconstructed: Vec<bool>,
-}
+pub use gridlight_frames::{Frame, Summary};
 
 /// A folder of finished outputs.
 #[derive(Clone, Debug)]
@@ -61,22 +25,18 @@ pub struct Outputs {
 
 impl Outputs {
     pub fn open(dir: &Path) -> Result<Outputs, OutputsError> {
-        let path = dir.join("summary.json");
-        let bytes = std::fs::read(&path).map_err(|e| OutputsError::Read {
-            path: path.display().to_string(),
-            message: e.to_string(),
-        })?;
-        let summary: Summary =
-            serde_json::from_slice(&bytes).map_err(|e| OutputsError::Summary {
-                path: path.display().to_string(),
+        let summary = gridlight_frames::read_summary(dir).map_err(|e| match e {
+            gridlight_frames::FramesError::Summary { path, message } => {
+                OutputsError::Summary { path, message }
+            }
+            e => OutputsError::Read {
+                path: dir
+                    .join(gridlight_frames::SUMMARY_FILE)
+                    .display()
+                    .to_string(),
                 message: e.to_string(),
-            })?;
-        if summary.frames == 0 || summary.width == 0 || summary.height == 0 {
-            return Err(OutputsError::Summary {
-                path: path.display().to_string(),
-                message: "no frames or an empty image size".into(),
-            });
-        }
+            },
+        })?;
         Ok(Outputs {
             dir: dir.to_path_buf(),
             summary,
@@ -84,7 +44,7 @@ impl Outputs {
     }
 
     pub fn frame_path(&self, frame: u32) -> PathBuf {
-        self.dir.join(format!("frame_{frame:04}.exr"))
+        gridlight_frames::frame_path(&self.dir, frame, "exr")
     }
 
     /// Reads absolute frame `frame`; its size must be the summary's.
@@ -115,37 +75,13 @@ impl Outputs {
 
 /// Reads an EXR's R, G, B and, where present, `spp` and `reconstructed` channels (absent: 0 and none).
 pub fn read_exr(path: &Path) -> Result<Frame, OutputsError> {
-    let err = |message: String| OutputsError::Frame {
+    gridlight_frames::read_frame(path).map_err(|e| OutputsError::Frame {
         path: path.display().to_string(),
-        message,
-    };
-    let image =
-        exr::prelude::read_first_flat_layer_from_file(path).map_err(|e| err(e.to_string()))?;
-    let layer = image.layer_data;
-    let (w, h) = (layer.size.width() as u32, layer.size.height() as u32);
-    let n = layer.size.area();
-    let channel = |name: &str| -> Option<Vec<f32>> {
-        let c = layer
-            .channel_data
-            .list
-            .iter()
-            .find(|c| c.name.to_string() == name)?;
-        Some(
-            (0..n)
-                .map(|i| c.sample_data.value_by_flat_index(i).to_f32())
-                .collect(),
-        )
-    };
-    let need = |name: &str| channel(name).ok_or_else(|| err(format!("no channel {name}")));
-    let (r, g, b) = (need("R")?, need("G")?, need("B")?);
-    Ok(Frame {
-        width: w,
-        height: h,
-        rgb: (0..n).map(|i| [r[i], g[i], b[i]]).collect(),
-        spp: channel("spp").unwrap_or_else(|| vec![0.0; n]),
-        reconstructed: channel("reconstructed")
-            .map(|v| v.iter().map(|&x| x > 0.5).collect())
-            .unwrap_or_else(|| vec![false; n]),
+        message: match e {
+            gridlight_frames::FramesError::Exr { message, .. }
+            | gridlight_frames::FramesError::Content { message, .. } => message,
+            e => e.to_string(),
+        },
     })
 }
 
@@ -176,7 +112,7 @@ impl Reference {
     pub fn frame(&self, frame: u32) -> Result<std::sync::Arc<Frame>, OutputsError> {
         match self {
             Reference::Frames(dir) => {
-                read_exr(&dir.join(format!("frame_{frame:04}.exr"))).map(std::sync::Arc::new)
+                read_exr(&gridlight_frames::frame_path(dir, frame, "exr")).map(std::sync::Arc::new)
             }
             Reference::Still(f) => Ok(f.clone()),
         }
@@ -186,26 +122,21 @@ impl Reference {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use exr::prelude::*;
 
     fn write_frame(path: &Path, w: usize, h: usize, with_spp: bool) {
-        let ch = |v: f32| FlatSamples::F32(vec![v; w * h]);
-        let mut list = vec![
-            AnyChannel::new("R", ch(0.25)),
-            AnyChannel::new("G", ch(0.5)),
-            AnyChannel::new("B", ch(1.0)),
-        ];
+        let ch = |v: f32| vec![v; w * h];
+        let mut list = vec![("R", ch(0.25)), ("G", ch(0.5)), ("B", ch(1.0))];
         if with_spp {
-            list.push(AnyChannel::new("spp", ch(7.0)));
-            list.push(AnyChannel::new("reconstructed", ch(1.0)));
+            list.push(("spp", ch(7.0)));
+            list.push(("reconstructed", ch(1.0)));
         }
-        let layer = Layer::new(
-            (w, h),
-            LayerAttributes::named("test"),
-            Encoding::SMALL_FAST_LOSSLESS,
-            AnyChannels::sort(SmallVec::from_vec(list)),
-        );
-        Image::from_layer(layer).write().to_file(path).unwrap();
+        gridlight_frames::write_exr(
+            path,
+            (w as u32, h as u32),
+            list,
+            gridlight_frames::Compression::Fast,
+        )
+        .unwrap();
     }
 
     fn summary(dir: &Path, frames: u32) {

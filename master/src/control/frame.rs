@@ -3,8 +3,8 @@
 
 use gridlight_proto::v1::{FrameFormat, FrameImage};
 
-use crate::output::tonemap as srgb8;
 use crate::store::FrameSnapshot;
+use gridlight_frames::tonemap as srgb8;
 
 /// `width`/`height` of 0 mean the frame's own; larger than the frame is clamped to it. Each output pixel
 /// averages the radiance of the sampled pixels it covers (unsampled ones do not darken it) and reports

@@ -2,22 +2,12 @@
 
 use std::path::Path;
 
+pub use gridlight_frames::rmse;
+use gridlight_frames::squared_error;
+
 use super::ExperimentError;
-use super::reference::read_channels;
 use crate::recon::{Reconstruction, each_frame};
 use crate::store::IngestHandle;
-
-/// RMSE over pixels and the three channels.
-pub fn rmse(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
-    (squared_error(a, b) / (a.len() * 3).max(1) as f64).sqrt()
-}
-
-fn squared_error(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (0..3).map(|c| ((x[c] - y[c]) as f64).powi(2)).sum::<f64>())
-        .sum()
-}
 
 /// RMSE of the whole animation as the store holds it now, reconstructed as the outputs would be, and
 /// the mean spp it holds; `None` while no pixel has a sample.
@@ -65,16 +55,10 @@ pub fn read_outputs(
 ) -> Result<OutputFrames, ExperimentError> {
     let mut o = OutputFrames::default();
     for f in frames {
-        let (_, _, ch) = read_channels(
-            &dir.join(format!("frame_{f:04}.exr")),
-            &["R", "G", "B", "spp"],
-        )?;
-        o.rgb.push(
-            (0..ch[0].len())
-                .map(|i| [ch[0][i], ch[1][i], ch[2][i]])
-                .collect(),
-        );
-        o.spp.push(ch[3].iter().map(|&s| s as u32).collect());
+        let frame = gridlight_frames::read_frame(&gridlight_frames::frame_path(dir, f, "exr"))
+            .map_err(|e| ExperimentError::Invalid(e.to_string()))?;
+        o.rgb.push(frame.rgb);
+        o.spp.push(frame.spp.iter().map(|&s| s as u32).collect());
     }
     Ok(o)
 }
@@ -104,16 +88,6 @@ pub fn mean_std(v: &[f64]) -> (f64, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn rmse_of_a_known_difference() {
-        let a = vec![[1.0f32, 1.0, 1.0]; 4];
-        let mut b = a.clone();
-        b[0] = [3.0, 1.0, 1.0];
-        // One channel of twelve off by 2: sqrt(4 / 12).
-        assert!((rmse(&a, &b) - (4.0f64 / 12.0).sqrt()).abs() < 1e-12);
-        assert_eq!(rmse(&a, &a), 0.0);
-    }
 
     #[test]
     fn histograms_count_every_pixel_once() {

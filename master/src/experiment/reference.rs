@@ -186,7 +186,7 @@ pub fn ensure(
         .frames
         .clone()
         .map(|f| {
-            let p = dir.join(format!("frame_{f:04}.exr"));
+            let p = gridlight_frames::frame_path(&dir, f, "exr");
             let img = read_rgb(&p)?;
             if img.0 != spec.width || img.1 != spec.height {
                 return Err(ExperimentError::Invalid(format!(
@@ -213,39 +213,12 @@ pub fn ensure(
 
 /// Width, height and the R, G, B channels of an EXR.
 pub fn read_rgb(path: &Path) -> Result<(u32, u32, Vec<[f32; 3]>), ExperimentError> {
-    let ch = read_channels(path, &["R", "G", "B"])?;
-    let rgb = (0..ch.2[0].len())
-        .map(|i| [ch.2[0][i], ch.2[1][i], ch.2[2][i]])
-        .collect();
-    Ok((ch.0, ch.1, rgb))
-}
-
-/// Width, height and the named channels of an EXR's first layer.
-pub fn read_channels(
-    path: &Path,
-    names: &[&str],
-) -> Result<(u32, u32, Vec<Vec<f32>>), ExperimentError> {
-    let image = exr::prelude::read_first_flat_layer_from_file(path)
-        .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", path.display())))?;
-    let layer = image.layer_data;
-    let n = layer.size.area();
-    let mut out = Vec::new();
-    for name in names {
-        let c = layer
-            .channel_data
-            .list
-            .iter()
-            .find(|c| c.name.to_string() == *name)
-            .ok_or_else(|| {
-                ExperimentError::Invalid(format!("{}: no channel {name}", path.display()))
-            })?;
-        out.push(
-            (0..n)
-                .map(|i| c.sample_data.value_by_flat_index(i).to_f32())
-                .collect(),
-        );
-    }
-    Ok((layer.size.width() as u32, layer.size.height() as u32, out))
+    let e =
+        gridlight_frames::read_exr(path).map_err(|e| ExperimentError::Invalid(e.to_string()))?;
+    let rgb = e.rgb().ok_or_else(|| {
+        ExperimentError::Invalid(format!("{}: no R, G and B channels", path.display()))
+    })?;
+    Ok((e.width, e.height, rgb))
 }
 
 #[cfg(test)]

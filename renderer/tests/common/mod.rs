@@ -67,14 +67,8 @@ pub fn render_frame(gpu: &Gpu, scene: &Scene, frame: u32, spp: u32) -> Vec<[f32;
         .collect()
 }
 
-pub fn rmse(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
-    let s: f64 = a
-        .iter()
-        .zip(b)
-        .flat_map(|(x, y)| (0..3).map(move |c| (x[c] as f64 - y[c] as f64).powi(2)))
-        .sum();
-    (s / (a.len() * 3) as f64).sqrt()
-}
+#[allow(unused_imports)]
+pub use gridlight_frames::rmse;
 
 pub fn channel_means(a: &[[f32; 3]]) -> [f64; 3] {
     let mut m = [0.0; 3];

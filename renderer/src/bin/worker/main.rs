@@ -294,7 +294,7 @@ fn render(args: RenderArgs) -> Result<()> {
                 .map(|(s, &n)| if n > 0 { s[c] / n as f32 } else { 0.0 })
                 .collect()
         };
-        let path = args.out.join(format!("frame_{frame:04}.exr"));
+        let path = gridlight_frames::frame_path(&args.out, frame, "exr");
         gridlight_renderer::exr_out::write_exr(
             &path,
             w,
