@@ -160,3 +160,31 @@ fn direct(name: &str) -> BTreeSet<String> {
         .filter(|k| !k.is_empty() && !k.starts_with('#'))
         .collect()
 }
+
+/// Inside the master, the simulated grid of the experiments sits behind the transport seam
+/// (`control/transport.rs`): the services in `serve.rs` build it from its config and call it only
+/// through `Transport` and `Grid`, and it never reaches back into `serve.rs` (the one circle the house
+/// had).
+#[test]
+fn the_simulated_grid_sits_behind_the_transport_seam() {
+    let control = gridlight_tests::workspace_root().join("master/src/control");
+    let read = |f: &str| std::fs::read_to_string(control.join(f)).expect(f);
+    for f in ["virtual_grid.rs", "transport.rs", "shared.rs"] {
+        assert!(
+            !read(f).contains("serve::"),
+            "control/{f} reaches into serve.rs: what it needs belongs in shared.rs or transport.rs"
+        );
+    }
+    let serve = read("serve.rs");
+    for simulation in [
+        "VirtualGrid::",
+        "VirtualClock",
+        "REAL_WORKER_ID",
+        "grid.is_some()",
+    ] {
+        assert!(
+            !serve.contains(simulation),
+            "serve.rs handles the simulation itself ({simulation}): it belongs behind the seam"
+        );
+    }
+}

@@ -4,12 +4,18 @@
 //! - [`spec`]: a run from flags and job files; the scene bundle it serves.
 //! - [`coord::Coordinator`]: leases, workers, validation and faults, behind one lock, without networking.
 //! - [`serve::Server`]: the services, the reaper, and the end of the run (outputs by the deadline).
+//! - [`transport`]: the seam between the services and the coordinator — how requests reach it
+//!   ([`transport::Transport`]) and the grid's kind ([`transport::Grid`]: clock, wall or virtual time).
+//! - [`shared::Shared`]: what services, transports and reporters share.
 //! - [`local::LocalWorkers`]: worker processes started on this machine.
-//! - [`virtual_grid::VirtualGrid`]: a simulated grid in virtual time, for experiments.
+//! - [`virtual_grid::VirtualGrid`]: a simulated grid in virtual time, for experiments (the other
+//!   side of the seam: [`virtual_grid::SimulatedGrid`]).
 
 pub mod coord;
 pub mod frame;
 pub mod local;
 pub mod serve;
+pub mod shared;
 pub mod spec;
+pub mod transport;
 pub mod virtual_grid;

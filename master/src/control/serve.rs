@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::pin::Pin;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use gridlight_proto::auth::Token;
@@ -14,18 +14,19 @@ use tokio::net::TcpListener;
 use tokio_stream::Stream;
 use tonic::{Request, Response, Status};
 
-use super::coord::{Coordinator, Counters, Decision, Timing, Verdict, check_payload};
+use super::coord::{Coordinator, Counters, Timing};
 use super::frame::frame_image;
-use super::spec::{RunSpec, ScenePackage};
-use super::virtual_grid::{REAL_WORKER_ID, VirtualGrid, VirtualGridConfig};
-use crate::clock::{Clock, VirtualClock, WallClock};
+pub use super::shared::Shared;
+use super::spec::RunSpec;
+use super::transport::{Grid, RealGrid};
+use super::virtual_grid::{SimulatedGrid, VirtualGridConfig};
 use crate::fault::FaultInjector;
 use crate::ledger::Ledger;
 use crate::output::Summary;
 use crate::recon::Reconstruction;
 use crate::run::{RunFacts, write_outputs};
-use crate::sched::{JobSizing, SchedulerState};
-use crate::store::{IngestHandle, Ingestor, RunState, Store};
+use crate::sched::JobSizing;
+use crate::store::{Ingestor, RunState, Store};
 use crate::volume::Volume;
 
 /// The store's file name inside the output folder.
@@ -86,78 +87,6 @@ fn unix_ms() -> u64 {
         .map_or(0, |d| d.as_millis() as u64)
 }
 
-/// Shared by the services, the reaper and the progress reporters.
-pub struct Shared {
-    coord: Mutex<Coordinator>,
-    pub(crate) ingest: IngestHandle,
-    scene: ScenePackage,
-    info: v1::SceneInfo,
-    pub(crate) spec: RunSpec,
-    /// Results accepted by the coordinator but not yet queued to the store.
-    in_flight: AtomicUsize,
-    /// The simulated grid, when the run's clock is virtual.
-    grid: Option<Mutex<VirtualGrid>>,
-    /// Monitors' frames of a store too large to snapshot on the ingestion thread (see
-    /// [`crate::peek`]); `None` where snapshots are cheap.
-    reader: Option<crate::peek::FrameReader>,
-}
-
-impl std::fmt::Debug for Shared {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Shared").finish_non_exhaustive()
-    }
-}
-
-impl Shared {
-    pub(crate) fn coord(&self) -> MutexGuard<'_, Coordinator> {
-        // A panic while holding the lock is a bug; keep serving what state there is.
-        self.coord.lock().unwrap_or_else(|e| e.into_inner())
-    }
-
-    fn grid(&self) -> Option<MutexGuard<'_, VirtualGrid>> {
-        self.grid
-            .as_ref()
-            .map(|g| g.lock().unwrap_or_else(|e| e.into_inner()))
-    }
-
-    /// The store's ingestion handle (snapshots for experiments and monitors).
-    pub fn ingest(&self) -> IngestHandle {
-        self.ingest.clone()
-    }
-
-    /// The run being served.
-    pub fn spec(&self) -> &RunSpec {
-        &self.spec
-    }
-
-    /// A progress report, as the monitor service streams it.
-    pub fn progress(&self) -> v1::ProgressUpdate {
-        let c = self.coord();
-        let counters = c.counters();
-        let elapsed = c.now();
-        v1::ProgressUpdate {
-            method: self.spec.method.label().into(),
-            faults: self.spec.faults.label(),
-            width: self.spec.width,
-            height: self.spec.height,
-            first_frame: self.spec.frames.start,
-            frames: self.spec.frames.len() as u32,
-            fps: self.spec.fps,
-            elapsed_s: elapsed,
-            deadline_s: self.spec.deadline,
-            time_left_s: c.time_left(),
-            passes: c.passes(),
-            spp_per_pass: self.spec.spp_per_pass,
-            samples_accepted: counters.accepted,
-            samples_rejected: counters.rejected,
-            samples_lost: counters.lost,
-            frame_mean_spp: c.frame_mean_spp(),
-            workers: c.workers_status(),
-            finished: c.finished(),
-        }
-    }
-}
-
 #[derive(Clone, Debug)]
 struct WorkerSvc(Arc<Shared>);
 
@@ -174,28 +103,13 @@ impl worker_server::Worker for WorkerSvc {
             )));
         }
         let clip = |s: String| s.chars().take(200).collect::<String>();
-        if let Some(mut g) = self.0.grid() {
-            g.register(&self.0, &clip(r.name), &clip(r.adapter))?;
-            drop(g);
-            let c = self.0.coord();
-            return Ok(Response::new(v1::RegisterReply {
-                session: c.session(),
-                worker_id: REAL_WORKER_ID,
-                heartbeat_interval_ms: (c.timing().heartbeat_interval * 1000.0) as u32,
-                scene: Some(self.0.info.clone()),
-            }));
-        }
-        let mut c = self.0.coord();
-        if c.finished() {
-            return Err(Status::unavailable("the run is over"));
-        }
-        let id = c.register(clip(r.name), clip(r.adapter));
-        Ok(Response::new(v1::RegisterReply {
-            session: c.session(),
-            worker_id: id,
-            heartbeat_interval_ms: (c.timing().heartbeat_interval * 1000.0) as u32,
-            scene: Some(self.0.info.clone()),
-        }))
+        let shared = &self.0;
+        let reply = tokio::task::block_in_place(|| {
+            shared
+                .transport
+                .register(shared, clip(r.name), clip(r.adapter))
+        })?;
+        Ok(Response::new(reply))
     }
 
     async fn fetch_scene(&self, req: Request<v1::FetchSceneRequest>) -> Res<v1::SceneChunk> {
@@ -222,32 +136,8 @@ impl worker_server::Worker for WorkerSvc {
 
     async fn get_job(&self, req: Request<v1::GetJobRequest>) -> Res<v1::GetJobReply> {
         let r = req.into_inner();
-        if self.0.grid.is_some() {
-            self.check_real(r.session, r.worker_id)?;
-            let reply =
-                tokio::task::block_in_place(|| self.0.grid().expect("checked").get_job(&self.0))?;
-            return Ok(Response::new(v1::GetJobReply { reply: Some(reply) }));
-        }
-        let mut c = self.0.coord();
-        let (decision, persist) = c.get_job(r.session, r.worker_id).map_err(|e| e.status())?;
-        if let Some(state) = persist {
-            // Durable before the job leaves; the lock is held so no other job of the pass overtakes.
-            persist_scheduler(&self.0.ingest, state)?;
-        }
-        if let Decision::Job { job, .. } = &decision {
-            // In the ledger before the job leaves, so before its result can be applied.
-            self.0
-                .ingest
-                .record(crate::ledger::Entry::issue(job))
-                .map_err(|_| Status::unavailable("the store is closing"))?;
-        }
-        drop(c);
-        use v1::get_job_reply::Reply;
-        let reply = match decision {
-            Decision::Job { job, lease_ms } => Reply::Job(wire_job(&job, lease_ms)),
-            Decision::RetryAfter(s) => Reply::RetryAfterMs((s * 1000.0).ceil() as u32),
-            Decision::Stop(reason) => Reply::Stop(v1::Stop { reason }),
-        };
+        let shared = &self.0;
+        let reply = tokio::task::block_in_place(|| shared.transport.get_job(shared, r))?;
         Ok(Response::new(v1::GetJobReply { reply: Some(reply) }))
     }
 
@@ -256,84 +146,19 @@ impl worker_server::Worker for WorkerSvc {
         req: Request<v1::SubmitResultRequest>,
     ) -> Res<v1::SubmitResultReply> {
         let r = req.into_inner();
-        if self.0.grid.is_some() {
-            self.check_real(r.session, r.worker_id)?;
-            self.0.grid().expect("checked").submit(r)?;
-            return Ok(Response::new(v1::SubmitResultReply { accepted: true }));
-        }
-        let (n, spp) = self
-            .0
-            .coord()
-            .precheck(r.session, r.worker_id, r.job_id)
-            .map_err(|e| e.status())?;
-        let nonfinite = r.work.as_ref().map_or(0, |w| w.nonfinite);
-        let counts = check_payload(r.job_id, n, spp, &r.sums, &r.counts, nonfinite)
-            .map_err(|e| e.status())?;
-        let sums = r.sums;
-        let verdict = {
-            let mut c = self.0.coord();
-            let v = c
-                .commit(
-                    r.session,
-                    r.worker_id,
-                    r.job_id,
-                    sums,
-                    counts,
-                    r.render_seconds,
-                )
-                .map_err(|e| e.status())?;
-            if matches!(v, Verdict::Accepted(_)) {
-                self.0.in_flight.fetch_add(1, Ordering::SeqCst);
-            }
-            v
-        };
-        match verdict {
-            Verdict::Accepted(batch) => {
-                // Blocks while the ingestion queue is full: backpressure on this worker only.
-                let res = tokio::task::block_in_place(|| self.0.ingest.submit_packed(batch));
-                self.0.in_flight.fetch_sub(1, Ordering::SeqCst);
-                res.map_err(|_| Status::unavailable("the store is closing"))?;
-                Ok(Response::new(v1::SubmitResultReply { accepted: true }))
-            }
-            Verdict::Rejected => Ok(Response::new(v1::SubmitResultReply { accepted: false })),
-        }
+        let shared = &self.0;
+        let accepted = tokio::task::block_in_place(|| shared.transport.submit(shared, r))?;
+        Ok(Response::new(v1::SubmitResultReply { accepted }))
     }
 
     async fn heartbeat(&self, req: Request<v1::HeartbeatRequest>) -> Res<v1::HeartbeatReply> {
         let r = req.into_inner();
-        let mut c = self.0.coord();
-        if self.0.grid.is_some() {
-            // The virtual workers' heartbeats are simulated; the real process only hears "stop".
-            return Ok(Response::new(v1::HeartbeatReply {
-                stop: c.finished(),
-                reregister: r.session != c.session(),
-            }));
-        }
-        Ok(Response::new(match c.heartbeat(r.session, r.worker_id) {
-            Ok(stop) => v1::HeartbeatReply {
-                stop,
-                reregister: false,
-            },
-            Err(_) if c.finished() => v1::HeartbeatReply {
-                stop: true,
-                reregister: false,
-            },
-            Err(_) => v1::HeartbeatReply {
-                stop: false,
-                reregister: true,
-            },
-        }))
+        Ok(Response::new(self.0.transport.heartbeat(&self.0, r)))
     }
 
     async fn leave(&self, req: Request<v1::LeaveRequest>) -> Res<v1::LeaveReply> {
         let r = req.into_inner();
-        if self.0.grid.is_some() {
-            return Ok(Response::new(v1::LeaveReply {}));
-        }
-        self.0
-            .coord()
-            .leave(r.session, r.worker_id)
-            .map_err(|e| e.status())?;
+        self.0.transport.leave(&self.0, r)?;
         Ok(Response::new(v1::LeaveReply {}))
     }
 
@@ -346,47 +171,12 @@ impl worker_server::Worker for WorkerSvc {
             .take(1024)
             .map(|c| if c.is_control() { ' ' } else { c })
             .collect();
-        if self.0.grid.is_some() {
-            self.check_real(r.session, r.worker_id)?;
-            self.0.grid().expect("checked").refuse(r.job_id)?;
-        } else {
-            self.0
-                .coord()
-                .refuse(r.session, r.worker_id, r.job_id)
-                .map_err(|e| e.status())?;
-        }
+        self.0.transport.refuse(&self.0, &r)?;
         eprintln!(
             "worker {} could not render job {} (its samples are lost): {reason}",
             r.worker_id, r.job_id
         );
         Ok(Response::new(v1::RefuseJobReply {}))
-    }
-}
-
-impl WorkerSvc {
-    /// On a virtual grid: is this the real worker of this session?
-    fn check_real(&self, session: u64, worker: u64) -> Result<(), Status> {
-        let c = self.0.coord();
-        if session != c.session() {
-            return Err(super::coord::Refusal::Session { given: session }.status());
-        }
-        if worker != REAL_WORKER_ID {
-            return Err(super::coord::Refusal::UnknownWorker(worker).status());
-        }
-        Ok(())
-    }
-}
-
-/// A job as it goes on the wire.
-pub(crate) fn wire_job(job: &crate::sched::Job, lease_ms: u32) -> v1::Job {
-    v1::Job {
-        job_id: job.id,
-        lease_ms,
-        pixels: gridlight_proto::payload::pack_indices(&job.pixels)
-            .expect("volumes have at most 2^32 cells")
-            .into(),
-        first_sample: job.first_sample,
-        spp: job.spp,
     }
 }
 
@@ -433,20 +223,6 @@ move {} aside to resume without it: work that was in flight when the run stopped
         }
         Err(e @ crate::ledger::LedgerError::Io { .. }) => Err(ServeError::Other(e.to_string())),
         Err(e) => Err(refuse(e.to_string())),
-    }
-}
-
-pub(crate) fn persist_scheduler(
-    ingest: &IngestHandle,
-    state: SchedulerState,
-) -> Result<(), Status> {
-    let r = tokio::task::block_in_place(|| ingest.persist_state(move |s| s.scheduler = state));
-    match r {
-        Ok(Ok(())) => Ok(()),
-        Ok(Err(e)) => Err(Status::internal(format!(
-            "cannot persist the run state: {e}"
-        ))),
-        Err(_) => Err(Status::unavailable("the store is closing")),
     }
 }
 
@@ -547,6 +323,8 @@ pub struct Server {
     deadline_s: f64,
     /// The run's start (Unix ms), for the summary.
     start_unix_ms: u64,
+    /// Whether the grid's time is the wall's (a simulation's is virtual: see [`Grid::wall_time`]).
+    wall_time: bool,
 }
 
 impl std::fmt::Debug for Server {
@@ -638,7 +416,11 @@ impl Server {
             .map_err(|e| ServeError::Other(format!("cannot create {}: {e}", cfg.out.display())))?;
         let path = cfg.out.join(STORE_FILE);
         let now_ms = unix_ms();
-        if cfg.resume && cfg.grid.is_some() {
+        let grid: Box<dyn Grid> = match cfg.grid.clone() {
+            Some(g) => Box::new(SimulatedGrid::new(g)),
+            None => Box::new(RealGrid),
+        };
+        if cfg.resume && !grid.wall_time() {
             return Err(ServeError::Other(
                 "a simulated grid (virtual clock) cannot be resumed".into(),
             ));
@@ -697,7 +479,7 @@ impl Server {
             vec![0; k.frames as usize]
         };
         // In virtual time the outputs take no time: results are taken up to the deadline itself.
-        let accept_until = if cfg.grid.is_some() {
+        let accept_until = if !grid.wall_time() {
             deadline_s
         } else {
             let frame_seconds = probe_frame_seconds(&cfg.out, k.width, k.height);
@@ -725,19 +507,13 @@ impl Server {
             sched.use_walk_order(order);
         }
         // A simulated run is never resumed: it keeps no ledger (nor durable pass headers).
-        let ledger = if cfg.grid.is_some() {
-            None
-        } else {
+        let ledger = if grid.wall_time() {
             Some(open_ledger(&cfg.out, cfg.resume, sched.as_mut())?)
-        };
-        let virtual_clock = VirtualClock::new();
-        let clock: Box<dyn Clock> = if cfg.grid.is_some() {
-            Box::new(virtual_clock.clone())
         } else {
-            Box::new(WallClock::started_ago(
-                (now_ms.saturating_sub(st.started_unix_ms)) as f64 / 1000.0,
-            ))
+            None
         };
+        let clock = grid.clock((now_ms.saturating_sub(st.started_unix_ms)) as f64 / 1000.0);
+        let wall_time = grid.wall_time();
         let counters = Counters {
             accepted: st.samples_accepted,
             rejected: st.samples_rejected,
@@ -784,10 +560,7 @@ impl Server {
             spec,
             in_flight: AtomicUsize::new(0),
             reader,
-            grid: cfg
-                .grid
-                .clone()
-                .map(|g| Mutex::new(VirtualGrid::new(g, virtual_clock, accept_until))),
+            transport: grid.transport(accept_until),
         });
         Ok(Server {
             shared,
@@ -796,6 +569,7 @@ impl Server {
             cfg,
             deadline_s,
             start_unix_ms: st.started_unix_ms,
+            wall_time,
         })
     }
 
@@ -816,6 +590,7 @@ impl Server {
             cfg,
             deadline_s,
             start_unix_ms,
+            wall_time,
         } = self;
         let interceptor = cfg.token.server_interceptor();
         let worker = worker_server::WorkerServer::new(WorkerSvc(shared.clone()))
@@ -909,7 +684,7 @@ impl Server {
             s.scheduler = scheduler;
         });
         let out = cfg.out.clone();
-        let virtual_time = cfg.grid.is_some().then(|| shared.coord().now());
+        let virtual_time = (!wall_time).then(|| shared.coord().now());
         let spec_fps = shared.spec.fps;
         let reconstruction = shared.spec.reconstruction;
         let summary = tokio::task::spawn_blocking(move || -> Result<Summary, ServeError> {

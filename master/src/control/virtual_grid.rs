@@ -14,13 +14,14 @@
 //! any size.
 
 use std::collections::BTreeMap;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, MutexGuard};
 
 use gridlight_proto::v1;
 use tonic::Status;
 
-use super::coord::{Decision, Verdict, check_payload};
-use super::serve::Shared;
+use super::coord::{Decision, Refusal, Verdict, check_payload};
+use super::shared::{Shared, wire_job};
+use super::transport::{Grid, Transport};
 use crate::clock::{Clock, VirtualClock};
 use crate::store::{Counts, IngestHandle};
 
@@ -299,7 +300,7 @@ impl VirtualGrid {
                                 pixels: job.pixels.len(),
                                 spp: job.spp,
                             });
-                            return Ok(Reply::Job(super::serve::wire_job(&job, lease_ms)));
+                            return Ok(Reply::Job(wire_job(&job, lease_ms)));
                         }
                         Decision::RetryAfter(wait) => {
                             // Never zero: time must move for the simulation to progress.
@@ -372,5 +373,115 @@ impl VirtualGrid {
     /// Virtual seconds now.
     pub fn now(&self) -> f64 {
         self.clock.now()
+    }
+}
+
+/// The simulated grid as the server sees it ([`Grid`]): a virtual clock, and requests that go
+/// through the simulation ([`Simulated`]).
+#[derive(Debug)]
+pub struct SimulatedGrid {
+    cfg: VirtualGridConfig,
+    clock: VirtualClock,
+}
+
+impl SimulatedGrid {
+    pub fn new(cfg: VirtualGridConfig) -> SimulatedGrid {
+        SimulatedGrid {
+            cfg,
+            clock: VirtualClock::new(),
+        }
+    }
+}
+
+impl Grid for SimulatedGrid {
+    fn clock(&self, _started_ago: f64) -> Box<dyn Clock> {
+        Box::new(self.clock.clone())
+    }
+
+    fn wall_time(&self) -> bool {
+        false
+    }
+
+    fn transport(self: Box<Self>, accept_until: f64) -> Box<dyn Transport> {
+        Box::new(Simulated(Mutex::new(VirtualGrid::new(
+            self.cfg,
+            self.clock,
+            accept_until,
+        ))))
+    }
+}
+
+/// The one real worker process's requests, through the simulation.
+#[derive(Debug)]
+pub struct Simulated(Mutex<VirtualGrid>);
+
+impl Simulated {
+    fn grid(&self) -> MutexGuard<'_, VirtualGrid> {
+        self.0.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Is this the real worker of this session?
+    fn check_real(s: &Shared, session: u64, worker: u64) -> Result<(), Status> {
+        let c = s.coord();
+        if session != c.session() {
+            return Err(Refusal::Session { given: session }.status());
+        }
+        if worker != REAL_WORKER_ID {
+            return Err(Refusal::UnknownWorker(worker).status());
+        }
+        Ok(())
+    }
+}
+
+impl Transport for Simulated {
+    fn register(
+        &self,
+        s: &Shared,
+        name: String,
+        adapter: String,
+    ) -> Result<v1::RegisterReply, Status> {
+        self.grid().register(s, &name, &adapter)?;
+        let c = s.coord();
+        Ok(v1::RegisterReply {
+            session: c.session(),
+            worker_id: REAL_WORKER_ID,
+            heartbeat_interval_ms: (c.timing().heartbeat_interval * 1000.0) as u32,
+            scene: Some(s.info.clone()),
+        })
+    }
+
+    fn get_job(
+        &self,
+        s: &Shared,
+        r: v1::GetJobRequest,
+    ) -> Result<v1::get_job_reply::Reply, Status> {
+        Self::check_real(s, r.session, r.worker_id)?;
+        self.grid().get_job(s)
+    }
+
+    fn submit(&self, s: &Shared, r: v1::SubmitResultRequest) -> Result<bool, Status> {
+        Self::check_real(s, r.session, r.worker_id)?;
+        // Queued to arrive in virtual time: the coordinator's verdict comes later, so the real
+        // process always hears "accepted".
+        self.grid().submit(r)?;
+        Ok(true)
+    }
+
+    fn heartbeat(&self, s: &Shared, r: v1::HeartbeatRequest) -> v1::HeartbeatReply {
+        // The virtual workers' heartbeats are simulated; the real process only hears "stop".
+        let c = s.coord();
+        v1::HeartbeatReply {
+            stop: c.finished(),
+            reregister: r.session != c.session(),
+        }
+    }
+
+    fn leave(&self, _s: &Shared, _r: v1::LeaveRequest) -> Result<(), Status> {
+        Ok(())
+    }
+
+    fn refuse(&self, s: &Shared, r: &v1::RefuseJobRequest) -> Result<(), Status> {
+        Self::check_real(s, r.session, r.worker_id)?;
+        self.grid().refuse(r.job_id)
     }
 }
