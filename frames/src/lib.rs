@@ -11,7 +11,8 @@
 //!
 //! Core items: [`Exr`] with [`read_exr`]/[`write_exr`] (any channels), [`Frame`] with
 //! [`read_frame`]/[`write_frame`] (the output frame's channels), [`Summary`] with
-//! [`read_summary`]/[`write_summary`], [`rmse`], [`tonemap`] and [`srgb8`]. Files are written
+//! [`read_summary`]/[`write_summary`], [`RenderStats`] (what `gridlight-worker render --stats`
+//! writes and the experiments read), [`rmse`], [`tonemap`] and [`srgb8`]. Files are written
 //! through a temporary name and renamed ([`atomically`]), so a full disk or a crash never leaves a torn
 //! file under the final name. No GPU and no UI here.
 
@@ -356,6 +357,71 @@ pub fn read_summary(dir: &Path) -> Result<Summary, FramesError> {
     Ok(s)
 }
 
+/// What `gridlight-worker render --stats FILE` writes: the declared contract between the worker and
+/// the experiments that drive it (the reference's timing and per-frame cost come from it).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RenderStats {
+    /// Seconds of the whole render (scene built, pipelines compiled, every frame rendered and written).
+    pub seconds: f64,
+    pub samples: u64,
+    pub rays: u64,
+    pub shadow_rays: u64,
+    /// Samples dropped as non-finite.
+    #[serde(default)]
+    pub nonfinite: u64,
+    #[serde(default)]
+    pub adapter: String,
+    pub frames: Vec<FrameStats>,
+}
+
+/// One frame of a [`RenderStats`].
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct FrameStats {
+    /// Absolute frame number.
+    pub frame: u32,
+    pub seconds: f64,
+    pub samples: u64,
+    pub rays: u64,
+    pub shadow_rays: u64,
+}
+
+impl RenderStats {
+    /// Rays (closest-hit + shadow) per second of the render.
+    pub fn rays_per_second(&self) -> f64 {
+        (self.rays + self.shadow_rays) as f64 / self.seconds.max(1e-9)
+    }
+
+    pub fn samples_per_second(&self) -> f64 {
+        self.samples as f64 / self.seconds.max(1e-9)
+    }
+
+    /// Rays per frame relative to the mean frame: the per-frame cost.
+    pub fn frame_cost(&self) -> Vec<f64> {
+        let rays: Vec<f64> = self
+            .frames
+            .iter()
+            .map(|f| (f.rays + f.shadow_rays) as f64)
+            .collect();
+        let mean = rays.iter().sum::<f64>() / rays.len().max(1) as f64;
+        rays.iter().map(|r| r / mean.max(1.0)).collect()
+    }
+
+    pub fn write(&self, path: &Path) -> Result<(), FramesError> {
+        let bytes = serde_json::to_vec_pretty(self).expect("stats serialise");
+        atomically(path, |tmp| {
+            std::fs::write(tmp, &bytes).map_err(|e| e.to_string())
+        })
+    }
+
+    pub fn read(path: &Path) -> Result<RenderStats, FramesError> {
+        let bytes = std::fs::read(path).map_err(|e| io_error(path)(e.to_string()))?;
+        serde_json::from_slice(&bytes).map_err(|e| FramesError::Content {
+            path: path.display().to_string(),
+            message: format!("not a render's stats: {e}"),
+        })
+    }
+}
+
 /// Σ over pixels and the three channels of the squared difference.
 pub fn squared_error(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
     assert_eq!(a.len(), b.len(), "images of different sizes");
@@ -454,6 +520,34 @@ mod tests {
         )
         .unwrap();
         assert!(read_summary(dir.path()).is_err());
+    }
+
+    #[test]
+    fn render_stats_round_trip_and_give_the_frame_cost() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("stats.json");
+        let frame = |frame, rays| FrameStats {
+            frame,
+            seconds: 1.0,
+            samples: 10,
+            rays,
+            shadow_rays: 0,
+        };
+        let s = RenderStats {
+            seconds: 2.0,
+            samples: 20,
+            rays: 300,
+            shadow_rays: 100,
+            frames: vec![frame(3, 100), frame(4, 300)],
+            ..RenderStats::default()
+        };
+        s.write(&p).unwrap();
+        assert_eq!(RenderStats::read(&p).unwrap(), s);
+        assert_eq!(s.frame_cost(), vec![0.5, 1.5]);
+        assert_eq!(s.rays_per_second(), 200.0);
+        std::fs::write(&p, b"{}").unwrap();
+        let e = RenderStats::read(&p).unwrap_err().to_string();
+        assert!(e.contains("not a render's stats"), "{e}");
     }
 
     #[test]

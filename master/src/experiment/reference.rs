@@ -4,53 +4,10 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use serde::{Deserialize, Serialize};
-
 use super::ExperimentError;
 use crate::control::spec::{RunSpec, ScenePackage};
 
-/// What the worker's `render --stats` wrote.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct RenderStats {
-    pub seconds: f64,
-    pub samples: u64,
-    pub rays: u64,
-    pub shadow_rays: u64,
-    #[serde(default)]
-    pub adapter: String,
-    pub frames: Vec<FrameStats>,
-}
-
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct FrameStats {
-    pub frame: u32,
-    pub seconds: f64,
-    pub samples: u64,
-    pub rays: u64,
-    pub shadow_rays: u64,
-}
-
-impl RenderStats {
-    /// Rays (closest-hit + shadow) per second of the render.
-    pub fn rays_per_second(&self) -> f64 {
-        (self.rays + self.shadow_rays) as f64 / self.seconds.max(1e-9)
-    }
-
-    pub fn samples_per_second(&self) -> f64 {
-        self.samples as f64 / self.seconds.max(1e-9)
-    }
-
-    /// Rays per frame relative to the mean frame: the per-frame cost.
-    pub fn frame_cost(&self) -> Vec<f64> {
-        let rays: Vec<f64> = self
-            .frames
-            .iter()
-            .map(|f| (f.rays + f.shadow_rays) as f64)
-            .collect();
-        let mean = rays.iter().sum::<f64>() / rays.len().max(1) as f64;
-        rays.iter().map(|r| r / mean.max(1.0)).collect()
-    }
-}
+pub use gridlight_frames::{FrameStats, RenderStats};
 
 /// A loaded reference: linear RGB per frame (row-major) and how it was made.
 #[derive(Clone, Debug)]
@@ -178,10 +135,8 @@ pub fn ensure(
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::rename(&tmp, &dir).map_err(|e| ExperimentError::io(&dir, e))?;
     }
-    let stats: RenderStats = serde_json::from_slice(
-        &std::fs::read(&stats_path).map_err(|e| ExperimentError::io(&stats_path, e))?,
-    )
-    .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", stats_path.display())))?;
+    let stats =
+        RenderStats::read(&stats_path).map_err(|e| ExperimentError::Invalid(e.to_string()))?;
     let frames = spec
         .frames
         .clone()

@@ -115,10 +115,8 @@ fn gridlight_point(
         )));
     }
     let stats_path = out.join("stats.json");
-    let stats: RenderStats = serde_json::from_slice(
-        &std::fs::read(&stats_path).map_err(|e| ExperimentError::io(&stats_path, e))?,
-    )
-    .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", stats_path.display())))?;
+    let stats =
+        RenderStats::read(&stats_path).map_err(|e| ExperimentError::Invalid(e.to_string()))?;
     let img = read_rgb(&out.join("frame_0000.exr"))?;
     Ok((
         Point {

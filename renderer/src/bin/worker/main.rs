@@ -281,13 +281,13 @@ fn render(args: RenderArgs) -> Result<()> {
             }
         }
         work += frame_work;
-        per_frame.push(serde_json::json!({
-            "frame": frame,
-            "seconds": frame_start.elapsed().as_secs_f64(),
-            "samples": frame_work.samples,
-            "rays": frame_work.rays,
-            "shadow_rays": frame_work.shadow_rays,
-        }));
+        per_frame.push(gridlight_frames::FrameStats {
+            frame,
+            seconds: frame_start.elapsed().as_secs_f64(),
+            samples: frame_work.samples,
+            rays: frame_work.rays,
+            shadow_rays: frame_work.shadow_rays,
+        });
         let mean = |c: usize| -> Vec<f32> {
             sums.iter()
                 .zip(&counts)
@@ -316,17 +316,16 @@ fn render(args: RenderArgs) -> Result<()> {
         );
     }
     if let Some(path) = &args.stats {
-        let stats = serde_json::json!({
-            "seconds": secs,
-            "samples": work.samples,
-            "rays": work.rays,
-            "shadow_rays": work.shadow_rays,
-            "nonfinite": work.nonfinite,
-            "adapter": gpu.describe(),
-            "frames": per_frame,
-        });
-        std::fs::write(path, serde_json::to_vec_pretty(&stats)?)
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        gridlight_frames::RenderStats {
+            seconds: secs,
+            samples: work.samples,
+            rays: work.rays,
+            shadow_rays: work.shadow_rays,
+            nonfinite: work.nonfinite,
+            adapter: gpu.describe(),
+            frames: per_frame,
+        }
+        .write(path)?;
     }
     println!(
         "rendered {} frames of {w}x{h} at {} spp to {} in {secs:.2} s: {:.3} M samples/s, {:.3} M rays/s",
