@@ -15,6 +15,13 @@ pub fn workspace_root() -> PathBuf {
 use std::collections::HashMap;
 use std::path::Path;
 
+/// Holds the tests of one test file that start processes one at a time: side by side they would fight
+/// for the machine's cores and miss their deadlines. A test that failed holding it does not poison it.
+pub fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// A built workspace binary (`cargo test --workspace` builds them all beside the test executables).
 pub fn bin(name: &str) -> PathBuf {
     // target/<profile>/deps/<test>-… → target/<profile>/<name>

@@ -8,16 +8,13 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
-use std::sync::Mutex;
 
 use gridlight_tests::{bin, check_counts, free_port, read_exr, worker_command};
-
-static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 const TOKEN: &str = "disk-test-token-0123456789";
 
 fn lock() -> std::sync::MutexGuard<'static, ()> {
-    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+    gridlight_tests::one_at_a_time()
 }
 
 fn token(dir: &Path) -> PathBuf {

@@ -3,20 +3,12 @@
 //! the real scheduler, store and renderer; the same command twice gives byte-identical tables; the
 //! stress scenarios complete with their samples accounted for; the charts are real images.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
-use std::sync::Mutex;
 
 use serde_json::Value;
 
-static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
-
-fn bin(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let p = exe.parent().unwrap().parent().unwrap().join(name);
-    assert!(p.exists(), "{} not built", p.display());
-    p
-}
+use gridlight_tests::bin;
 
 const WORKERS: f64 = 2.0;
 const REFERENCE_SPP: f64 = 64.0;
@@ -106,7 +98,7 @@ fn recount(run: &Value) {
 
 #[test]
 fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = gridlight_tests::one_at_a_time();
     let tmp = tempfile::tempdir().unwrap();
     let cache = tmp.path().join("cache");
     let a = tmp.path().join("a");
@@ -235,7 +227,7 @@ fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
 /// and the charts; independent samples, the paper's setting, also cost only their samples.
 #[test]
 fn both_samplers_run_side_by_side_with_the_nearest_reconstruction() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = gridlight_tests::one_at_a_time();
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("s");
     experiment(
@@ -307,7 +299,7 @@ fn both_samplers_run_side_by_side_with_the_nearest_reconstruction() {
 
 #[test]
 fn stress_scenarios_finish_with_their_samples_accounted_for() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = gridlight_tests::one_at_a_time();
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("s");
     experiment(
@@ -392,7 +384,7 @@ fn bad_experiment_arguments_are_refused_clearly() {
 
 #[test]
 fn the_wall_clock_grid_runs_real_workers_to_the_deadline() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = gridlight_tests::one_at_a_time();
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("w");
     experiment(

@@ -7,12 +7,9 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use gridlight_tests::{Exr, bin, check_counts, frame, free_port, summary, worker_command};
-
-static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 const W: u32 = 32;
 const H: u32 = 24;
@@ -67,7 +64,7 @@ fn pooled(v: &[f64]) -> f64 {
 
 #[test]
 fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = gridlight_tests::one_at_a_time();
     let tmp = tempfile::tempdir().unwrap();
     let reference = tmp.path().join("ref");
     render(&reference, 256, 1);
@@ -295,7 +292,7 @@ fn wait(c: &mut Child, limit: Duration) -> std::process::ExitStatus {
 
 #[test]
 fn killed_worker_and_killed_master_lose_nothing_twice() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = gridlight_tests::one_at_a_time();
     let tmp = tempfile::tempdir().unwrap();
     let token = tmp.path().join("token");
     std::fs::write(&token, "e2e-secret-token\n").unwrap();
@@ -346,7 +343,7 @@ fn killed_worker_and_killed_master_lose_nothing_twice() {
 
 #[test]
 fn wrong_or_missing_token_is_refused() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = gridlight_tests::one_at_a_time();
     let tmp = tempfile::tempdir().unwrap();
     let (good, bad) = (tmp.path().join("good"), tmp.path().join("bad"));
     std::fs::write(&good, "the-right-token").unwrap();
@@ -389,7 +386,7 @@ fn wrong_or_missing_token_is_refused() {
 /// seed differs by the noise (≈10 %).
 #[test]
 fn a_grid_job_and_a_render_of_one_frame_give_the_same_samples() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = gridlight_tests::one_at_a_time();
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("grid");
     let size = ["--width", "16", "--height", "12", "--seed", "5"];

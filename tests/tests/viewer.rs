@@ -7,15 +7,12 @@
 
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use gridlight_tests::{bin, free_port, worker_command};
 
-static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
-
 fn lock() -> std::sync::MutexGuard<'static, ()> {
-    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+    gridlight_tests::one_at_a_time()
 }
 
 /// `cmd` under a fresh X server, waited for with a limit.
