@@ -341,7 +341,7 @@ fn outputs_reconstruct_and_summarise() {
         let names: Vec<&str> = img.channels.iter().map(|(n, _)| n.as_str()).collect();
         for n in ["R", "G", "B", "spp", "reconstructed"] {
             assert!(
-                names.iter().any(|x| *x == n),
+                names.contains(&n),
                 "frame {f} lacks channel {n}: {names:?}"
             );
         }
