@@ -340,10 +340,7 @@ fn outputs_reconstruct_and_summarise() {
             gridlight_frames::read_exr(&gridlight_frames::frame_path(&out, f, "exr")).unwrap();
         let names: Vec<&str> = img.channels.iter().map(|(n, _)| n.as_str()).collect();
         for n in ["R", "G", "B", "spp", "reconstructed"] {
-            assert!(
-                names.contains(&n),
-                "frame {f} lacks channel {n}: {names:?}"
-            );
+            assert!(names.contains(&n), "frame {f} lacks channel {n}: {names:?}");
         }
     }
     // Frame 1's single sample fills the whole frame by nearest neighbour.

@@ -154,3 +154,127 @@ pub fn bench_grid(args: &[&str]) -> serde_json::Value {
     );
     serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).expect("one JSON line")
 }
+
+/// A finished run's accounting from its work ledger (`run.ledger`, [`gridlight_master::ledger`]) and its
+/// EXRs, per pixel (frame-major): what new work handed out (`handed`), what was still outstanding when
+/// the run ended (`outstanding`: lost or rejected and not handed out again, or in flight), and the spp
+/// the EXRs hold. Panics, naming the pixel, when a pixel's new work is not one unbroken run of sample
+/// indices from 0, or when it holds more than was handed out less what is outstanding (counted twice).
+#[derive(Debug)]
+pub struct LedgerAccounting {
+    pub handed: Vec<u64>,
+    pub outstanding: Vec<u64>,
+    pub spp: Vec<u64>,
+    /// Jobs that handed lost or rejected work out again.
+    pub reissued: u64,
+    pub records: u64,
+    /// The most samples one job held.
+    pub largest_job: u64,
+}
+
+impl LedgerAccounting {
+    /// Samples handed out that are neither outstanding nor in the records (what a killed master was
+    /// writing when it died; 0 for a run that was not killed).
+    pub fn short(&self) -> u64 {
+        (0..self.spp.len())
+            .map(|p| self.handed[p] - self.spp[p] - self.outstanding[p])
+            .sum()
+    }
+}
+
+pub fn ledger_accounting(out: &Path) -> LedgerAccounting {
+    use gridlight_master::ledger::{Entry, RECORD, Replayed};
+    use gridlight_master::volume::{Volume, Walker};
+    let s = summary(out);
+    let (w, h) = (
+        s["width"].as_u64().unwrap() as u32,
+        s["height"].as_u64().unwrap() as u32,
+    );
+    let (first, frames) = (
+        s["first_frame"].as_u64().unwrap() as u32,
+        s["frames"].as_u64().unwrap() as u32,
+    );
+    let bytes = std::fs::read(out.join("run.ledger")).expect("the run's work ledger");
+    let records = &bytes[16..];
+    let replayed = Replayed::from_records(records).expect("the ledger replays");
+    let v = Volume::new(w, h, frames).unwrap();
+    let fv = Volume::new(w, h, 1).unwrap();
+    // A walk run's pixels: the volume's walk (MQS) or frame f's 2-D walk (ETPF).
+    let cells = |frame: Option<u32>, start: u64, skip: u64, count: u64| {
+        let walk = if frame.is_some() { &fv } else { &v };
+        let mut wk = Walker::at(walk, start, 0);
+        let mut out = Vec::with_capacity(count as usize);
+        for k in 0..skip + count {
+            let c = wk.next(walk).expect("a run inside the walk");
+            if k >= skip {
+                let c = match frame {
+                    Some(f) => gridlight_master::volume::Voxel { frame: f, ..c },
+                    None => c,
+                };
+                out.push(v.index(c) as usize);
+            }
+        }
+        out
+    };
+    let n = v.len() as usize;
+    let mut new_work: Vec<Vec<(u32, u32)>> = vec![Vec::new(); n];
+    let (mut reissued, mut largest_job) = (0u64, 0u64);
+    for r in records.chunks(RECORD) {
+        if let Some(Entry::Issue(i)) = Entry::decode(r) {
+            largest_job = largest_job.max(i.count as u64 * i.spp as u64);
+            if i.origin.redo_of.is_some() {
+                reissued += 1;
+                continue;
+            }
+            for p in cells(
+                i.origin.frame,
+                i.origin.start,
+                i.origin.skip,
+                i.count as u64,
+            ) {
+                new_work[p].push((i.first_sample, i.spp));
+            }
+        }
+    }
+    let mut outstanding = vec![0u64; n];
+    for piece in &replayed.pieces {
+        for p in cells(piece.frame, piece.start, piece.skip, piece.count) {
+            outstanding[p] += piece.spp as u64;
+        }
+    }
+    let plane = w as usize * h as usize;
+    let mut spp = vec![0u64; n];
+    for f in 0..frames {
+        for (k, &x) in frame(out, first + f).channels["spp"].iter().enumerate() {
+            spp[f as usize * plane + k] = x as u64;
+        }
+    }
+    let mut handed = vec![0u64; n];
+    for p in 0..n {
+        let work = &mut new_work[p];
+        work.sort_unstable();
+        let mut end = 0u64;
+        for &(first, count) in work.iter() {
+            assert_eq!(
+                first as u64, end,
+                "pixel {p}: its new work {work:?} is not one run from sample 0"
+            );
+            end += count as u64;
+        }
+        assert!(
+            spp[p] + outstanding[p] <= end,
+            "pixel {p}: {} spp in the EXRs and {} outstanding at the end, but {end} handed out: counted twice",
+            spp[p],
+            outstanding[p]
+        );
+        handed[p] = end;
+    }
+    LedgerAccounting {
+        handed,
+        outstanding,
+        spp,
+        reissued,
+        records: replayed.records,
+        largest_job,
+    }
+}

@@ -269,100 +269,35 @@ fn random_kills_of_workers_and_master_keep_the_deadline_and_the_accounting() {
     );
 }
 
-/// From the run's work ledger, beside the EXRs: across the master's stops every pixel's new work is
-/// one unbroken run of sample indices from 0 (each resumed master's walk went on where the stopped one
-/// stood), and its spp in the EXRs is that less the work still outstanding when the run ended, never
-/// more (nothing counted twice) and less only by what a killed master was writing. So a stop left no hole — the work in flight and the lost work queued were handed out again
-/// by the next master — and nothing was counted twice. (Before the ledger a resumed master began a
-/// fresh pass: measured here, pixels 1024..1049 spp after 1229 passes handed out.)
+/// From the run's work ledger, beside the EXRs ([`gridlight_tests::ledger_accounting`]): across the
+/// master's stops every pixel's new work is one unbroken run of sample indices from 0 (each resumed
+/// master's walk went on where the stopped one stood), and its spp in the EXRs is that less the work
+/// still outstanding when the run ended, never more (nothing counted twice) and less only by what a
+/// killed master was writing. So a stop left no hole — the work in flight and the lost work queued were
+/// handed out again by the next master. (Before the ledger a resumed master began a fresh pass:
+/// measured here, pixels 1024..1049 spp after 1229 passes handed out.)
 fn check_ledger(out: &Path, s: &Settings) {
-    use gridlight_master::ledger::{Entry, RECORD, Replayed};
-    use gridlight_master::volume::{Volume, Walker};
-    let bytes = std::fs::read(out.join("run.ledger")).expect("the run's work ledger");
-    let records = &bytes[16..];
-    let replayed = Replayed::from_records(records).expect("the ledger replays");
-    let v = Volume::new(s.width, s.height, s.frames).unwrap();
-    let cells = |start: u64, skip: u64, count: u64| {
-        let mut w = Walker::at(&v, start, 0);
-        let mut out = Vec::with_capacity(count as usize);
-        for k in 0..skip + count {
-            let c = w.next(&v).expect("a run inside the walk");
-            if k >= skip {
-                out.push(v.index(c) as usize);
-            }
-        }
-        out
-    };
-    let mut new_work: Vec<Vec<(u32, u32)>> = vec![Vec::new(); v.len() as usize];
-    let (mut reissued, mut largest) = (0u64, 0u64);
-    for r in records.chunks(RECORD) {
-        if let Some(Entry::Issue(i)) = Entry::decode(r) {
-            largest = largest.max(i.count as u64 * i.spp as u64);
-            if i.origin.redo_of.is_some() {
-                reissued += 1;
-                continue;
-            }
-            for p in cells(i.origin.start, i.origin.skip, i.count as u64) {
-                new_work[p].push((i.first_sample, i.spp));
-            }
-        }
-    }
-    let mut outstanding = vec![0u64; v.len() as usize];
-    for piece in &replayed.pieces {
-        for p in cells(piece.start, piece.skip, piece.count) {
-            outstanding[p] += piece.spp as u64;
-        }
-    }
-    let plane = v.width as usize * v.height as usize;
-    let mut spp = vec![0u64; v.len() as usize];
-    for f in 0..s.frames {
-        for (k, &x) in gridlight_tests::frame(out, f).channels["spp"]
-            .iter()
-            .enumerate()
-        {
-            spp[f as usize * plane + k] = x as u64;
-        }
-    }
-    let (mut lo, mut hi) = (u64::MAX, 0);
-    let mut short = 0u64;
-    for p in 0..v.len() as usize {
-        let w = &mut new_work[p];
-        w.sort_unstable();
-        let mut end = 0u64;
-        for &(first, n) in w.iter() {
-            assert_eq!(
-                first as u64, end,
-                "pixel {p}: its new work {w:?} is not one run from sample 0 (seed={})",
-                s.seed
-            );
-            end += n as u64;
-        }
-        assert!(
-            spp[p] + outstanding[p] <= end,
-            "pixel {p}: {} spp in the EXRs and {} outstanding at the end, but {end} handed out: counted twice (seed={})",
-            spp[p],
-            outstanding[p],
-            s.seed
-        );
-        short += end - spp[p] - outstanding[p];
-        lo = lo.min(spp[p]);
-        hi = hi.max(spp[p]);
-    }
+    let l = gridlight_tests::ledger_accounting(out);
     assert!(
-        reissued > 0,
+        l.reissued > 0,
         "lost work must have been handed out again (seed={})",
         s.seed
     );
     // What a kill may still cost: a result the ledger calls done that the dying master had not
     // finished writing into the records (about a millisecond a result; one job's at most per stop).
     assert!(
-        short <= s.master_kills as u64 * largest,
-        "{short} samples handed out, not outstanding and not in the records: holes the stops left (seed={})",
+        l.short() <= s.master_kills as u64 * l.largest_job,
+        "{} samples handed out, not outstanding and not in the records: holes the stops left (seed={})",
+        l.short(),
         s.seed
     );
     eprintln!(
-        "chaos: the ledger: {} records, {reissued} re-issues, {} samples outstanding at the end, {short} lost to the kills mid-write; spp {lo}..{hi}",
-        replayed.records,
-        replayed.samples()
+        "chaos: the ledger: {} records, {} re-issues, {} samples outstanding at the end, {} lost to the kills mid-write; spp {}..{}",
+        l.records,
+        l.reissued,
+        l.outstanding.iter().sum::<u64>(),
+        l.short(),
+        l.spp.iter().min().unwrap(),
+        l.spp.iter().max().unwrap(),
     );
 }

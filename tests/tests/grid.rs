@@ -155,26 +155,38 @@ fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
             (0.7..1.7, 0.4..5.0)
         };
         if method == "mqs" {
-            // Per pixel, from the outputs' spp channel: under RF50 every pixel stays within the work
-            // that was in flight (or waiting to go out again) at the end of every other.
-            let (mut lo, mut hi) = (u32::MAX, 0u32);
-            for f in 0..12 {
-                for &v in &frame(&out, f).channels["spp"] {
-                    lo = lo.min(v as u32);
-                    hi = hi.max(v as u32);
-                }
-            }
-            eprintln!("{method}/{faults}: pixel spp {lo}..{hi}");
+            // Per pixel, from the outputs' spp channel and the run's work ledger: every pixel holds
+            // exactly the work handed out to it less what was still outstanding at the end (lost or
+            // rejected and not yet handed out again, or in flight) — no holes, nothing twice — and
+            // what was handed out is as flat under RF50 as without faults.
+            let l = gridlight_tests::ledger_accounting(&out);
+            assert_eq!(
+                l.short(),
+                0,
+                "{method}/{faults}: samples handed out that are neither outstanding nor in the EXRs"
+            );
+            let spread = |v: &[u64]| v.iter().max().unwrap() - v.iter().min().unwrap();
+            let (lo, hi) = (l.spp.iter().min().unwrap(), l.spp.iter().max().unwrap());
+            eprintln!(
+                "{method}/{faults}: pixel spp {lo}..{hi}, handed out spread {}, outstanding at the end {} samples ({} re-issues)",
+                spread(&l.handed),
+                l.outstanding.iter().sum::<u64>(),
+                l.reissued
+            );
             match faults {
-                "nf" => nf_spread = Some(hi - lo),
+                "nf" => nf_spread = Some(spread(&l.handed)),
                 _ => {
                     let nf = nf_spread.expect("MQS-NF ran first");
-                    // Two workers, one-pass jobs at this rate: a pass or two each in flight or
-                    // waiting (measured 121..123 against NF's 249..249; holes punched at random
-                    // would spread ~±3σ = ±24 passes around 122).
+                    // The walk hands out the same under faults: lost work goes out again, never
+                    // new work in its place (holes punched at random would spread ~±3σ = ±24 passes).
                     assert!(
-                        hi - lo <= nf + 4,
-                        "{method}/{faults}: pixel spp {lo}..{hi}, NF's spread {nf}"
+                        spread(&l.handed) <= nf + 2,
+                        "{method}/{faults}: handed-out spread {} against NF's {nf}",
+                        spread(&l.handed)
+                    );
+                    assert!(
+                        l.reissued > 0,
+                        "{method}/{faults}: nothing re-issued under RF50"
                     );
                 }
             }
