@@ -444,10 +444,6 @@ impl Ledger {
         )))
     }
 
-    pub fn path(&self) -> &Path {
-        &self.path
-    }
-
     /// Appends records (written to the file at once; durable at the next [`Ledger::sync`]).
     pub fn append(&mut self, entries: &[Entry]) -> Result<(), LedgerError> {
         if entries.is_empty() {

@@ -41,6 +41,16 @@ impl Shared {
         self.coord.lock().unwrap_or_else(|e| e.into_inner())
     }
 
+    /// What a registering worker is told: the session, its id, the heartbeat interval and the scene.
+    pub(crate) fn register_reply(&self, c: &Coordinator, worker_id: u64) -> v1::RegisterReply {
+        v1::RegisterReply {
+            session: c.session(),
+            worker_id,
+            heartbeat_interval_ms: (c.timing().heartbeat_interval * 1000.0) as u32,
+            scene: Some(self.info.clone()),
+        }
+    }
+
     /// The store's ingestion handle (snapshots for experiments and monitors).
     pub fn ingest(&self) -> IngestHandle {
         self.ingest.clone()

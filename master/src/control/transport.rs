@@ -77,12 +77,7 @@ impl Transport for Direct {
             return Err(Status::unavailable("the run is over"));
         }
         let id = c.register(name, adapter);
-        Ok(v1::RegisterReply {
-            session: c.session(),
-            worker_id: id,
-            heartbeat_interval_ms: (c.timing().heartbeat_interval * 1000.0) as u32,
-            scene: Some(s.info.clone()),
-        })
+        Ok(s.register_reply(&c, id))
     }
 
     fn get_job(
@@ -97,13 +92,15 @@ impl Transport for Direct {
             // Durable before the job leaves; the lock is held so no other job of the pass overtakes.
             persist_scheduler(&s.ingest, state)?;
         }
+        drop(c);
         if let Decision::Job { job, .. } = &decision {
-            // In the ledger before the job leaves, so before its result can be applied.
+            // In the ledger before the job leaves, so before its result can be applied; outside the
+            // coordinator's lock, since a full ingestion queue blocks the send (a job re-issuing this
+            // one can only follow its loss, which follows this reply).
             s.ingest
                 .record(crate::ledger::Entry::issue(job))
                 .map_err(|_| Status::unavailable("the store is closing"))?;
         }
-        drop(c);
         Ok(match decision {
             Decision::Job { job, lease_ms } => Reply::Job(wire_job(&job, lease_ms)),
             Decision::RetryAfter(t) => Reply::RetryAfterMs((t * 1000.0).ceil() as u32),

@@ -441,13 +441,7 @@ impl Transport for Simulated {
         adapter: String,
     ) -> Result<v1::RegisterReply, Status> {
         self.grid().register(s, &name, &adapter)?;
-        let c = s.coord();
-        Ok(v1::RegisterReply {
-            session: c.session(),
-            worker_id: REAL_WORKER_ID,
-            heartbeat_interval_ms: (c.timing().heartbeat_interval * 1000.0) as u32,
-            scene: Some(s.info.clone()),
-        })
+        Ok(s.register_reply(&s.coord(), REAL_WORKER_ID))
     }
 
     fn get_job(
