@@ -213,6 +213,21 @@ struct Bounce {
     pad2: u32,
 }
 
+// Workgroup counts of one indirect dispatch (what dispatch_workgroups_indirect reads).
+struct DispatchArgs {
+    x: u32,
+    y: u32,
+    z: u32,
+}
+
+// The indirect dispatches of one bounce, written by the prepare kernels (prepare.wgsl).
+struct IndirectArgs {
+    intersect: DispatchArgs,
+    shade: DispatchArgs,
+    escaped: DispatchArgs,
+    shadow: DispatchArgs,
+}
+
 // Queue counters: 0/1 ray queues (by parity), 2 hits, 3 misses, 4 shadow rays, 5 rays traced,
 // 6 shadow rays traced, 7 non-finite samples dropped.
 const Q_HITS: u32 = 2u;

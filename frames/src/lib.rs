@@ -263,6 +263,26 @@ pub fn atomically(
     })
 }
 
+/// Where a run's work went: samples and results (jobs) accepted, rejected by the fault model, and lost
+/// (leases that ran out, workers that left), and what the fault model leads one to expect. One
+/// definition for the coordinator's counters, the store header's state and `summary.json`; keys absent
+/// from older files read as 0.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Accounting {
+    pub samples_accepted: u64,
+    pub samples_rejected: u64,
+    pub samples_lost: u64,
+    pub jobs_accepted: u64,
+    pub jobs_rejected: u64,
+    pub jobs_lost: u64,
+    /// Σ of the fault model's rejection rate at each returned result (the expected rejected count;
+    /// a time-varying model's rate depends on when each result came back) and Σ p(1 − p), its
+    /// variance.
+    pub rejections_expected: f64,
+    pub rejections_variance: f64,
+}
+
 /// The run's figures, as written to `summary.json`. Keys added after the first version default when
 /// absent, so older outputs still read.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -277,25 +297,9 @@ pub struct Summary {
     pub first_frame: u32,
     pub width: u32,
     pub height: u32,
-    #[serde(default)]
-    pub samples_accepted: u64,
-    #[serde(default)]
-    pub samples_rejected: u64,
-    #[serde(default)]
-    pub samples_lost: u64,
-    /// Results accepted, rejected and lost.
-    #[serde(default)]
-    pub jobs_accepted: u64,
-    #[serde(default)]
-    pub jobs_rejected: u64,
-    #[serde(default)]
-    pub jobs_lost: u64,
-    /// The rejected results the fault model leads one to expect (Σ of its rate at each returned
-    /// result) and the variance of that count (Σ p(1 − p)).
-    #[serde(default)]
-    pub rejections_expected: f64,
-    #[serde(default)]
-    pub rejections_variance: f64,
+    /// Samples and results accepted, rejected and lost (flattened: the same keys as ever).
+    #[serde(flatten)]
+    pub accounting: Accounting,
     #[serde(default)]
     pub passes: u64,
     #[serde(default)]
@@ -422,6 +426,51 @@ impl RenderStats {
     }
 }
 
+/// What `gridlight-worker connect --report FILE` writes (again after each registration, each refused
+/// job and at the end, atomically, so a worker stopped at any moment leaves its latest state): the
+/// declared contract for scripts and tests that ask what a worker did, instead of reading its log.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct WorkerReport {
+    pub name: String,
+    pub adapter: String,
+    /// The worker id of every registration, in order (a master restart or a dropped worker makes
+    /// another).
+    pub registrations: Vec<u64>,
+    /// Results the master took and stored, took and rejected by its fault model, and refused (late,
+    /// lease lost, run over).
+    pub results_accepted: u64,
+    pub results_rejected: u64,
+    pub results_refused: u64,
+    /// Jobs this worker could not render and told the master so.
+    pub jobs_refused: Vec<RefusedJob>,
+    /// The master said the run is over (false while working, or when the worker gave up).
+    pub finished: bool,
+}
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RefusedJob {
+    pub job: u64,
+    pub reason: String,
+}
+
+impl WorkerReport {
+    pub fn write(&self, path: &Path) -> Result<(), FramesError> {
+        let bytes = serde_json::to_vec_pretty(self).expect("reports serialise");
+        atomically(path, |tmp| {
+            std::fs::write(tmp, &bytes).map_err(|e| e.to_string())
+        })
+    }
+
+    pub fn read(path: &Path) -> Result<WorkerReport, FramesError> {
+        let bytes = std::fs::read(path).map_err(|e| io_error(path)(e.to_string()))?;
+        serde_json::from_slice(&bytes).map_err(|e| FramesError::Content {
+            path: path.display().to_string(),
+            message: format!("not a worker's report: {e}"),
+        })
+    }
+}
+
 /// Σ over pixels and the three channels of the squared difference.
 pub fn squared_error(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
     assert_eq!(a.len(), b.len(), "images of different sizes");
@@ -440,6 +489,41 @@ pub fn rmse(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The accounting is one struct in the code and the same flat keys in `summary.json` as ever; a
+    /// summary from before the job counts reads them as 0.
+    #[test]
+    fn the_accounting_keeps_its_flat_keys() {
+        let s = Summary {
+            frames: 2,
+            width: 4,
+            height: 3,
+            accounting: Accounting {
+                samples_accepted: 7,
+                jobs_lost: 2,
+                rejections_expected: 0.5,
+                ..Accounting::default()
+            },
+            ..Summary::default()
+        };
+        let v = serde_json::to_value(&s).unwrap();
+        assert_eq!(v["samples_accepted"], 7);
+        assert_eq!(v["jobs_lost"], 2);
+        assert_eq!(v["rejections_expected"], 0.5);
+        assert!(v.get("accounting").is_none(), "{v}");
+        let old = r#"{"method":"mqs","faults":"nf","frames":2,"first_frame":0,"width":4,"height":3,
+            "samples_accepted":9,"samples_rejected":1,"samples_lost":2}"#;
+        let back: Summary = serde_json::from_str(old).unwrap();
+        assert_eq!(
+            back.accounting,
+            Accounting {
+                samples_accepted: 9,
+                samples_rejected: 1,
+                samples_lost: 2,
+                ..Accounting::default()
+            }
+        );
+    }
 
     #[test]
     fn a_frame_round_trips_through_its_files() {

@@ -17,13 +17,11 @@
 //! - [`control`]: the gRPC control plane — run specs, the coordinator (leases, validation, faults) and
 //!   the server that drives a run to its deadline.
 //!
-//! - [`experiment`]: the paper's comparisons (`gridlight-master experiment`) on real or simulated grids.
-//!
-//! No GPU here: the renderer sits on the other side of the protocol.
+//! The experiments (`gridlight-experiment`) and the `gridlight-master` binary (`gridlight-master-cli`)
+//! sit above this crate. No GPU here: the renderer sits on the other side of the protocol.
 
 pub mod clock;
 pub mod control;
-pub mod experiment;
 pub mod fault;
 pub mod ledger;
 pub mod output;

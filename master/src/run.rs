@@ -38,23 +38,12 @@ pub fn write_outputs(
         first_frame: k.first_frame,
         width: k.width,
         height: k.height,
-        samples_accepted: st.samples_accepted,
-        samples_rejected: st.samples_rejected,
-        samples_lost: st.samples_lost,
-        jobs_accepted: st.jobs_accepted,
-        jobs_rejected: st.jobs_rejected,
-        jobs_lost: st.jobs_lost,
-        rejections_expected: st.rejections_expected,
-        rejections_variance: st.rejections_variance,
+        accounting: st.accounting,
         passes: facts.passes,
         spp_per_pass: k.spp_per_pass,
         fps: facts.fps,
         reconstruction: how.label().into(),
-        sampler: if k.scene.sampler.is_empty() {
-            crate::control::spec::DEFAULT_SAMPLER.into()
-        } else {
-            k.scene.sampler.clone()
-        },
+        sampler: k.scene.sampler.label().into(),
         min_spp: u32::MAX,
         max_spp: 0,
         ..Summary::default()

@@ -1068,6 +1068,14 @@ impl Method {
         }
     }
 
+    pub fn parse(s: &str) -> Result<Method, String> {
+        match s {
+            "mqs" => Ok(Method::Mqs),
+            "etpf" => Ok(Method::Etpf),
+            m => Err(format!("unknown method '{m}' (mqs or etpf)")),
+        }
+    }
+
     pub fn scheduler(
         &self,
         volume: Volume,

@@ -11,33 +11,10 @@
 //! Pass k starts at a circular offset (the golden-ratio sequence), so job boundaries group different
 //! pixels in every pass.
 
-/// Joe–Kuo `new-joe-kuo-6.21201` parameters (s, a, m) of Sobol dimensions 2 and 3.
-const JOE_KUO: [(u32, u32, &[u32]); 2] = [(1, 0, &[1]), (2, 1, &[1, 3])];
-
-/// Column k (bit k of the index) of the generator matrix of dimensions 0..3, as 32-bit fractions.
+/// Column k (bit k of the index) of the generator matrix of dimensions 0..3, as 32-bit fractions
+/// (Joe–Kuo, from `gridlight-sobol`, the renderer's table too).
 pub fn sobol_matrices() -> [[u32; 32]; 3] {
-    let mut out = [[0u32; 32]; 3];
-    for (k, v) in out[0].iter_mut().enumerate() {
-        *v = 1 << (31 - k);
-    }
-    for (d, &(s, a, m)) in JOE_KUO.iter().enumerate() {
-        let s = s as usize;
-        let v = &mut out[d + 1];
-        for k in 0..32 {
-            v[k] = if k < s {
-                m[k] << (31 - k)
-            } else {
-                let mut x = v[k - s] ^ (v[k - s] >> s);
-                for j in 1..s {
-                    if (a >> (s - 1 - j)) & 1 == 1 {
-                        x ^= v[k - j];
-                    }
-                }
-                x
-            };
-        }
-    }
-    out
+    gridlight_sobol::matrices::<3>()
 }
 
 /// Unscrambled 3-D Sobol point `i` in scipy's (Gray-code) order, as fractions of 2^32.

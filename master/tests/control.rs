@@ -13,6 +13,7 @@ use gridlight_proto::PROTOCOL_VERSION;
 use gridlight_proto::auth::{Attach, Token};
 use gridlight_proto::bundle::{Bundle, sha256_hex};
 use gridlight_proto::payload::{pack_counts, pack_sums};
+use gridlight_proto::settings::SceneFlags;
 use gridlight_proto::v1::{self, monitor_client::MonitorClient, worker_client::WorkerClient};
 use tonic::Code;
 use tonic::service::interceptor::InterceptedService;
@@ -160,9 +161,12 @@ async fn spp_map(m: &mut Monitor, frame: u32) -> Vec<f32> {
 
 fn small(deadline: &str) -> RunArgs {
     RunArgs {
-        frames: Some("0..4".into()),
-        width: Some(16),
-        height: Some(8),
+        scene: SceneFlags {
+            frames: Some("0..4".into()),
+            width: Some(16),
+            height: Some(8),
+            ..SceneFlags::default()
+        },
         deadline: Some(deadline.into()),
         ..RunArgs::default()
     }
@@ -227,7 +231,7 @@ async fn every_rpc_needs_the_token() {
         "{right:?}"
     );
     let s = run.task.await.unwrap().unwrap();
-    assert_eq!(s.samples_accepted, 0);
+    assert_eq!(s.accounting.samples_accepted, 0);
 }
 
 /// A message over the limit is refused before it is decoded (even with the right token); the master
@@ -254,7 +258,7 @@ async fn oversized_messages_are_refused() {
     let n = (j.pixels.len() / 4) as u64 * j.spp as u64;
     assert_eq!(accepted(&mut m).await, n);
     let s = run.task.await.unwrap().unwrap();
-    assert_eq!(s.samples_accepted, n);
+    assert_eq!(s.accounting.samples_accepted, n);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -366,7 +370,7 @@ async fn malformed_results_are_refused_and_change_nothing() {
     let late = w.submit_result(result(session, me, &j3, 0.5)).await;
     assert!(late.is_err(), "a result after the deadline was accepted");
     let expect = (n as u64 + (j2.pixels.len() / 4) as u64) * j.spp as u64 - 1;
-    assert_eq!(s.samples_accepted, expect);
+    assert_eq!(s.accounting.samples_accepted, expect);
     let store = Store::open(&run.out.path().join(STORE_FILE)).unwrap();
     let total: u64 = store.records().iter().map(|r| r.count as u64).sum();
     assert_eq!(total, expect);
@@ -441,11 +445,54 @@ async fn leases_expire_and_silent_workers_are_dropped() {
     );
     assert!(p.workers.is_empty());
     let s = run.task.await.unwrap().unwrap();
-    assert_eq!(s.samples_lost, p.samples_lost.max(s.samples_lost));
+    assert_eq!(
+        s.accounting.samples_lost,
+        p.samples_lost.max(s.accounting.samples_lost)
+    );
     assert!(
         s.overshoot_s < 0.06,
         "outputs {:.3} s after the deadline",
         s.overshoot_s
+    );
+}
+
+/// Protocol 1 sent the scene settings as text: such a worker cannot read this master's typed fields
+/// and is refused by name, with what to do; the settings it would get arrive typed and whole.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn old_workers_are_refused_and_the_settings_arrive_typed() {
+    let mut args = small("2s");
+    args.scene.camera_path = Some("0,1,3.5,0,1,0;1,1,3,0,1,0".into());
+    args.scene.materials = Some("lambert".into());
+    let want = args.resolve().unwrap().settings;
+    let run = start(args, Timing::default(), None, false).await;
+    let (mut w, _) = clients(&run.url, TOKEN).await;
+    let old = w
+        .register(v1::RegisterRequest {
+            name: "old".into(),
+            protocol: 1,
+            ..Default::default()
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(old.code(), Code::Unimplemented);
+    assert!(
+        old.message().contains("protocol 1")
+            && old
+                .message()
+                .contains(&format!("this master {PROTOCOL_VERSION}"))
+            && old.message().contains("update the worker"),
+        "{}",
+        old.message()
+    );
+    let (_, _, info) = register(&mut w).await;
+    assert_eq!(info.camera_keys.len(), 2);
+    let got = gridlight_proto::settings::SceneSettings::from_wire(&info).unwrap();
+    assert_eq!(
+        got,
+        gridlight_proto::settings::SceneSettings {
+            scene: "builtin:cornell".into(),
+            ..want
+        }
     );
 }
 
@@ -459,10 +506,8 @@ async fn scene_served_by_hash_in_chunks() {
         bin.len()
     );
     std::fs::write(dir.path().join("s.gltf"), &json).unwrap();
-    let args = RunArgs {
-        scene: Some(dir.path().join("s.gltf").display().to_string()),
-        ..small("2s")
-    };
+    let mut args = small("2s");
+    args.scene.scene = Some(dir.path().join("s.gltf").display().to_string());
     let run = start(args, Timing::default(), None, false).await;
     let (mut w, _) = clients(&run.url, TOKEN).await;
     let (_, _, info) = register(&mut w).await;
@@ -568,8 +613,8 @@ async fn resumed_run_never_counts_a_sample_twice() {
     let s = resumed.task.await.unwrap().unwrap();
     let store = Store::open(&resumed.out.path().join(STORE_FILE)).unwrap();
     let total: u64 = store.records().iter().map(|r| r.count as u64).sum();
-    assert_eq!(total, s.samples_accepted);
-    assert!(s.samples_accepted > 0);
+    assert_eq!(total, s.accounting.samples_accepted);
+    assert!(s.accounting.samples_accepted > 0);
     let max = store.records().iter().map(|r| r.count).max().unwrap() as u64;
     assert!(
         max <= s.passes * s.spp_per_pass as u64,
@@ -728,7 +773,7 @@ async fn a_virtual_grid_advances_by_work_over_speed() {
     };
     let a = virtual_run(args.clone(), grid(vec![1.0; 4]), 10).await;
     let expected = 4.0 * 1e5 * 2.0;
-    let got = a.samples_accepted as f64;
+    let got = a.accounting.samples_accepted as f64;
     assert!(
         (got - expected).abs() <= 0.05 * expected,
         "{got} samples accepted, {expected} expected"
@@ -736,13 +781,13 @@ async fn a_virtual_grid_advances_by_work_over_speed() {
     assert_eq!(a.clock, "virtual");
     assert!(a.overshoot_s <= 1e-9, "{}", a.overshoot_s);
     let b = virtual_run(args.clone(), grid(vec![1.0; 4]), 10).await;
-    assert_eq!(a.samples_accepted, b.samples_accepted);
+    assert_eq!(a.accounting.samples_accepted, b.accounting.samples_accepted);
     assert_eq!(a.frame_mean_spp, b.frame_mean_spp);
     assert_eq!(a.passes, b.passes);
 
     // Half the speed on two of the workers: three quarters of the work.
     let slow = virtual_run(args.clone(), grid(vec![1.0, 1.0, 0.5, 0.5]), 10).await;
-    let q = slow.samples_accepted as f64 / got;
+    let q = slow.accounting.samples_accepted as f64 / got;
     assert!(
         (0.7..=0.8).contains(&q),
         "speeds 1,1,0.5,0.5 did {q} of the work"
@@ -752,13 +797,13 @@ async fn a_virtual_grid_advances_by_work_over_speed() {
     let mut g = grid(vec![1.0; 4]);
     g.depart_at = Some(1.0);
     let gone = virtual_run(args.clone(), g, 10).await;
-    let q = gone.samples_accepted as f64 / got;
+    let q = gone.accounting.samples_accepted as f64 / got;
     assert!(
         (0.4..=0.55).contains(&q),
         "departure at T/2 kept {q} of the work"
     );
     assert!(
-        gone.samples_lost > 0,
+        gone.accounting.samples_lost > 0,
         "the jobs in flight at the departure are lost"
     );
 
@@ -767,7 +812,7 @@ async fn a_virtual_grid_advances_by_work_over_speed() {
     g.frame_cost = vec![1.0, 10.0, 1.0, 1.0];
     let costly = virtual_run(args, g, 10).await;
     // MQS spreads samples evenly: total work = samples × mean cost (13/4) → ≈ 1/3.25 of the samples.
-    let q = costly.samples_accepted as f64 / got;
+    let q = costly.accounting.samples_accepted as f64 / got;
     assert!(
         (0.25..=0.36).contains(&q),
         "a 10× frame kept {q} of the samples"
@@ -781,9 +826,12 @@ async fn a_virtual_grid_advances_by_work_over_speed() {
 async fn previews_of_a_paper_sized_store_read_a_subset_of_the_pixels() {
     // 640×480 × 24 = 7.4 M pixels, 147 MB of records: over the store's 128 MiB resident budget.
     let args = RunArgs {
-        frames: Some("0..24".into()),
-        width: Some(640),
-        height: Some(480),
+        scene: SceneFlags {
+            frames: Some("0..24".into()),
+            width: Some(640),
+            height: Some(480),
+            ..SceneFlags::default()
+        },
         deadline: Some("8s".into()),
         ..RunArgs::default()
     };

@@ -275,10 +275,10 @@ proptest! {
                 }
             }
             let k = c.counters();
-            prop_assert!(k.accepted <= taken_samples, "accepted {} > taken {}", k.accepted, taken_samples);
+            prop_assert!(k.samples_accepted <= taken_samples, "accepted {} > taken {}", k.samples_accepted, taken_samples);
         }
         let k = c.counters();
-        prop_assert_eq!(k.accepted, taken_samples);
+        prop_assert_eq!(k.samples_accepted, taken_samples);
         // Jobs are counted once each: every answered one accepted or rejected, the rest lost or out.
         prop_assert_eq!(k.jobs_accepted, taken_jobs);
         prop_assert_eq!(k.jobs_accepted + k.jobs_rejected, answered.len() as u64);

@@ -62,7 +62,7 @@ fn round_trip_and_reopen() {
     let s = Store::open(&p).unwrap();
     assert_eq!(s.keys(), &keys(4, 3, 2));
     assert_eq!(s.state().deadline_unix_ms, 1234);
-    assert_eq!(s.state().samples_accepted, 9);
+    assert_eq!(s.state().accounting.samples_accepted, 9);
     let r = s.records();
     assert_eq!(r[13].count, 6);
     assert_eq!(r[13].sum, [6.0; 3]);
@@ -177,7 +177,7 @@ fn resume_never_counts_a_sample_twice() {
     let mut store = Store::open(&p).unwrap();
     let total: u64 = seen.iter().map(|s| s.len() as u64).sum();
     assert_eq!(
-        store.state().samples_accepted,
+        store.state().accounting.samples_accepted,
         total,
         "counters recounted from the records"
     );
@@ -194,7 +194,7 @@ fn resume_never_counts_a_sample_twice() {
     );
     assert_eq!(
         store.records().iter().map(|r| r.count as u64).sum::<u64>(),
-        store.state().samples_accepted
+        store.state().accounting.samples_accepted
     );
 }
 
@@ -231,7 +231,7 @@ fn ingestion_through_the_bounded_queue() {
         "every queued result applied before the snapshot"
     );
     let store = ing.finish().unwrap();
-    assert_eq!(store.state().samples_accepted, 25 * 1024);
+    assert_eq!(store.state().accounting.samples_accepted, 25 * 1024);
     store.close().unwrap();
 }
 
@@ -271,7 +271,7 @@ fn resident_memory_stays_bounded_on_a_large_store() {
         (v.len() * 20) >> 20
     );
     assert!(grown < 256.0, "resident memory grew by {grown:.1} MB");
-    assert_eq!(store.state().samples_accepted, 480_000);
+    assert_eq!(store.state().accounting.samples_accepted, 480_000);
 }
 
 /// Outputs of a run: EXR frames with the five channels, PNG previews, and a summary whose figures agree
@@ -294,7 +294,7 @@ fn outputs_reconstruct_and_summarise() {
     b.sums.push([3.0; 3]);
     b.counts.push(1);
     s.apply(&b).unwrap();
-    s.state_mut().samples_rejected = 7;
+    s.state_mut().accounting.samples_rejected = 7;
     let out = dir.path().join("out");
     let sum = write_outputs(
         &s,
@@ -309,8 +309,8 @@ fn outputs_reconstruct_and_summarise() {
     )
     .unwrap();
     assert_eq!(sum.fps, 24.0);
-    assert_eq!(sum.samples_accepted, 97);
-    assert_eq!(sum.samples_rejected, 7);
+    assert_eq!(sum.accounting.samples_accepted, 97);
+    assert_eq!(sum.accounting.samples_rejected, 7);
     assert_eq!((sum.min_spp, sum.max_spp), (0, 2));
     assert_eq!(sum.reconstructed_pixels, 47 + 48);
     let json: serde_json::Value =

@@ -148,7 +148,10 @@ fn walk_order_holds_exactly_what_frame_major_holds() {
             walk.apply(&batch(vec![3, v.len()], 0, 1)),
             Err(StoreError::OutOfRange { .. })
         ));
-        assert_eq!(fm.state().samples_accepted, walk.state().samples_accepted);
+        assert_eq!(
+            fm.state().accounting.samples_accepted,
+            walk.state().accounting.samples_accepted
+        );
         walk.sync_windows().unwrap();
         // Records are a permutation: the record of each pixel holds that pixel's sums.
         for i in 0..v.len() {
@@ -274,7 +277,7 @@ fn a_crashed_walk_store_is_recounted() {
         // Dropped without close: the header still says 0 samples.
         drop(s);
         let s = Store::open(&p).unwrap();
-        assert_eq!(s.state().samples_accepted, total, "{layout}");
+        assert_eq!(s.state().accounting.samples_accepted, total, "{layout}");
         assert_eq!(
             s.frame_samples().unwrap().iter().sum::<u64>(),
             total,
@@ -334,7 +337,7 @@ fn a_paper_sized_walk_store_stays_small_in_memory() {
         peak > 20.0,
         "the resident set was sampled while pages were mapped ({peak:.1} MB)"
     );
-    assert_eq!(store.state().samples_accepted, 320 * 65_536);
+    assert_eq!(store.state().accounting.samples_accepted, 320 * 65_536);
     for &i in &first {
         let r = store.records()[store.record_of(i) as usize];
         assert_eq!((r.count, r.sum), (1, value(i, 1)), "pixel {i}");
@@ -419,51 +422,10 @@ fn named_records_are_used_when_right_and_caught_when_wrong() {
             "pixel {i}"
         );
     }
-    assert_eq!(walk.state().samples_accepted, fm.state().samples_accepted);
-}
-
-/// `bench store` keeps its JSON contract (today's keys plus `seconds`) for both layouts, and its
-/// read-back of every frame finds every sample it fed.
-#[test]
-fn bench_store_prints_its_figures() {
-    let _alone = alone();
-    for layout in [Layout::WALK, Layout::FRAME_MAJOR] {
-        let dir = tempfile::tempdir().unwrap();
-        let out = std::process::Command::new(env!("CARGO_BIN_EXE_gridlight-master"))
-            .args([
-                "bench", "store", "--width", "64", "--height", "48", "--frames", "12",
-            ])
-            .args(["--seconds", "0.5", "--job-pixels", "1000", "--read-frames"])
-            .args(["--layout", layout, "--dir"])
-            .arg(dir.path())
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let r: serde_json::Value =
-            serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
-        for key in [
-            "px_per_s",
-            "rss_mb",
-            "pixel_results",
-            "store_bytes",
-            "seconds",
-            "frames_read_s",
-        ] {
-            assert!(r[key].as_f64().is_some(), "{layout}: {key} in {r}");
-        }
-        assert_eq!(r["layout"], layout);
-        assert!(r["pixel_results"].as_u64().unwrap() > 0);
-        assert!(r["seconds"].as_f64().unwrap() >= 0.5);
-        assert_eq!(
-            std::fs::read_dir(dir.path()).unwrap().count(),
-            0,
-            "the benchmark's store is removed"
-        );
-    }
+    assert_eq!(
+        walk.state().accounting.samples_accepted,
+        fm.state().accounting.samples_accepted
+    );
 }
 
 fn filled(dir: &std::path::Path, layout: &str, (w, h, f): (u32, u32, u32)) -> Store {

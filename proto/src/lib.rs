@@ -7,12 +7,15 @@
 //! - [`bundle`]: a scene as one content-addressed blob (SHA-256) of relative files, unpacked by workers
 //!   into their cache without any path from the network reaching outside it.
 //! - [`payload`]: the little-endian packing of per-pixel result sums and counts.
+//! - [`settings`]: a run's scene settings, defined once — as flags and job-file keys, on the wire, in
+//!   the master's store header and as the worker's flags.
 //!
 //! The master, the workers and the viewer depend on this crate and on nothing of each other.
 
 pub mod auth;
 pub mod bundle;
 pub mod payload;
+pub mod settings;
 
 /// Generated code for package `gridlight.v1`.
 #[allow(missing_debug_implementations, clippy::all)]
@@ -20,8 +23,9 @@ pub mod v1 {
     tonic::include_proto!("gridlight.v1");
 }
 
-/// Bumped when a change to the protocol would make old workers misbehave.
-pub const PROTOCOL_VERSION: u32 = 1;
+/// Bumped when a change to the protocol would make old workers misbehave. 2: the scene settings in
+/// typed fields (`SceneInfo`), no longer as text.
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Largest message either side accepts: a job of [`MAX_JOB_PIXELS`] pixels with its results fits.
 pub const MAX_MESSAGE_BYTES: usize = 64 << 20;

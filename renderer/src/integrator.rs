@@ -14,7 +14,7 @@ use std::time::Duration;
 use wgpu::util::DeviceExt;
 
 use crate::layout::*;
-use crate::scene::{MaterialMode, Scene};
+use crate::scene::{Materials, Scene};
 use crate::upload::{self, SceneArrays};
 
 /// One pixel of the animation volume.
@@ -131,6 +131,19 @@ impl RendererOptions {
     }
 }
 
+/// The wavefront's stages, as the profile reports them (the three prepare kernels count as one).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Stage {
+    Generate,
+    Intersect,
+    Escaped,
+    Shade,
+    Shadow,
+    Accumulate,
+    Prepare,
+}
+
+/// Profile rows: one per [`Stage`], in its order, then their sum.
 const STAGE_NAMES: [&str; 8] = [
     "generate",
     "intersect",
@@ -141,6 +154,14 @@ const STAGE_NAMES: [&str; 8] = [
     "prepare",
     "total",
 ];
+const TOTAL: usize = STAGE_NAMES.len() - 1;
+
+/// Byte offset of one stage's dispatch in the indirect-args buffer (laid out as `IndirectArgs`).
+macro_rules! indirect_at {
+    ($stage:ident) => {
+        std::mem::offset_of!(GpuIndirectArgs, $stage) as u64
+    };
+}
 
 struct Pipelines {
     generate: wgpu::ComputePipeline,
@@ -240,290 +261,16 @@ impl Renderer {
         // Validation problems (limits, shader compilation) become errors instead of wgpu's default panic.
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let oom = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
-        let limits = device.limits();
-        let max_binding = limits.max_storage_buffer_binding_size as u64;
-        // The ray queue holds two halves of wave_paths entries; keep it inside one binding, and the
-        // dispatch inside the workgroup-count limit.
-        let max_wave = (max_binding / (2 * size_of::<GpuRayWork>() as u64))
-            .min(limits.max_compute_workgroups_per_dimension as u64 * WORKGROUP as u64)
-            as u32;
-        let mut options = options;
-        options.wave_paths = options.wave_paths.clamp(WORKGROUP, max_wave);
-        options.chunk_pixels = options
-            .chunk_pixels
-            .clamp(1, (max_binding / size_of::<GpuPixel>() as u64) as u32)
-            .min(limits.max_compute_workgroups_per_dimension * WORKGROUP);
-
-        let mut buffers = Vec::new();
-        let mut storage =
-            |what: &'static str, bytes: &[u8], min: usize| -> Result<wgpu::Buffer, RenderError> {
-                let mut data = bytes.to_vec();
-                if data.len() < min {
-                    data.resize(min, 0); // bindings may not be empty
-                }
-                if data.len() as u64 > max_binding {
-                    return Err(RenderError::TooLarge {
-                        what,
-                        bytes: data.len() as u64,
-                        limit: max_binding,
-                    });
-                }
-                let buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                    label: Some(what),
-                    contents: &data,
-                    usage: wgpu::BufferUsages::STORAGE,
-                });
-                buffers.push(buf.clone());
-                Ok(buf)
-            };
-        let a: &SceneArrays = &arrays;
-        let scene_buffers = [
-            storage("cameras", bytemuck::cast_slice(&a.cameras), 64)?,
-            storage("instances", bytemuck::cast_slice(&a.instances), 112)?,
-            storage("top-level BVH", bytemuck::cast_slice(&a.tlas), 64)?,
-            storage("bottom-level BVH", bytemuck::cast_slice(&a.blas), 64)?,
-            storage("triangles", bytemuck::cast_slice(&a.tris), 48)?,
-            storage(
-                "triangle shading data",
-                bytemuck::cast_slice(&a.tri_info),
-                16,
-            )?,
-            storage("vertices", bytemuck::cast_slice(&a.vertices), 32)?,
-            storage("materials", bytemuck::cast_slice(&a.materials), 144)?,
-            storage("image table", bytemuck::cast_slice(&a.images), 16)?,
-            storage("textures", bytemuck::cast_slice(&a.texels), 4)?,
-            storage("lights", bytemuck::cast_slice(&a.lights), 16)?,
-            storage("light alias table", bytemuck::cast_slice(&a.alias), 16)?,
-            storage("punctual lights", bytemuck::cast_slice(&a.punctual), 32)?,
-            storage(
-                "triangle light ranks",
-                bytemuck::cast_slice(&a.tri_light),
-                4,
-            )?,
-        ];
-        let create = |label: &str, size: u64, usage: wgpu::BufferUsages| {
-            device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some(label),
-                size,
-                usage,
-                mapped_at_creation: false,
-            })
-        };
-        let sto = wgpu::BufferUsages::STORAGE;
-        let w = options.wave_paths as u64;
-        let pixels_buf = create(
-            "pixels",
-            options.chunk_pixels as u64 * 16,
-            sto | wgpu::BufferUsages::COPY_DST,
-        );
-        let accum_buf = create(
-            "accum",
-            options.chunk_pixels as u64 * 16,
-            sto | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
-        );
-        let counts_buf = create(
-            "queue counts",
-            (N_COUNTS * 4) as u64,
-            sto | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
-        );
-        let readback = create(
-            "readback",
-            options.chunk_pixels as u64 * 16 + (N_COUNTS * 4) as u64,
-            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-        );
-        let paths_buf = create("path states", w * 32, sto);
-        let rays_buf = create("ray queues", 2 * w * 32, sto);
-        let hits_buf = create("hit queue", w * 32, sto);
-        let misses_buf = create("escaped queue", w * 4, sto);
-        let shadows_buf = create("shadow queue", w * 48, sto);
-        let indirect_buf = create("indirect args", 48, sto | wgpu::BufferUsages::INDIRECT);
-        let params_buf = create(
-            "params",
-            size_of::<GpuParams>() as u64,
-            wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-        );
-        let bounce_bufs = [0u32, 1].map(|p| {
-            device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("bounce parity"),
-                contents: bytemuck::bytes_of(&GpuBounce {
-                    parity: p,
-                    pad0: 0,
-                    pad1: 0,
-                    pad2: 0,
-                }),
-                usage: wgpu::BufferUsages::UNIFORM,
-            })
-        });
-
-        let mut scene_entries = vec![uniform_entry(0)];
-        scene_entries.extend((1..=15).map(|i| storage_entry(i, true)));
-        let scene_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("scene"),
-            entries: &scene_entries,
-        });
-        let mut wave_entries = vec![uniform_entry(0)];
-        wave_entries.extend((1..=7).map(|i| storage_entry(i, false)));
-        let wave_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("wave"),
-            entries: &wave_entries,
-        });
-        let indirect_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("indirect"),
-            entries: &[storage_entry(0, false)],
-        });
-        let mut scene_bind: Vec<wgpu::BindGroupEntry> = vec![wgpu::BindGroupEntry {
-            binding: 0,
-            resource: params_buf.as_entire_binding(),
-        }];
-        scene_bind.extend(
-            scene_buffers
-                .iter()
-                .enumerate()
-                .map(|(i, b)| wgpu::BindGroupEntry {
-                    binding: i as u32 + 1,
-                    resource: b.as_entire_binding(),
-                }),
-        );
-        scene_bind.push(wgpu::BindGroupEntry {
-            binding: 15,
-            resource: pixels_buf.as_entire_binding(),
-        });
-        let scene_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("scene"),
-            layout: &scene_layout,
-            entries: &scene_bind,
-        });
-        let wave_groups = [0usize, 1].map(|p| {
-            let bufs = [
-                &bounce_bufs[p],
-                &paths_buf,
-                &rays_buf,
-                &hits_buf,
-                &misses_buf,
-                &shadows_buf,
-                &counts_buf,
-                &accum_buf,
-            ];
-            let entries: Vec<wgpu::BindGroupEntry> = bufs
-                .iter()
-                .enumerate()
-                .map(|(i, b)| wgpu::BindGroupEntry {
-                    binding: i as u32,
-                    resource: b.as_entire_binding(),
-                })
-                .collect();
-            device.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("wave"),
-                layout: &wave_layout,
-                entries: &entries,
-            })
-        });
-        let indirect_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("indirect"),
-            layout: &indirect_layout,
-            entries: &[wgpu::BindGroupEntry {
-                binding: 0,
-                resource: indirect_buf.as_entire_binding(),
-            }],
-        });
-
-        let kernel_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("kernels"),
-            bind_group_layouts: &[Some(&scene_layout), Some(&wave_layout)],
-            immediate_size: 0,
-        });
-        let prepare_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("prepare"),
-            bind_group_layouts: &[
-                Some(&scene_layout),
-                Some(&wave_layout),
-                Some(&indirect_layout),
-            ],
-            immediate_size: 0,
-        });
-        let module = |file: &str| {
-            device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some(file),
-                source: wgpu::ShaderSource::Wgsl(crate::shaders::module_source(file).into()),
-            })
-        };
-        let pipeline = |m: &wgpu::ShaderModule, layout: &wgpu::PipelineLayout, entry: &str| {
-            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(entry),
-                layout: Some(layout),
-                module: m,
-                entry_point: Some(entry),
-                compilation_options: Default::default(),
-                cache: None,
-            })
-        };
-        let prep = module("prepare.wgsl");
-        let pipelines = Pipelines {
-            generate: pipeline(&module("generate.wgsl"), &kernel_layout, "generate"),
-            intersect: pipeline(&module("intersect.wgsl"), &kernel_layout, "intersect"),
-            escaped: pipeline(&module("escaped.wgsl"), &kernel_layout, "escaped"),
-            shade: pipeline(&module("shade.wgsl"), &kernel_layout, "shade"),
-            shadow: pipeline(&module("shadow.wgsl"), &kernel_layout, "shadow"),
-            accumulate: pipeline(&module("accumulate.wgsl"), &kernel_layout, "accumulate"),
-            prepare_intersect: pipeline(&prep, &prepare_layout, "prepare_intersect"),
-            prepare_shade: pipeline(&prep, &prepare_layout, "prepare_shade"),
-            prepare_shadow: pipeline(&prep, &prepare_layout, "prepare_shadow"),
-        };
-
-        let s = &scene.settings;
-        let params = GpuParams {
-            width: s.width,
-            height: s.height,
-            max_depth: s.max_depth,
-            spp: 1,
-            first_sample: 0,
-            wave_base: 0,
-            wave_count: 0,
-            n_pixels: 0,
-            seed: s.seed,
-            lambert: (s.materials == MaterialMode::Lambert) as u32,
-            n_instances: a.n_instances,
-            n_punctual: a.n_punctual,
-            n_lights: a.lights.len() as u32,
-            tlas_nodes_per_frame: a.tlas_nodes_per_frame,
-            frame_count: scene.frame_count(),
-            queue_capacity: options.wave_paths,
-            sampler: match s.sampler {
-                crate::SamplerKind::OwenSobol => 0,
-                crate::SamplerKind::Independent => 1,
-            },
-            pad0: 0,
-            pad1: 0,
-            pad2: 0,
-            env: [scene.env[0], scene.env[1], scene.env[2], 0.0],
-            extent: [a.near, a.diagonal * 4.0, 0.0, 0.0],
-            sobol: crate::sobol::shader_table(),
-        };
+        let options = options.fitted(&device.limits());
+        let scene_buffers = SceneBuffers::upload(device, &arrays)?;
+        let queues = WaveBuffers::new(device, &options);
+        let layouts = Layouts::new(device);
+        let groups = layouts.bind(device, &scene_buffers, &queues);
+        let pipelines = Pipelines::new(device, &layouts);
+        let params = GpuParams::for_scene(scene, &arrays, &options);
         let profiler = (options.profile
             && device.features().contains(wgpu::Features::TIMESTAMP_QUERY))
-        .then(|| {
-            let capacity = 512;
-            Profiler {
-                queries: device.create_query_set(&wgpu::QuerySetDescriptor {
-                    label: Some("stage timestamps"),
-                    ty: wgpu::QueryType::Timestamp,
-                    count: capacity,
-                }),
-                resolve: create(
-                    "timestamps",
-                    capacity as u64 * 8,
-                    wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
-                ),
-                readback: create(
-                    "timestamps readback",
-                    capacity as u64 * 8,
-                    wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                ),
-                period_ns: queue.get_timestamp_period(),
-                capacity,
-                totals: [0.0; STAGE_NAMES.len()],
-            }
-        });
+        .then(|| Profiler::new(device, queue));
         if let Some(e) = pollster::block_on(oom.pop()) {
             let _ = pollster::block_on(scope.pop());
             return Err(RenderError::Device(format!(
@@ -533,6 +280,20 @@ impl Renderer {
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(RenderError::Device(e.to_string()));
         }
+        let BoundGroups {
+            scene_group,
+            wave_groups,
+            indirect_group,
+        } = groups;
+        let WaveBuffers {
+            params_buf,
+            pixels_buf,
+            accum_buf,
+            counts_buf,
+            readback,
+            indirect_buf,
+            ..
+        } = queues;
         Ok(Renderer {
             device: device.clone(),
             queue: queue.clone(),
@@ -550,7 +311,7 @@ impl Renderer {
             options,
             frames: scene.frame_range(),
             profiler,
-            _buffers: buffers,
+            _buffers: scene_buffers.buffers.to_vec(),
         })
     }
 
@@ -671,62 +432,40 @@ impl Renderer {
         let mut stages = StageRecorder::new(&mut enc, self.profiler.as_ref());
         let p = &self.pipelines;
         stages.run(
-            0,
+            Stage::Generate,
             &p.generate,
             &self.scene_group,
             &self.wave_groups[0],
             None,
             Dispatch::Direct(groups(count as u64)),
         );
+        let indirect = |at: u64| Dispatch::Indirect(&self.indirect_buf, at);
         for bounce in 0..self.params.max_depth as usize {
             let wave = &self.wave_groups[bounce % 2];
             let ind = Some(&self.indirect_group);
             let scene = &self.scene_group;
+            let prepare = Dispatch::Direct(1);
             stages.run(
-                6,
+                Stage::Prepare,
                 &p.prepare_intersect,
                 scene,
                 wave,
                 ind,
-                Dispatch::Direct(1),
+                prepare,
             );
-            stages.run(
-                1,
-                &p.intersect,
-                scene,
-                wave,
-                None,
-                Dispatch::Indirect(&self.indirect_buf, 0),
-            );
-            stages.run(6, &p.prepare_shade, scene, wave, ind, Dispatch::Direct(1));
-            stages.run(
-                2,
-                &p.escaped,
-                scene,
-                wave,
-                None,
-                Dispatch::Indirect(&self.indirect_buf, 24),
-            );
-            stages.run(
-                3,
-                &p.shade,
-                scene,
-                wave,
-                None,
-                Dispatch::Indirect(&self.indirect_buf, 12),
-            );
-            stages.run(6, &p.prepare_shadow, scene, wave, ind, Dispatch::Direct(1));
-            stages.run(
-                4,
-                &p.shadow,
-                scene,
-                wave,
-                None,
-                Dispatch::Indirect(&self.indirect_buf, 36),
-            );
+            let intersect = indirect(indirect_at!(intersect));
+            stages.run(Stage::Intersect, &p.intersect, scene, wave, None, intersect);
+            stages.run(Stage::Prepare, &p.prepare_shade, scene, wave, ind, prepare);
+            let escaped = indirect(indirect_at!(escaped));
+            stages.run(Stage::Escaped, &p.escaped, scene, wave, None, escaped);
+            let shade = indirect(indirect_at!(shade));
+            stages.run(Stage::Shade, &p.shade, scene, wave, None, shade);
+            stages.run(Stage::Prepare, &p.prepare_shadow, scene, wave, ind, prepare);
+            let shadow = indirect(indirect_at!(shadow));
+            stages.run(Stage::Shadow, &p.shadow, scene, wave, None, shadow);
         }
         stages.run(
-            5,
+            Stage::Accumulate,
             &p.accumulate,
             &self.scene_group,
             &self.wave_groups[0],
@@ -748,8 +487,8 @@ impl Renderer {
             let ts: &[u64] = bytemuck::cast_slice(&bytes);
             for (k, &stage) in used.iter().enumerate() {
                 let ns = ts[2 * k + 1].saturating_sub(ts[2 * k]) as f64 * prof.period_ns as f64;
-                prof.totals[stage] += ns;
-                prof.totals[STAGE_NAMES.len() - 1] += ns;
+                prof.totals[stage as usize] += ns;
+                prof.totals[TOTAL] += ns;
             }
         }
         Ok(())
@@ -772,6 +511,398 @@ impl Renderer {
     }
 }
 
+impl RendererOptions {
+    /// These options within the device's limits: the ray queue holds two halves of `wave_paths`
+    /// entries inside one binding, and every dispatch inside the workgroup-count limit.
+    fn fitted(mut self, limits: &wgpu::Limits) -> RendererOptions {
+        let max_binding = limits.max_storage_buffer_binding_size;
+        let max_wave = (max_binding / (2 * size_of::<GpuRayWork>() as u64))
+            .min(limits.max_compute_workgroups_per_dimension as u64 * WORKGROUP as u64)
+            as u32;
+        self.wave_paths = self.wave_paths.clamp(WORKGROUP, max_wave);
+        self.chunk_pixels = self
+            .chunk_pixels
+            .clamp(1, (max_binding / size_of::<GpuPixel>() as u64) as u32)
+            .min(limits.max_compute_workgroups_per_dimension * WORKGROUP);
+        self
+    }
+}
+
+/// The scene's arrays on the device, in binding order (group 0, bindings 1..=14).
+struct SceneBuffers {
+    buffers: [wgpu::Buffer; 14],
+}
+
+impl SceneBuffers {
+    fn upload(device: &wgpu::Device, a: &SceneArrays) -> Result<SceneBuffers, RenderError> {
+        let max_binding = device.limits().max_storage_buffer_binding_size;
+        let storage =
+            |what: &'static str, bytes: &[u8], min: usize| -> Result<wgpu::Buffer, RenderError> {
+                let mut data = bytes.to_vec();
+                if data.len() < min {
+                    data.resize(min, 0); // bindings may not be empty
+                }
+                if data.len() as u64 > max_binding {
+                    return Err(RenderError::TooLarge {
+                        what,
+                        bytes: data.len() as u64,
+                        limit: max_binding,
+                    });
+                }
+                Ok(
+                    device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                        label: Some(what),
+                        contents: &data,
+                        usage: wgpu::BufferUsages::STORAGE,
+                    }),
+                )
+            };
+        Ok(SceneBuffers {
+            buffers: [
+                storage("cameras", bytemuck::cast_slice(&a.cameras), 64)?,
+                storage("instances", bytemuck::cast_slice(&a.instances), 112)?,
+                storage("top-level BVH", bytemuck::cast_slice(&a.tlas), 64)?,
+                storage("bottom-level BVH", bytemuck::cast_slice(&a.blas), 64)?,
+                storage("triangles", bytemuck::cast_slice(&a.tris), 48)?,
+                storage(
+                    "triangle shading data",
+                    bytemuck::cast_slice(&a.tri_info),
+                    16,
+                )?,
+                storage("vertices", bytemuck::cast_slice(&a.vertices), 32)?,
+                storage("materials", bytemuck::cast_slice(&a.materials), 144)?,
+                storage("image table", bytemuck::cast_slice(&a.images), 16)?,
+                storage("textures", bytemuck::cast_slice(&a.texels), 4)?,
+                storage("lights", bytemuck::cast_slice(&a.lights), 16)?,
+                storage("light alias table", bytemuck::cast_slice(&a.alias), 16)?,
+                storage("punctual lights", bytemuck::cast_slice(&a.punctual), 32)?,
+                storage(
+                    "triangle light ranks",
+                    bytemuck::cast_slice(&a.tri_light),
+                    4,
+                )?,
+            ],
+        })
+    }
+}
+
+/// The wavefront's queues and the per-batch buffers, sized for `wave_paths` paths.
+struct WaveBuffers {
+    params_buf: wgpu::Buffer,
+    pixels_buf: wgpu::Buffer,
+    accum_buf: wgpu::Buffer,
+    counts_buf: wgpu::Buffer,
+    readback: wgpu::Buffer,
+    paths_buf: wgpu::Buffer,
+    rays_buf: wgpu::Buffer,
+    hits_buf: wgpu::Buffer,
+    misses_buf: wgpu::Buffer,
+    shadows_buf: wgpu::Buffer,
+    indirect_buf: wgpu::Buffer,
+    bounce_bufs: [wgpu::Buffer; 2],
+}
+
+fn create_buffer(
+    device: &wgpu::Device,
+    label: &str,
+    size: u64,
+    usage: wgpu::BufferUsages,
+) -> wgpu::Buffer {
+    device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size,
+        usage,
+        mapped_at_creation: false,
+    })
+}
+
+impl WaveBuffers {
+    fn new(device: &wgpu::Device, options: &RendererOptions) -> WaveBuffers {
+        let create = |label: &str, size: u64, usage| create_buffer(device, label, size, usage);
+        let sto = wgpu::BufferUsages::STORAGE;
+        let w = options.wave_paths as u64;
+        let pixels_buf = create(
+            "pixels",
+            options.chunk_pixels as u64 * 16,
+            sto | wgpu::BufferUsages::COPY_DST,
+        );
+        let accum_buf = create(
+            "accum",
+            options.chunk_pixels as u64 * 16,
+            sto | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+        );
+        let counts_buf = create(
+            "queue counts",
+            (N_COUNTS * 4) as u64,
+            sto | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+        );
+        let readback = create(
+            "readback",
+            options.chunk_pixels as u64 * 16 + (N_COUNTS * 4) as u64,
+            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        );
+        let paths_buf = create("path states", w * 32, sto);
+        let rays_buf = create("ray queues", 2 * w * 32, sto);
+        let hits_buf = create("hit queue", w * 32, sto);
+        let misses_buf = create("escaped queue", w * 4, sto);
+        let shadows_buf = create("shadow queue", w * 48, sto);
+        let indirect_buf = create(
+            "indirect args",
+            size_of::<GpuIndirectArgs>() as u64,
+            sto | wgpu::BufferUsages::INDIRECT,
+        );
+        let params_buf = create(
+            "params",
+            size_of::<GpuParams>() as u64,
+            wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        );
+        let bounce_bufs = [0u32, 1].map(|p| {
+            device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("bounce parity"),
+                contents: bytemuck::bytes_of(&GpuBounce {
+                    parity: p,
+                    pad0: 0,
+                    pad1: 0,
+                    pad2: 0,
+                }),
+                usage: wgpu::BufferUsages::UNIFORM,
+            })
+        });
+
+        WaveBuffers {
+            params_buf,
+            pixels_buf,
+            accum_buf,
+            counts_buf,
+            readback,
+            paths_buf,
+            rays_buf,
+            hits_buf,
+            misses_buf,
+            shadows_buf,
+            indirect_buf,
+            bounce_bufs,
+        }
+    }
+}
+
+/// The three bind group layouts: the scene (group 0), one wave's queues (group 1) and the prepare
+/// kernels' indirect arguments (group 2).
+struct Layouts {
+    scene: wgpu::BindGroupLayout,
+    wave: wgpu::BindGroupLayout,
+    indirect: wgpu::BindGroupLayout,
+}
+
+struct BoundGroups {
+    scene_group: wgpu::BindGroup,
+    /// By bounce parity.
+    wave_groups: [wgpu::BindGroup; 2],
+    indirect_group: wgpu::BindGroup,
+}
+
+impl Layouts {
+    fn new(device: &wgpu::Device) -> Layouts {
+        let mut scene_entries = vec![uniform_entry(0)];
+        scene_entries.extend((1..=15).map(|i| storage_entry(i, true)));
+        let scene_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("scene"),
+            entries: &scene_entries,
+        });
+        let mut wave_entries = vec![uniform_entry(0)];
+        wave_entries.extend((1..=7).map(|i| storage_entry(i, false)));
+        let wave_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("wave"),
+            entries: &wave_entries,
+        });
+        let indirect_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("indirect"),
+            entries: &[storage_entry(0, false)],
+        });
+        Layouts {
+            scene: scene_layout,
+            wave: wave_layout,
+            indirect: indirect_layout,
+        }
+    }
+
+    fn bind(&self, device: &wgpu::Device, scene: &SceneBuffers, q: &WaveBuffers) -> BoundGroups {
+        let mut scene_bind: Vec<wgpu::BindGroupEntry> = vec![wgpu::BindGroupEntry {
+            binding: 0,
+            resource: q.params_buf.as_entire_binding(),
+        }];
+        scene_bind.extend(
+            scene
+                .buffers
+                .iter()
+                .enumerate()
+                .map(|(i, b)| wgpu::BindGroupEntry {
+                    binding: i as u32 + 1,
+                    resource: b.as_entire_binding(),
+                }),
+        );
+        scene_bind.push(wgpu::BindGroupEntry {
+            binding: 15,
+            resource: q.pixels_buf.as_entire_binding(),
+        });
+        let scene_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("scene"),
+            layout: &self.scene,
+            entries: &scene_bind,
+        });
+        let wave_groups = [0usize, 1].map(|p| {
+            let bufs = [
+                &q.bounce_bufs[p],
+                &q.paths_buf,
+                &q.rays_buf,
+                &q.hits_buf,
+                &q.misses_buf,
+                &q.shadows_buf,
+                &q.counts_buf,
+                &q.accum_buf,
+            ];
+            let entries: Vec<wgpu::BindGroupEntry> = bufs
+                .iter()
+                .enumerate()
+                .map(|(i, b)| wgpu::BindGroupEntry {
+                    binding: i as u32,
+                    resource: b.as_entire_binding(),
+                })
+                .collect();
+            device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("wave"),
+                layout: &self.wave,
+                entries: &entries,
+            })
+        });
+        let indirect_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("indirect"),
+            layout: &self.indirect,
+            entries: &[wgpu::BindGroupEntry {
+                binding: 0,
+                resource: q.indirect_buf.as_entire_binding(),
+            }],
+        });
+
+        BoundGroups {
+            scene_group,
+            wave_groups,
+            indirect_group,
+        }
+    }
+}
+
+impl Pipelines {
+    /// One compute pipeline per kernel (compiling the WGSL, slow on lavapipe).
+    fn new(device: &wgpu::Device, layouts: &Layouts) -> Pipelines {
+        let kernel_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("kernels"),
+            bind_group_layouts: &[Some(&layouts.scene), Some(&layouts.wave)],
+            immediate_size: 0,
+        });
+        let prepare_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("prepare"),
+            bind_group_layouts: &[
+                Some(&layouts.scene),
+                Some(&layouts.wave),
+                Some(&layouts.indirect),
+            ],
+            immediate_size: 0,
+        });
+        let module = |file: &str| {
+            device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(file),
+                source: wgpu::ShaderSource::Wgsl(crate::shaders::module_source(file).into()),
+            })
+        };
+        let pipeline = |m: &wgpu::ShaderModule, layout: &wgpu::PipelineLayout, entry: &str| {
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(entry),
+                layout: Some(layout),
+                module: m,
+                entry_point: Some(entry),
+                compilation_options: Default::default(),
+                cache: None,
+            })
+        };
+        let prep = module("prepare.wgsl");
+        Pipelines {
+            generate: pipeline(&module("generate.wgsl"), &kernel_layout, "generate"),
+            intersect: pipeline(&module("intersect.wgsl"), &kernel_layout, "intersect"),
+            escaped: pipeline(&module("escaped.wgsl"), &kernel_layout, "escaped"),
+            shade: pipeline(&module("shade.wgsl"), &kernel_layout, "shade"),
+            shadow: pipeline(&module("shadow.wgsl"), &kernel_layout, "shadow"),
+            accumulate: pipeline(&module("accumulate.wgsl"), &kernel_layout, "accumulate"),
+            prepare_intersect: pipeline(&prep, &prepare_layout, "prepare_intersect"),
+            prepare_shade: pipeline(&prep, &prepare_layout, "prepare_shade"),
+            prepare_shadow: pipeline(&prep, &prepare_layout, "prepare_shadow"),
+        }
+    }
+}
+
+impl GpuParams {
+    /// The uniforms that stay fixed for this scene; the per-batch fields start at zero.
+    fn for_scene(scene: &Scene, a: &SceneArrays, options: &RendererOptions) -> GpuParams {
+        let s = &scene.settings;
+        GpuParams {
+            width: s.width,
+            height: s.height,
+            max_depth: s.max_depth,
+            spp: 1,
+            first_sample: 0,
+            wave_base: 0,
+            wave_count: 0,
+            n_pixels: 0,
+            seed: s.seed,
+            lambert: (s.materials == Materials::Lambert) as u32,
+            n_instances: a.n_instances,
+            n_punctual: a.n_punctual,
+            n_lights: a.lights.len() as u32,
+            tlas_nodes_per_frame: a.tlas_nodes_per_frame,
+            frame_count: scene.frame_count(),
+            queue_capacity: options.wave_paths,
+            sampler: match s.sampler {
+                crate::Sampler::OwenSobol => 0,
+                crate::Sampler::Independent => 1,
+            },
+            pad0: 0,
+            pad1: 0,
+            pad2: 0,
+            env: [scene.env[0], scene.env[1], scene.env[2], 0.0],
+            extent: [a.near, a.diagonal * 4.0, 0.0, 0.0],
+            sobol: crate::sobol::shader_table(),
+        }
+    }
+}
+
+impl Profiler {
+    fn new(device: &wgpu::Device, queue: &wgpu::Queue) -> Profiler {
+        let create = |label: &str, size: u64, usage| create_buffer(device, label, size, usage);
+        let capacity = 512;
+        Profiler {
+            queries: device.create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some("stage timestamps"),
+                ty: wgpu::QueryType::Timestamp,
+                count: capacity,
+            }),
+            resolve: create(
+                "timestamps",
+                capacity as u64 * 8,
+                wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+            ),
+            readback: create(
+                "timestamps readback",
+                capacity as u64 * 8,
+                wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            ),
+            period_ns: queue.get_timestamp_period(),
+            capacity,
+            totals: [0.0; STAGE_NAMES.len()],
+        }
+    }
+}
+
+#[derive(Clone, Copy)]
 enum Dispatch<'a> {
     Direct(u32),
     Indirect(&'a wgpu::Buffer, u64),
@@ -782,7 +913,7 @@ struct StageRecorder<'e> {
     enc: &'e mut wgpu::CommandEncoder,
     pass: Option<wgpu::ComputePass<'static>>,
     profiler: Option<(&'e wgpu::QuerySet, u32)>,
-    used: Vec<usize>,
+    used: Vec<Stage>,
 }
 
 impl<'e> StageRecorder<'e> {
@@ -797,7 +928,7 @@ impl<'e> StageRecorder<'e> {
 
     fn run(
         &mut self,
-        stage: usize,
+        stage: Stage,
         pipeline: &wgpu::ComputePipeline,
         scene: &wgpu::BindGroup,
         wave: &wgpu::BindGroup,
@@ -851,7 +982,7 @@ impl<'e> StageRecorder<'e> {
         }
     }
 
-    fn finish(mut self) -> Vec<usize> {
+    fn finish(mut self) -> Vec<Stage> {
         self.pass = None;
         self.used
     }
@@ -880,4 +1011,30 @@ fn read_buffer(
         .to_vec();
     buffer.unmap();
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The profile's rows are named after the stages, in their order, and the dispatch offsets are
+    /// where the prepare kernels write (checked against naga's layout by `host_structs_match_wgsl_layout`).
+    #[test]
+    fn stages_and_offsets_are_named() {
+        use Stage::*;
+        for s in [
+            Generate, Intersect, Escaped, Shade, Shadow, Accumulate, Prepare,
+        ] {
+            assert_eq!(STAGE_NAMES[s as usize], format!("{s:?}").to_lowercase());
+        }
+        assert_eq!(TOTAL, Prepare as usize + 1);
+        let at = [
+            indirect_at!(intersect),
+            indirect_at!(shade),
+            indirect_at!(escaped),
+            indirect_at!(shadow),
+        ];
+        assert_eq!(at, [0, 12, 24, 36]);
+        assert_eq!(size_of::<GpuIndirectArgs>(), 48);
+    }
 }

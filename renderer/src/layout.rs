@@ -65,6 +65,11 @@ gpu_structs! {
     struct GpuShadowWork => "ShadowWork" { origin: [f32; 3], path: u32, dir: [f32; 3], tmax: f32, contribution: [f32; 3], depth: u32 }
     struct GpuPixelAccum => "PixelAccum" { sum: [f32; 3], count: u32 }
     struct GpuBounce => "Bounce" { parity: u32, pad0: u32, pad1: u32, pad2: u32 }
+    struct GpuDispatchArgs => "DispatchArgs" { x: u32, y: u32, z: u32 }
+    /// Where each stage's indirect dispatch lies in the indirect-args buffer.
+    struct GpuIndirectArgs => "IndirectArgs" {
+        intersect: GpuDispatchArgs, shade: GpuDispatchArgs, escaped: GpuDispatchArgs, shadow: GpuDispatchArgs,
+    }
 }
 
 /// Triangle flag: the material needs the stochastic alpha test during traversal.

@@ -30,6 +30,6 @@ pub use integrator::{
     BatchResult, PixelBatch, PixelRef, RenderError, Renderer, RendererOptions, WorkCounters,
 };
 pub use scene::{
-    CameraOverride, LookAt, MaterialMode, RenderSettings, SamplerKind, Scene, SceneError,
-    SceneSource, SceneSpec,
+    CameraOverride, LookAt, Materials, RenderSettings, Sampler, Scene, SceneError, SceneSource,
+    SceneSpec,
 };

@@ -1,36 +1,12 @@
 //! Sobol generator matrices (Joe & Kuo's `new-joe-kuo-6.21201` direction numbers) for the first four
 //! dimensions, which the kernels use as the base of their Owen-scrambled per-pixel sequences.
 //!
-//! The master has its own 3-D Sobol volume; the two crates never depend on each other, and these few
-//! lines are checked against the same scipy vectors on both sides.
-
-/// (s, a, m) of Joe–Kuo dimensions 2..=4; dimension 1 is the van der Corput sequence.
-const JOE_KUO: [(u32, u32, &[u32]); 3] = [(1, 0, &[1]), (2, 1, &[1, 3]), (3, 1, &[1, 3, 1])];
+//! The table is `gridlight-sobol`'s, shared with the master's 3-D volume walk (the two crates never
+//! depend on each other); both sides check it against the same scipy vectors.
 
 /// `matrices()[d][k]`: the 32-bit column XORed in when bit k of the index is set, for dimension d.
 pub fn matrices() -> [[u32; 32]; 4] {
-    let mut out = [[0u32; 32]; 4];
-    for (k, v) in out[0].iter_mut().enumerate() {
-        *v = 1u32 << (31 - k);
-    }
-    for (d, &(s, a, m)) in JOE_KUO.iter().enumerate() {
-        let v = &mut out[d + 1];
-        let s = s as usize;
-        for k in 0..32 {
-            v[k] = if k < s {
-                m[k] << (31 - k)
-            } else {
-                let mut x = v[k - s] ^ (v[k - s] >> s);
-                for j in 1..s {
-                    if (a >> (s - 1 - j)) & 1 == 1 {
-                        x ^= v[k - j];
-                    }
-                }
-                x
-            };
-        }
-    }
-    out
+    gridlight_sobol::matrices::<4>()
 }
 
 /// The matrices transposed into the layout of the shader's `Params.sobol` (bit k → 4 dimensions).

@@ -6,8 +6,8 @@ mod common;
 use common::*;
 use glam::Vec3;
 use gridlight_renderer::{
-    CameraOverride, LookAt, MaterialMode, PixelBatch, PixelRef, RenderSettings, Renderer,
-    RendererOptions, SamplerKind, Scene, SceneSource, SceneSpec,
+    CameraOverride, LookAt, Materials, PixelBatch, PixelRef, RenderSettings, Renderer,
+    RendererOptions, Sampler, Scene, SceneSource, SceneSpec,
 };
 use serde_json::json;
 
@@ -19,7 +19,7 @@ fn spec(path: std::path::PathBuf, w: u32, h: u32, max_depth: u32) -> SceneSpec {
             width: w,
             height: h,
             max_depth,
-            materials: MaterialMode::Lambert,
+            materials: Materials::Lambert,
             seed: 3,
             sampler: Default::default(),
         },
@@ -171,7 +171,7 @@ fn batch_invariance_is_bit_exact() {
             width: 40,
             height: 30,
             max_depth: 6,
-            materials: MaterialMode::Pbr,
+            materials: Materials::Pbr,
             seed: 11,
             sampler: Default::default(),
         },
@@ -567,7 +567,7 @@ fn a_sample_does_not_depend_on_the_frame_range() {
         width: 24,
         height: 18,
         max_depth: 5,
-        materials: MaterialMode::Pbr,
+        materials: Materials::Pbr,
         seed: 7,
         sampler: Default::default(),
     };
@@ -624,7 +624,7 @@ fn a_sample_does_not_depend_on_the_frame_range() {
 
 /// Per-pixel estimates of one point under a square emitter: every pixel (a 0.01° lens) sees the same
 /// floor point, so the spread of the pixels' means is the estimator's variance at `spp` samples.
-fn point_estimates(sampler: SamplerKind, spps: &[u32]) -> (f64, Vec<(f64, f64)>) {
+fn point_estimates(sampler: Sampler, spps: &[u32]) -> (f64, Vec<(f64, f64)>) {
     let gpu = gpu();
     let (rho, le, h) = (0.5f32, 2.0f32, 0.5f32);
     let (x, z) = ((-0.4f32, 0.9f32), (-0.6f32, 0.7f32));
@@ -680,8 +680,8 @@ fn point_estimates(sampler: SamplerKind, spps: &[u32]) -> (f64, Vec<(f64, f64)>)
 #[test]
 fn independent_samples_converge_as_one_over_n_and_owen_sobol_faster() {
     let spps = [1u32, 4, 64];
-    let (want, ind) = point_estimates(SamplerKind::Independent, &spps);
-    let (_, sob) = point_estimates(SamplerKind::OwenSobol, &spps);
+    let (want, ind) = point_estimates(Sampler::Independent, &spps);
+    let (_, sob) = point_estimates(Sampler::OwenSobol, &spps);
     eprintln!("exact {want:.5}; independent (mean, var) {ind:?}; owen-sobol {sob:?}");
     for (k, &spp) in spps.iter().enumerate() {
         for (name, st) in [("independent", ind[k]), ("owen-sobol", sob[k])] {

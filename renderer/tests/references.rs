@@ -13,7 +13,7 @@ mod common;
 use common::*;
 use glam::Vec3;
 use gridlight_renderer::{
-    CameraOverride, LookAt, MaterialMode, RenderSettings, Scene, SceneSource, SceneSpec,
+    CameraOverride, LookAt, Materials, RenderSettings, Scene, SceneSource, SceneSpec,
 };
 
 struct Reference {
@@ -106,7 +106,7 @@ fn matches_mitsuba_references() {
                 width: r.size.0,
                 height: r.size.1,
                 max_depth: r.max_depth,
-                materials: MaterialMode::Lambert,
+                materials: Materials::Lambert,
                 seed: 0,
                 sampler: Default::default(),
             },

@@ -128,6 +128,22 @@ pub fn free_port() -> u16 {
 
 /// `gridlight-worker connect` to `url` with the token file and a scene cache, output discarded; callers
 /// add what differs (a name, `--tls-ca`, a log for stderr) and spawn it.
+/// `gridlight-master serve ARGS --token-file TOKEN --out OUT` (ARGS: the run's flags and `--listen`,
+/// or `--resume`), stdout discarded; stderr is left to the caller (`output()` captures it, a spawned
+/// master should be given a log or `Stdio::null()`).
+pub fn serve_command(token: &Path, out: &Path, args: &[&str]) -> std::process::Command {
+    let mut c = std::process::Command::new(bin("gridlight-master"));
+    c.arg("serve")
+        .args(args)
+        .arg("--token-file")
+        .arg(token)
+        .arg("--out")
+        .arg(out)
+        .env_remove("RUST_BACKTRACE")
+        .stdout(std::process::Stdio::null());
+    c
+}
+
 pub fn worker_command(url: &str, token: &Path, cache: &Path) -> std::process::Command {
     let mut c = std::process::Command::new(bin("gridlight-worker"));
     c.args(["connect", "--master", url, "--token-file"])

@@ -13,10 +13,10 @@
 //! The kill schedule comes from a seed (`seed=N`, printed), so a failure can be replayed.
 
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::Child;
 use std::time::{Duration, Instant};
 
-use gridlight_tests::{bin, check_counts, free_port, worker_command};
+use gridlight_tests::{check_counts, free_port, serve_command, worker_command};
 
 struct Settings {
     workers: usize,
@@ -99,21 +99,24 @@ impl Rng {
 }
 
 fn serve(s: &Settings, port: u16, token: &Path, out: &Path, resume: bool, log: &Path) -> Child {
-    let mut c = Command::new(bin("gridlight-master"));
-    c.arg("serve");
-    if resume {
-        c.arg("--resume");
+    let run: Vec<String> = if resume {
+        vec!["--resume".into()]
     } else {
-        c.args(["--frames", &format!("0..{}", s.frames)])
-            .args(["--width", &s.width.to_string()])
-            .args(["--height", &s.height.to_string()])
-            .args(["--deadline", &format!("{}s", s.deadline_s)]);
-    }
-    c.args(["--listen", &format!("127.0.0.1:{port}"), "--token-file"])
-        .arg(token)
-        .arg("--out")
-        .arg(out)
-        .stdout(Stdio::null())
+        [
+            format!("--frames=0..{}", s.frames),
+            format!("--width={}", s.width),
+            format!("--height={}", s.height),
+            format!("--deadline={}s", s.deadline_s),
+        ]
+        .into()
+    };
+    let listen = format!("--listen=127.0.0.1:{port}");
+    let args: Vec<&str> = run
+        .iter()
+        .map(String::as_str)
+        .chain([listen.as_str()])
+        .collect();
+    serve_command(token, out, &args)
         .stderr(
             std::fs::OpenOptions::new()
                 .create(true)

@@ -9,7 +9,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
-use gridlight_tests::{bin, check_counts, free_port, read_exr, worker_command};
+use gridlight_tests::{bin, check_counts, free_port, read_exr, serve_command, worker_command};
 
 const TOKEN: &str = "disk-test-token-0123456789";
 
@@ -21,19 +21,6 @@ fn token(dir: &Path) -> PathBuf {
     let p = dir.join("token");
     std::fs::write(&p, TOKEN).unwrap();
     p
-}
-
-fn serve_cmd(token: &Path, out: &Path, extra: &[&str]) -> Command {
-    let mut c = Command::new(bin("gridlight-master"));
-    c.arg("serve")
-        .args(extra)
-        .arg("--token-file")
-        .arg(token)
-        .arg("--out")
-        .arg(out)
-        .env_remove("RUST_BACKTRACE")
-        .stdout(Stdio::null());
-    c
 }
 
 const NEW: &[&str] = &[
@@ -99,7 +86,7 @@ fn a_port_in_use_is_a_clear_error_before_anything_is_written() {
     let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = taken.local_addr().unwrap().to_string();
     let out = d.path().join("out");
-    let o = serve_cmd(
+    let o = serve_command(
         &token(d.path()),
         &out,
         &[
@@ -119,7 +106,7 @@ fn a_folder_the_master_may_not_write_is_a_clear_error() {
     let locked = d.path().join("locked");
     std::fs::create_dir(&locked).unwrap();
     let tok = token(d.path());
-    let mut c = serve_cmd(&tok, &locked.join("out"), NEW);
+    let mut c = serve_command(&tok, &locked.join("out"), NEW);
     // Root may write anywhere: run the master as nobody, which may read the token but not write here
     // (std's `uid` switches between fork and exec).
     if is_root() {
@@ -165,7 +152,7 @@ fn a_truncated_store_is_refused_on_resume_and_left_as_it_was() {
     let d = tempfile::tempdir().unwrap();
     let tok = token(d.path());
     let out = d.path().join("out");
-    let o = serve_cmd(&tok, &out, &[NEW, &["--deadline", "1s"]].concat())
+    let o = serve_command(&tok, &out, &[NEW, &["--deadline", "1s"]].concat())
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -178,7 +165,7 @@ fn a_truncated_store_is_refused_on_resume_and_left_as_it_was() {
     f.set_len(len - 1000).unwrap();
     drop(f);
     let (before, summary) = (hash(&store), hash(&out.join("summary.json")));
-    let o = serve_cmd(&tok, &out, &["--resume", "--listen", "127.0.0.1:0"])
+    let o = serve_command(&tok, &out, &["--resume", "--listen", "127.0.0.1:0"])
         .output()
         .unwrap();
     failed_with(&o, &["truncated"]);
@@ -194,7 +181,7 @@ fn a_full_disk_at_the_start_is_a_clear_error_and_leaves_no_store() {
     // 64×48×24 needs a 1.2 MB store.
     let small = Tmpfs::mount(&d.path().join("small"), "512k");
     let out = d.path().join("small/out");
-    let mut c = serve_cmd(&tok, &out, &[NEW, &["--deadline", "5s"]].concat());
+    let mut c = serve_command(&tok, &out, &[NEW, &["--deadline", "5s"]].concat());
     if small.is_none() {
         eprintln!(
             "cannot mount a tmpfs (not root?): a 512 KB file-size limit stands in for the disk"
@@ -237,7 +224,7 @@ fn a_disk_that_fills_while_outputs_are_written_keeps_the_results_for_resume() {
     let out = d.path().join("disk/out");
     let port = free_port();
     let listen = format!("127.0.0.1:{port}");
-    let master = serve_cmd(
+    let master = serve_command(
         &tok,
         &out,
         &[
@@ -279,7 +266,7 @@ fn a_disk_that_fills_while_outputs_are_written_keeps_the_results_for_resume() {
     }
     // Room again: the same results become the outputs.
     disk.resize("16m");
-    let o = serve_cmd(&tok, &out, &["--resume", "--listen", "127.0.0.1:0"])
+    let o = serve_command(&tok, &out, &["--resume", "--listen", "127.0.0.1:0"])
         .stderr(Stdio::piped())
         .output()
         .unwrap();

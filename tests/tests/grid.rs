@@ -9,7 +9,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use gridlight_tests::{Exr, bin, check_counts, frame, free_port, summary, worker_command};
+use gridlight_frames::WorkerReport;
+use gridlight_tests::{
+    Exr, bin, check_counts, frame, free_port, serve_command, summary, worker_command,
+};
 
 const W: u32 = 32;
 const H: u32 = 24;
@@ -260,21 +263,22 @@ fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
 }
 
 fn serve(port: u16, token: &Path, out: &Path, resume: bool, deadline: &str) -> Child {
-    let mut c = Command::new(bin("gridlight-master"));
-    c.arg("serve");
-    if resume {
-        c.arg("--resume");
+    let mut args: Vec<String> = if resume {
+        vec!["--resume".into()]
     } else {
-        c.args(size_args()).args(["--deadline", deadline]);
-    }
-    c.args(["--listen", &format!("127.0.0.1:{port}"), "--token-file"])
-        .arg(token)
-        .arg("--out")
-        .arg(out)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap()
+        let mut a = size_args();
+        a.extend(["--deadline".into(), deadline.into()]);
+        a
+    };
+    args.push(format!("--listen=127.0.0.1:{port}"));
+    serve_command(
+        token,
+        out,
+        &args.iter().map(String::as_str).collect::<Vec<_>>(),
+    )
+    .stderr(Stdio::null())
+    .spawn()
+    .unwrap()
 }
 
 fn worker(port: u16, token: &Path, log: &Path) -> Child {
@@ -283,6 +287,8 @@ fn worker(port: u16, token: &Path, log: &Path) -> Child {
         token,
         &log.parent().unwrap().join("cache"),
     )
+    .arg("--report")
+    .arg(log.with_extension("json"))
     .stderr(std::fs::File::create(log).unwrap())
     .spawn()
     .unwrap()
@@ -346,10 +352,10 @@ fn killed_worker_and_killed_master_lose_nothing_twice() {
         "the run took {wall:.1} s for a 20 s deadline"
     );
     assert!(s["mean_spp"].as_f64().unwrap() >= 1.0);
-    let log = std::fs::read_to_string(&logs[1]).unwrap();
+    let report = WorkerReport::read(&logs[1].with_extension("json")).unwrap();
     assert!(
-        log.matches("registered as worker").count() >= 2,
-        "the worker did not re-register: {log}"
+        report.registrations.len() >= 2 && report.finished,
+        "the worker did not re-register and finish: {report:?}"
     );
 }
 

@@ -132,8 +132,36 @@ fn crate_layers_hold() {
             "{name} reads or writes frame files without gridlight-frames"
         );
     }
+    // The experiments sit above the master (which knows nothing of charts), the binary above both.
+    let master = of("gridlight-master");
+    for banned in ["gridlight-experiment", "gridlight-master-cli", "plotters"] {
+        assert!(
+            !master.contains(banned),
+            "gridlight-master must not depend on {banned}: experiments and charts sit above it"
+        );
+    }
+    let experiment = of("gridlight-experiment");
+    assert!(experiment.contains("gridlight-master") && experiment.contains("gridlight-frames"));
+    for banned in ["gridlight-renderer", "wgpu", "egui", "gridlight-master-cli"] {
+        assert!(
+            !experiment.contains(banned),
+            "gridlight-experiment must not depend on {banned}: it starts workers as processes"
+        );
+    }
+    let cli = direct("gridlight-master-cli");
+    for needed in ["gridlight-master", "gridlight-experiment"] {
+        assert!(
+            cli.contains(needed),
+            "the gridlight-master binary needs {needed}"
+        );
+    }
     // Only the frame-file contract decodes EXRs.
-    for name in ["gridlight-master", "gridlight-viewer", "gridlight-renderer"] {
+    for name in [
+        "gridlight-master",
+        "gridlight-experiment",
+        "gridlight-viewer",
+        "gridlight-renderer",
+    ] {
         assert!(
             !direct(name).contains("exr"),
             "{name} uses the exr crate itself: frame files go through gridlight-frames"
@@ -159,6 +187,72 @@ fn direct(name: &str) -> BTreeSet<String> {
         .map(|k| k.trim().to_owned())
         .filter(|k| !k.is_empty() && !k.starts_with('#'))
         .collect()
+}
+
+/// Contracts the crates share are written once: the run settings' parsers (frames, number lists,
+/// camera paths) in `proto/src/settings.rs`, the Joe–Kuo table in `sobol/src/lib.rs` — no crate keeps
+/// its own copy (the copies these replaced).
+#[test]
+fn shared_definitions_are_written_once() {
+    let root = gridlight_tests::workspace_root();
+    let mut found = Vec::new();
+    let mut stack: Vec<std::path::PathBuf> = [
+        "proto",
+        "sobol",
+        "renderer",
+        "master",
+        "experiment",
+        "master-cli",
+        "viewer",
+        "frames",
+        "tests",
+    ]
+    .iter()
+    .map(|d| root.join(d))
+    .collect();
+    let defs = [
+        ("fn ", "parse_frames", "proto/src/settings.rs"),
+        ("fn ", "parse_floats", "proto/src/settings.rs"),
+        ("fn ", "parse_camera_path", "proto/src/settings.rs"),
+        ("const ", "JOE_KUO", "sobol/src/lib.rs"),
+    ];
+    while let Some(dir) = stack.pop() {
+        for e in std::fs::read_dir(&dir).expect("a source folder") {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                if !p.ends_with("target") {
+                    stack.push(p);
+                }
+            } else if p.extension().is_some_and(|x| x == "rs") {
+                let text = std::fs::read_to_string(&p).unwrap();
+                for (kind, name, _) in defs {
+                    if text.contains(&format!("{kind}{name}")) {
+                        found.push((name, p.strip_prefix(&root).unwrap().to_path_buf()));
+                    }
+                }
+            }
+        }
+    }
+    for (_, name, home) in defs {
+        let places: Vec<_> = found.iter().filter(|(n, _)| *n == name).collect();
+        assert!(
+            places.len() == 1 && places[0].1 == std::path::Path::new(home),
+            "{name} should be defined once, in {home}: found in {places:?}"
+        );
+    }
+    // The table's crate sits below the two that share it and depends on nothing.
+    let deps = transitive_deps();
+    assert!(
+        deps["gridlight-sobol"].is_empty(),
+        "{:?}",
+        deps["gridlight-sobol"]
+    );
+    for user in ["gridlight-master", "gridlight-renderer"] {
+        assert!(
+            deps[user].contains("gridlight-sobol"),
+            "{user} has its own Sobol table"
+        );
+    }
 }
 
 /// Inside the master, the simulated grid of the experiments sits behind the transport seam

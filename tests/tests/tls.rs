@@ -2,10 +2,10 @@
 //! worker that trusts it rendering a run to its deadline; a client without the CA, and a plain-text
 //! client, get nothing.
 
-use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use gridlight_tests::{bin, check_counts, free_port, worker_command};
+use gridlight_frames::WorkerReport;
+use gridlight_tests::{check_counts, free_port, serve_command, worker_command};
 
 #[test]
 fn a_run_over_tls_completes_and_untrusting_clients_get_nothing() {
@@ -18,27 +18,31 @@ fn a_run_over_tls_completes_and_untrusting_clients_get_nothing() {
     std::fs::write(&token, "tls-test-token-0123456789").unwrap();
     let port = free_port();
     let out = d.path().join("out");
-    let mut master = Command::new(bin("gridlight-master"))
-        .args([
-            "serve", "--frames", "0..4", "--width", "32", "--height", "24",
-        ])
-        .args(["--deadline", "8s", "--listen", &format!("127.0.0.1:{port}")])
-        .arg("--tls-cert")
-        .arg(&cert)
-        .arg("--tls-key")
-        .arg(&key)
-        .arg("--token-file")
-        .arg(&token)
-        .arg("--out")
-        .arg(&out)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let listen = format!("--listen=127.0.0.1:{port}");
+    let mut master = serve_command(
+        &token,
+        &out,
+        &[
+            "--frames=0..4",
+            "--width=32",
+            "--height=24",
+            "--deadline=8s",
+            &listen,
+        ],
+    )
+    .stderr(std::process::Stdio::null())
+    .arg("--tls-cert")
+    .arg(&cert)
+    .arg("--tls-key")
+    .arg(&key)
+    .spawn()
+    .unwrap();
     let url = format!("https://localhost:{port}");
     let worker = |ca: Option<&std::path::Path>, url: &str, log: &str| {
         let mut c = worker_command(url, &token, &d.path().join("cache"));
         c.args(["--max-wait", "3"])
+            .arg("--report")
+            .arg(d.path().join(log).with_extension("json"))
             .stderr(std::fs::File::create(d.path().join(log)).unwrap());
         if let Some(ca) = ca {
             c.arg("--tls-ca").arg(ca);
@@ -62,9 +66,10 @@ fn a_run_over_tls_completes_and_untrusting_clients_get_nothing() {
         }
         let _ = w.kill();
         let text = std::fs::read_to_string(d.path().join(log)).unwrap();
+        let report = WorkerReport::read(&d.path().join(log).with_extension("json")).unwrap();
         assert!(
-            !text.contains("registered as worker"),
-            "{log}: a worker without TLS trust registered: {text}"
+            report.registrations.is_empty() && !report.finished,
+            "{log}: a worker without TLS trust registered: {report:?}; {text}"
         );
     }
     let s = check_counts(&out);
@@ -72,6 +77,9 @@ fn a_run_over_tls_completes_and_untrusting_clients_get_nothing() {
         s["samples_accepted"].as_u64().unwrap() > 0,
         "nothing rendered over TLS"
     );
-    let good_log = std::fs::read_to_string(d.path().join("good.log")).unwrap();
-    assert!(good_log.contains("registered as worker"), "{good_log}");
+    let good = WorkerReport::read(&d.path().join("good.json")).unwrap();
+    assert!(
+        good.registrations.len() == 1 && good.finished && good.results_accepted > 0,
+        "{good:?}"
+    );
 }

@@ -9,7 +9,7 @@ use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use gridlight_tests::{bin, free_port, worker_command};
+use gridlight_tests::{bin, free_port, serve_command, worker_command};
 
 fn lock() -> std::sync::MutexGuard<'static, ()> {
     gridlight_tests::one_at_a_time()
@@ -270,17 +270,16 @@ fn a_live_frame_refines_between_two_screenshots() {
     let port = free_port();
     let out = d.path().join("out");
     let (w, h) = (128u32, 96u32);
-    let mut master = Command::new(bin("gridlight-master"))
-        .args(["serve", "--frames", "0..6", "--width", &w.to_string()])
-        .args(["--height", &h.to_string(), "--deadline", "24s"])
-        .args(["--listen", &format!("127.0.0.1:{port}"), "--token-file"])
-        .arg(&token)
-        .arg("--out")
-        .arg(&out)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let (width, height) = (format!("--width={w}"), format!("--height={h}"));
+    let listen = format!("--listen=127.0.0.1:{port}");
+    let mut master = serve_command(
+        &token,
+        &out,
+        &["--frames=0..6", &width, &height, "--deadline=24s", &listen],
+    )
+    .stderr(Stdio::null())
+    .spawn()
+    .unwrap();
     let url = format!("http://127.0.0.1:{port}");
     let mut worker = worker_command(&url, &token, &d.path().join("cache"))
         .spawn()

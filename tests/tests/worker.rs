@@ -6,11 +6,13 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use gridlight_frames::WorkerReport;
 use gridlight_master::control::coord::Timing;
 use gridlight_master::control::serve::{ServeConfig, Server};
 use gridlight_master::control::spec::RunArgs;
 use gridlight_master::sched::JobSizing;
 use gridlight_proto::auth::{Attach, Token};
+use gridlight_proto::settings::SceneFlags;
 use gridlight_proto::v1::{
     self,
     worker_client::WorkerClient,
@@ -140,9 +142,12 @@ impl Worker for Proxy {
 async fn a_worker_refuses_bad_jobs_and_goes_on_with_the_next() {
     let out = tempfile::tempdir().unwrap();
     let args = RunArgs {
-        frames: Some("0..4".into()),
-        width: Some(16),
-        height: Some(12),
+        scene: SceneFlags {
+            frames: Some("0..4".into()),
+            width: Some(16),
+            height: Some(12),
+            ..SceneFlags::default()
+        },
         deadline: Some("12s".into()),
         ..RunArgs::default()
     };
@@ -196,6 +201,8 @@ async fn a_worker_refuses_bad_jobs_and_goes_on_with_the_next() {
         .arg(&token_file)
         .arg("--cache")
         .arg(out.path().join("cache"))
+        .arg("--report")
+        .arg(out.path().join("report.json"))
         .stderr(std::process::Stdio::piped())
         .kill_on_drop(true)
         .output();
@@ -207,6 +214,7 @@ async fn a_worker_refuses_bad_jobs_and_goes_on_with_the_next() {
     assert!(worker.status.success(), "the worker failed: {log}");
     let summary = run.await.unwrap().unwrap();
 
+    let report = WorkerReport::read(&out.path().join("report.json")).unwrap();
     let seen = seen.lock().unwrap();
     assert_eq!(seen.damaged.len(), 4, "the proxy damaged four jobs");
     assert!(
@@ -227,12 +235,28 @@ async fn a_worker_refuses_bad_jobs_and_goes_on_with_the_next() {
             "job {job}: refused for {reason:?}, not {says:?}"
         );
         assert_eq!(*answer, Ok(()), "the master took the refusal of job {job}");
-        assert!(log.contains(&format!("job {job} refused")), "{log}");
+        // The worker's own report names the job and the same reason.
+        assert!(
+            report
+                .jobs_refused
+                .iter()
+                .any(|r| r.job == *job && r.reason == *reason),
+            "job {job} is not in the worker's report: {report:?}"
+        );
     }
     assert_eq!(seen.refusals.len(), 4, "only the damaged jobs were refused");
-    assert!(log.contains("4 jobs refused by this worker"), "{log}");
+    assert_eq!(report.jobs_refused.len(), 4, "{report:?}");
+    assert!(
+        report.finished && report.registrations.len() == 1,
+        "{report:?}"
+    );
+    assert_eq!(
+        report.results_accepted + report.results_rejected,
+        seen.results as u64,
+        "every result the master answered is in the report: {report:?}"
+    );
     // Their samples were lost at once (not when the lease ran out), and everything else adds up.
-    assert!(summary.samples_lost > 0);
-    assert!(summary.samples_accepted > 0);
+    assert!(summary.accounting.samples_lost > 0);
+    assert!(summary.accounting.samples_accepted > 0);
     check_counts(out.path());
 }

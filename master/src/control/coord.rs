@@ -107,33 +107,16 @@ struct WorkerEntry {
     jobs_done: u64,
 }
 
-/// Counters of the run so far.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Counters {
-    /// Samples.
-    pub accepted: u64,
-    pub rejected: u64,
-    pub lost: u64,
-    /// Jobs: a fault model's rate is a rate per result, so its realised rate is counted in jobs.
-    pub jobs_accepted: u64,
-    pub jobs_rejected: u64,
-    pub jobs_lost: u64,
-    /// The fault model's rate at each returned result, summed, and Σ p(1 − p): the mean and variance
-    /// of the rejected count (a time-varying model's rate depends on when each result came back).
-    pub rejections_expected: f64,
-    pub rejections_variance: f64,
-}
+/// Counters of the run so far: the one `Accounting` of the store header and `summary.json`.
+pub type Counters = gridlight_frames::Accounting;
 
-impl Counters {
-    /// Job counts into the store's state (the samples go their own ways: the accepted through the
-    /// ingestor, which counts what it wrote).
-    pub fn jobs_into(&self, s: &mut crate::store::RunState) {
-        s.jobs_accepted = self.jobs_accepted;
-        s.jobs_rejected = self.jobs_rejected;
-        s.jobs_lost = self.jobs_lost;
-        s.rejections_expected = self.rejections_expected;
-        s.rejections_variance = self.rejections_variance;
-    }
+/// Copies the coordinator's counts into the store's state, all but the accepted samples: those the
+/// ingestor counts as it writes them, so the header always says what the records hold.
+pub fn counted_into(c: &Counters, s: &mut crate::store::RunState) {
+    s.accounting = Counters {
+        samples_accepted: s.accounting.samples_accepted,
+        ..*c
+    };
 }
 
 /// What the reaper found.
@@ -310,7 +293,7 @@ impl Coordinator {
 
     fn lose(&mut self, id: u64) {
         if let Some(l) = self.leases.remove(&id) {
-            self.counters.lost += l.job.samples();
+            self.counters.samples_lost += l.job.samples();
             self.counters.jobs_lost += 1;
             self.sched.on_outcome(&l.job, Outcome::Lost);
             self.expired.insert(id);
@@ -427,7 +410,7 @@ impl Coordinator {
         self.sched
             .observe_render(worker, l.job.samples(), render_seconds);
         if rejected {
-            self.counters.rejected += samples;
+            self.counters.samples_rejected += samples;
             self.counters.jobs_rejected += 1;
             return Ok(Verdict::Rejected);
         }
@@ -439,7 +422,7 @@ impl Coordinator {
             first_record: l.job.first_record,
             job: Some(job_id),
         };
-        self.counters.accepted += samples;
+        self.counters.samples_accepted += samples;
         self.counters.jobs_accepted += 1;
         let divide = FrameOf::new(self.frame_pixels);
         let frame = |p: u64| divide.frame(p);

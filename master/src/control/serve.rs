@@ -14,7 +14,7 @@ use tokio::net::TcpListener;
 use tokio_stream::Stream;
 use tonic::{Request, Response, Status};
 
-use super::coord::{Coordinator, Counters, Timing};
+use super::coord::{Coordinator, Counters, Timing, counted_into};
 use super::frame::frame_image;
 pub use super::shared::Shared;
 use super::spec::RunSpec;
@@ -96,8 +96,10 @@ type Res<T> = Result<Response<T>, Status>;
 impl worker_server::Worker for WorkerSvc {
     async fn register(&self, req: Request<v1::RegisterRequest>) -> Res<v1::RegisterReply> {
         let r = req.into_inner();
+        // UNIMPLEMENTED, not FAILED_PRECONDITION: workers re-register at once on the latter, so an old
+        // worker would hammer the master; on this code an old one backs off and a current one exits.
         if r.protocol != PROTOCOL_VERSION {
-            return Err(Status::failed_precondition(format!(
+            return Err(Status::unimplemented(format!(
                 "worker speaks protocol {}, this master {PROTOCOL_VERSION}: update the worker",
                 r.protocol
             )));
@@ -255,10 +257,10 @@ impl monitor_server::Monitor for MonitorSvc {
     async fn get_frame(&self, req: Request<v1::FrameRequest>) -> Res<v1::FrameImage> {
         let r = req.into_inner();
         let spec = &self.0.spec;
-        if !spec.frames.contains(&r.frame) {
+        if !spec.settings.frames.contains(&r.frame) {
             return Err(Status::out_of_range(format!(
                 "frame {} is outside the run's frames {}..{}",
-                r.frame, spec.frames.start, spec.frames.end
+                r.frame, spec.settings.frames.start, spec.settings.frames.end
             )));
         }
         let format = v1::FrameFormat::try_from(r.format)
@@ -266,12 +268,12 @@ impl monitor_server::Monitor for MonitorSvc {
         if !r.ev.is_finite() || r.ev.abs() > 64.0 {
             return Err(Status::invalid_argument("ev must be finite, within ±64"));
         }
-        let rel = r.frame - spec.frames.start;
+        let rel = r.frame - spec.settings.frames.start;
         let snap = if self.0.reader.is_some() {
             // A paper-sized store: read beside the ingestion thread; a preview reads only every
             // step-th pixel, at most about PREVIEW_PIXELS (the box filter below then averages what
             // was read down to the size asked, where that is smaller still).
-            let (sw, sh) = (spec.width, spec.height);
+            let (sw, sh) = (spec.settings.width, spec.settings.height);
             let (w, h) = (
                 if r.width == 0 { sw } else { r.width.min(sw) },
                 if r.height == 0 { sh } else { r.height.min(sh) },
@@ -438,7 +440,7 @@ impl Server {
             if pkg.sha256 != store.keys().scene.bundle_sha256 {
                 return Err(ServeError::Other(format!(
                     "the scene files of {} changed since the run began (bundle {} ≠ {})",
-                    spec.scene,
+                    spec.settings.scene,
                     pkg.sha256,
                     store.keys().scene.bundle_sha256
                 )));
@@ -514,16 +516,7 @@ impl Server {
         };
         let clock = grid.clock((now_ms.saturating_sub(st.started_unix_ms)) as f64 / 1000.0);
         let wall_time = grid.wall_time();
-        let counters = Counters {
-            accepted: st.samples_accepted,
-            rejected: st.samples_rejected,
-            lost: st.samples_lost,
-            jobs_accepted: st.jobs_accepted,
-            jobs_rejected: st.jobs_rejected,
-            jobs_lost: st.jobs_lost,
-            rejections_expected: st.rejections_expected,
-            rejections_variance: st.rejections_variance,
-        };
+        let counters: Counters = st.accounting;
         let mut session_bytes = [0u8; 8];
         getrandom::fill(&mut session_bytes)
             .map_err(|e| ServeError::Other(format!("no randomness for the session id: {e}")))?;
@@ -649,11 +642,9 @@ impl Server {
             };
             if counters != last_counters {
                 last_counters = counters;
-                let _ = shared.ingest.update_state(move |s| {
-                    s.samples_rejected = counters.rejected;
-                    s.samples_lost = counters.lost;
-                    counters.jobs_into(s);
-                });
+                let _ = shared
+                    .ingest
+                    .update_state(move |s| counted_into(&counters, s));
             }
             // (On a virtual grid the simulation may be the one that reached the deadline.)
             if finished {
@@ -678,14 +669,12 @@ impl Server {
             (c.counters(), c.passes(), c.scheduler_state())
         };
         let _ = shared.ingest.update_state(move |s| {
-            s.samples_rejected = counters.rejected;
-            s.samples_lost = counters.lost;
-            counters.jobs_into(s);
+            counted_into(&counters, s);
             s.scheduler = scheduler;
         });
         let out = cfg.out.clone();
         let virtual_time = (!wall_time).then(|| shared.coord().now());
-        let spec_fps = shared.spec.fps;
+        let spec_fps = shared.spec.settings.fps;
         let reconstruction = shared.spec.reconstruction;
         let summary = tokio::task::spawn_blocking(move || -> Result<Summary, ServeError> {
             let store = ingestor.finish()?;

@@ -281,7 +281,8 @@ impl VirtualGrid {
                     }
                     match decision {
                         Decision::Job { job, lease_ms } => {
-                            let frame_pixels = shared.spec.width as u64 * shared.spec.height as u64;
+                            let frame_pixels = shared.spec.settings.width as u64
+                                * shared.spec.settings.height as u64;
                             let cost = if self.cfg.frame_cost.is_empty() {
                                 1.0
                             } else {

@@ -2,9 +2,7 @@
 //! up, `yfov` vertical, aspect W/H, scale and shear removed from the node's world matrix.
 
 use glam::{Mat4, Vec3, Vec4};
-
-/// Vertical field of view of the automatic camera and of `--lookat` without `--yfov` (the Cornell box's).
-pub const DEFAULT_YFOV_DEG: f32 = 39.3077;
+pub use gridlight_proto::settings::{CameraKey, DEFAULT_YFOV_DEG};
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Projection {
@@ -113,42 +111,20 @@ impl CameraOverride {
         }
     }
 
-    /// Parses `"ox,oy,oz,tx,ty,tz;ox,…"`.
-    pub fn parse_path(s: &str, up: Vec3, yfov: f32) -> Result<Self, String> {
-        let keys = s
-            .split(';')
-            .filter(|k| !k.trim().is_empty())
-            .map(|k| {
-                let v = parse_floats::<6>(k)?;
-                Ok((Vec3::new(v[0], v[1], v[2]), Vec3::new(v[3], v[4], v[5])))
-            })
-            .collect::<Result<Vec<_>, String>>()?;
+    /// A camera path over the frames; no keys: no override (the scene's own camera).
+    pub fn path(keys: &[CameraKey], up: Vec3, yfov: f32) -> Self {
         if keys.is_empty() {
-            return Err(format!("camera path '{s}' has no points"));
+            return CameraOverride::None;
         }
-        Ok(CameraOverride::Path { keys, up, yfov })
-    }
-}
-
-/// Parses exactly `N` comma-separated finite numbers.
-pub fn parse_floats<const N: usize>(s: &str) -> Result<[f32; N], String> {
-    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
-    if parts.len() != N {
-        return Err(format!(
-            "'{s}' needs {N} comma-separated numbers, found {}",
-            parts.len()
-        ));
-    }
-    let mut out = [0.0; N];
-    for (o, p) in out.iter_mut().zip(parts) {
-        *o = p
-            .parse::<f32>()
-            .map_err(|_| format!("'{p}' in '{s}' is not a number"))?;
-        if !o.is_finite() {
-            return Err(format!("'{p}' in '{s}' is not finite"));
+        CameraOverride::Path {
+            keys: keys
+                .iter()
+                .map(|k| (Vec3::from(k.eye), Vec3::from(k.target)))
+                .collect(),
+            up,
+            yfov,
         }
     }
-    Ok(out)
 }
 
 /// Removes scale and shear (Gram–Schmidt keeping −Z and +Y), as the references do.

@@ -11,7 +11,6 @@ pub mod camera;
 mod cornell;
 mod gltf_load;
 
-use std::fmt;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
@@ -46,55 +45,8 @@ impl SceneError {
     }
 }
 
-/// Which BSDF the kernels evaluate.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
-pub enum MaterialMode {
-    /// glTF metallic-roughness: Lambert diffuse plus a GGX specular lobe (F0 = 0.04 for dielectrics).
-    #[default]
-    Pbr,
-    /// Everything two-sided Lambertian with the base colour as albedo (the reference renders' model).
-    Lambert,
-}
-
-/// How a pixel's samples are drawn. Either way a sample is a pure function of (seed, frame, pixel,
-/// sample index, dimension).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
-pub enum SamplerKind {
-    /// Owen-scrambled Sobol per pixel (low discrepancy: error falls faster than 1/√n while each
-    /// pixel's samples are a prefix of its sequence).
-    #[default]
-    OwenSobol,
-    /// Every sample from a hash of (seed, frame, x, y, sample index, dimension): the independent
-    /// samples of the paper's renderer, whose error falls as 1/√n whichever indices a pixel holds.
-    Independent,
-}
-
-impl SamplerKind {
-    /// The name `--sampler` takes and the wire carries.
-    pub fn label(&self) -> &'static str {
-        match self {
-            SamplerKind::OwenSobol => "owen-sobol",
-            SamplerKind::Independent => "independent",
-        }
-    }
-
-    pub fn parse(s: &str) -> Result<SamplerKind, String> {
-        match s {
-            "owen-sobol" => Ok(SamplerKind::OwenSobol),
-            "independent" => Ok(SamplerKind::Independent),
-            _ => Err(format!("unknown sampler '{s}' (owen-sobol or independent)")),
-        }
-    }
-}
-
-impl fmt::Display for MaterialMode {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            MaterialMode::Pbr => "pbr",
-            MaterialMode::Lambert => "lambert",
-        })
-    }
-}
+// The material model and the sample sequence are run settings, defined once beside the others.
+pub use gridlight_proto::settings::{Materials, Sampler};
 
 /// Film and integrator settings: part of the scene because a sample's value depends on them.
 #[derive(Clone, Debug, PartialEq)]
@@ -103,10 +55,10 @@ pub struct RenderSettings {
     pub height: u32,
     /// Maximum number of path segments (1 = emitters only, 2 = direct lighting).
     pub max_depth: u32,
-    pub materials: MaterialMode,
+    pub materials: Materials,
     /// Global seed of the per-pixel sample sequences.
     pub seed: u32,
-    pub sampler: SamplerKind,
+    pub sampler: Sampler,
 }
 
 impl Default for RenderSettings {
@@ -115,9 +67,9 @@ impl Default for RenderSettings {
             width: 320,
             height: 240,
             max_depth: 8,
-            materials: MaterialMode::Pbr,
+            materials: Materials::Pbr,
             seed: 0,
-            sampler: SamplerKind::OwenSobol,
+            sampler: Sampler::OwenSobol,
         }
     }
 }
@@ -172,6 +124,50 @@ impl SceneSpec {
             camera: CameraOverride::None,
             env: [0.0; 3],
             settings,
+        }
+    }
+
+    /// A run's settings as the renderer takes them: the scene loaded from `source` (the settings'
+    /// `scene` resolved where the caller keeps its files), seen through `camera` when it overrides the
+    /// settings' camera path (a look-at for benchmarks and tests).
+    pub fn from_settings(
+        s: &gridlight_proto::settings::SceneSettings,
+        source: SceneSource,
+        look_at: Option<LookAt>,
+    ) -> Self {
+        let gridlight_proto::settings::SceneSettings {
+            scene: _,
+            frames,
+            fps,
+            width,
+            height,
+            max_depth,
+            materials,
+            env,
+            camera_path,
+            up,
+            yfov,
+            seed,
+            sampler,
+        } = s;
+        let camera = match look_at {
+            Some(l) => CameraOverride::LookAt(l),
+            None => CameraOverride::path(camera_path, glam::Vec3::from(*up), *yfov),
+        };
+        SceneSpec {
+            source,
+            frames: frames.clone(),
+            fps: *fps,
+            camera,
+            env: *env,
+            settings: RenderSettings {
+                width: *width,
+                height: *height,
+                max_depth: *max_depth,
+                materials: *materials,
+                seed: *seed,
+                sampler: *sampler,
+            },
         }
     }
 }

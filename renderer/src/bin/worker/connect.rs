@@ -10,15 +10,14 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
-use glam::Vec3;
+use gridlight_frames::{RefusedJob, WorkerReport};
 use gridlight_proto::auth::Token;
 use gridlight_proto::bundle::sha256_hex;
+use gridlight_proto::settings::SceneSettings;
 use gridlight_proto::v1::{self, worker_client::WorkerClient};
 use gridlight_proto::{MAX_CHUNK, MAX_MESSAGE_BYTES, PROTOCOL_VERSION, payload};
-use gridlight_renderer::scene::camera::parse_floats;
 use gridlight_renderer::{
-    CameraOverride, Gpu, MaterialMode, PixelBatch, PixelRef, RenderSettings, Renderer,
-    RendererOptions, SamplerKind, Scene, SceneSource, SceneSpec,
+    Gpu, PixelBatch, PixelRef, Renderer, RendererOptions, Scene, SceneSource, SceneSpec,
 };
 use tonic::Code;
 use tonic::service::interceptor::InterceptedService;
@@ -44,6 +43,10 @@ pub struct ConnectArgs {
     /// Give up after the master has been unreachable this many seconds.
     #[arg(long, default_value_t = 600.0)]
     max_wait: f64,
+    /// Keep what this worker did (registrations, results, refused jobs) as JSON in this file,
+    /// rewritten as it changes (`gridlight_frames::WorkerReport`).
+    #[arg(long)]
+    report: Option<PathBuf>,
 }
 
 type Client = WorkerClient<InterceptedService<Channel, gridlight_proto::auth::Attach>>;
@@ -116,7 +119,16 @@ pub fn connect(args: ConnectArgs) -> Result<()> {
         .build()?;
     rt.block_on(async move {
         let mut built: Option<Built> = None;
-        let mut tally = Tally::default();
+        let mut tally = Tally {
+            report: WorkerReport {
+                name: name.clone(),
+                adapter: gpu.describe(),
+                ..WorkerReport::default()
+            },
+            path: args.report.clone(),
+            render_errors_in_a_row: 0,
+        };
+        tally.save();
         let mut backoff = Duration::from_millis(250);
         let mut unreachable_since: Option<Instant> = None;
         loop {
@@ -143,10 +155,16 @@ pub fn connect(args: ConnectArgs) -> Result<()> {
                     .max_encoding_message_size(MAX_MESSAGE_BYTES);
             match session(client, &gpu, &name, &cache, &mut built, &mut tally).await {
                 Ok(End::Stop) => {
+                    let r = &mut tally.report;
                     eprintln!(
                         "{name}: the master says the run is over; results sent: {} accepted, {} rejected by the fault model, {} refused; {} jobs refused by this worker",
-                        tally.accepted, tally.rejected, tally.refused, tally.jobs_refused
+                        r.results_accepted,
+                        r.results_rejected,
+                        r.results_refused,
+                        r.jobs_refused.len()
                     );
+                    r.finished = true;
+                    tally.save();
                     return Ok(());
                 }
                 Ok(End::Reregister) => {
@@ -154,6 +172,7 @@ pub fn connect(args: ConnectArgs) -> Result<()> {
                     backoff = Duration::from_millis(250);
                 }
                 Ok(End::Disconnected(why)) => {
+                    tally.save();
                     eprintln!("{name}: lost the master ({why}); reconnecting");
                     unreachable_since.get_or_insert_with(Instant::now);
                     tokio::time::sleep(backoff).await;
@@ -176,17 +195,24 @@ fn ended(s: tonic::Status) -> Result<End> {
     })
 }
 
-/// What became of the results this worker sent, over all its sessions (printed when it leaves).
+/// What became of the results this worker sent, over all its sessions (printed when it leaves, and
+/// kept in `--report`).
 #[derive(Debug, Default)]
 struct Tally {
-    accepted: u64,
-    /// Taken by the master, then rejected by the run's fault model.
-    rejected: u64,
-    /// Refused (late, lease lost, run over).
-    refused: u64,
-    /// Jobs this worker could not render and told the master so.
-    jobs_refused: u64,
+    report: WorkerReport,
+    path: Option<PathBuf>,
     render_errors_in_a_row: u32,
+}
+
+impl Tally {
+    /// Rewrites `--report`; a report that cannot be written is said once per change, never fatal.
+    fn save(&self) {
+        if let Some(p) = &self.path
+            && let Err(e) = self.report.write(p)
+        {
+            eprintln!("{}: cannot write the report: {e}", self.report.name);
+        }
+    }
 }
 
 /// A worker whose every job fails to render has a broken adapter, not bad jobs: it leaves.
@@ -250,7 +276,11 @@ async fn refuse(
     tally: &mut Tally,
 ) -> Result<()> {
     eprintln!("{name}: job {job_id} refused: {why}");
-    tally.jobs_refused += 1;
+    tally.report.jobs_refused.push(RefusedJob {
+        job: job_id,
+        reason: why.to_owned(),
+    });
+    tally.save();
     let req = v1::RefuseJobRequest {
         session,
         worker_id,
@@ -291,6 +321,10 @@ async fn session(
         .await
     {
         Ok(r) => r.into_inner(),
+        // The master speaks another protocol version: no retry can help.
+        Err(s) if s.code() == Code::Unimplemented => {
+            bail!("the master refused this worker: {}", s.message())
+        }
         Err(s) => return ended(s),
     };
     let info = reg
@@ -298,6 +332,8 @@ async fn session(
         .ok_or_else(|| anyhow!("the master sent no scene"))?;
     let (session, worker_id) = (reg.session, reg.worker_id);
     eprintln!("{name}: registered as worker {worker_id}");
+    tally.report.registrations.push(worker_id);
+    tally.save();
 
     let stop = Arc::new(AtomicBool::new(false));
     let rereg = Arc::new(AtomicBool::new(false));
@@ -437,15 +473,15 @@ async fn session(
             render_seconds: secs,
         };
         match client.submit_result(req).await {
-            Ok(r) if r.get_ref().accepted => tally.accepted += 1,
-            Ok(_) => tally.rejected += 1,
+            Ok(r) if r.get_ref().accepted => tally.report.results_accepted += 1,
+            Ok(_) => tally.report.results_rejected += 1,
             Err(s) => match s.code() {
                 // This job is gone (late, or the run ended); the next one may not be.
                 Code::DeadlineExceeded
                 | Code::NotFound
                 | Code::PermissionDenied
                 | Code::InvalidArgument => {
-                    tally.refused += 1;
+                    tally.report.results_refused += 1;
                     eprintln!(
                         "{name}: result of job {} refused: {}",
                         job.job_id,
@@ -547,48 +583,14 @@ async fn fetch_scene(
 }
 
 fn build_scene(info: &v1::SceneInfo, dir: &Path) -> Result<Scene> {
+    let settings = SceneSettings::from_wire(info)?;
     let source = if info.entry.starts_with("builtin:") {
         SceneSource::parse(&info.entry)?
     } else {
         gridlight_proto::bundle::check_name(&info.entry)?;
         SceneSource::File(dir.join(&info.entry))
     };
-    let up = Vec3::from(parse_floats::<3>(&info.up).map_err(anyhow::Error::msg)?);
-    let camera = if info.camera_path.is_empty() {
-        CameraOverride::None
-    } else {
-        CameraOverride::parse_path(&info.camera_path, up, info.yfov).map_err(anyhow::Error::msg)?
-    };
-    let env: [f32; 3] = info.env.as_slice().try_into().map_err(|_| {
-        anyhow!(
-            "the master sent an environment of {} values",
-            info.env.len()
-        )
-    })?;
-    let materials = match info.materials.as_str() {
-        "pbr" => MaterialMode::Pbr,
-        "lambert" => MaterialMode::Lambert,
-        m => bail!("unknown materials '{m}'"),
-    };
-    // An empty name is a master from before the field: its runs drew Owen-scrambled Sobol samples.
-    let sampler = match info.sampler.as_str() {
-        "" => SamplerKind::OwenSobol,
-        s => SamplerKind::parse(s).map_err(anyhow::Error::msg)?,
-    };
-    let spec = SceneSpec {
-        source,
-        frames: info.first_frame..info.first_frame + info.frame_count,
-        fps: info.fps,
-        camera,
-        env,
-        settings: RenderSettings {
-            width: info.width,
-            height: info.height,
-            max_depth: info.max_depth,
-            materials,
-            seed: info.seed,
-            sampler,
-        },
-    };
-    Ok(Scene::build(&spec)?)
+    Ok(Scene::build(&SceneSpec::from_settings(
+        &settings, source, None,
+    ))?)
 }

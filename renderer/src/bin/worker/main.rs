@@ -13,10 +13,9 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use glam::Vec3;
-use gridlight_renderer::scene::camera::{DEFAULT_YFOV_DEG, parse_floats};
+use gridlight_proto::settings::{Materials, SceneFlags, SceneSettings, parse_floats};
 use gridlight_renderer::{
-    CameraOverride, Gpu, LookAt, MaterialMode, PixelBatch, PixelRef, RenderSettings, Renderer,
-    RendererOptions, SamplerKind, Scene, SceneSource, SceneSpec,
+    Gpu, LookAt, PixelBatch, PixelRef, Renderer, RendererOptions, Scene, SceneSource, SceneSpec,
 };
 
 #[derive(Parser)]
@@ -50,52 +49,22 @@ enum Command {
     },
 }
 
-/// Scene and camera options shared by the commands.
+/// Scene and camera options: the run settings' own flags (the master's names and defaults) and a
+/// look-at for pictures outside any run.
 #[derive(Args, Clone)]
 struct SceneArgs {
-    /// A .gltf/.glb file or builtin:cornell.
-    #[arg(long, default_value = "builtin:cornell")]
-    scene: String,
-    #[arg(long, default_value_t = 24.0)]
-    fps: f32,
-    /// Maximum path segments (1 = emitters only, 2 = direct light).
-    #[arg(long, default_value_t = 8)]
-    max_depth: u32,
-    #[arg(long, value_enum, default_value_t = MaterialMode::Pbr)]
-    materials: MaterialMode,
-    /// Uniform environment radiance R,G,B.
-    #[arg(long, value_parser = parse_rgb)]
-    env: Option<[f32; 3]>,
-    /// Camera eye and target: ox,oy,oz,tx,ty,tz (write --lookat=-1,… for a negative first value).
+    #[command(flatten)]
+    settings: SceneFlags,
+    /// Camera eye and target: ox,oy,oz,tx,ty,tz (write --lookat=-1,… for a negative first value),
+    /// with --up and --yfov; not with --camera-path.
     #[arg(long, allow_hyphen_values = true)]
     lookat: Option<String>,
-    /// Up vector for --lookat / --camera-path.
-    #[arg(long, allow_hyphen_values = true, default_value = "0,1,0")]
-    up: String,
-    /// Vertical field of view in degrees for --lookat / --camera-path.
-    #[arg(long, default_value_t = DEFAULT_YFOV_DEG)]
-    yfov: f32,
-    /// Camera path "ox,oy,oz,tx,ty,tz;ox,…" interpolated over the frames.
-    #[arg(long, allow_hyphen_values = true)]
-    camera_path: Option<String>,
-    #[arg(long, default_value_t = 0)]
-    seed: u32,
-    /// owen-sobol (low discrepancy) or independent (the paper's independent samples).
-    #[arg(long, value_enum, default_value_t = SamplerKind::OwenSobol)]
-    sampler: SamplerKind,
 }
 
 #[derive(Args)]
 struct RenderArgs {
     #[command(flatten)]
     scene: SceneArgs,
-    /// N (frames 0..N) or A..B (half-open).
-    #[arg(long, value_parser = parse_frames)]
-    frames: std::ops::Range<u32>,
-    #[arg(long)]
-    width: u32,
-    #[arg(long)]
-    height: u32,
     #[arg(long)]
     spp: u32,
     #[arg(long)]
@@ -126,71 +95,31 @@ struct BenchArgs {
     wave: Option<u32>,
 }
 
-fn parse_rgb(s: &str) -> Result<[f32; 3], String> {
-    let v = parse_floats::<3>(s)?;
-    if v.iter().any(|c| *c < 0.0) {
-        return Err(format!("'{s}': radiance must be non-negative"));
-    }
-    Ok(v)
-}
-
-fn parse_frames(s: &str) -> Result<std::ops::Range<u32>, String> {
-    let bad = || format!("'{s}' is not N or A..B");
-    let r = match s.split_once("..") {
-        Some((a, b)) => {
-            a.trim().parse().map_err(|_| bad())?..b.trim().parse().map_err(|_| bad())?
-        }
-        None => 0..s.trim().parse().map_err(|_| bad())?,
-    };
-    if r.is_empty() {
-        return Err(format!("frame range '{s}' is empty"));
-    }
-    Ok(r)
-}
-
-fn camera_override(a: &SceneArgs) -> Result<CameraOverride> {
-    let up = Vec3::from(parse_floats::<3>(&a.up).map_err(anyhow::Error::msg)?);
-    match (&a.lookat, &a.camera_path) {
-        (Some(_), Some(_)) => bail!("give --lookat or --camera-path, not both"),
-        (Some(l), None) => {
-            let v = parse_floats::<6>(l)
-                .map_err(anyhow::Error::msg)
-                .context("--lookat")?;
-            Ok(CameraOverride::LookAt(LookAt {
-                eye: Vec3::new(v[0], v[1], v[2]),
-                target: Vec3::new(v[3], v[4], v[5]),
-                up,
-                yfov: a.yfov,
-            }))
-        }
-        (None, Some(p)) => CameraOverride::parse_path(p, up, a.yfov)
-            .map_err(anyhow::Error::msg)
-            .context("--camera-path"),
-        (None, None) => Ok(CameraOverride::None),
+impl SceneArgs {
+    /// The settings given, their defaults for the rest, and the look-at that replaces the camera.
+    fn resolve(&self) -> Result<(SceneSettings, Option<LookAt>)> {
+        let settings = self.settings.resolve(&SceneSettings::default())?;
+        let look_at = match &self.lookat {
+            None => None,
+            Some(_) if !settings.camera_path.is_empty() => {
+                bail!("give --lookat or --camera-path, not both")
+            }
+            Some(l) => {
+                let v = parse_floats::<6>(l).context("--lookat")?;
+                Some(LookAt {
+                    eye: Vec3::new(v[0], v[1], v[2]),
+                    target: Vec3::new(v[3], v[4], v[5]),
+                    up: Vec3::from(settings.up),
+                    yfov: settings.yfov,
+                })
+            }
+        };
+        Ok((settings, look_at))
     }
 }
 
-fn build_scene(
-    a: &SceneArgs,
-    frames: std::ops::Range<u32>,
-    width: u32,
-    height: u32,
-) -> Result<Scene> {
-    let spec = SceneSpec {
-        source: SceneSource::parse(&a.scene)?,
-        frames,
-        fps: a.fps,
-        camera: camera_override(a)?,
-        env: a.env.unwrap_or([0.0; 3]),
-        settings: RenderSettings {
-            width,
-            height,
-            max_depth: a.max_depth,
-            materials: a.materials,
-            seed: a.seed,
-            sampler: a.sampler,
-        },
-    };
+fn build_scene(settings: &SceneSettings, look_at: Option<LookAt>) -> Result<Scene> {
+    let spec = SceneSpec::from_settings(settings, SceneSource::parse(&settings.scene)?, look_at);
     let t = Instant::now();
     let scene = Scene::build(&spec)?;
     for w in &scene.warnings {
@@ -208,7 +137,8 @@ fn render(args: RenderArgs) -> Result<()> {
     if args.spp == 0 {
         bail!("--spp must be at least 1");
     }
-    let scene = build_scene(&args.scene, args.frames.clone(), args.width, args.height)?;
+    let (settings, look_at) = args.scene.resolve()?;
+    let scene = build_scene(&settings, look_at)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let gpu = Gpu::new()?;
@@ -221,8 +151,8 @@ fn render(args: RenderArgs) -> Result<()> {
         RendererOptions::for_adapter(&gpu.info),
     )?;
     tracing::info!(seconds = t_build.elapsed().as_secs_f64(), "renderer ready");
-    let (w, h) = (args.width, args.height);
-    let frames: Vec<u32> = args.frames.clone().collect();
+    let (w, h) = (settings.width, settings.height);
+    let frames: Vec<u32> = settings.frames.clone().collect();
     let bar =
         indicatif::ProgressBar::new(frames.len() as u64 * w as u64 * h as u64 * args.spp as u64);
     bar.set_style(
@@ -352,42 +282,41 @@ fn find_sponza(explicit: Option<PathBuf>) -> Option<PathBuf> {
 
 fn bench(args: BenchArgs) -> Result<()> {
     let gpu = Gpu::new()?;
-    let mut cases: Vec<(String, SceneArgs)> = Vec::new();
-    let base = SceneArgs {
-        scene: "builtin:cornell".into(),
-        fps: 24.0,
+    let mut cases: Vec<(String, SceneSettings, Option<LookAt>)> = Vec::new();
+    // Frames 0..48, as the main job: the coherent tile renders frame 0, the MQS-shaped job samples
+    // the whole volume.
+    let base = SceneSettings {
+        frames: 0..MQS_FRAMES,
+        width: args.width,
+        height: args.height,
         max_depth: args.max_depth,
-        materials: MaterialMode::Lambert,
-        env: None,
-        lookat: None,
-        up: "0,1,0".into(),
-        yfov: DEFAULT_YFOV_DEG,
-        camera_path: None,
-        seed: 0,
-        sampler: SamplerKind::OwenSobol,
+        materials: Materials::Lambert,
+        ..SceneSettings::default()
     };
     if args.only.as_deref().is_none_or(|o| o == "cornell") {
-        cases.push(("builtin:cornell".into(), base.clone()));
+        cases.push(("builtin:cornell".into(), base.clone(), None));
     }
     if args.only.as_deref().is_none_or(|o| o == "sponza") {
         match find_sponza(args.sponza.clone()) {
             Some(p) => cases.push((
                 "sponza".into(),
-                SceneArgs {
+                SceneSettings {
                     scene: p.display().to_string(),
-                    env: Some([1.0; 3]),
-                    lookat: Some("-10,2,0.5,0,3,0".into()),
-                    yfov: 60.0,
+                    env: [1.0; 3],
                     ..base.clone()
                 },
+                Some(LookAt {
+                    eye: Vec3::new(-10.0, 2.0, 0.5),
+                    target: Vec3::new(0.0, 3.0, 0.0),
+                    up: Vec3::Y,
+                    yfov: 60.0,
+                }),
             )),
             None => eprintln!("Sponza stand-in not found (pass --sponza PATH): skipped"),
         }
     }
-    for (name, sa) in cases {
-        // Frames 0..48, as the main job: the coherent tile renders frame 0, the MQS-shaped job samples
-        // the whole volume.
-        let scene = build_scene(&sa, 0..MQS_FRAMES, args.width, args.height)?;
+    for (name, settings, look_at) in cases {
+        let scene = build_scene(&settings, look_at)?;
         let mut options = RendererOptions::for_adapter(&gpu.info);
         options.profile = true;
         if let Some(w) = args.wave {

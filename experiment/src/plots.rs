@@ -11,7 +11,7 @@ use super::reference::Reference;
 use super::{ExperimentError, Plan, RunResult};
 
 /// DejaVu Sans (Bitstream Vera licence, `assets/fonts/DejaVu-LICENSE.txt`).
-static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
+static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
 const SANS: &str = "sans-serif";
 
 fn register_font() {
@@ -364,7 +364,7 @@ pub fn write_all(
     stress: &[RunResult],
 ) -> Result<(), ExperimentError> {
     let dir = &plan.args.out;
-    let first = plan.base.frames.start;
+    let first = plan.base.settings.frames.start;
     let clock = match plan.args.clock {
         super::ClockKind::Virtual => "virtual seconds (simulated grid)",
         super::ClockKind::Wall => "seconds (wall clock)",

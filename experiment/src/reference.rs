@@ -5,7 +5,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use super::ExperimentError;
-use crate::control::spec::{RunSpec, ScenePackage};
+use gridlight_master::control::spec::{RunSpec, ScenePackage};
+use gridlight_proto::settings::{Sampler, SceneSettings, camera_path_text};
 
 pub use gridlight_frames::{FrameStats, RenderStats};
 
@@ -29,45 +30,27 @@ pub fn reference_seed(run_seed: u32) -> u32 {
 
 /// Cache key: everything that changes the picture, the renderer's build (`build-id`) included.
 fn key(spec: &RunSpec, pkg: &ScenePackage, spp: u32, seed: u32, renderer: &str) -> String {
+    let s = &spec.settings;
     let k = serde_json::json!({
         "renderer": renderer,
-        "bundle": pkg.sha256, "entry": pkg.entry, "frames": [spec.frames.start, spec.frames.end],
-        "width": spec.width, "height": spec.height, "max_depth": spec.max_depth,
-        "materials": spec.materials, "env": spec.env, "camera_path": spec.camera_path,
-        "up": spec.up, "yfov": spec.yfov, "fps": spec.fps, "spp": spp, "seed": seed,
+        "bundle": pkg.sha256, "entry": pkg.entry, "frames": [s.frames.start, s.frames.end],
+        "width": s.width, "height": s.height, "max_depth": s.max_depth,
+        "materials": s.materials.label(), "env": s.env,
+        "camera_path": camera_path_text(&s.camera_path),
+        "up": s.up.map(|c| c.to_string()).join(","), "yfov": s.yfov, "fps": s.fps, "spp": spp,
+        "seed": seed,
     });
     gridlight_proto::bundle::sha256_hex(k.to_string().as_bytes())[..24].to_string()
 }
 
-/// The worker's `render` flags for this spec's scene and camera.
-pub fn scene_flags(spec: &RunSpec) -> Vec<String> {
-    let mut a = vec![
-        "--scene".into(),
-        spec.scene.clone(),
-        "--fps".into(),
-        spec.fps.to_string(),
-        "--max-depth".into(),
-        spec.max_depth.to_string(),
-        "--materials".into(),
-        spec.materials.clone(),
-        format!("--up={}", spec.up),
-        "--yfov".into(),
-        spec.yfov.to_string(),
-        "--frames".into(),
-        format!("{}..{}", spec.frames.start, spec.frames.end),
-        "--width".into(),
-        spec.width.to_string(),
-        "--height".into(),
-        spec.height.to_string(),
-    ];
-    if spec.env != [0.0; 3] {
-        a.push("--env".into());
-        a.push(spec.env.map(|c| c.to_string()).join(","));
+/// The worker's `render` flags for the reference of `spec`: the run's settings with the reference's
+/// own seed and the Owen-Sobol sampler (a reference is converged, whichever sampler the runs use).
+pub fn reference_settings(spec: &RunSpec, seed: u32) -> SceneSettings {
+    SceneSettings {
+        seed,
+        sampler: Sampler::OwenSobol,
+        ..spec.settings.clone()
     }
-    if !spec.camera_path.is_empty() {
-        a.push(format!("--camera-path={}", spec.camera_path));
-    }
-    a
 }
 
 /// The worker's `build-id`: its version and shader hash.
@@ -96,7 +79,7 @@ pub fn ensure(
     spp: u32,
     cache: &Path,
 ) -> Result<Reference, ExperimentError> {
-    let seed = reference_seed(spec.seed);
+    let seed = reference_seed(spec.settings.seed);
     let renderer = renderer_build(worker)?;
     let dir = cache.join(key(spec, pkg, spp, seed, &renderer));
     let stats_path = dir.join("stats.json");
@@ -112,15 +95,15 @@ pub fn ensure(
         let _ = std::fs::remove_dir_all(&tmp);
         eprintln!(
             "rendering the reference: {} frames of {}x{} at {spp} spp (cached in {})",
-            spec.frames.len(),
-            spec.width,
-            spec.height,
+            spec.settings.frames.len(),
+            spec.settings.width,
+            spec.settings.height,
             dir.display()
         );
         let status = Command::new(worker)
             .arg("render")
-            .args(scene_flags(spec))
-            .args(["--spp", &spp.to_string(), "--seed", &seed.to_string()])
+            .args(reference_settings(spec, seed).flags())
+            .args(["--spp", &spp.to_string()])
             .arg("--out")
             .arg(&tmp)
             .arg("--stats")
@@ -138,19 +121,20 @@ pub fn ensure(
     let stats =
         RenderStats::read(&stats_path).map_err(|e| ExperimentError::Invalid(e.to_string()))?;
     let frames = spec
+        .settings
         .frames
         .clone()
         .map(|f| {
             let p = gridlight_frames::frame_path(&dir, f, "exr");
             let img = read_rgb(&p)?;
-            if img.0 != spec.width || img.1 != spec.height {
+            if img.0 != spec.settings.width || img.1 != spec.settings.height {
                 return Err(ExperimentError::Invalid(format!(
                     "{}: {}x{}, the run is {}x{}",
                     p.display(),
                     img.0,
                     img.1,
-                    spec.width,
-                    spec.height
+                    spec.settings.width,
+                    spec.settings.height
                 )));
             }
             Ok(img.2)
@@ -179,7 +163,7 @@ pub fn read_rgb(path: &Path) -> Result<(u32, u32, Vec<[f32; 3]>), ExperimentErro
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::spec::RunArgs;
+    use gridlight_master::control::spec::RunArgs;
 
     /// A renderer change (another build id) is another reference; the same build finds the cached one.
     #[test]

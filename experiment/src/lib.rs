@@ -1,9 +1,11 @@
-//! `gridlight-master experiment`: the paper's comparisons as one command.
+//! gridlight's experiments (`gridlight-master experiment`): the paper's comparisons as one command, above
+//! the master (which they drive as a library) and the worker (which they start through its declared
+//! contract: flags from `gridlight_proto::settings`, `--stats` as `gridlight_frames::RenderStats`).
 //!
 //! A reference animation is rendered once by the worker binary at `--reference-spp` and timed
 //! ([`reference`]); then every method × fault combination runs through the real scheduler, store and
 //! renderer — on real local workers (`--clock wall`) or on a simulated grid in virtual time
-//! (`--clock virtual`, [`crate::control::virtual_grid`]) — and is measured against it ([`metrics`]):
+//! (`--clock virtual`, [`gridlight_master::control::virtual_grid`]) — and is measured against it ([`metrics`]):
 //! per-frame RMSE, spp spread, and RMSE against time from store snapshots during the run. [`report`]
 //! writes the tables and `report.md`, [`plots`] the charts. `--stress` adds the stability table.
 //!
@@ -23,14 +25,15 @@ use std::time::{Duration, Instant};
 use gridlight_proto::auth::Token;
 use serde::Serialize;
 
-use crate::control::coord::Timing;
-use crate::control::local::LocalWorkers;
-use crate::control::serve::{ServeConfig, Server};
-use crate::control::spec::{RunArgs, RunSpec};
-use crate::control::virtual_grid::{Probe, VirtualGridConfig};
-use crate::fault::FaultModel;
-use crate::output::Summary;
-use crate::sched::{JobSizing, Method};
+use gridlight_master::control::coord::Timing;
+use gridlight_master::control::local::LocalWorkers;
+use gridlight_master::control::serve::{ServeConfig, Server};
+use gridlight_master::control::spec::{RunArgs, RunSpec};
+use gridlight_master::control::virtual_grid::{Probe, VirtualGridConfig};
+use gridlight_master::fault::FaultModel;
+use gridlight_master::output::Summary;
+use gridlight_master::sched::{JobSizing, Method};
+use gridlight_proto::settings::{Sampler, SceneFlags, SceneSettings};
 use reference::Reference;
 
 #[derive(Debug, thiserror::Error)]
@@ -42,9 +45,9 @@ pub enum ExperimentError {
     #[error("worker: {0}")]
     Worker(String),
     #[error(transparent)]
-    Spec(#[from] crate::control::spec::SpecError),
+    Spec(#[from] gridlight_master::control::spec::SpecError),
     #[error(transparent)]
-    Serve(#[from] crate::control::serve::ServeError),
+    Serve(#[from] gridlight_master::control::serve::ServeError),
     #[error("plot: {0}")]
     Plot(String),
 }
@@ -220,7 +223,7 @@ pub struct RunResult {
 }
 
 fn default_sampler() -> String {
-    crate::control::spec::DEFAULT_SAMPLER.into()
+    Sampler::default().label().into()
 }
 
 fn parse_list<T>(
@@ -262,7 +265,9 @@ pub fn parse_deadline(s: &str) -> Result<Deadline, ExperimentError> {
         }
         return Ok(Deadline::OfReference(v / 100.0));
     }
-    Ok(Deadline::Seconds(crate::control::spec::parse_duration(s)?))
+    Ok(Deadline::Seconds(
+        gridlight_master::control::spec::parse_duration(s)?,
+    ))
 }
 
 impl Plan {
@@ -334,17 +339,20 @@ impl Plan {
         }
         parse_deadline(&args.deadline)?;
         let base = RunArgs {
-            scene: Some(args.scene.clone()),
-            frames: Some(args.frames.clone()),
-            width: Some(args.width),
-            height: Some(args.height),
-            materials: args.materials.clone(),
-            env: args.env.clone(),
-            camera_path: args.camera_path.clone(),
-            up: args.up.clone(),
-            yfov: args.yfov,
-            max_depth: args.max_depth,
-            seed: Some(args.seed),
+            scene: SceneFlags {
+                scene: Some(args.scene.clone()),
+                frames: Some(args.frames.clone()),
+                width: Some(args.width),
+                height: Some(args.height),
+                materials: args.materials.clone(),
+                env: args.env.clone(),
+                camera_path: args.camera_path.clone(),
+                up: args.up.clone(),
+                yfov: args.yfov,
+                max_depth: args.max_depth,
+                seed: Some(args.seed),
+                ..SceneFlags::default()
+            },
             reconstruction: Some(args.reconstruction.clone()),
             ..RunArgs::default()
         }
@@ -385,7 +393,7 @@ impl Plan {
 
     /// The stability scenarios of `--stress`.
     pub fn stress_scenarios(&self) -> Vec<Scenario> {
-        let frames = self.base.frames.len();
+        let frames = self.base.settings.frames.len();
         vec![
             Scenario {
                 name: "rf75".into(),
@@ -574,7 +582,9 @@ async fn run_one(
     let mut deadline = plan.deadline_s(reference);
     if sc.half_pass {
         // Half of one pass of the whole grid: W·H·F samples at the grid's total rate.
-        let pass = plan.base.width as f64 * plan.base.height as f64 * plan.base.frames.len() as f64;
+        let pass = plan.base.settings.width as f64
+            * plan.base.settings.height as f64
+            * plan.base.settings.frames.len() as f64;
         let rate = reference.stats.samples_per_second() * plan.speeds.iter().sum::<f64>();
         deadline = 0.5 * pass / rate;
     }
@@ -582,7 +592,11 @@ async fn run_one(
         method,
         faults,
         deadline,
-        sampler: sampler.into(),
+        settings: SceneSettings {
+            sampler: Sampler::parse(sampler)
+                .map_err(|e| ExperimentError::Invalid(e.to_string()))?,
+            ..plan.base.settings.clone()
+        },
         ..plan.base.clone()
     };
     // (t, RMSE, mean spp the store held then).
@@ -606,7 +620,7 @@ async fn run_one(
         }
         let mut frame_cost = Vec::new();
         if let Some((f, c)) = sc.costly_frame {
-            frame_cost = vec![1.0; plan.base.frames.len()];
+            frame_cost = vec![1.0; plan.base.settings.frames.len()];
             frame_cost[f] = c;
         }
         VirtualGridConfig {
@@ -623,8 +637,8 @@ async fn run_one(
     // Many jobs per pass, as on the paper's large volumes: a fault then hits a small part of the
     // animation, not a whole pass of every pixel. ETPF also needs jobs well inside a frame's slice, or
     // a slice ends with workers idle or over it.
-    let frames = plan.base.frames.len() as f64;
-    let pass_seconds = plan.base.width as f64 * plan.base.height as f64 * frames
+    let frames = plan.base.settings.frames.len() as f64;
+    let pass_seconds = plan.base.settings.width as f64 * plan.base.settings.height as f64 * frames
         / reference.stats.samples_per_second();
     // A fault model's rate is per result: at least ~240 results (where the volume allows) keep the
     // realised fraction near its nominal one. The ingestion balance (results/s the master absorbs)
@@ -781,7 +795,7 @@ async fn run_one(
         let _ = h.join();
     }
     children.wait(&label).await;
-    let outputs = metrics::read_outputs(&dir, plan.base.frames.clone())?;
+    let outputs = metrics::read_outputs(&dir, plan.base.settings.frames.clone())?;
     let frame_rmse: Vec<f64> = outputs
         .rgb
         .iter()
@@ -814,7 +828,7 @@ async fn run_one(
         curve,
         curve_spp,
         spp_hist: metrics::spp_histograms(&outputs.spp),
-        samples_conserved: spp_sum == summary.samples_accepted,
+        samples_conserved: spp_sum == summary.accounting.samples_accepted,
         within_passes: max_pixel <= cap,
         summary,
         wall_seconds: wall.elapsed().as_secs_f64(),
@@ -825,8 +839,8 @@ async fn run_one(
         r.min_spp,
         r.mean_spp,
         r.max_spp,
-        r.summary.samples_rejected,
-        r.summary.samples_lost,
+        r.summary.accounting.samples_rejected,
+        r.summary.accounting.samples_lost,
         r.wall_seconds
     );
     Ok(r)

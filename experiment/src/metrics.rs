@@ -6,8 +6,8 @@ pub use gridlight_frames::rmse;
 use gridlight_frames::squared_error;
 
 use super::ExperimentError;
-use crate::recon::{Reconstruction, each_frame};
-use crate::store::IngestHandle;
+use gridlight_master::recon::{Reconstruction, each_frame};
+use gridlight_master::store::IngestHandle;
 
 /// RMSE of the whole animation as the store holds it now, reconstructed as the outputs would be, and
 /// the mean spp it holds; `None` while no pixel has a sample.

@@ -10,6 +10,8 @@ use std::process::Command;
 use plotters::style::RGBColor;
 use serde::{Deserialize, Serialize};
 
+use gridlight_proto::settings::{Materials, SceneSettings, parse_rgb};
+
 use super::ExperimentError;
 use super::metrics::rmse;
 use super::plots::{Series, speed_accuracy_chart};
@@ -81,29 +83,31 @@ fn gridlight_point(
     reference: &[[f32; 3]],
 ) -> Result<(Point, String), ExperimentError> {
     let out = scratch.join(format!("gridlight-{}-{spp}", c.name));
+    // The run settings' own flags (one definition with the worker's), and the case's look-at.
+    let settings = SceneSettings {
+        scene: shared.join(c.scene).display().to_string(),
+        frames: 0..1,
+        width: c.width,
+        height: c.height,
+        max_depth: c.max_depth,
+        materials: Materials::Lambert,
+        env: match c.env {
+            Some(e) => parse_rgb(e).map_err(|e| ExperimentError::Invalid(e.to_string()))?,
+            None => [0.0; 3],
+        },
+        yfov: c.yfov,
+        seed: 7,
+        ..SceneSettings::default()
+    };
     let mut cmd = Command::new(worker);
     cmd.arg("render")
-        .arg("--scene")
-        .arg(shared.join(c.scene))
-        .args(["--materials", "lambert", "--seed", "7"])
+        .args(settings.flags())
         .arg(format!("--lookat={}", c.lookat))
-        .args(["--yfov", &c.yfov.to_string()])
-        .args(["--max-depth", &c.max_depth.to_string()])
-        .args(["--frames", "0..1"])
-        .args([
-            "--width",
-            &c.width.to_string(),
-            "--height",
-            &c.height.to_string(),
-        ])
         .args(["--spp", &spp.to_string()])
         .arg("--out")
         .arg(&out)
         .arg("--stats")
         .arg(out.join("stats.json"));
-    if let Some(e) = c.env {
-        cmd.args(["--env", e]);
-    }
     let o = cmd
         .output()
         .map_err(|e| ExperimentError::Worker(format!("{}: {e}", worker.display())))?;

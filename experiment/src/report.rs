@@ -1,6 +1,7 @@
 //! Tables (`table2.json/.md/.csv`, `stress.json/.md`), every run's measurements (`results.json`), and
 //! `report.md` with the paper's findings checked against this run's numbers.
 
+use gridlight_proto::settings::camera_path_text;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -49,7 +50,9 @@ fn binomial_flag(
     let (mean, var) = if expected > 0.0 || variance > 0.0 {
         (expected, variance)
     } else {
-        let p = crate::fault::FaultModel::parse(faults).ok()?.mean_rate();
+        let p = gridlight_master::fault::FaultModel::parse(faults)
+            .ok()?
+            .mean_rate();
         (p * returned as f64, p * (1.0 - p) * returned as f64)
     };
     let n = returned.max(1) as f64;
@@ -133,7 +136,7 @@ pub fn table2(runs: &[RunResult]) -> Vec<Table2Row> {
     runs.iter()
         .map(|r| {
             let s = &r.summary;
-            let returned = s.jobs_accepted + s.jobs_rejected;
+            let returned = s.accounting.jobs_accepted + s.accounting.jobs_rejected;
             Table2Row {
                 method: r.method.clone(),
                 faults: r.faults.clone(),
@@ -144,13 +147,16 @@ pub fn table2(runs: &[RunResult]) -> Vec<Table2Row> {
                 mean_spp: r.mean_spp,
                 max_spp: r.max_spp,
                 loss_factor: loss_factor(runs, r),
-                jobs: returned + s.jobs_lost,
-                rejected_fraction: s.jobs_rejected as f64 / returned.max(1) as f64,
+                jobs: returned + s.accounting.jobs_lost,
+                rejected_fraction: s.accounting.jobs_rejected as f64 / returned.max(1) as f64,
                 flagged: binomial_flag(
                     &r.faults,
-                    s.jobs_rejected,
+                    s.accounting.jobs_rejected,
                     returned,
-                    (s.rejections_expected, s.rejections_variance),
+                    (
+                        s.accounting.rejections_expected,
+                        s.accounting.rejections_variance,
+                    ),
                 ),
             }
         })
@@ -182,9 +188,9 @@ fn stress_rows(plan: &Plan, runs: &[RunResult]) -> Vec<StressRow> {
                 reconstructed_pixels: r.summary.reconstructed_pixels,
                 overshoot_s: r.summary.overshoot_s,
                 finish_s: r.summary.finish_s,
-                samples_accepted: r.summary.samples_accepted,
-                samples_rejected: r.summary.samples_rejected,
-                samples_lost: r.summary.samples_lost,
+                samples_accepted: r.summary.accounting.samples_accepted,
+                samples_rejected: r.summary.accounting.samples_rejected,
+                samples_lost: r.summary.accounting.samples_lost,
                 samples_conserved: r.samples_conserved,
                 within_passes: r.within_passes,
             }
@@ -536,7 +542,7 @@ pub fn write_all(
         write(&dir.join("stress.md"), &(md + "\n" + &md_stress(&srows)))?;
     }
 
-    let b = &plan.base;
+    let b = &plan.base.settings;
     let cost = reference.stats.frame_cost();
     let (cmin, cmax) = cost
         .iter()
@@ -555,12 +561,12 @@ pub fn write_all(
         b.width,
         b.height,
         b.max_depth,
-        b.materials,
+        b.materials.label(),
         b.env,
         if b.camera_path.is_empty() {
             String::new()
         } else {
-            format!(", camera path `{}`", b.camera_path)
+            format!(", camera path `{}`", camera_path_text(&b.camera_path))
         }
     );
     let _ = writeln!(
@@ -619,11 +625,11 @@ pub fn write_all(
     let _ = writeln!(
         r,
         "- reconstruction of pixels without samples: {} ({})",
-        b.reconstruction.label(),
-        match b.reconstruction {
-            crate::recon::Reconstruction::Nearest =>
+        plan.base.reconstruction.label(),
+        match plan.base.reconstruction {
+            gridlight_master::recon::Reconstruction::Nearest =>
                 "the paper's: the nearest sampled pixel of the same frame",
-            crate::recon::Reconstruction::SpatioTemporal =>
+            gridlight_master::recon::Reconstruction::SpatioTemporal =>
                 "the same pixel in the previous or next frame where sampled there, else the nearest in the frame",
         }
     );
@@ -739,9 +745,9 @@ pub fn write_all(
             } else {
                 "**sample accounting broken**"
             },
-            x.summary.samples_accepted,
-            x.summary.samples_rejected,
-            x.summary.samples_lost,
+            x.summary.accounting.samples_accepted,
+            x.summary.accounting.samples_rejected,
+            x.summary.accounting.samples_lost,
             x.summary.passes,
             x.summary.overshoot_s,
             x.wall_seconds
