@@ -472,12 +472,8 @@ impl SceneSettings {
                 }
             },
         };
-        // Built-in names are the renderer's to check; a bundle entry is checked where it is opened.
-        SceneSettings {
-            scene: "builtin:cornell".into(),
-            ..s.clone()
-        }
-        .check()?;
+        // An entry is a built-in name (checked here) or a bundle path (checked where it is opened).
+        s.check()?;
         Ok(s)
     }
 }
@@ -703,9 +699,18 @@ mod tests {
                 .0
                 .contains("up vector")
         );
-        let mut bad = wire;
+        let mut bad = wire.clone();
         bad.width = 0;
         assert!(SceneSettings::from_wire(&bad).is_err());
+        // A built-in this worker does not know is refused by name.
+        let mut bad = wire;
+        bad.entry = "builtin:teapot".into();
+        assert!(
+            SceneSettings::from_wire(&bad)
+                .unwrap_err()
+                .0
+                .contains("unknown built-in scene 'builtin:teapot'")
+        );
     }
 
     #[test]
