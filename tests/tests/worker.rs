@@ -260,3 +260,115 @@ async fn a_worker_refuses_bad_jobs_and_goes_on_with_the_next() {
     assert!(summary.accounting.samples_accepted > 0);
     check_counts(out.path());
 }
+
+/// A master of another protocol version: it answers every registration as a version mismatch
+/// (`code`), and counts them.
+struct OtherVersion {
+    code: tonic::Code,
+    registrations: Arc<Mutex<u32>>,
+}
+
+#[tonic::async_trait]
+impl Worker for OtherVersion {
+    async fn register(
+        &self,
+        _: Request<v1::RegisterRequest>,
+    ) -> Result<Response<v1::RegisterReply>, Status> {
+        *self.registrations.lock().unwrap() += 1;
+        Err(Status::new(
+            self.code,
+            "worker speaks protocol 2, this master 3: update the worker",
+        ))
+    }
+    async fn fetch_scene(
+        &self,
+        _: Request<v1::FetchSceneRequest>,
+    ) -> Result<Response<v1::SceneChunk>, Status> {
+        Err(Status::unimplemented("not this master"))
+    }
+    async fn get_job(
+        &self,
+        _: Request<v1::GetJobRequest>,
+    ) -> Result<Response<v1::GetJobReply>, Status> {
+        Err(Status::unimplemented("not this master"))
+    }
+    async fn submit_result(
+        &self,
+        _: Request<v1::SubmitResultRequest>,
+    ) -> Result<Response<v1::SubmitResultReply>, Status> {
+        Err(Status::unimplemented("not this master"))
+    }
+    async fn heartbeat(
+        &self,
+        _: Request<v1::HeartbeatRequest>,
+    ) -> Result<Response<v1::HeartbeatReply>, Status> {
+        Err(Status::unimplemented("not this master"))
+    }
+    async fn leave(
+        &self,
+        _: Request<v1::LeaveRequest>,
+    ) -> Result<Response<v1::LeaveReply>, Status> {
+        Err(Status::unimplemented("not this master"))
+    }
+    async fn refuse_job(
+        &self,
+        _: Request<v1::RefuseJobRequest>,
+    ) -> Result<Response<v1::RefuseJobReply>, Status> {
+        Err(Status::unimplemented("not this master"))
+    }
+}
+
+/// A worker refused for its protocol version exits at once with the master's words — whether the
+/// master says it as this one does (UNIMPLEMENTED) or as masters before protocol 2 did
+/// (FAILED_PRECONDITION, on which a worker used to re-register in a tight loop) — after one
+/// registration, never registered.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_worker_of_another_protocol_version_exits_with_the_reason() {
+    for code in [tonic::Code::Unimplemented, tonic::Code::FailedPrecondition] {
+        let out = tempfile::tempdir().unwrap();
+        let registrations = Arc::new(Mutex::new(0));
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let url = format!("http://{}", listener.local_addr().unwrap());
+        let master = OtherVersion {
+            code,
+            registrations: registrations.clone(),
+        };
+        let server = tokio::spawn(
+            tonic::transport::Server::builder()
+                .add_service(WorkerServer::new(master))
+                .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)),
+        );
+        let token_file = out.path().join("token");
+        std::fs::write(&token_file, TOKEN).unwrap();
+        let worker = tokio::process::Command::new(bin("gridlight-worker"))
+            .args(["connect", "--master", &url, "--token-file"])
+            .arg(&token_file)
+            .arg("--cache")
+            .arg(out.path().join("cache"))
+            .arg("--report")
+            .arg(out.path().join("report.json"))
+            .stderr(std::process::Stdio::piped())
+            .kill_on_drop(true)
+            .output();
+        let worker = tokio::time::timeout(Duration::from_secs(60), worker)
+            .await
+            .expect("the worker gives up at once")
+            .unwrap();
+        server.abort();
+        let log = String::from_utf8_lossy(&worker.stderr).to_string();
+        assert!(
+            !worker.status.success(),
+            "{code:?}: the worker succeeded: {log}"
+        );
+        assert!(
+            log.contains("this master 3: update the worker"),
+            "{code:?}: the worker does not say why: {log}"
+        );
+        assert_eq!(*registrations.lock().unwrap(), 1, "{code:?}: {log}");
+        let report = WorkerReport::read(&out.path().join("report.json")).unwrap();
+        assert!(
+            report.registrations.is_empty() && !report.finished,
+            "{code:?}: {report:?}"
+        );
+    }
+}

@@ -321,8 +321,9 @@ async fn session(
         .await
     {
         Ok(r) => r.into_inner(),
-        // The master speaks another protocol version: no retry can help.
-        Err(s) if s.code() == Code::Unimplemented => {
+        // The master speaks another protocol version: no retry can help. (Masters before protocol 2
+        // said so with FAILED_PRECONDITION, which Register answers for nothing else.)
+        Err(s) if matches!(s.code(), Code::Unimplemented | Code::FailedPrecondition) => {
             bail!("the master refused this worker: {}", s.message())
         }
         Err(s) => return ended(s),
