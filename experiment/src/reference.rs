@@ -43,8 +43,9 @@ fn key(spec: &RunSpec, pkg: &ScenePackage, spp: u32, seed: u32, renderer: &str) 
     gridlight_proto::bundle::sha256_hex(k.to_string().as_bytes())[..24].to_string()
 }
 
-/// The worker's `render` flags for the reference of `spec`: the run's settings with the reference's
-/// own seed and the Owen-Sobol sampler (a reference is converged, whichever sampler the runs use).
+/// The settings the reference of `spec` is rendered with (their `flags()` start the worker): the run's
+/// settings with the reference's own seed and the Owen-Sobol sampler (a reference is converged,
+/// whichever sampler the runs use).
 pub fn reference_settings(spec: &RunSpec, seed: u32) -> SceneSettings {
     SceneSettings {
         seed,

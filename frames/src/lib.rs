@@ -337,11 +337,25 @@ pub struct Summary {
 
 pub const SUMMARY_FILE: &str = "summary.json";
 
-pub fn write_summary(dir: &Path, s: &Summary) -> Result<(), FramesError> {
-    let bytes = serde_json::to_vec_pretty(s).expect("a summary serialises");
-    atomically(&dir.join(SUMMARY_FILE), |tmp| {
+/// Pretty JSON, written atomically: readers never see half a file.
+fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), FramesError> {
+    let bytes = serde_json::to_vec_pretty(value).expect("frame-file contract types serialise");
+    atomically(path, |tmp| {
         std::fs::write(tmp, &bytes).map_err(|e| e.to_string())
     })
+}
+
+/// One of the contract's JSON files; `what` names it in the error ("a render's stats").
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path, what: &str) -> Result<T, FramesError> {
+    let bytes = std::fs::read(path).map_err(|e| io_error(path)(e.to_string()))?;
+    serde_json::from_slice(&bytes).map_err(|e| FramesError::Content {
+        path: path.display().to_string(),
+        message: format!("not {what}: {e}"),
+    })
+}
+
+pub fn write_summary(dir: &Path, s: &Summary) -> Result<(), FramesError> {
+    write_json(&dir.join(SUMMARY_FILE), s)
 }
 
 /// Reads `dir/summary.json`; a summary without frames or size is refused.
@@ -411,18 +425,11 @@ impl RenderStats {
     }
 
     pub fn write(&self, path: &Path) -> Result<(), FramesError> {
-        let bytes = serde_json::to_vec_pretty(self).expect("stats serialise");
-        atomically(path, |tmp| {
-            std::fs::write(tmp, &bytes).map_err(|e| e.to_string())
-        })
+        write_json(path, self)
     }
 
     pub fn read(path: &Path) -> Result<RenderStats, FramesError> {
-        let bytes = std::fs::read(path).map_err(|e| io_error(path)(e.to_string()))?;
-        serde_json::from_slice(&bytes).map_err(|e| FramesError::Content {
-            path: path.display().to_string(),
-            message: format!("not a render's stats: {e}"),
-        })
+        read_json(path, "a render's stats")
     }
 }
 
@@ -456,18 +463,11 @@ pub struct RefusedJob {
 
 impl WorkerReport {
     pub fn write(&self, path: &Path) -> Result<(), FramesError> {
-        let bytes = serde_json::to_vec_pretty(self).expect("reports serialise");
-        atomically(path, |tmp| {
-            std::fs::write(tmp, &bytes).map_err(|e| e.to_string())
-        })
+        write_json(path, self)
     }
 
     pub fn read(path: &Path) -> Result<WorkerReport, FramesError> {
-        let bytes = std::fs::read(path).map_err(|e| io_error(path)(e.to_string()))?;
-        serde_json::from_slice(&bytes).map_err(|e| FramesError::Content {
-            path: path.display().to_string(),
-            message: format!("not a worker's report: {e}"),
-        })
+        read_json(path, "a worker's report")
     }
 }
 
