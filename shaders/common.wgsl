@@ -25,7 +25,7 @@ struct Params {
     height: u32,
     max_depth: u32,
     spp: u32,
-    first_sample: u32,
+    // Paths of a wave are numbered from here within the chunk: path g is sample g % spp of pixel g / spp.
     wave_base: u32,
     wave_count: u32,
     n_pixels: u32,
@@ -43,6 +43,7 @@ struct Params {
     pad0: u32,
     pad1: u32,
     pad2: u32,
+    pad3: u32,
     env: vec4<f32>,
     // x: camera near distance, y: distance used for rays to infinity, z: directional-light disc area.
     extent: vec4<f32>,
@@ -159,6 +160,9 @@ struct Pixel {
     // The pixel's sequence seed, hash of (run seed, absolute frame, x, y), computed on the host
     // (`sampler::pixel_seed`): a sample never depends on which frame range carried it.
     seed: u32,
+    // The pixel's first sample index in this batch: its samples are first_sample .. first_sample + spp.
+    // Per pixel, because an adaptive schedule sends pixels of different sample counts in one job.
+    first_sample: u32,
 }
 
 // ---- queue payloads (one struct per queue) ----
@@ -380,7 +384,8 @@ struct PathId {
 
 fn path_id(path: u32) -> PathId {
     let g = params.wave_base + path;
-    return PathId(g / params.spp, params.first_sample + g % params.spp);
+    let pixel = g / params.spp;
+    return PathId(pixel, pixels[pixel].first_sample + g % params.spp);
 }
 
 // Seed of the stochastic alpha test for one ray of one path sample.

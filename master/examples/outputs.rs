@@ -95,6 +95,7 @@ fn main() {
             })
             .collect(),
         spp: vec![4; n],
+        error: Vec::new(),
     };
     let (prev, cur, next) = (frame(&mut rnd), frame(&mut rnd), frame(&mut rnd));
     let reps = 5;

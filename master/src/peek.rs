@@ -33,6 +33,8 @@ pub struct FrameReader {
     frames: u32,
     layout: Layout,
     scattered: bool,
+    /// Samples per result (the run's spp per pass), for the error estimate.
+    per_result: u32,
 }
 
 /// Records closer than this (in bytes) are read in one piece: a gap this small costs less to read
@@ -60,6 +62,7 @@ impl FrameReader {
             frames: k.frames,
             layout: store.record_layout().clone(),
             scattered: matches!(store.record_layout(), Layout::Walk(_)) && store.budget_bound(),
+            per_result: k.spp_per_pass,
         })
     }
 
@@ -111,6 +114,7 @@ impl FrameReader {
             height: h,
             mean: vec![[0.0; 3]; n],
             spp: vec![0; n],
+            error: vec![f32::NAN; n],
         };
         let mut buf = vec![0u8; ranges.iter().map(|r| r.1).max().unwrap_or(0) as usize];
         let mut advised = 0;
@@ -135,6 +139,7 @@ impl FrameReader {
                     snap.mean[out as usize] = rec.sum.map(|c| c / rec.count as f32);
                 }
                 snap.spp[out as usize] = rec.count;
+                snap.error[out as usize] = rec.std_error(self.per_result).unwrap_or(f32::NAN);
             }
             // A long read has pulled megabytes through the page cache that nobody asked to keep
             // (pages the ingestion thread has mapped or dirty are not dropped by this).

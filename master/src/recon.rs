@@ -215,6 +215,7 @@ mod tests {
             height: h,
             mean: vec![[0.0; 3]; (w * h) as usize],
             spp: vec![0; (w * h) as usize],
+            error: Vec::new(),
         };
         for &(i, c) in samples {
             f.mean[i] = c;

@@ -23,6 +23,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::volume::{Volume, Voxel, Walker};
 
+mod amqs;
+pub use amqs::{Amqs, DEFAULT_FLOOR, EstimateSource, RoundPlan};
+
 pub type WorkerId = u64;
 
 /// A unit of work: pixels (volume indices) and the sample range each of them gets.
@@ -34,6 +37,9 @@ pub struct Job {
     pub pixels: Vec<u64>,
     pub first_sample: u32,
     pub spp: u32,
+    /// Empty (every pixel starts at `first_sample`), or each pixel's own first sample (AMQS: pixels
+    /// that have had different numbers of samples share a job; `first_sample` is then the smallest).
+    pub first_samples: Vec<u32>,
     pub issued_at: f64,
     /// When the rate estimate expects the result.
     pub expected_at: f64,
@@ -76,6 +82,14 @@ impl Job {
     pub fn samples(&self) -> u64 {
         self.pixels.len() as u64 * self.spp as u64
     }
+
+    /// Pixel `k`'s first sample index.
+    pub fn first_of(&self, k: usize) -> u32 {
+        self.first_samples
+            .get(k)
+            .copied()
+            .unwrap_or(self.first_sample)
+    }
 }
 
 /// What became of a job.
@@ -107,6 +121,16 @@ pub trait Scheduler: Send {
     /// The walk index of the run's walk-order store: a scheduler whose jobs are walk runs names their
     /// records ([`Job::first_record`]).
     fn use_walk_order(&mut self, _order: std::sync::Arc<crate::walk::WalkOrder>) {}
+    /// Where the store's per-pixel error estimates come from (only an adaptive scheduler asks).
+    fn use_estimates(&mut self, _source: EstimateSource) {}
+    /// Whether this scheduler reads the store's estimates ([`Scheduler::use_estimates`]).
+    fn wants_estimates(&self) -> bool {
+        false
+    }
+    /// The adaptive scheduler's last round plan (`None` for the others).
+    fn round_plan(&self) -> Option<RoundPlan> {
+        None
+    }
     /// `worker` reports that `samples` took it `seconds` to render (its own clock, without the round
     /// trip): the rate that decides how deep its jobs may be.
     fn observe_render(&mut self, _worker: WorkerId, _samples: u64, _seconds: f64) {}
@@ -199,6 +223,11 @@ impl JobSizer {
 
     pub fn rate(&self, worker: WorkerId) -> f64 {
         *self.rates.get(&worker).unwrap_or(&self.sizing.initial_rate)
+    }
+
+    /// Samples per second the measured workers deliver together (0 before any result).
+    pub fn total_rate(&self) -> f64 {
+        self.rates.values().sum()
     }
 
     /// Records that `samples` took `seconds` on `worker`.
@@ -310,6 +339,7 @@ impl JobSizer {
             pixels,
             first_sample,
             spp,
+            first_samples: Vec::new(),
             issued_at: now,
             expected_at: now + expected,
             first_record,
@@ -378,11 +408,22 @@ impl Redo {
         if n == 0 {
             return None;
         }
-        let pixels = if n >= front.pixels.len() {
-            std::mem::take(&mut front.pixels)
+        let (pixels, firsts) = if n >= front.pixels.len() {
+            (
+                std::mem::take(&mut front.pixels),
+                std::mem::take(&mut front.first_samples),
+            )
         } else {
             let rest = front.pixels.split_off(n);
-            std::mem::replace(&mut front.pixels, rest)
+            let rest_firsts = if front.first_samples.is_empty() {
+                Vec::new()
+            } else {
+                front.first_samples.split_off(n)
+            };
+            (
+                std::mem::replace(&mut front.pixels, rest),
+                std::mem::replace(&mut front.first_samples, rest_firsts),
+            )
         };
         let first_record = front.first_record;
         front.first_record = first_record.map(|r| (r + pixels.len() as u64) % records);
@@ -393,6 +434,7 @@ impl Redo {
             pixels: pixels.clone(),
             first_sample: first_sample + spp,
             spp: front.spp - spp,
+            first_samples: firsts.iter().map(|f| f + spp).collect(),
             first_record,
             origin: Origin {
                 skip,
@@ -412,7 +454,7 @@ impl Redo {
         if let Some(later) = later {
             self.queue.push_front(later);
         }
-        Some(sizer.issue(
+        let mut job = sizer.issue(
             next_id,
             worker,
             pixels,
@@ -420,7 +462,9 @@ impl Redo {
             now,
             first_record,
             origin,
-        ))
+        );
+        job.first_samples = firsts;
+        Some(job)
     }
 
     /// Work a stopped run left outstanding ([`crate::ledger::Replayed::pieces`]), queued in order with
@@ -440,6 +484,7 @@ impl Redo {
                 pixels,
                 first_sample: p.first_sample,
                 spp: p.spp,
+                first_samples: Vec::new(),
                 issued_at: 0.0,
                 expected_at: 0.0,
                 first_record,
@@ -1058,6 +1103,8 @@ impl Scheduler for Etpf {
 pub enum Method {
     Mqs,
     Etpf,
+    /// Adaptive MQS: the same walks, each pass only where the estimated error is.
+    Amqs,
 }
 
 impl Method {
@@ -1065,6 +1112,7 @@ impl Method {
         match self {
             Method::Mqs => "mqs",
             Method::Etpf => "etpf",
+            Method::Amqs => "amqs",
         }
     }
 
@@ -1072,7 +1120,8 @@ impl Method {
         match s {
             "mqs" => Ok(Method::Mqs),
             "etpf" => Ok(Method::Etpf),
-            m => Err(format!("unknown method '{m}' (mqs or etpf)")),
+            "amqs" => Ok(Method::Amqs),
+            m => Err(format!("unknown method '{m}' (mqs, amqs or etpf)")),
         }
     }
 
@@ -1087,6 +1136,7 @@ impl Method {
         match self {
             Method::Mqs => Box::new(Mqs::new(volume, spp_per_pass, deadline, sizing, state)),
             Method::Etpf => Box::new(Etpf::new(volume, spp_per_pass, deadline, sizing, state)),
+            Method::Amqs => Box::new(Amqs::new(volume, spp_per_pass, deadline, sizing, state)),
         }
     }
 }

@@ -24,6 +24,24 @@ pub fn unpack_indices(bytes: &[u8]) -> Option<Vec<u64>> {
     )
 }
 
+/// Packs per-pixel first sample indices (little-endian u32).
+pub fn pack_u32s(values: &[u32]) -> Vec<u8> {
+    values.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+/// Unpacks little-endian u32s, or `None` when the length is not a multiple of 4.
+pub fn unpack_u32s(bytes: &[u8]) -> Option<Vec<u32>> {
+    if !bytes.len().is_multiple_of(4) {
+        return None;
+    }
+    Some(
+        bytes
+            .chunks_exact(4)
+            .map(|c| u32::from_le_bytes(c.try_into().unwrap()))
+            .collect(),
+    )
+}
+
 /// Packs RGB sums.
 pub fn pack_sums(sums: &[[f32; 3]]) -> Vec<u8> {
     let mut out = Vec::with_capacity(sums.len() * 12);

@@ -26,12 +26,26 @@ pub struct PixelRef {
     pub y: u32,
 }
 
-/// Pixels from anywhere in the animation, each rendered with samples `first_sample .. first_sample + spp`.
+/// Pixels from anywhere in the animation, each rendered with `spp` samples from its first sample:
+/// `first_samples[k]` for pixel k, or `first_sample` for every pixel when `first_samples` is empty (an
+/// adaptive schedule sends pixels that have had different numbers of samples in one batch).
 #[derive(Clone, Debug, Default)]
 pub struct PixelBatch {
     pub pixels: Vec<PixelRef>,
     pub first_sample: u32,
     pub spp: u32,
+    /// Empty, or one first sample index per pixel (then `first_sample` is not used).
+    pub first_samples: Vec<u32>,
+}
+
+impl PixelBatch {
+    /// Pixel `k`'s first sample index.
+    pub fn first_of(&self, k: usize) -> u32 {
+        self.first_samples
+            .get(k)
+            .copied()
+            .unwrap_or(self.first_sample)
+    }
 }
 
 /// Work done for a batch, usable by a scheduler as a cost measure.
@@ -90,6 +104,8 @@ pub enum RenderError {
         "a batch needs at least one sample per pixel and its sample indices must fit in 32 bits"
     )]
     BadSamples,
+    #[error("a batch of {pixels} pixels names first samples for {firsts}")]
+    FirstSamples { firsts: usize, pixels: usize },
     #[error("the GPU failed: {0}")]
     Device(String),
 }
@@ -322,8 +338,18 @@ impl Renderer {
     /// Renders every pixel of the batch with its sample range. Larger batches than the adapter can hold
     /// at once are cut into chunks and waves; the result does not depend on the cut.
     pub fn render(&mut self, batch: &PixelBatch) -> Result<BatchResult, RenderError> {
-        if batch.spp == 0 || batch.first_sample.checked_add(batch.spp).is_none() {
+        let overflows = |first: u32| first.checked_add(batch.spp).is_none();
+        if batch.spp == 0
+            || overflows(batch.first_sample)
+            || batch.first_samples.iter().any(|&f| overflows(f))
+        {
             return Err(RenderError::BadSamples);
+        }
+        if !batch.first_samples.is_empty() && batch.first_samples.len() != batch.pixels.len() {
+            return Err(RenderError::FirstSamples {
+                firsts: batch.first_samples.len(),
+                pixels: batch.pixels.len(),
+            });
         }
         let (w, h) = (self.params.width, self.params.height);
         for (index, p) in batch.pixels.iter().enumerate() {
@@ -346,8 +372,9 @@ impl Renderer {
         let chunk = (self.options.chunk_pixels as u64)
             .min(u32::MAX as u64 / batch.spp as u64)
             .max(1) as usize;
-        for pixels in batch.pixels.chunks(chunk) {
-            self.render_chunk(pixels, batch.first_sample, batch.spp, &mut result)?;
+        for (c, pixels) in batch.pixels.chunks(chunk).enumerate() {
+            let first = |k: usize| batch.first_of(c * chunk + k);
+            self.render_chunk(pixels, first, batch.spp, &mut result)?;
         }
         Ok(result)
     }
@@ -355,17 +382,19 @@ impl Renderer {
     fn render_chunk(
         &mut self,
         pixels: &[PixelRef],
-        first_sample: u32,
+        first_sample: impl Fn(usize) -> u32,
         spp: u32,
         out: &mut BatchResult,
     ) -> Result<(), RenderError> {
         let gpu_pixels: Vec<GpuPixel> = pixels
             .iter()
-            .map(|p| GpuPixel {
+            .enumerate()
+            .map(|(k, p)| GpuPixel {
                 frame: p.frame - self.frames.start,
                 x: p.x,
                 y: p.y,
                 seed: crate::sobol::pixel_seed(self.params.seed, p.frame, p.x, p.y),
+                first_sample: first_sample(k),
             })
             .collect();
         self.queue
@@ -380,7 +409,6 @@ impl Renderer {
         while base < total {
             let count = (total - base).min(self.options.wave_paths as u64) as u32;
             self.params.spp = spp;
-            self.params.first_sample = first_sample;
             self.params.n_pixels = pixels.len() as u32;
             self.params.wave_base = base as u32;
             self.params.wave_count = count;
@@ -623,7 +651,7 @@ impl WaveBuffers {
         let w = options.wave_paths as u64;
         let pixels_buf = create(
             "pixels",
-            options.chunk_pixels as u64 * 16,
+            options.chunk_pixels as u64 * size_of::<GpuPixel>() as u64,
             sto | wgpu::BufferUsages::COPY_DST,
         );
         let accum_buf = create(
@@ -849,7 +877,6 @@ impl GpuParams {
             height: s.height,
             max_depth: s.max_depth,
             spp: 1,
-            first_sample: 0,
             wave_base: 0,
             wave_count: 0,
             n_pixels: 0,
@@ -868,6 +895,7 @@ impl GpuParams {
             pad0: 0,
             pad1: 0,
             pad2: 0,
+            pad3: 0,
             env: [scene.env[0], scene.env[1], scene.env[2], 0.0],
             extent: [a.near, a.diagonal * 4.0, 0.0, 0.0],
             sobol: crate::sobol::shader_table(),

@@ -26,10 +26,10 @@ gpu_structs! {
     /// Per-dispatch uniforms; rewritten before each wave.
     struct GpuParams => "Params" {
         width: u32, height: u32, max_depth: u32, spp: u32,
-        first_sample: u32, wave_base: u32, wave_count: u32, n_pixels: u32,
+        wave_base: u32, wave_count: u32, n_pixels: u32,
         seed: u32, lambert: u32, n_instances: u32, n_punctual: u32,
         n_lights: u32, tlas_nodes_per_frame: u32, frame_count: u32, queue_capacity: u32,
-        sampler: u32, pad0: u32, pad1: u32, pad2: u32,
+        sampler: u32, pad0: u32, pad1: u32, pad2: u32, pad3: u32,
         env: [f32; 4],
         extent: [f32; 4],
         sobol: [[u32; 4]; 32],
@@ -58,7 +58,7 @@ gpu_structs! {
     struct GpuLight => "Light" { kind: u32, instance: u32, index: u32, pad: u32 }
     struct GpuAliasEntry => "AliasEntry" { q: f32, alias_index: u32, pmf: f32, pad: u32 }
     struct GpuPunctual => "Punctual" { pos_or_dir: [f32; 4], value: [f32; 4] }
-    struct GpuPixel => "Pixel" { frame: u32, x: u32, y: u32, seed: u32 }
+    struct GpuPixel => "Pixel" { frame: u32, x: u32, y: u32, seed: u32, first_sample: u32 }
     struct GpuPathState => "PathState" { radiance: [f32; 3], bsdf_pdf: f32, throughput: [f32; 3], invalid: u32 }
     struct GpuRayWork => "RayWork" { origin: [f32; 3], path: u32, dir: [f32; 3], depth: u32 }
     struct GpuHitWork => "HitWork" { ray: u32, tri: u32, instance: u32, t: f32, b1: f32, b2: f32, pad0: u32, pad1: u32 }

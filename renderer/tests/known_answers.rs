@@ -194,6 +194,7 @@ fn batch_invariance_is_bit_exact() {
     let mut big = Renderer::new(&gpu.device, &gpu.queue, &scene).unwrap();
     let in_order = big
         .render(&PixelBatch {
+            first_samples: Vec::new(),
             pixels: pixels.clone(),
             first_sample,
             spp,
@@ -219,6 +220,7 @@ fn batch_invariance_is_bit_exact() {
     let batch: Vec<PixelRef> = shuffled.iter().map(|&i| pixels[i]).collect();
     let mixed = small
         .render(&PixelBatch {
+            first_samples: Vec::new(),
             pixels: batch,
             first_sample,
             spp,
@@ -236,6 +238,7 @@ fn batch_invariance_is_bit_exact() {
     for &i in shuffled.iter().take(12) {
         let alone = big
             .render(&PixelBatch {
+                first_samples: Vec::new(),
                 pixels: vec![pixels[i]],
                 first_sample,
                 spp,
@@ -256,6 +259,108 @@ fn batch_invariance_is_bit_exact() {
     assert_eq!(
         in_order.work, mixed.work,
         "work counters do not depend on the batching"
+    );
+}
+
+/// Per-pixel first samples (an adaptive job) give each pixel exactly what a batch of its own first
+/// sample gives it, bit for bit — also for a pixel that appears twice with consecutive ranges, whose
+/// two results add up to one render of both ranges; a list of the wrong length is refused.
+#[test]
+fn per_pixel_first_samples_are_the_pixels_own_sequences() {
+    let gpu = gpu();
+    let scene = Scene::build(&SceneSpec::new(
+        SceneSource::Cornell,
+        0..4,
+        RenderSettings {
+            width: 16,
+            height: 12,
+            max_depth: 5,
+            ..Default::default()
+        },
+    ))
+    .unwrap();
+    let mut r = Renderer::with_options(
+        &gpu.device,
+        &gpu.queue,
+        &scene,
+        RendererOptions {
+            wave_paths: 64 * 3,
+            chunk_pixels: 5,
+            profile: false,
+        },
+    )
+    .unwrap();
+    let spp = 3;
+    let px = |i: u32| PixelRef {
+        frame: i % 4,
+        x: (i * 7) % 16,
+        y: (i * 5) % 12,
+    };
+    let mut pixels: Vec<PixelRef> = (0..23).map(px).collect();
+    let mut firsts: Vec<u32> = (0..23).map(|i| (i * 11) % 40).collect();
+    // Pixel 0 again, with the samples right after its first range.
+    pixels.push(px(0));
+    firsts.push(firsts[0] + spp);
+    let adaptive = r
+        .render(&PixelBatch {
+            pixels: pixels.clone(),
+            first_sample: 0,
+            spp,
+            first_samples: firsts.clone(),
+        })
+        .unwrap();
+    for (k, (&p, &f)) in pixels.iter().zip(&firsts).enumerate() {
+        let alone = r
+            .render(&PixelBatch {
+                pixels: vec![p],
+                first_sample: f,
+                spp,
+                first_samples: Vec::new(),
+            })
+            .unwrap();
+        assert_eq!(
+            adaptive.sums[k].map(f32::to_bits),
+            alone.sums[0].map(f32::to_bits),
+            "pixel {p:?} from sample {f}"
+        );
+        assert_eq!(adaptive.counts[k], alone.counts[0]);
+    }
+    let both = r
+        .render(&PixelBatch {
+            pixels: vec![px(0)],
+            first_sample: firsts[0],
+            spp: 2 * spp,
+            first_samples: Vec::new(),
+        })
+        .unwrap();
+    let last = pixels.len() - 1;
+    for c in 0..3 {
+        let two = adaptive.sums[0][c] + adaptive.sums[last][c];
+        assert!(
+            (two - both.sums[0][c]).abs() <= 1e-5 * both.sums[0][c].abs().max(1.0),
+            "two consecutive ranges {two} vs one {}",
+            both.sums[0][c]
+        );
+    }
+    assert!(
+        adaptive.sums.iter().any(|s| s[0] > 0.0),
+        "something rendered"
+    );
+    let wrong = r.render(&PixelBatch {
+        pixels: pixels.clone(),
+        first_sample: 0,
+        spp,
+        first_samples: vec![0; 3],
+    });
+    assert!(
+        matches!(
+            wrong,
+            Err(gridlight_renderer::RenderError::FirstSamples {
+                firsts: 3,
+                pixels: 24
+            })
+        ),
+        "{wrong:?}"
     );
 }
 
@@ -293,6 +398,7 @@ fn bad_batches_are_refused() {
     ] {
         let e = r
             .render(&PixelBatch {
+                first_samples: Vec::new(),
                 pixels: vec![p],
                 first_sample: 0,
                 spp: 1,
@@ -307,6 +413,7 @@ fn bad_batches_are_refused() {
     }];
     assert!(
         r.render(&PixelBatch {
+            first_samples: Vec::new(),
             pixels: ok.clone(),
             first_sample: 0,
             spp: 0
@@ -315,6 +422,7 @@ fn bad_batches_are_refused() {
     );
     assert!(
         r.render(&PixelBatch {
+            first_samples: Vec::new(),
             pixels: ok.clone(),
             first_sample: u32::MAX,
             spp: 2
@@ -323,6 +431,7 @@ fn bad_batches_are_refused() {
     );
     assert_eq!(
         r.render(&PixelBatch {
+            first_samples: Vec::new(),
             pixels: vec![],
             first_sample: 0,
             spp: 4
@@ -581,6 +690,7 @@ fn a_sample_does_not_depend_on_the_frame_range() {
             .collect();
         let res = r
             .render(&PixelBatch {
+                first_samples: Vec::new(),
                 pixels,
                 first_sample: 3,
                 spp: 4,
@@ -659,6 +769,7 @@ fn point_estimates(sampler: Sampler, spps: &[u32]) -> (f64, Vec<(f64, f64)>) {
         .map(|&spp| {
             let res = r
                 .render(&PixelBatch {
+                    first_samples: Vec::new(),
                     pixels: pixels.clone(),
                     first_sample: 0,
                     spp,

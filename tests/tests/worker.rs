@@ -277,7 +277,7 @@ impl Worker for OtherVersion {
         *self.registrations.lock().unwrap() += 1;
         Err(Status::new(
             self.code,
-            "worker speaks protocol 2, this master 3: update the worker",
+            "worker speaks protocol 3, this master 4: update the worker",
         ))
     }
     async fn fetch_scene(
@@ -361,7 +361,7 @@ async fn a_worker_of_another_protocol_version_exits_with_the_reason() {
             "{code:?}: the worker succeeded: {log}"
         );
         assert!(
-            log.contains("this master 3: update the worker"),
+            log.contains("this master 4: update the worker"),
             "{code:?}: the worker does not say why: {log}"
         );
         assert_eq!(*registrations.lock().unwrap(), 1, "{code:?}: {log}");

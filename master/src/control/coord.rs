@@ -197,6 +197,21 @@ impl Coordinator {
         }
     }
 
+    /// Whether the scheduler reads the store's error estimates (AMQS).
+    pub fn wants_estimates(&self) -> bool {
+        self.sched.wants_estimates()
+    }
+
+    /// Where the scheduler reads the store's error estimates from.
+    pub fn use_estimates(&mut self, source: crate::sched::EstimateSource) {
+        self.sched.use_estimates(source);
+    }
+
+    /// The adaptive scheduler's last round plan.
+    pub fn round_plan(&self) -> Option<crate::sched::RoundPlan> {
+        self.sched.round_plan()
+    }
+
     pub fn session(&self) -> u64 {
         self.session
     }

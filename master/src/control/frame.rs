@@ -30,15 +30,21 @@ pub fn frame_image(
     };
     let mut rgb = vec![[0f32; 3]; w * h];
     let mut spp = vec![0f32; w * h];
+    let mut error = vec![0f32; if snap.error.is_empty() { 0 } else { w * h }];
     for oy in 0..h {
         let (y0, y1) = (oy * sh / h, ((oy + 1) * sh / h).max(oy * sh / h + 1));
         for ox in 0..w {
             let (x0, x1) = (ox * sw / w, ((ox + 1) * sw / w).max(ox * sw / w + 1));
             let (mut acc, mut n, mut s) = ([0f32; 3], 0u32, 0u64);
+            let (mut e2, mut ne) = (0f32, 0u32);
             for y in y0..y1 {
                 for x in x0..x1 {
                     let i = y * sw + x;
                     s += snap.spp[i] as u64;
+                    if let Some(&e) = snap.error.get(i).filter(|e| e.is_finite()) {
+                        e2 += e * e;
+                        ne += 1;
+                    }
                     if snap.spp[i] > 0 {
                         for (a, m) in acc.iter_mut().zip(snap.mean[i]) {
                             *a += m;
@@ -52,6 +58,9 @@ pub fn frame_image(
                 rgb[o] = acc.map(|c| c / n as f32);
             }
             spp[o] = s as f32 / ((y1 - y0) * (x1 - x0)) as f32;
+            if ne > 0 {
+                error[o] = (e2 / ne as f32).sqrt();
+            }
         }
     }
     let scale = ev.exp2();
@@ -79,6 +88,7 @@ pub fn frame_image(
         format: format as i32,
         data: data.into(),
         spp,
+        error,
     }
 }
 
@@ -95,6 +105,7 @@ mod tests {
                 [1.0; 3], [3.0; 3], [0.0; 3], [2.0; 3], [1.0; 3], [1.0; 3], [0.0; 3], [0.0; 3],
             ],
             spp: vec![1, 1, 0, 4, 2, 2, 0, 0],
+            error: vec![0.5, f32::NAN, f32::NAN, 0.1, 0.2, 0.2, f32::NAN, f32::NAN],
         };
         let img = frame_image(0, &snap, 2, 1, FrameFormat::RgbF16, 0.0);
         assert_eq!((img.width, img.height), (2, 1));
@@ -107,6 +118,13 @@ mod tests {
         assert_eq!(px[0], 1.5);
         assert_eq!(px[3], 2.0);
         assert_eq!(img.spp, vec![1.5, 1.0]);
+        // RMS of the known errors: left √((0.25 + 0.04 + 0.04)/3), right 0.1.
+        assert!(
+            (img.error[0] - (0.33f32 / 3.0).sqrt()).abs() < 1e-6,
+            "{:?}",
+            img.error
+        );
+        assert!((img.error[1] - 0.1).abs() < 1e-6, "{:?}", img.error);
         let full = frame_image(0, &snap, 0, 0, FrameFormat::Rgba8, 0.0);
         assert_eq!((full.width, full.height, full.data.len()), (4, 2, 32));
         assert_eq!(full.data[3], 255);

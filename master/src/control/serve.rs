@@ -182,6 +182,17 @@ impl worker_server::Worker for WorkerSvc {
     }
 }
 
+/// Runs `f`, which waits on another thread, without stalling the async runtime's other tasks where
+/// it runs on one (a multi-threaded runtime lends this thread's tasks to the others meanwhile).
+pub(crate) fn blocking<T>(f: impl FnOnce() -> T) -> T {
+    match tokio::runtime::Handle::try_current() {
+        Ok(h) if h.runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread => {
+            tokio::task::block_in_place(f)
+        }
+        _ => f(),
+    }
+}
+
 /// The run's work ledger: a new one for a new run; on resume the old one, whose outstanding work,
 /// walk positions and claims the scheduler takes up. A store from before ledgers resumes as it
 /// did (at a fresh pass) with a new ledger; a damaged one is refused — resuming past it could count
@@ -207,7 +218,13 @@ move {} aside to resume without it: work that was in flight when the run stopped
             sched
                 .restore(&replayed)
                 .map_err(|e| refuse(format!("{}: does not fit this run: {e}", path.display())))?;
-            if !replayed.pieces.is_empty() {
+            if !replayed.pieces.is_empty() && sched.wants_estimates() {
+                eprintln!(
+                    "resume: {} samples of work the run left outstanding ({} pieces): AMQS plans those pixels again from the samples the store holds",
+                    replayed.samples(),
+                    replayed.pieces.len()
+                );
+            } else if !replayed.pieces.is_empty() {
                 eprintln!(
                     "resume: {} samples of work the run left outstanding ({} pieces) go out first",
                     replayed.samples(),
@@ -386,6 +403,7 @@ fn probe_frame_seconds(out: &std::path::Path, width: u32, height: u32) -> (f64, 
                 if h == 0 { 1 } else { 0 }
             })
             .collect(),
+        error: Vec::new(),
     };
     let (prev, cur, next) = (snap(1), snap(0), snap(2));
     let dir = out.join(format!(".reserve-probe-{}", std::process::id()));
@@ -545,6 +563,14 @@ impl Server {
         let reader = crate::peek::FrameReader::new(&store).map_err(ServeError::from)?;
         let reader = reader.frames_are_scattered().then_some(reader);
         let ingestor = Ingestor::start_with_ledger(store, ledger, 64, Duration::from_secs(2));
+        let mut coord = coord;
+        if coord.wants_estimates() {
+            let handle = ingestor.handle();
+            let per_result = k.spp_per_pass;
+            coord.use_estimates(Box::new(move || {
+                blocking(|| handle.estimates(per_result)).map_err(|e| e.to_string())
+            }));
+        }
         let shared = Arc::new(Shared {
             coord: Mutex::new(coord),
             ingest: ingestor.handle(),
@@ -553,6 +579,7 @@ impl Server {
             spec,
             in_flight: AtomicUsize::new(0),
             reader,
+            quality: Mutex::new(None),
             transport: grid.transport(accept_until),
         });
         Ok(Server {

@@ -27,7 +27,14 @@ pub struct Shared {
     /// Monitors' frames of a store too large to snapshot on the ingestion thread (see
     /// [`crate::peek`]); `None` where snapshots are cheap.
     pub(crate) reader: Option<crate::peek::FrameReader>,
+    /// The last sampling-error estimate for progress reports: when, and (estimated, predicted) RMSE.
+    pub(crate) quality: Mutex<Option<(std::time::Instant, (f64, f64))>>,
 }
+
+/// Progress reports estimate the sampling error at most this often (each estimate reads every record).
+const QUALITY_EVERY: std::time::Duration = std::time::Duration::from_secs(2);
+/// Nor for volumes larger than this (pixels): a scan of every record per report would cost too much.
+const QUALITY_MAX_PIXELS: u64 = 1 << 24;
 
 impl std::fmt::Debug for Shared {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -61,11 +68,47 @@ impl Shared {
         &self.spec
     }
 
+    /// The animation's estimated sampling error (RMSE of the pixel means' luminance) now and at the
+    /// deadline if samples keep coming at the rate they have, from the store's estimates (refreshed at
+    /// most every [`QUALITY_EVERY`]); zeros where not known.
+    fn quality(&self, elapsed: f64, time_left: f64, accepted: u64) -> (f64, f64) {
+        let s = &self.spec.settings;
+        let pixels = s.width as u64 * s.height as u64 * s.frames.len() as u64;
+        if pixels > QUALITY_MAX_PIXELS {
+            return (0.0, 0.0);
+        }
+        let mut q = self.quality.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((at, v)) = *q
+            && at.elapsed() < QUALITY_EVERY
+        {
+            return v;
+        }
+        let per_result = self.spec.spp_per_pass;
+        let v = match super::serve::blocking(|| self.ingest.estimates(per_result)) {
+            Ok(e) => match e.mean_error_sq() {
+                Some(mse) if accepted > 0 && elapsed > 0.0 => {
+                    let rate = accepted as f64 / elapsed;
+                    let later = accepted as f64 + rate * time_left.max(0.0);
+                    (mse.sqrt(), (mse * accepted as f64 / later).sqrt())
+                }
+                Some(mse) => (mse.sqrt(), 0.0),
+                None => (0.0, 0.0),
+            },
+            Err(_) => (0.0, 0.0),
+        };
+        *q = Some((std::time::Instant::now(), v));
+        v
+    }
+
     /// A progress report, as the monitor service streams it.
     pub fn progress(&self) -> v1::ProgressUpdate {
+        let (counters, elapsed, time_left) = {
+            let c = self.coord();
+            (c.counters(), c.now(), c.time_left())
+        };
+        let (estimated_rmse, predicted_rmse) =
+            self.quality(elapsed, time_left, counters.samples_accepted);
         let c = self.coord();
-        let counters = c.counters();
-        let elapsed = c.now();
         v1::ProgressUpdate {
             method: self.spec.method.label().into(),
             faults: self.spec.faults.label(),
@@ -85,6 +128,8 @@ impl Shared {
             frame_mean_spp: c.frame_mean_spp(),
             workers: c.workers_status(),
             finished: c.finished(),
+            estimated_rmse,
+            predicted_rmse,
         }
     }
 }
@@ -99,6 +144,7 @@ pub(crate) fn wire_job(job: &crate::sched::Job, lease_ms: u32) -> v1::Job {
             .into(),
         first_sample: job.first_sample,
         spp: job.spp,
+        first_samples: gridlight_proto::payload::pack_u32s(&job.first_samples).into(),
     }
 }
 

@@ -31,7 +31,7 @@ pub struct RunArgs {
     /// 60s, 2m, 1h30m, 90 (seconds) [default: 60s]. With --resume: the run ends this long from now.
     #[arg(long)]
     pub deadline: Option<String>,
-    /// mqs or etpf [default: mqs].
+    /// mqs, amqs (adaptive: samples where the estimated error is) or etpf [default: mqs].
     #[arg(long)]
     pub method: Option<String>,
     /// nf, rf25, rf50, tf50 [default: nf].

@@ -74,8 +74,10 @@ impl Layout {
         let frame_bytes = width as u64 * height as u64 * 16;
         match method {
             Method::Etpf => Self::FRAME_MAJOR.into(),
-            Method::Mqs if frame_bytes * frames as u64 <= FRAME_GROUP_BUDGET => Self::WALK.into(),
-            Method::Mqs => {
+            Method::Mqs | Method::Amqs if frame_bytes * frames as u64 <= FRAME_GROUP_BUDGET => {
+                Self::WALK.into()
+            }
+            Method::Mqs | Method::Amqs => {
                 let fit = (FRAME_GROUP_BUDGET / frame_bytes.max(1)).max(1);
                 let per = 1u64 << (63 - fit.leading_zeros());
                 if per >= frames as u64 {

@@ -446,6 +446,7 @@ impl<'a> Frames<'a> {
                 .map(|c| [c[0], c[1], c[2]].map(f32::from_bits))
                 .collect(),
             spp: cells.iter().map(|c| c[3]).collect(),
+            error: Vec::new(),
         })
     }
 }

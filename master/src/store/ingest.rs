@@ -7,6 +7,8 @@ pub(super) enum Command {
     Apply(ResultBatch),
     ApplyPacked(PackedBatch),
     Snapshot(u32, SyncSender<FrameSnapshot>),
+    /// Every pixel's error estimate from results of this many samples each.
+    Estimates(u32, SyncSender<Estimates>),
     State(
         Box<dyn FnOnce(&mut RunState) + Send>,
         Option<SyncSender<Result<(), String>>>,
@@ -98,6 +100,7 @@ impl std::fmt::Debug for Command {
             Command::Apply(_) => "Apply",
             Command::ApplyPacked(_) => "ApplyPacked",
             Command::Snapshot(..) => "Snapshot",
+            Command::Estimates(..) => "Estimates",
             Command::State(..) => "State",
             Command::Flush(_) => "Flush",
             Command::Ledger(_) => "Ledger",
@@ -211,6 +214,16 @@ impl IngestHandle {
         let (tx, rx) = sync_channel(1);
         self.tx
             .send(Command::Snapshot(frame, tx))
+            .map_err(|_| IngestorGone)?;
+        rx.recv().map_err(|_| IngestorGone)
+    }
+
+    /// Every pixel's count and error estimate ([`Store::estimates`]), in order with the results queued
+    /// before it.
+    pub fn estimates(&self, per_result: u32) -> Result<Estimates, IngestorGone> {
+        let (tx, rx) = sync_channel(1);
+        self.tx
+            .send(Command::Estimates(per_result, tx))
             .map_err(|_| IngestorGone)?;
         rx.recv().map_err(|_| IngestorGone)
     }
@@ -356,6 +369,10 @@ pub(super) fn consume(
             Some(Command::Snapshot(f, reply)) => {
                 store.sync_windows()?;
                 let _ = reply.send(store.snapshot(f));
+            }
+            Some(Command::Estimates(per_result, reply)) => {
+                store.sync_windows()?;
+                let _ = reply.send(store.estimates(per_result));
             }
             Some(Command::State(f, reply)) => {
                 f(store.state_mut());

@@ -27,10 +27,12 @@
 //! thread applies them (the paper's producer–consumer split), so a burst blocks producers instead of
 //! growing memory. Resident memory stays bounded: mapped pages are released after every flush.
 
+mod estimate;
 mod format;
 mod frames;
 mod ingest;
 
+pub use estimate::{Estimates, luminance};
 pub use format::*;
 pub use frames::Frames;
 use frames::*;
@@ -141,6 +143,9 @@ pub struct FrameSnapshot {
     pub height: u32,
     pub mean: Vec<[f32; 3]>,
     pub spp: Vec<u32>,
+    /// Per pixel, the estimated standard error of its mean luminance ([`Record::std_error`]; NaN with
+    /// fewer than two results), or empty where the reader does not keep it (the outputs' decoding).
+    pub error: Vec<f32>,
 }
 
 /// Results to add: per pixel (volume index), the sum of its new samples and their number.
@@ -916,7 +921,7 @@ impl Store {
             r.sum[2] += s[2];
             r.count += c;
             if c > 0 {
-                let lum = (0.2126 * s[0] + 0.7152 * s[1] + 0.0722 * s[2]) / c as f32;
+                let lum = luminance(s) / c as f32;
                 r.lum_sq += c as f32 * lum * lum;
             }
         }
@@ -1148,12 +1153,15 @@ impl Store {
             height: k.height,
             mean: vec![[0.0; 3]; n],
             spp: vec![0; n],
+            error: vec![f32::NAN; n],
         };
+        let per_result = k.spp_per_pass;
         let mut put = |i: usize, r: &Record| {
             if r.count > 0 {
                 snap.mean[i] = r.sum.map(|c| c / r.count as f32);
             }
             snap.spp[i] = r.count;
+            snap.error[i] = r.std_error(per_result).unwrap_or(f32::NAN);
         };
         match &self.layout {
             Layout::FrameMajor => {

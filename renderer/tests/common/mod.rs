@@ -54,6 +54,7 @@ pub fn render_frame(gpu: &Gpu, scene: &Scene, frame: u32, spp: u32) -> Vec<[f32;
         .collect();
     let res = r
         .render(&PixelBatch {
+            first_samples: Vec::new(),
             pixels,
             first_sample: 0,
             spp,

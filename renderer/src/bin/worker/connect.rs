@@ -253,7 +253,30 @@ fn job_batch(job: &v1::Job, info: &v1::SceneInfo) -> Result<PixelBatch, String> 
             info.frame_count
         ));
     }
+    let first_samples = payload::unpack_u32s(&job.first_samples).ok_or_else(|| {
+        format!(
+            "the first-sample list ({} bytes) is not a whole number of 32-bit indices",
+            job.first_samples.len()
+        )
+    })?;
+    if !first_samples.is_empty() && first_samples.len() != pixels.len() {
+        return Err(format!(
+            "the job names first samples for {} of its {} pixels",
+            first_samples.len(),
+            pixels.len()
+        ));
+    }
+    if let Some(&bad) = first_samples
+        .iter()
+        .find(|f| f.checked_add(job.spp).is_none())
+    {
+        return Err(format!(
+            "samples {bad} + {} overflow the 32-bit sample index",
+            job.spp
+        ));
+    }
     Ok(PixelBatch {
+        first_samples,
         pixels: pixels
             .iter()
             .map(|&p| volume_pixel(p, info.width, info.height, info.first_frame))
@@ -389,6 +412,7 @@ async fn session(
         // Compile every pipeline now, not inside the first lease.
         tokio::task::block_in_place(|| {
             renderer.render(&PixelBatch {
+                first_samples: Vec::new(),
                 pixels: vec![PixelRef {
                     frame: info.first_frame,
                     x: 0,

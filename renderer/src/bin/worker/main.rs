@@ -174,6 +174,7 @@ fn render(args: RenderArgs) -> Result<()> {
     for &frame in &frames {
         bar.set_message(frame.to_string());
         let mut batch = PixelBatch {
+            first_samples: Vec::new(),
             pixels: (0..h)
                 .flat_map(|y| (0..w).map(move |x| PixelRef { frame, x, y }))
                 .collect(),
@@ -329,6 +330,7 @@ fn bench(args: BenchArgs) -> Result<()> {
             .flat_map(|y| (0..args.width).map(move |x| PixelRef { frame: 0, x, y }))
             .collect();
         r.render(&PixelBatch {
+            first_samples: Vec::new(),
             pixels: pixels.clone(),
             first_sample: 0,
             spp: 1,
@@ -336,6 +338,7 @@ fn bench(args: BenchArgs) -> Result<()> {
         r.take_profile();
         let t = Instant::now();
         let res = r.render(&PixelBatch {
+            first_samples: Vec::new(),
             pixels,
             first_sample: 0,
             spp: args.spp,
@@ -394,6 +397,7 @@ fn mqs_shaped(r: &mut Renderer, w: u32, h: u32, samples: u64) -> Result<(f64, u6
     while done < samples {
         let n = (samples - done).min(volume) as usize;
         let res = r.render(&PixelBatch {
+            first_samples: Vec::new(),
             pixels: order[..n]
                 .iter()
                 .map(|&v| connect::volume_pixel(v as u64, w, h, 0))
