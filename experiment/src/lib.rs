@@ -203,6 +203,10 @@ pub struct RunResult {
     /// RMSE over every pixel of every frame.
     pub rmse_all: f64,
     pub frame_rmse: Vec<f64>,
+    /// Relative MSE over every pixel of every frame ([`metrics::relative_mse`]; results from before the
+    /// key: 0).
+    #[serde(default)]
+    pub rel_mse: f64,
     pub min_spp: u32,
     pub mean_spp: f64,
     pub max_spp: u32,
@@ -285,11 +289,7 @@ impl Plan {
                 samplers.push(s);
             }
         }
-        let methods = parse_list(&args.methods, "--methods", |m| match m {
-            "mqs" => Ok(Method::Mqs),
-            "etpf" => Ok(Method::Etpf),
-            _ => Err(format!("unknown method '{m}' (mqs, etpf)")),
-        })?;
+        let methods = parse_list(&args.methods, "--methods", Method::parse)?;
         let faults = parse_list(&args.faults, "--faults", FaultModel::parse)?;
         if args.workers == 0 || args.workers > 4096 {
             return Err(ExperimentError::Invalid(
@@ -820,6 +820,7 @@ async fn run_one(
         deadline_s: deadline,
         avg_rmse: frame_rmse.iter().sum::<f64>() / frame_rmse.len().max(1) as f64,
         rmse_all: metrics::rmse(&all_rgb, &all_ref),
+        rel_mse: metrics::relative_mse(&all_rgb, &all_ref),
         frame_rmse,
         min_spp: summary.min_spp,
         mean_spp: summary.mean_spp,

@@ -63,6 +63,19 @@ pub fn read_outputs(
     Ok(o)
 }
 
+/// Relative MSE: the mean over pixels and R, G, B of (a − b)² / (b² + 0.01), b the reference — the
+/// error over brightness that adaptive samplers usually aim at (the 0.01 keeps black pixels finite).
+pub fn relative_mse(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
+    let mut total = 0.0;
+    for (x, r) in a.iter().zip(b) {
+        for c in 0..3 {
+            let (x, r) = (x[c] as f64, r[c] as f64);
+            total += (x - r).powi(2) / (r * r + 0.01);
+        }
+    }
+    total / (3 * a.len().max(1)) as f64
+}
+
 /// Per frame, how many pixels have each spp (index = spp, up to the run's maximum).
 pub fn spp_histograms(spp: &[Vec<u32>]) -> Vec<Vec<u64>> {
     let max = spp.iter().flatten().copied().max().unwrap_or(0) as usize;
@@ -88,6 +101,16 @@ pub fn mean_std(v: &[f64]) -> (f64, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn relative_mse_weighs_error_by_brightness() {
+        // The same absolute error of 0.1 costs 100× more on a pixel of 0.1 than on one of 1 (+0.01).
+        let dark = relative_mse(&[[0.2; 3]], &[[0.1; 3]]);
+        let bright = relative_mse(&[[1.1; 3]], &[[1.0; 3]]);
+        assert!((dark - 0.01 / 0.02).abs() < 1e-9, "{dark}");
+        assert!((bright - 0.01 / 1.01).abs() < 1e-9, "{bright}");
+        assert_eq!(relative_mse(&[[0.5; 3]], &[[0.5; 3]]), 0.0);
+    }
 
     #[test]
     fn histograms_count_every_pixel_once() {

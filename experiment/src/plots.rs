@@ -81,13 +81,20 @@ fn both(
     Ok(())
 }
 
-/// A colour per combination: MQS blues/greens, ETPF reds/oranges, darker for more faults.
+/// A colour per combination: MQS blues, AMQS greens/purples, ETPF reds/oranges, darker for more
+/// faults.
 fn colour(r: &RunResult, i: usize) -> RGBColor {
     const MQS: [RGBColor; 4] = [
         RGBColor(31, 119, 180),
         RGBColor(23, 190, 207),
         RGBColor(44, 160, 44),
         RGBColor(9, 60, 120),
+    ];
+    const AMQS: [RGBColor; 4] = [
+        RGBColor(0, 128, 0),
+        RGBColor(148, 103, 189),
+        RGBColor(80, 80, 80),
+        RGBColor(96, 40, 140),
     ];
     const ETPF: [RGBColor; 4] = [
         RGBColor(214, 39, 40),
@@ -102,7 +109,11 @@ fn colour(r: &RunResult, i: usize) -> RGBColor {
         "tf50" => 3,
         _ => i % 4,
     };
-    let c = if r.method == "mqs" { MQS[k] } else { ETPF[k] };
+    let c = match r.method.as_str() {
+        "mqs" => MQS[k],
+        "amqs" => AMQS[k],
+        _ => ETPF[k],
+    };
     // Independent samples in a paler shade of the same run's colour.
     if r.sampler == "independent" {
         RGBColor(
@@ -354,6 +365,48 @@ pub fn speed_accuracy_chart(
         |a| speed_accuracy(a, series, title, x_desc),
         |a| speed_accuracy(a, series, title, x_desc),
     )
+}
+
+/// Where an adaptive run put its samples: frame `frame` of the reference (tone-mapped) beside the run's
+/// spp in that frame (the heat scale from the frame's least to its most), each pixel 4×4, written to
+/// `path` as PNG. Returns the frame's (min, max) spp.
+pub fn spp_map(
+    path: &Path,
+    (width, height): (u32, u32),
+    reference: &[[f32; 3]],
+    spp: &[u32],
+) -> Result<(u32, u32), ExperimentError> {
+    const ZOOM: u32 = 4;
+    const GAP: u32 = 4;
+    let (lo, hi) = (
+        spp.iter().copied().min().unwrap_or(0),
+        spp.iter().copied().max().unwrap_or(0),
+    );
+    let (w, h) = (2 * width * ZOOM + GAP, height * ZOOM);
+    let mut img = vec![255u8; (w * h * 3) as usize];
+    for y in 0..h {
+        for x in 0..w {
+            let (side, px) = if x < width * ZOOM {
+                (0, x)
+            } else if x >= width * ZOOM + GAP {
+                (1, x - width * ZOOM - GAP)
+            } else {
+                continue;
+            };
+            let i = ((y / ZOOM) * width + px / ZOOM) as usize;
+            let rgb = if side == 0 {
+                reference[i].map(gridlight_frames::tonemap)
+            } else {
+                let t = (spp[i] - lo) as f64 / (hi - lo).max(1) as f64;
+                let c = heat(t);
+                [c.0, c.1, c.2]
+            };
+            let o = ((y * w + x) * 3) as usize;
+            img[o..o + 3].copy_from_slice(&rgb);
+        }
+    }
+    gridlight_frames::write_png(path, (w, h), &img).map_err(ExperimentError::Invalid)?;
+    Ok((lo, hi))
 }
 
 /// Writes `rmse_per_frame`, `count_vs_spp`, `speed_accuracy` (and the stress versions) as SVG + PNG.

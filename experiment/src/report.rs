@@ -19,6 +19,10 @@ pub struct Table2Row {
     pub sampler: String,
     pub reconstruction: String,
     pub avg_rmse: f64,
+    /// The RMSE of the run's worst frame.
+    pub worst_frame_rmse: f64,
+    /// Relative MSE over every pixel of every frame (error² over brightness²).
+    pub rel_mse: f64,
     pub min_spp: u32,
     pub mean_spp: f64,
     pub max_spp: u32,
@@ -82,7 +86,9 @@ fn nf_rmse_at(runs: &[RunResult], run: &RunResult, spp: f64) -> Option<f64> {
         })
     };
     let nf = same(&run.method)?;
-    if run.method == "mqs" {
+    // MQS's and AMQS's snapshots are whole animations (AMQS's at uneven spp, but its NF curve is
+    // what its samples buy at each mean spp).
+    if run.method == "mqs" || run.method == "amqs" {
         return rmse_at_spp(nf, spp).or_else(|| (spp == nf.mean_spp).then_some(nf.rmse_all));
     }
     match same("mqs") {
@@ -132,6 +138,10 @@ fn json(v: &impl Serialize) -> String {
     serde_json::to_string_pretty(v).expect("serialises") + "\n"
 }
 
+fn worst_frame(r: &RunResult) -> f64 {
+    r.frame_rmse.iter().copied().fold(0.0, f64::max)
+}
+
 pub fn table2(runs: &[RunResult]) -> Vec<Table2Row> {
     runs.iter()
         .map(|r| {
@@ -143,6 +153,8 @@ pub fn table2(runs: &[RunResult]) -> Vec<Table2Row> {
                 sampler: r.sampler.clone(),
                 reconstruction: s.reconstruction.clone(),
                 avg_rmse: r.avg_rmse,
+                worst_frame_rmse: worst_frame(r),
+                rel_mse: r.rel_mse,
                 min_spp: r.min_spp,
                 mean_spp: r.mean_spp,
                 max_spp: r.max_spp,
@@ -278,6 +290,38 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<(String, Option<bool
     let mut v = Vec::new();
     let pair =
         |a: (&str, &str), b: (&str, &str)| Some((find(runs, a.0, a.1)?, find(runs, b.0, b.1)?));
+    for f in ["nf", "rf25", "rf50", "tf50"] {
+        let Some((a, m)) = pair(("amqs", f), ("mqs", f)) else {
+            continue;
+        };
+        let q = a.avg_rmse / m.avg_rmse.max(1e-30);
+        v.push((
+            format!(
+                "AMQS-{} at least {:.0} % below MQS-{} (avg RMSE)",
+                f.to_uppercase(),
+                100.0 * (1.0 - AMQS_GOAL),
+                f.to_uppercase()
+            ),
+            Some(q <= AMQS_GOAL),
+            format!(
+                "AMQS / MQS = {q:.3} (avg RMSE {:.5} vs {:.5}); worst frame {:.5} vs {:.5} = {:.3}; relative MSE {:.3e} vs {:.3e} = {:.3}; spp {}–{} (mean {:.1}) vs {}–{} (mean {:.1})",
+                a.avg_rmse,
+                m.avg_rmse,
+                worst_frame(a),
+                worst_frame(m),
+                worst_frame(a) / worst_frame(m).max(1e-30),
+                a.rel_mse,
+                m.rel_mse,
+                a.rel_mse / m.rel_mse.max(1e-30),
+                a.min_spp,
+                a.max_spp,
+                a.mean_spp,
+                m.min_spp,
+                m.max_spp,
+                m.mean_spp,
+            ),
+        ));
+    }
     if let Some((m, e)) = pair(("mqs", "nf"), ("etpf", "nf")) {
         let q = m.avg_rmse / e.avg_rmse;
         let worst = |r: &RunResult| r.frame_rmse.iter().copied().fold(0.0, f64::max);
@@ -378,17 +422,19 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<(String, Option<bool
 
 fn md_table2(rows: &[Table2Row]) -> String {
     let mut s = String::from(
-        "| method | faults | sampler | reconstruction | avg RMSE | min spp | mean spp | max spp | loss factor | jobs | rejected |\n|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|\n",
+        "| method | faults | sampler | reconstruction | avg RMSE | worst frame | rel. MSE | min spp | mean spp | max spp | loss factor | jobs | rejected |\n|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     for r in rows {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {:.5} | {} | {:.1} | {} | {} | {} | {:.1} %{} |",
+            "| {} | {} | {} | {} | {:.5} | {:.5} | {:.3e} | {} | {:.1} | {} | {} | {} | {:.1} %{} |",
             r.method.to_uppercase(),
             r.faults.to_uppercase(),
             r.sampler,
             r.reconstruction,
             r.avg_rmse,
+            r.worst_frame_rmse,
+            r.rel_mse,
             r.min_spp,
             r.mean_spp,
             r.max_spp,
@@ -404,6 +450,9 @@ fn md_table2(rows: &[Table2Row]) -> String {
     }
     s
 }
+
+/// AMQS's goal: avg RMSE at most this times MQS's at the same deadline and faults.
+const AMQS_GOAL: f64 = 0.8;
 
 /// "MQS-RF50": how the report names a method and fault model.
 fn run_name(method: &str, faults: &str) -> String {
@@ -507,17 +556,19 @@ pub fn write_all(
     write(&dir.join("table2.json"), &json(&rows))?;
     write(&dir.join("table2.md"), &md_table2(&rows))?;
     let mut csv = String::from(
-        "method,faults,sampler,reconstruction,avg_rmse,min_spp,mean_spp,max_spp,loss_factor,jobs,rejected_fraction,flagged\n",
+        "method,faults,sampler,reconstruction,avg_rmse,worst_frame_rmse,rel_mse,min_spp,mean_spp,max_spp,loss_factor,jobs,rejected_fraction,flagged\n",
     );
     for r in &rows {
         let _ = writeln!(
             csv,
-            "{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             r.method,
             r.faults,
             r.sampler,
             r.reconstruction,
             r.avg_rmse,
+            r.worst_frame_rmse,
+            r.rel_mse,
             r.min_spp,
             r.mean_spp,
             r.max_spp,
@@ -703,8 +754,29 @@ pub fn write_all(
     }
     let _ = writeln!(
         r,
-        "\n## Figures\n\n- RMSE per frame (Fig 4): ![](rmse_per_frame.png)\n- Pixels per frame and spp (Fig 6): ![](count_vs_spp.png)\n- RMSE against time, log–log, with the ideal 1/√t: ![](speed_accuracy.png)\n"
+        "\n## Figures\n\n- RMSE per frame (Fig 4): ![](rmse_per_frame.png)\n- Pixels per frame and spp (Fig 6): ![](count_vs_spp.png)\n- RMSE against time, log–log, with the ideal 1/√t: ![](speed_accuracy.png)"
     );
+    // Where the adaptive schedule put its samples: its first run (NF where it ran), middle frame.
+    let adaptive = runs
+        .iter()
+        .filter(|x| x.method == "amqs")
+        .min_by_key(|x| (x.faults != "nf", x.sampler != "owen-sobol"));
+    if let Some(a) = adaptive {
+        let f = b.frames.start + b.frames.len() as u32 / 2;
+        let out = super::metrics::read_outputs(&a.dir, f..f + 1)?;
+        let (lo, hi) = super::plots::spp_map(
+            &dir.join("amqs_spp.png"),
+            (b.width, b.height),
+            &reference.frames[(f - b.frames.start) as usize],
+            &out.spp[0],
+        )?;
+        let _ = writeln!(
+            r,
+            "- Where {} put its samples, frame {f}: the reference, and the spp of each pixel from {lo} (dark) to {hi} (bright): ![](amqs_spp.png)",
+            run_name(&a.method, &a.faults)
+        );
+    }
+    let _ = writeln!(r);
     if !stress.is_empty() {
         let _ = writeln!(r, "## Stability (`--stress`)\n");
         for sc in plan.stress_scenarios() {

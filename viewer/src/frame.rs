@@ -19,6 +19,8 @@ pub struct Decoded {
     pub height: u32,
     pub pixels: Pixels,
     pub spp: Vec<f32>,
+    /// The master's estimated standard error per pixel (0: not known); empty from a master without it.
+    pub estimate: Vec<f32>,
 }
 
 impl Decoded {
@@ -91,6 +93,11 @@ pub fn decode(f: &v1::FrameImage) -> Result<Decoded, String> {
         height: f.height,
         pixels,
         spp: f.spp.clone(),
+        estimate: if f.error.len() == n {
+            f.error.clone()
+        } else {
+            Vec::new()
+        },
     })
 }
 

@@ -44,12 +44,16 @@ pub enum ViewMode {
     Mask,
     /// |render − reference| as a heatmap.
     Error,
+    /// The master's estimated error of each pixel (from its samples' spread) as a heatmap: where the
+    /// error is without a reference (live runs).
+    Estimate,
 }
 
 impl ViewMode {
-    pub const ALL: [ViewMode; 4] = [
+    pub const ALL: [ViewMode; 5] = [
         ViewMode::Colour,
         ViewMode::Spp,
+        ViewMode::Estimate,
         ViewMode::Mask,
         ViewMode::Error,
     ];
@@ -60,6 +64,7 @@ impl ViewMode {
             ViewMode::Spp => "spp",
             ViewMode::Mask => "mask",
             ViewMode::Error => "error",
+            ViewMode::Estimate => "estimate",
         }
     }
 
@@ -98,6 +103,8 @@ struct Shown {
     /// Linear radiance, empty pixels filled (live) or reconstructed (outputs).
     rgb: Vec<[f32; 3]>,
     spp: Vec<f32>,
+    /// The master's estimated standard error per pixel (empty: not known, e.g. finished outputs).
+    estimate: Vec<f32>,
     /// Pixels without a sample of their own.
     empty: Vec<bool>,
     /// At the run's full size (its histogram and RMSE are the run's).
@@ -117,6 +124,7 @@ impl Shown {
             h: f.height as usize,
             rgb: f.rgb.clone(),
             spp: f.spp.clone(),
+            estimate: Vec::new(),
             empty: f.reconstructed.clone(),
             full: true,
             asked: (f.width, f.height),
@@ -151,6 +159,9 @@ struct RunInfo {
     frame_mean_spp: Vec<f64>,
     workers: Vec<v1::WorkerStatus>,
     finished: bool,
+    /// The master's estimated sampling error now and predicted at the deadline (0: not known).
+    estimated_rmse: f64,
+    predicted_rmse: f64,
 }
 
 impl RunInfo {
@@ -174,6 +185,8 @@ impl RunInfo {
             frame_mean_spp: p.frame_mean_spp.clone(),
             workers: p.workers.clone(),
             finished: p.finished,
+            estimated_rmse: p.estimated_rmse,
+            predicted_rmse: p.predicted_rmse,
         }
     }
 
@@ -198,6 +211,8 @@ impl RunInfo {
             frame_mean_spp: s.frame_mean_spp.clone(),
             workers: Vec::new(),
             finished: true,
+            estimated_rmse: 0.0,
+            predicted_rmse: 0.0,
         }
     }
 }
@@ -501,6 +516,7 @@ impl ViewerApp {
                         h,
                         rgb,
                         spp: d.spp,
+                        estimate: d.estimate,
                         empty,
                         full,
                         asked: asked.unwrap_or((w as u32, h as u32)),

@@ -207,6 +207,19 @@ impl ViewerApp {
                 format!("{} ({:.1} %)", r.rejected, pct(r.rejected)),
             );
             row("lost", format!("{} ({:.1} %)", r.lost, pct(r.lost)));
+            if r.estimated_rmse > 0.0 {
+                row(
+                    "est. error",
+                    if r.predicted_rmse > 0.0 && !r.finished {
+                        format!(
+                            "RMSE {:.5} now, {:.5} predicted at the deadline",
+                            r.estimated_rmse, r.predicted_rmse
+                        )
+                    } else {
+                        format!("RMSE {:.5}", r.estimated_rmse)
+                    },
+                );
+            }
         });
         if let Some(e) = &self.error {
             ui.label(RichText::new(e).color(Color32::LIGHT_RED));

@@ -80,6 +80,25 @@ impl ViewerApp {
                     100.0 * s.empty.iter().filter(|&&e| e).count() as f64 / s.empty.len() as f64
                 )),
             ),
+            ViewMode::Estimate if s.estimate.is_empty() => (
+                colour(&s.rgb),
+                Some("no error estimate: the master sends it for live runs".into()),
+            ),
+            ViewMode::Estimate => {
+                let max = percentile(&s.estimate, 0.99).max(1e-6);
+                (
+                    s.estimate
+                        .iter()
+                        .map(|&e| {
+                            let [r, g, b] = view::heat(e / max);
+                            [r, g, b, 255]
+                        })
+                        .collect(),
+                    Some(format!(
+                        "estimated error (std. error of the pixel's mean luminance): black 0 → yellow {max:.4} (99th percentile)"
+                    )),
+                )
+            }
             ViewMode::Error => match self.reference_at(s) {
                 Ok(r) => {
                     let err = crate::frame::abs_error(&s.rgb, &r).unwrap_or_default();
