@@ -24,7 +24,7 @@ fn experiment(out: &Path, cache: &Path, set: &[(&str, &str)]) -> String {
         ("--height", "24"),
         ("--reference-spp", "64"),
         ("--workers", "2"),
-        ("--methods", "mqs,etpf"),
+        ("--methods", "mqs,amqs,etpf"),
         ("--faults", "nf,rf50,tf50"),
         ("--deadline", "50%"),
         ("--seed", "3"),
@@ -120,7 +120,7 @@ fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
     );
 
     let rows: Vec<Value> = serde_json::from_slice(&ta).unwrap();
-    assert_eq!(rows.len(), 6);
+    assert_eq!(rows.len(), 9);
     for r in &rows {
         let mut keys: Vec<&str> = r.as_object().unwrap().keys().map(|k| k.as_str()).collect();
         keys.sort_unstable();
@@ -138,7 +138,9 @@ fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
                 "min_spp",
                 "reconstruction",
                 "rejected_fraction",
-                "sampler"
+                "rel_mse",
+                "sampler",
+                "worst_frame_rmse"
             ]
         );
         assert_eq!(r["sampler"], "owen-sobol");
@@ -176,6 +178,21 @@ fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
         assert!(l <= 1.3, "MQS-{f} loss factor {l}");
         let q = row(&rows, "mqs", f)["rejected_fraction"].as_f64().unwrap();
         assert!((0.35..=0.65).contains(&q), "MQS-{f} rejected {q}");
+    }
+    // AMQS: the same walks, samples where the error is — every pixel has the floor of 4 visits, some
+    // far more; the worst frame is at least as bad as the average.
+    for f in ["nf", "rf50", "tf50"] {
+        let a = row(&rows, "amqs", f);
+        let (lo, hi) = (
+            a["min_spp"].as_u64().unwrap(),
+            a["max_spp"].as_u64().unwrap(),
+        );
+        assert!(lo >= 4 && hi >= 2 * lo, "AMQS-{f} spp {lo}..{hi}");
+        assert!(
+            a["worst_frame_rmse"].as_f64() >= a["avg_rmse"].as_f64(),
+            "{a}"
+        );
+        assert!(a["rel_mse"].as_f64().unwrap() > 0.0, "{a}");
     }
     assert_eq!(mqs_nf["loss_factor"].as_f64(), Some(1.0));
     assert_eq!(mqs_nf["rejected_fraction"].as_f64(), Some(0.0));
@@ -221,6 +238,12 @@ fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
     check_chart(&a, "rmse_per_frame", "MQS-NF");
     check_chart(&a, "count_vs_spp", "ETPF-TF50");
     check_chart(&a, "speed_accuracy", "ideal");
+    check_chart(&a, "speed_accuracy", "AMQS-NF");
+    // Where AMQS put its samples: the reference beside an spp heat map.
+    let map = image::open(a.join("amqs_spp.png")).unwrap().to_rgb8();
+    assert_eq!(map.dimensions(), (2 * 32 * 4 + 4, 24 * 4));
+    assert!(report.contains("![](amqs_spp.png)"));
+    assert!(report.contains("AMQS-NF at least 20 % below MQS-NF"));
 }
 
 /// Both samplers in one command: every run made with each, side by side in the table, the report

@@ -263,11 +263,27 @@ fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
 }
 
 fn serve(port: u16, token: &Path, out: &Path, resume: bool, deadline: &str) -> Child {
+    serve_method(port, token, out, resume, deadline, "mqs")
+}
+
+fn serve_method(
+    port: u16,
+    token: &Path,
+    out: &Path,
+    resume: bool,
+    deadline: &str,
+    method: &str,
+) -> Child {
     let mut args: Vec<String> = if resume {
         vec!["--resume".into()]
     } else {
         let mut a = size_args();
-        a.extend(["--deadline".into(), deadline.into()]);
+        a.extend([
+            "--deadline".into(),
+            deadline.into(),
+            "--method".into(),
+            method.into(),
+        ]);
         a
     };
     args.push(format!("--listen=127.0.0.1:{port}"));
@@ -356,6 +372,52 @@ fn killed_worker_and_killed_master_lose_nothing_twice() {
     assert!(
         report.registrations.len() >= 2 && report.finished,
         "the worker did not re-register and finish: {report:?}"
+    );
+}
+
+/// Adaptive MQS end to end: a master killed mid-run resumes it from the store (each pixel goes on from
+/// the samples it holds), the deadline holds, the accounting holds (spp sum = samples accepted, no
+/// pixel above the rounds handed out), every pixel has at least the floor of 4 visits, and the
+/// samples are uneven — AMQS put several times more in some pixels than in others.
+#[test]
+fn an_adaptive_run_resumes_after_a_killed_master_with_its_accounting() {
+    let _one = gridlight_tests::one_at_a_time();
+    let tmp = tempfile::tempdir().unwrap();
+    let token = tmp.path().join("token");
+    std::fs::write(&token, "e2e-secret-token\n").unwrap();
+    let out = tmp.path().join("out");
+    let port = free_port();
+    let mut master = serve_method(port, &token, &out, false, "20s", "amqs");
+    let logs: Vec<PathBuf> = (0..2)
+        .map(|i| tmp.path().join(format!("w{i}.log")))
+        .collect();
+    let mut workers: Vec<Child> = logs.iter().map(|l| worker(port, &token, l)).collect();
+    std::thread::sleep(Duration::from_secs(9));
+    master.kill().unwrap();
+    master.wait().unwrap();
+    assert!(!out.join("summary.json").exists());
+    std::thread::sleep(Duration::from_millis(500));
+    let mut master = serve_method(port, &token, &out, true, "", "amqs");
+    let st = wait(&mut master, Duration::from_secs(40));
+    assert!(st.success(), "resumed master failed: {st}");
+    for w in &mut workers {
+        assert!(
+            wait(w, Duration::from_secs(15)).success(),
+            "a worker did not exit 0"
+        );
+    }
+    let s = check_counts(&out);
+    assert_eq!(s["method"], "amqs");
+    assert!(s["overshoot_s"].as_f64().unwrap() <= 0.2, "{s}");
+    let (min, mean, max) = (
+        s["min_spp"].as_f64().unwrap(),
+        s["mean_spp"].as_f64().unwrap(),
+        s["max_spp"].as_f64().unwrap(),
+    );
+    assert!(min >= 4.0, "a pixel has {min} spp, below the floor of 4");
+    assert!(
+        max >= 2.0 * min && max > 1.5 * mean,
+        "spp {min}..{max} (mean {mean:.1}): not adaptive"
     );
 }
 

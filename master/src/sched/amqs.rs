@@ -43,8 +43,11 @@ const MAX_ROUNDS_PER_JOB: usize = 64;
 /// A round visits at least the volume over this many pixels.
 const ROUND_SHARE: u64 = 16;
 /// The share of a round's time (on the grid) its planning may take on the master: rounds grow where
-/// the grid would otherwise render them faster than the master plans them.
+/// the grid would otherwise render them faster than the master plans them. Planning is costed, not
+/// timed (a timed bound would make a virtual-clock run depend on the host): a pass over every pixel's
+/// visits and variance, about 5 ns a pixel on one core (`bench amqs`-free estimate, see docs/perf.md).
 const PLAN_SHARE: f64 = 0.05;
+const PLAN_SECONDS_PER_PIXEL: f64 = 5e-9;
 /// The store's estimates are read again once the visits handed out have grown by this factor since
 /// the last read (each read is a pass over every record; the variances change slowly, the counts the
 /// scheduler knows itself).
@@ -96,8 +99,6 @@ pub struct Amqs {
     /// Visits handed out in all (the sum of `visits`), and at the last read of the estimates.
     total_visits: u64,
     read_at_visits: Option<u64>,
-    /// Seconds the last round's planning took (wall clock).
-    plan_seconds: f64,
     plan: RoundPlan,
     source: Option<EstimateSource>,
     /// Whether `visits` must still be read from the store (a resumed run).
@@ -151,7 +152,6 @@ impl Amqs {
                 .collect(),
             total_visits: 0,
             read_at_visits: None,
-            plan_seconds: 0.0,
             plan: RoundPlan::default(),
             source: None,
             // A run that issued nothing has nothing in its store.
@@ -245,7 +245,6 @@ impl Amqs {
         if self.below_floor > 0 {
             return;
         }
-        let t = std::time::Instant::now();
         let stale = self
             .read_at_visits
             .is_none_or(|at| self.total_visits as f64 >= at as f64 * REFRESH_GROWTH);
@@ -271,7 +270,8 @@ impl Amqs {
         }
         let rate = self.sizer.total_rate();
         let len = self.volume.len();
-        let plan_bound = rate * self.plan_seconds / PLAN_SHARE / self.spp_per_pass.max(1) as f64;
+        let plan_seconds = len as f64 * PLAN_SECONDS_PER_PIXEL;
+        let plan_bound = rate * plan_seconds / PLAN_SHARE / self.spp_per_pass.max(1) as f64;
         let target = (plan_bound as u64)
             .max(len.div_ceil(ROUND_SHARE))
             .min(eligible);
@@ -291,7 +291,6 @@ impl Amqs {
             threshold,
             adaptive: true,
         };
-        self.plan_seconds = t.elapsed().as_secs_f64();
     }
 
     /// Pixel `i`'s gain of one more visit, in quarter octaves: its variance over N·(N + s).
