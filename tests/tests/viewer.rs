@@ -343,6 +343,85 @@ fn a_live_frame_refines_between_two_screenshots() {
     );
 }
 
+/// A live AMQS run: the viewer's "estimate" view draws the master's per-pixel error estimate (a picture
+/// other than the colour view of the same frame), and the run panel's figures say the estimated error
+/// and a smaller one predicted at the deadline.
+#[test]
+fn a_live_adaptive_run_shows_where_the_error_is() {
+    let _g = lock();
+    let d = tempfile::tempdir().unwrap();
+    let token = d.path().join("token");
+    std::fs::write(&token, "viewer-test-token-0123456789").unwrap();
+    let port = free_port();
+    let out = d.path().join("out");
+    let listen = format!("--listen=127.0.0.1:{port}");
+    let mut master = serve_command(
+        &token,
+        &out,
+        &[
+            "--frames=0..6",
+            "--width=128",
+            "--height=96",
+            "--deadline=20s",
+            "--method=amqs",
+            &listen,
+        ],
+    )
+    .stderr(Stdio::null())
+    .spawn()
+    .unwrap();
+    let url = format!("http://127.0.0.1:{port}");
+    let mut worker = worker_command(&url, &token, &d.path().join("cache"))
+        .spawn()
+        .unwrap();
+    let started = Instant::now();
+    while started.elapsed() < Duration::from_secs(9) {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let shot = |view: &str| {
+        let png = d.path().join(format!("{view}.png"));
+        let args = [
+            "--master",
+            &url,
+            "--token-file",
+            token.to_str().unwrap(),
+            "--frame",
+            "2",
+            "--view",
+            view,
+        ];
+        viewer_shot(&args, &png);
+        Shot::read(&png)
+    };
+    let estimate = shot("estimate");
+    let colour = shot("colour");
+    let st = master.wait().unwrap();
+    let _ = worker.wait();
+    assert!(st.success(), "the master failed");
+    let m = &estimate.meta;
+    assert_eq!(
+        (m["view"].as_str(), m["method"].as_str()),
+        (Some("estimate"), Some("amqs"))
+    );
+    assert_eq!(m["has_estimate"], true, "{m}");
+    let (now, then) = (
+        m["estimated_rmse"].as_f64().unwrap(),
+        m["predicted_rmse"].as_f64().unwrap(),
+    );
+    assert!(
+        now > 0.0 && then > 0.0 && then < now,
+        "estimated RMSE {now}, predicted at the deadline {then}"
+    );
+    let (e, c) = (estimate.frame_luma(64, 48), colour.frame_luma(64, 48));
+    let r = correlation(&e, &c);
+    eprintln!("estimate view's correlation with the colour view: {r:.3}");
+    assert!(
+        r < 0.9,
+        "the estimate view looks like the colour view ({r:.3})"
+    );
+    assert!(distinct_colours(&estimate.image) > 20);
+}
+
 #[test]
 fn run_with_view_opens_the_viewer_on_its_own_run() {
     let _g = lock();

@@ -36,6 +36,10 @@ impl ViewerApp {
                         "image_rect": [r.left() * ppp, r.top() * ppp, r.right() * ppp, r.bottom() * ppp],
                         "samples_accepted": self.run.as_ref().map_or(0, |r| r.accepted),
                         "finished": self.run.as_ref().is_some_and(|r| r.finished),
+                        "method": self.run.as_ref().map_or("", |r| r.method.as_str()),
+                        "estimated_rmse": self.run.as_ref().map_or(0.0, |r| r.estimated_rmse),
+                        "predicted_rmse": self.run.as_ref().map_or(0.0, |r| r.predicted_rmse),
+                        "has_estimate": !s.estimate.is_empty(),
                     });
                     let (tx, rx) = mpsc::channel();
                     let c = ctx.clone();
