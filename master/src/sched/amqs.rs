@@ -8,19 +8,23 @@
 //!
 //! - The floor: until every pixel has had `floor` visits handed out, a round picks only pixels below
 //!   it (the first `floor` rounds are MQS passes). No pixel gets more before every pixel has the floor.
-//! - Then each round starts from the store's error estimates ([`crate::store::Estimates`]): the gain
-//!   of one more visit of pixel p, g = σ̃²/(N·(N + s)) (the drop in its mean's variance; s the visit's
-//!   samples), with σ̃² the per-sample variance shrunk towards the volume's median by two results'
-//!   weight, so a pixel whose few results happened to agree is not taken for converged. The round picks
-//!   the pixels whose gain is in the top K: a sixteenth of the volume, or more where the grid would
-//!   render that faster than twenty times the master's reading of the estimates. Gains equal across
-//!   pixels is the MSE-optimal allocation (n ∝ σ); the threshold falls as the gains do.
+//! - Then each round picks by the gain of one more visit of pixel p, g = σ̃²/(N·(N + s)) (the drop in
+//!   its mean's variance; N its samples handed out, s a visit's), with σ̃² its per-sample variance from
+//!   the store ([`crate::store::Estimates`]) shrunk towards the volume's median by two results' weight,
+//!   so a pixel whose few results happened to agree is not taken for converged. The variances are read
+//!   again when the visits handed out have grown by a quarter (kept as one byte a pixel between reads;
+//!   the counts the scheduler knows itself). The round takes the pixels whose gain is in the top K: a
+//!   sixteenth of the volume, or more where the grid would render that in under twenty times the
+//!   round's costed planning. Gains equal across pixels is the MSE-optimal allocation (n ∝ σ); the
+//!   threshold falls as the gains do.
 //! - Fireflies: a pixel gets at most one visit a round, however large its estimate, so one bright
 //!   outlier buys visits at the rate of the highest pixels, never a share of the budget proportional
 //!   to its variance.
-//! - Faults: a pixel has at most one visit outstanding (a busy pixel is stepped over), and rejected or
-//!   lost work is handed out again as it was, ahead of new work ([`super::Redo`]), as in MQS: a loss
-//!   costs only its samples, and no pixel's sequence gets a hole.
+//! - Faults: a pixel has visits outstanding in at most one job (a busy pixel is stepped over; a job
+//!   that outlasts a round goes on into the next, the pixel then appearing again as a result of its
+//!   own), and rejected or lost work is handed out again as it was, ahead of new work
+//!   ([`super::Redo`]), as in MQS: a loss costs only its samples, and no pixel's sequence gets a hole
+//!   (but for work still out at the deadline).
 //! - Resume: each pixel goes on from the samples the store holds (a visit that was outstanding at the
 //!   stop is planned again); the work ledger's outstanding pieces are not replayed.
 //!
@@ -45,7 +49,8 @@ const ROUND_SHARE: u64 = 16;
 /// The share of a round's time (on the grid) its planning may take on the master: rounds grow where
 /// the grid would otherwise render them faster than the master plans them. Planning is costed, not
 /// timed (a timed bound would make a virtual-clock run depend on the host): a pass over every pixel's
-/// visits and variance, about 5 ns a pixel on one core (`bench amqs`-free estimate, see docs/perf.md).
+/// visits and variance (a table lookup and a histogram increment) plus the walk that picks, taken as
+/// 5 ns a pixel on one core — an estimate, not a measurement.
 const PLAN_SHARE: f64 = 0.05;
 const PLAN_SECONDS_PER_PIXEL: f64 = 5e-9;
 /// The store's estimates are read again once the visits handed out have grown by this factor since
