@@ -370,7 +370,9 @@ impl Amqs {
         let mut rounds = 0;
         let mut round_picked = 0usize;
         let mut consecutive = true;
-        while pixels.len() < n && scanned < max_scan {
+        // Until something is picked the scan goes on (a worker sent away empty would wait for a
+        // retry): through the rounds, until one that picks nothing.
+        while pixels.len() < n && (scanned < max_scan || pixels.is_empty()) {
             if self.walker.done(&self.volume) {
                 let nothing_new = rounds > 0 && round_picked == 0;
                 if nothing_new || rounds == MAX_ROUNDS_PER_JOB {
