@@ -499,3 +499,64 @@ fn outputs_end_when_every_writer_has_failed() {
     let err = got.expect_err("no frame can be written");
     assert!(err.contains("frame_00"), "{err}");
 }
+
+/// The store's variance estimates: results of one grey sample each give the unbiased sample variance
+/// of their luminances; fewer than two results give none; every layout answers in volume index order
+/// (a walk-order store's records lie elsewhere), and the frame snapshot's standard error is √(σ̂²/N).
+#[test]
+fn estimates_are_the_sample_variance_in_volume_order() {
+    let dir = tempfile::tempdir().unwrap();
+    for layout in ["frame-major", "walk"] {
+        let p = dir.path().join(format!("{layout}.store"));
+        let k = RunKeys {
+            layout: layout.into(),
+            spp_per_pass: 1,
+            ..keys(8, 4, 3)
+        };
+        let mut s = Store::create(&p, k, RunState::default()).unwrap();
+        // Pixel 37 (frame 1): luminances 1, 2, 4; pixel 90: one result; pixel 5: 3 and 3.
+        for (px, v) in [
+            (37u64, 1.0f32),
+            (37, 2.0),
+            (37, 4.0),
+            (90, 7.0),
+            (5, 3.0),
+            (5, 3.0),
+        ] {
+            s.apply(&ResultBatch {
+                pixels: vec![px],
+                sums: vec![[v; 3]],
+                counts: vec![1],
+            })
+            .unwrap();
+        }
+        s.sync_windows().unwrap();
+        let e = s.estimates(1);
+        assert_eq!(e.len(), 96);
+        assert_eq!(
+            (e.count[37], e.count[90], e.count[5], e.count[0]),
+            (3, 1, 2, 0)
+        );
+        // Mean 7/3; Σ(x − m)² = 16/9 + 1/9 + 25/9 = 42/9 over k − 1 = 2.
+        let want = 42.0 / 9.0 / 2.0;
+        assert!(
+            (e.variance[37] - want).abs() < 1e-5,
+            "{layout}: {}",
+            e.variance[37]
+        );
+        assert!(
+            e.variance[90].is_nan() && e.variance[0].is_nan(),
+            "{layout}"
+        );
+        assert_eq!(e.variance[5], 0.0, "{layout}");
+        let mse = e.mean_error_sq().unwrap();
+        assert!(
+            (mse - (want as f64 / 3.0) / 2.0).abs() < 1e-6,
+            "{layout}: {mse}"
+        );
+        let snap = s.snapshot(1);
+        let se = snap.error[37 - 32];
+        assert!((se - (want / 3.0).sqrt()).abs() < 1e-5, "{layout}: {se}");
+        assert!(snap.error[0].is_nan());
+    }
+}
