@@ -153,8 +153,15 @@ mod tests {
             format: v1::FrameFormat::RgbF16 as i32,
             data: f16s(&[0.5, 1.0, 2.0, 0.0, 0.25, 0.125]).into(),
             spp: vec![4.0, 5.0],
+            error: vec![0.1, 0.0],
         };
         let d = decode(&f).unwrap();
+        assert_eq!(d.estimate, vec![0.1, 0.0]);
+        // A master without estimates, or a list of the wrong length: no estimate, the frame still shows.
+        for error in [vec![], vec![0.5]] {
+            let old = v1::FrameImage { error, ..f.clone() };
+            assert!(decode(&old).unwrap().estimate.is_empty());
+        }
         assert_eq!(
             d.pixels,
             Pixels::Linear(vec![[0.5, 1.0, 2.0], [0.0, 0.25, 0.125]])
@@ -189,6 +196,7 @@ mod tests {
             format: v1::FrameFormat::Rgba8 as i32,
             data: vec![0; 16].into(),
             spp: vec![0.0; 4],
+            error: Vec::new(),
         };
         assert!(decode(&good).is_ok());
         for (bad, says) in [

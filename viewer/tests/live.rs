@@ -54,6 +54,7 @@ impl monitor_server::Monitor for FakeMonitor {
             format: r.format,
             data: vec![1, 2, 3, 255, 4, 5, 6, 255].into(),
             spp: vec![3.0, 4.0],
+            error: vec![0.25, 0.0],
         }))
     }
 }
