@@ -104,11 +104,12 @@ mod tests {
 
     #[test]
     fn relative_mse_weighs_error_by_brightness() {
-        // The same absolute error of 0.1 costs 100× more on a pixel of 0.1 than on one of 1 (+0.01).
+        // The same absolute error of 0.1 costs 50× more on a pixel of 0.1 than on one of 1 (+0.01 each;
+        // the inputs are f32, hence the tolerance).
         let dark = relative_mse(&[[0.2; 3]], &[[0.1; 3]]);
         let bright = relative_mse(&[[1.1; 3]], &[[1.0; 3]]);
-        assert!((dark - 0.01 / 0.02).abs() < 1e-9, "{dark}");
-        assert!((bright - 0.01 / 1.01).abs() < 1e-9, "{bright}");
+        assert!((dark - 0.01 / 0.02).abs() < 1e-6, "{dark}");
+        assert!((bright - 0.01 / 1.01).abs() < 1e-6, "{bright}");
         assert_eq!(relative_mse(&[[0.5; 3]], &[[0.5; 3]]), 0.0);
     }
 

@@ -114,7 +114,7 @@ impl FrameReader {
             height: h,
             mean: vec![[0.0; 3]; n],
             spp: vec![0; n],
-            error: vec![f32::NAN; n],
+            error: vec![crate::store::UNKNOWN_ERROR; n],
         };
         let mut buf = vec![0u8; ranges.iter().map(|r| r.1).max().unwrap_or(0) as usize];
         let mut advised = 0;
@@ -139,7 +139,9 @@ impl FrameReader {
                     snap.mean[out as usize] = rec.sum.map(|c| c / rec.count as f32);
                 }
                 snap.spp[out as usize] = rec.count;
-                snap.error[out as usize] = rec.std_error(self.per_result).unwrap_or(f32::NAN);
+                snap.error[out as usize] = rec
+                    .std_error(self.per_result)
+                    .unwrap_or(crate::store::UNKNOWN_ERROR);
             }
             // A long read has pulled megabytes through the page cache that nobody asked to keep
             // (pages the ingestion thread has mapped or dirty are not dropped by this).

@@ -77,7 +77,10 @@ async fn clients(url: &str, token: &str) -> (Worker, Monitor) {
         WorkerClient::with_interceptor(ch.clone(), t.client_interceptor())
             .max_decoding_message_size(64 << 20)
             .max_encoding_message_size(64 << 20),
-        MonitorClient::with_interceptor(ch, t.client_interceptor()),
+        // A whole frame with its spp and error estimate per pixel passes 4 MiB at 640×480 (as the
+        // viewer, which asks for 64 MiB).
+        MonitorClient::with_interceptor(ch, t.client_interceptor())
+            .max_decoding_message_size(64 << 20),
     )
 }
 

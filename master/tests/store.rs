@@ -557,6 +557,6 @@ fn estimates_are_the_sample_variance_in_volume_order() {
         let snap = s.snapshot(1);
         let se = snap.error[37 - 32];
         assert!((se - (want / 3.0).sqrt()).abs() < 1e-5, "{layout}: {se}");
-        assert!(snap.error[0].is_nan());
+        assert_eq!(snap.error[0], gridlight_master::store::UNKNOWN_ERROR);
     }
 }

@@ -41,7 +41,7 @@ pub fn frame_image(
                 for x in x0..x1 {
                     let i = y * sw + x;
                     s += snap.spp[i] as u64;
-                    if let Some(&e) = snap.error.get(i).filter(|e| e.is_finite()) {
+                    if let Some(&e) = snap.error.get(i).filter(|e| **e >= 0.0) {
                         e2 += e * e;
                         ne += 1;
                     }
@@ -105,7 +105,7 @@ mod tests {
                 [1.0; 3], [3.0; 3], [0.0; 3], [2.0; 3], [1.0; 3], [1.0; 3], [0.0; 3], [0.0; 3],
             ],
             spp: vec![1, 1, 0, 4, 2, 2, 0, 0],
-            error: vec![0.5, f32::NAN, f32::NAN, 0.1, 0.2, 0.2, f32::NAN, f32::NAN],
+            error: vec![0.5, -1.0, -1.0, 0.1, 0.2, 0.2, -1.0, -1.0],
         };
         let img = frame_image(0, &snap, 2, 1, FrameFormat::RgbF16, 0.0);
         assert_eq!((img.width, img.height), (2, 1));

@@ -143,10 +143,14 @@ pub struct FrameSnapshot {
     pub height: u32,
     pub mean: Vec<[f32; 3]>,
     pub spp: Vec<u32>,
-    /// Per pixel, the estimated standard error of its mean luminance ([`Record::std_error`]; NaN with
-    /// fewer than two results), or empty where the reader does not keep it (the outputs' decoding).
+    /// Per pixel, the estimated standard error of its mean luminance ([`Record::std_error`];
+    /// [`UNKNOWN_ERROR`] with fewer than two results), or empty where the reader does not keep it (the
+    /// outputs' decoding).
     pub error: Vec<f32>,
 }
+
+/// A snapshot's error of a pixel without an estimate (negative, so snapshots still compare equal).
+pub const UNKNOWN_ERROR: f32 = -1.0;
 
 /// Results to add: per pixel (volume index), the sum of its new samples and their number.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -1153,7 +1157,7 @@ impl Store {
             height: k.height,
             mean: vec![[0.0; 3]; n],
             spp: vec![0; n],
-            error: vec![f32::NAN; n],
+            error: vec![UNKNOWN_ERROR; n],
         };
         let per_result = k.spp_per_pass;
         let mut put = |i: usize, r: &Record| {
@@ -1161,7 +1165,7 @@ impl Store {
                 snap.mean[i] = r.sum.map(|c| c / r.count as f32);
             }
             snap.spp[i] = r.count;
-            snap.error[i] = r.std_error(per_result).unwrap_or(f32::NAN);
+            snap.error[i] = r.std_error(per_result).unwrap_or(UNKNOWN_ERROR);
         };
         match &self.layout {
             Layout::FrameMajor => {
