@@ -333,6 +333,10 @@ pub struct Summary {
     /// How samples were drawn: `owen-sobol` or `independent`.
     #[serde(default)]
     pub sampler: String,
+    /// Worker registrations this master took (a worker that registers again counts again; a resumed
+    /// run counts those since its resume; older outputs: 0).
+    #[serde(default)]
+    pub workers_seen: u64,
 }
 
 pub const SUMMARY_FILE: &str = "summary.json";

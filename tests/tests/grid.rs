@@ -408,6 +408,8 @@ fn an_adaptive_run_resumes_after_a_killed_master_with_its_accounting() {
     }
     let s = check_counts(&out);
     assert_eq!(s["method"], "amqs");
+    // Both workers registered again with the resumed master.
+    assert!(s["workers_seen"].as_u64().unwrap() >= 2, "{s}");
     assert!(s["overshoot_s"].as_f64().unwrap() <= 0.2, "{s}");
     let (min, mean, max) = (
         s["min_spp"].as_f64().unwrap(),

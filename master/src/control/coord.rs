@@ -212,6 +212,11 @@ impl Coordinator {
         self.sched.round_plan()
     }
 
+    /// Workers that registered with this coordinator (re-registrations included).
+    pub fn registrations(&self) -> u64 {
+        self.next_worker - 1
+    }
+
     pub fn session(&self) -> u64 {
         self.session
     }

@@ -691,9 +691,14 @@ impl Server {
             }
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
-        let (counters, passes, scheduler) = {
+        let (counters, passes, scheduler, workers_seen) = {
             let c = shared.coord();
-            (c.counters(), c.passes(), c.scheduler_state())
+            (
+                c.counters(),
+                c.passes(),
+                c.scheduler_state(),
+                c.registrations(),
+            )
         };
         let _ = shared.ingest.update_state(move |s| {
             counted_into(&counters, s);
@@ -727,6 +732,7 @@ impl Server {
             closed?;
             let done = unix_ms();
             summary.finish_s = (done.saturating_sub(stopped_at)) as f64 / 1000.0;
+            summary.workers_seen = workers_seen;
             // In virtual time no result is taken after the deadline and the outputs take none.
             summary.overshoot_s = match virtual_time {
                 Some(t) => t - deadline_s,
