@@ -8,6 +8,7 @@
 //! This crate sits above the master and the experiments: the one binary needs both.
 
 mod bench;
+mod check;
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -39,6 +40,9 @@ enum Command {
     /// Reproduce the paper's comparisons: every method × fault model against a reference, with tables,
     /// charts and report.md in --out.
     Experiment(gridlight_experiment::ExperimentArgs),
+    /// Check a finished run's outputs against its summary (frames, channels, spp sum = samples
+    /// accepted, no pixel above the passes handed out); prints one JSON line, fails when a check does.
+    Check(check::CheckArgs),
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -339,6 +343,7 @@ fn main() -> Result<()> {
         Command::Serve(a) => runtime()?.block_on(serve(a)),
         Command::Run(a) => runtime()?.block_on(local_run(a)),
         Command::Experiment(a) => experiment(a),
+        Command::Check(a) => check::check(a),
         Command::Bench {
             what: Bench::Store(b),
         } => bench::bench_store(b),
