@@ -10,7 +10,8 @@
 //!   it (the first `floor` rounds are MQS passes). No pixel gets more before every pixel has the floor.
 //! - Then each round picks by the gain of one more visit of pixel p, g = σ̃²/(N·(N + s)) (the drop in
 //!   its mean's variance; N its samples handed out, s a visit's), with σ̃² its per-sample variance from
-//!   the store ([`crate::store::Estimates`]) shrunk towards the volume's median by two results' weight,
+//!   the store ([`crate::store::Estimates`]) shrunk towards the median of the volume's non-zero
+//!   variances by two results' weight,
 //!   so a pixel whose few results happened to agree is not taken for converged. The variances are read
 //!   again when the visits handed out have grown by a quarter (kept as one byte a pixel between reads;
 //!   the counts the scheduler knows itself). The round takes the pixels whose gain is in the top K: a
@@ -57,13 +58,23 @@ const PLAN_SECONDS_PER_PIXEL: f64 = 5e-9;
 /// the last read (each read is a pass over every record; the variances change slowly, the counts the
 /// scheduler knows itself).
 const REFRESH_GROWTH: f64 = 1.25;
-/// Variances are kept per pixel in quarter octaves around the volume's median (one byte).
+/// Variances are kept per pixel in quarter octaves around the prior (one byte).
 const STEPS_PER_OCTAVE: f64 = 4.0;
 const VAR_MID: u8 = 128;
 /// The lowest gain a histogram bin stands for (below: counted in the lowest bin).
 const GAIN_MIN: i32 = -512;
-/// The weight (in results) of the volume's median variance in each pixel's estimate.
+/// The weight (in results) of the prior variance in each pixel's estimate.
 const PRIOR_RESULTS: f64 = 2.0;
+/// The prior variance is this quantile of the pixels' non-zero variances: a pixel whose few samples all
+/// agreed is taken to be about as noisy as a typical noisy pixel until its samples say otherwise. Of
+/// the non-zero ones: in an animation that is half sky (no variance at all) and half dim interior lit
+/// by rare bright paths, the median of all is 0, and dim pixels black in their first samples would
+/// never be looked at again (measured: frames of the dim corner left at 4–16 spp, 4× MQS's RMSE).
+const PRIOR_QUANTILE: f64 = 0.5;
+/// Defensive share: in adaptive rounds every pixel below this share of the mean visits is visited
+/// whatever its estimate, so one whose estimate is wrong still converges, at worst √8 × slower in
+/// RMSE than under MQS.
+const DEFENSIVE_SHARE: f64 = 0.125;
 
 /// What the last round planned (for progress reports and the viewer).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -76,6 +87,8 @@ pub struct RoundPlan {
     pub threshold: i32,
     /// Whether the round picks by gain (false: the floor's rounds, which pick only pixels below it).
     pub adaptive: bool,
+    /// Pixels with fewer visits than this are visited whatever their gain ([`DEFENSIVE_SHARE`]).
+    pub defensive: u16,
 }
 
 /// The adaptive Multi-frame Quasi-random Scheduler.
@@ -96,7 +109,7 @@ pub struct Amqs {
     busy: Vec<u64>,
     /// Pixels with fewer than `floor` visits handed out.
     below_floor: u64,
-    /// Per pixel: its shrunk variance estimate in quarter octaves around the median
+    /// Per pixel: its shrunk variance estimate in quarter octaves around the prior
     /// ([`STEPS_PER_OCTAVE`], [`VAR_MID`]), from the last read of the store's estimates.
     lvar: Vec<u8>,
     /// Per visit count v: 4·log₂(N·(N + s)) rounded, N = v·s — the gain's denominator in the same steps.
@@ -289,12 +302,14 @@ impl Amqs {
                 break;
             }
         }
+        let mean_visits = self.total_visits as f64 / len.max(1) as f64;
         self.plan = RoundPlan {
             round: self.round,
             target,
             eligible,
             threshold,
             adaptive: true,
+            defensive: ((mean_visits * DEFENSIVE_SHARE).ceil() as u16).max(self.floor),
         };
     }
 
@@ -303,7 +318,7 @@ impl Amqs {
         self.lvar[i] as i32 - VAR_MID as i32 - self.gain_table[self.visits[i] as usize]
     }
 
-    /// Each pixel's shrunk variance from the store's estimates, quantised around their median.
+    /// Each pixel's shrunk variance from the store's estimates, quantised around the prior.
     fn read_variances(&mut self, e: &Estimates) {
         self.read_at_visits = Some(self.total_visits.max(1));
         let s = self.spp_per_pass.max(1) as f64;
@@ -311,22 +326,23 @@ impl Amqs {
             .variance
             .iter()
             .copied()
-            .filter(|v| v.is_finite())
+            .filter(|v| v.is_finite() && *v > 0.0)
             .collect();
-        if known.is_empty() {
-            return;
-        }
-        let m = known.len() / 2;
-        let median = *known.select_nth_unstable_by(m, f32::total_cmp).1 as f64;
+        let prior = if known.is_empty() {
+            0.0
+        } else {
+            let q = ((known.len() - 1) as f64 * PRIOR_QUANTILE) as usize;
+            *known.select_nth_unstable_by(q, f32::total_cmp).1 as f64
+        };
         drop(known);
         // A volume where nothing varies (black frames) has no scale: every pixel alike.
-        let scale = if median > 0.0 { median } else { 1.0 };
+        let scale = if prior > 0.0 { prior } else { 1.0 };
         for (l, (&c, &var)) in self.lvar.iter_mut().zip(e.count.iter().zip(&e.variance)) {
             let k = (c as f64 / s).round();
             let shrunk = if var.is_finite() {
-                ((k - 1.0) * var as f64 + PRIOR_RESULTS * median) / (k - 1.0 + PRIOR_RESULTS)
+                ((k - 1.0) * var as f64 + PRIOR_RESULTS * prior) / (k - 1.0 + PRIOR_RESULTS)
             } else {
-                median
+                prior
             };
             let q = if shrunk > 0.0 {
                 VAR_MID as f64 + (STEPS_PER_OCTAVE * (shrunk / scale).log2()).round()
@@ -349,7 +365,9 @@ impl Amqs {
         if v < self.floor {
             return true;
         }
-        self.plan.adaptive && self.below_floor == 0 && self.gain(i) >= self.plan.threshold
+        self.plan.adaptive
+            && self.below_floor == 0
+            && (v < self.plan.defensive || self.gain(i) >= self.plan.threshold)
     }
 
     /// Up to `n` pixel visits from where the current round's walk stands: the pixels (in walk order),
