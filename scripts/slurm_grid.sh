@@ -34,10 +34,12 @@ log() { echo "slurm_grid: $*" >&2; }
 
 # --- packages ---------------------------------------------------------------------------------------
 export DEBIAN_FRONTEND=noninteractive
-if ! command -v slurmctld >/dev/null || ! command -v slurmd >/dev/null || ! command -v munged >/dev/null; then
-  log "installing slurm-wlm and munge"
+# python3 picks free ports and writes the last line's JSON.
+if ! command -v slurmctld >/dev/null || ! command -v slurmd >/dev/null || ! command -v munged >/dev/null \
+  || ! command -v python3 >/dev/null; then
+  log "installing slurm-wlm, munge and python3"
   apt-get update -q >&2
-  apt-get install -y -q slurm-wlm munge >&2
+  apt-get install -y -q slurm-wlm munge python3 >&2
 fi
 bash "$ROOT/scripts/setup.sh" >&2
 if [ ! -x "$BIN/gridlight-master" ] || [ ! -x "$BIN/gridlight-worker" ]; then
