@@ -554,6 +554,8 @@ fn estimates_are_the_sample_variance_in_volume_order() {
             (mse - (want as f64 / 3.0) / 2.0).abs() < 1e-6,
             "{layout}: {mse}"
         );
+        // The progress reports' pass over the records gives the same without the vectors.
+        assert!((s.mean_error_sq(1).unwrap() - mse).abs() < 1e-9, "{layout}");
         let snap = s.snapshot(1);
         let se = snap.error[37 - 32];
         assert!((se - (want / 3.0).sqrt()).abs() < 1e-5, "{layout}: {se}");

@@ -328,7 +328,11 @@ fn stress_scenarios_finish_with_their_samples_accounted_for() {
     experiment(
         &out,
         &tmp.path().join("cache"),
-        &[("--stress", ""), ("--faults", "nf"), ("--methods", "mqs,etpf")],
+        &[
+            ("--stress", ""),
+            ("--faults", "nf"),
+            ("--methods", "mqs,etpf"),
+        ],
     );
     let rows = json(&out.join("stress.json"));
     let rows = rows.as_array().unwrap();

@@ -182,17 +182,6 @@ impl worker_server::Worker for WorkerSvc {
     }
 }
 
-/// Runs `f`, which waits on another thread, without stalling the async runtime's other tasks where
-/// it runs on one (a multi-threaded runtime lends this thread's tasks to the others meanwhile).
-pub(crate) fn blocking<T>(f: impl FnOnce() -> T) -> T {
-    match tokio::runtime::Handle::try_current() {
-        Ok(h) if h.runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread => {
-            tokio::task::block_in_place(f)
-        }
-        _ => f(),
-    }
-}
-
 /// The run's work ledger: a new one for a new run; on resume the old one, whose outstanding work,
 /// walk positions and claims the scheduler takes up. A store from before ledgers resumes as it
 /// did (at a fresh pass) with a new ledger; a damaged one is refused — resuming past it could count
@@ -568,7 +557,7 @@ impl Server {
             let handle = ingestor.handle();
             let per_result = k.spp_per_pass;
             coord.use_estimates(Box::new(move || {
-                blocking(|| handle.estimates(per_result)).map_err(|e| e.to_string())
+                super::shared::blocking(|| handle.estimates(per_result)).map_err(|e| e.to_string())
             }));
         }
         let shared = Arc::new(Shared {

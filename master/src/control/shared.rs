@@ -84,8 +84,8 @@ impl Shared {
             return v;
         }
         let per_result = self.spec.spp_per_pass;
-        let v = match super::serve::blocking(|| self.ingest.estimates(per_result)) {
-            Ok(e) => match e.mean_error_sq() {
+        let v = match blocking(|| self.ingest.mean_error_sq(per_result)) {
+            Ok(e) => match e {
                 Some(mse) if accepted > 0 && elapsed > 0.0 => {
                     let rate = accepted as f64 / elapsed;
                     let later = accepted as f64 + rate * time_left.max(0.0);
@@ -131,6 +131,17 @@ impl Shared {
             estimated_rmse,
             predicted_rmse,
         }
+    }
+}
+
+/// Runs `f`, which waits on another thread, without stalling the async runtime's other tasks where
+/// it runs on one (a multi-threaded runtime lends this thread's tasks to the others meanwhile).
+pub(crate) fn blocking<T>(f: impl FnOnce() -> T) -> T {
+    match tokio::runtime::Handle::try_current() {
+        Ok(h) if h.runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread => {
+            tokio::task::block_in_place(f)
+        }
+        _ => f(),
     }
 }
 

@@ -66,6 +66,25 @@ impl Estimates {
 }
 
 impl Store {
+    /// [`Estimates::mean_error_sq`] without the per-pixel vectors: one pass over the records in file
+    /// order, no allocation (progress reports ask every few seconds).
+    pub fn mean_error_sq(&self, per_result: u32) -> Option<f64> {
+        self.assert_synced();
+        let (mut sum, mut n) = (0.0, 0u64);
+        let mut behind = ReleaseBehind::new(self);
+        for (rank, r) in self.records().iter().enumerate() {
+            behind.at(rank as u64);
+            if let Some(v) = r.variance(per_result) {
+                sum += v as f64 / r.count as f64;
+                n += 1;
+            }
+        }
+        if self.budget_bound() {
+            self.release_pages();
+        }
+        (n > 0).then(|| sum / n as f64)
+    }
+
     /// Every pixel's count and variance estimate, from results of `per_result` samples each. Reads
     /// every record once, in record order (released behind where the store is larger than its
     /// resident budget).

@@ -9,6 +9,8 @@ pub(super) enum Command {
     Snapshot(u32, SyncSender<FrameSnapshot>),
     /// Every pixel's error estimate from results of this many samples each.
     Estimates(u32, SyncSender<Estimates>),
+    /// Their mean squared error alone ([`Store::mean_error_sq`]).
+    MeanErrorSq(u32, SyncSender<Option<f64>>),
     State(
         Box<dyn FnOnce(&mut RunState) + Send>,
         Option<SyncSender<Result<(), String>>>,
@@ -101,6 +103,7 @@ impl std::fmt::Debug for Command {
             Command::ApplyPacked(_) => "ApplyPacked",
             Command::Snapshot(..) => "Snapshot",
             Command::Estimates(..) => "Estimates",
+            Command::MeanErrorSq(..) => "MeanErrorSq",
             Command::State(..) => "State",
             Command::Flush(_) => "Flush",
             Command::Ledger(_) => "Ledger",
@@ -224,6 +227,16 @@ impl IngestHandle {
         let (tx, rx) = sync_channel(1);
         self.tx
             .send(Command::Estimates(per_result, tx))
+            .map_err(|_| IngestorGone)?;
+        rx.recv().map_err(|_| IngestorGone)
+    }
+
+    /// The mean over pixels of their estimated squared error ([`Store::mean_error_sq`]), in order with
+    /// the results queued before it.
+    pub fn mean_error_sq(&self, per_result: u32) -> Result<Option<f64>, IngestorGone> {
+        let (tx, rx) = sync_channel(1);
+        self.tx
+            .send(Command::MeanErrorSq(per_result, tx))
             .map_err(|_| IngestorGone)?;
         rx.recv().map_err(|_| IngestorGone)
     }
@@ -373,6 +386,10 @@ pub(super) fn consume(
             Some(Command::Estimates(per_result, reply)) => {
                 store.sync_windows()?;
                 let _ = reply.send(store.estimates(per_result));
+            }
+            Some(Command::MeanErrorSq(per_result, reply)) => {
+                store.sync_windows()?;
+                let _ = reply.send(store.mean_error_sq(per_result));
             }
             Some(Command::State(f, reply)) => {
                 f(store.state_mut());
