@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 use crate::volume::{Volume, Voxel, Walker};
 
 mod amqs;
-pub use amqs::{Amqs, DEFAULT_FLOOR, EstimateSource, RoundPlan};
+pub use amqs::{Amqs, DEFAULT_FLOOR, EstimateSource};
 
 pub type WorkerId = u64;
 
@@ -126,10 +126,6 @@ pub trait Scheduler: Send {
     /// Whether this scheduler reads the store's estimates ([`Scheduler::use_estimates`]).
     fn wants_estimates(&self) -> bool {
         false
-    }
-    /// The adaptive scheduler's last round plan (`None` for the others).
-    fn round_plan(&self) -> Option<RoundPlan> {
-        None
     }
     /// `worker` reports that `samples` took it `seconds` to render (its own clock, without the round
     /// trip): the rate that decides how deep its jobs may be.

@@ -549,13 +549,12 @@ fn estimates_are_the_sample_variance_in_volume_order() {
             "{layout}"
         );
         assert_eq!(e.variance[5], 0.0, "{layout}");
-        let mse = e.mean_error_sq().unwrap();
+        // The progress reports' mean squared error: pixel 37's σ̂²/N and pixel 5's 0, over two.
+        let mse = s.mean_error_sq(1).unwrap();
         assert!(
             (mse - (want as f64 / 3.0) / 2.0).abs() < 1e-6,
             "{layout}: {mse}"
         );
-        // The progress reports' pass over the records gives the same without the vectors.
-        assert!((s.mean_error_sq(1).unwrap() - mse).abs() < 1e-9, "{layout}");
         let snap = s.snapshot(1);
         let se = snap.error[37 - 32];
         assert!((se - (want / 3.0).sqrt()).abs() < 1e-5, "{layout}: {se}");

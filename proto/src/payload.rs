@@ -13,15 +13,7 @@ pub fn pack_indices(pixels: &[u64]) -> Option<Vec<u8>> {
 
 /// Unpacks volume indices, or `None` when the length is not a multiple of 4.
 pub fn unpack_indices(bytes: &[u8]) -> Option<Vec<u64>> {
-    if !bytes.len().is_multiple_of(4) {
-        return None;
-    }
-    Some(
-        bytes
-            .chunks_exact(4)
-            .map(|c| u32::from_le_bytes(c.try_into().unwrap()) as u64)
-            .collect(),
-    )
+    Some(unpack_u32s(bytes)?.into_iter().map(u64::from).collect())
 }
 
 /// Packs per-pixel first sample indices (little-endian u32).

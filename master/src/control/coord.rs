@@ -207,11 +207,6 @@ impl Coordinator {
         self.sched.use_estimates(source);
     }
 
-    /// The adaptive scheduler's last round plan.
-    pub fn round_plan(&self) -> Option<crate::sched::RoundPlan> {
-        self.sched.round_plan()
-    }
-
     /// Workers that registered with this coordinator (re-registrations included).
     pub fn registrations(&self) -> u64 {
         self.next_worker - 1

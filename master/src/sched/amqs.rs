@@ -76,19 +76,15 @@ const PRIOR_QUANTILE: f64 = 0.5;
 /// RMSE than under MQS.
 const DEFENSIVE_SHARE: f64 = 0.125;
 
-/// What the last round planned (for progress reports and the viewer).
+/// How the current round picks.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct RoundPlan {
-    pub round: u64,
-    /// Pixels the round meant to visit, and those it could (every pixel at or above the floor).
-    pub target: u64,
-    pub eligible: u64,
+struct RoundPlan {
     /// The lowest gain the round visits, in quarter octaves (relative: comparable within a run).
-    pub threshold: i32,
+    threshold: i32,
     /// Whether the round picks by gain (false: the floor's rounds, which pick only pixels below it).
-    pub adaptive: bool,
+    adaptive: bool,
     /// Pixels with fewer visits than this are visited whatever their gain ([`DEFENSIVE_SHARE`]).
-    pub defensive: u16,
+    defensive: u16,
 }
 
 /// The adaptive Multi-frame Quasi-random Scheduler.
@@ -97,7 +93,6 @@ pub struct Amqs {
     spp_per_pass: u32,
     deadline: f64,
     sizer: JobSizer,
-    floor: u16,
     round: u64,
     walker: Walker,
     next_job_id: u64,
@@ -153,7 +148,6 @@ impl Amqs {
             spp_per_pass,
             deadline,
             sizer: JobSizer::new(sizing),
-            floor: DEFAULT_FLOOR,
             round,
             next_job_id,
             next_pass: round,
@@ -178,26 +172,6 @@ impl Amqs {
             redo: Redo::default(),
             volume,
         }
-    }
-
-    /// Visits every pixel gets before any gets more (at least 2: a variance needs two results).
-    pub fn with_floor(mut self, floor: u16) -> Self {
-        self.floor = floor.max(2);
-        self
-    }
-
-    pub fn sizer(&self) -> &JobSizer {
-        &self.sizer
-    }
-
-    /// The last round's plan.
-    pub fn plan(&self) -> RoundPlan {
-        self.plan
-    }
-
-    /// Visits handed out to pixel `index` so far.
-    pub fn visits(&self, index: u64) -> u16 {
-        self.visits[index as usize]
     }
 
     /// A pixel with `v` visits can have no more: its visit count or sample indices would overflow.
@@ -227,7 +201,7 @@ impl Amqs {
         self.below_floor = 0;
         for (v, &c) in self.visits.iter_mut().zip(&e.count) {
             *v = c.div_ceil(s).min(u16::MAX as u32) as u16;
-            self.below_floor += (*v < self.floor) as u64;
+            self.below_floor += (*v < DEFAULT_FLOOR) as u64;
             self.total_visits += *v as u64;
         }
         self.read_variances(&e);
@@ -256,10 +230,7 @@ impl Amqs {
     fn start_round(&mut self) {
         self.round = self.next_pass.max(self.round + 1);
         self.walker = self.volume.walker(self.round);
-        self.plan = RoundPlan {
-            round: self.round,
-            ..RoundPlan::default()
-        };
+        self.plan = RoundPlan::default();
         if self.below_floor > 0 {
             return;
         }
@@ -304,12 +275,9 @@ impl Amqs {
         }
         let mean_visits = self.total_visits as f64 / len.max(1) as f64;
         self.plan = RoundPlan {
-            round: self.round,
-            target,
-            eligible,
             threshold,
             adaptive: true,
-            defensive: ((mean_visits * DEFENSIVE_SHARE).ceil() as u16).max(self.floor),
+            defensive: ((mean_visits * DEFENSIVE_SHARE).ceil() as u16).max(DEFAULT_FLOOR),
         };
     }
 
@@ -362,7 +330,7 @@ impl Amqs {
         if self.capped(v) {
             return false;
         }
-        if v < self.floor {
+        if v < DEFAULT_FLOOR {
             return true;
         }
         self.plan.adaptive
@@ -432,7 +400,7 @@ impl Amqs {
     fn hand_out(&mut self, i: usize) {
         self.visits[i] += 1;
         self.total_visits += 1;
-        if self.visits[i] == self.floor {
+        if self.visits[i] == DEFAULT_FLOOR {
             self.below_floor -= 1;
         }
         self.set_busy(i, true);
@@ -555,10 +523,6 @@ impl Scheduler for Amqs {
 
     fn wants_estimates(&self) -> bool {
         true
-    }
-
-    fn round_plan(&self) -> Option<RoundPlan> {
-        Some(self.plan)
     }
 
     fn observe_render(&mut self, worker: WorkerId, samples: u64, seconds: f64) {

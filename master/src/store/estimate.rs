@@ -50,24 +50,12 @@ impl Estimates {
     pub fn is_empty(&self) -> bool {
         self.count.is_empty()
     }
-
-    /// The mean over pixels with an estimate of the squared standard error of their mean luminance
-    /// (σ̂²/N), or `None` where no pixel has one yet.
-    pub fn mean_error_sq(&self) -> Option<f64> {
-        let (mut sum, mut n) = (0.0, 0u64);
-        for (&c, &v) in self.count.iter().zip(&self.variance) {
-            if v.is_finite() && c > 0 {
-                sum += v as f64 / c as f64;
-                n += 1;
-            }
-        }
-        (n > 0).then(|| sum / n as f64)
-    }
 }
 
 impl Store {
-    /// [`Estimates::mean_error_sq`] without the per-pixel vectors: one pass over the records in file
-    /// order, no allocation (progress reports ask every few seconds).
+    /// The mean over pixels with an estimate of the squared standard error of their mean luminance
+    /// (σ̂²/N), or `None` where no pixel has one yet: one pass over the records in file order, no
+    /// per-pixel allocation (progress reports ask every few seconds).
     pub fn mean_error_sq(&self, per_result: u32) -> Option<f64> {
         self.assert_synced();
         let (mut sum, mut n) = (0.0, 0u64);
