@@ -6,8 +6,17 @@ SUDO=""
 [ "$(id -u)" -eq 0 ] || SUDO=sudo
 # The viewer: winit loads the X libraries at run time; its tests draw into Xvfb.
 VIEWER_PKGS="xvfb xauth libx11-6 libx11-xcb1 libxext6 libxrandr2 libxi6 libxcursor1 libxinerama1 libxkbcommon-x11-0"
+# Below Mesa 25 lavapipe traverses BVHs several times slower (Sponza 160x120 at 256 spp: 43 s on 25.0.7,
+# unfinished after 3 min on bookworm's 22.3.6), so an installed older Mesa is upgraded, not accepted.
+MESA_MIN=25
+mesa_version() { dpkg-query -W -f='${Version}' mesa-vulkan-drivers 2>/dev/null || true; }
+mesa_ok() {
+  local v
+  v=$(mesa_version)
+  [ -n "$v" ] && dpkg --compare-versions "$v" ge "$MESA_MIN~"
+}
 # shellcheck disable=SC2086
-if dpkg -s mesa-vulkan-drivers $VIEWER_PKGS >/dev/null 2>&1; then
+if mesa_ok && dpkg -s $VIEWER_PKGS >/dev/null 2>&1; then
   exit 0
 fi
 export DEBIAN_FRONTEND=noninteractive
@@ -40,5 +49,9 @@ fi
 $SUDO apt-get update -qq
 # Mesa 25 (backports) runs BVH traversal faster than bookworm's 22.3.
 $SUDO apt-get install -y -qq -t bookworm-backports mesa-vulkan-drivers >/dev/null
+if ! mesa_ok; then
+  echo "setup.sh: mesa-vulkan-drivers is $(mesa_version) after installing from bookworm-backports; gridlight needs Mesa $MESA_MIN or later (apt-cache policy mesa-vulkan-drivers shows what is offered)" >&2
+  exit 1
+fi
 # shellcheck disable=SC2086
 $SUDO apt-get install -y -qq $VIEWER_PKGS >/dev/null
