@@ -416,7 +416,7 @@ pub(crate) fn bench_grid(b: GridBench) -> Result<()> {
     .arg(&dir)
     .env(TOKEN_ENV, token.secret())
     .stdout(std::process::Stdio::null())
-    .stderr(std::process::Stdio::null());
+    .stderr(std::fs::File::create(dir.join("master.log"))?);
     let mut master = cmd.spawn().context("starting the master")?;
     if taskset {
         // The synthetic workers stay off the master's core.
@@ -606,7 +606,9 @@ pub(crate) fn bench_grid(b: GridBench) -> Result<()> {
     let rss = rss.finish();
     let st = master.wait()?;
     if !st.success() {
-        bail!("the master exited with {st}");
+        let log = std::fs::read_to_string(dir.join("master.log")).unwrap_or_default();
+        std::fs::remove_dir_all(&dir).ok();
+        bail!("the master exited with {st}: {}", log.trim());
     }
     let s: Summary = serde_json::from_slice(&std::fs::read(dir.join("summary.json"))?)?;
     let cpu = cpu.unwrap_or(f64::NAN);

@@ -152,7 +152,7 @@ fn a_truncated_store_is_refused_on_resume_and_left_as_it_was() {
     let d = tempfile::tempdir().unwrap();
     let tok = token(d.path());
     let out = d.path().join("out");
-    let o = serve_command(&tok, &out, &[NEW, &["--deadline", "1s"]].concat())
+    let o = serve_command(&tok, &out, &[NEW, &["--deadline", "2s"]].concat())
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));

@@ -341,43 +341,57 @@ impl std::fmt::Debug for Server {
     }
 }
 
+/// The most of the deadline the outputs may take: a run that would spend more of it writing than
+/// rendering is refused at its start, with the deadline that would work.
+const MAX_RESERVE_SHARE: f64 = 0.5;
+
 /// Time the outputs take to write, kept free before the deadline so they are done by it: the larger
 /// of a fixed estimate (reconstruction, EXR and PNG of 320×240×48 took about 0.5 s on one busy core)
-/// and this machine's measured speed ([`probe_frame_seconds`]: one frame's reconstruction and its
-/// encoding, spread over [`crate::run::output_writers`] threads) with a margin
-/// of 2 for a master that is still answering its workers while it writes, plus the store's own
-/// estimate of reading the frames back ([`crate::store::Store::read_back_seconds`]). It may take up to
-/// half the deadline (a paper-sized animation writes 720 frames); a run whose outputs need more than
-/// that is told so at its start, and the deadline then holds only if the estimate was pessimistic.
+/// and this machine's measured speed ([`probe_frame_seconds`]: one round of frames reconstructed and
+/// encoded on every writer thread at once, as the outputs are, so cores that share caches and memory
+/// bandwidth are measured sharing them) with a margin of 1.5 for a master that still answers its
+/// workers while it writes, plus the store's own estimate of reading the frames back
+/// ([`crate::store::Store::read_back_seconds`]). `Err` with the deadline that would work when that
+/// is more than [`MAX_RESERVE_SHARE`] of the `deadline`: the deadline is the promise, so a run that
+/// could not keep it does not start (a paper-sized animation on two cores needs minutes to write).
 fn finish_reserve(
     pixels: u64,
     frames: u32,
-    (reconstruct_s, write_s): (f64, f64),
+    round_s: f64,
     read_back: f64,
     deadline: f64,
-) -> f64 {
+) -> Result<f64, ServeError> {
     let fixed = 0.3 + pixels as f64 * 300e-9;
-    let writers = crate::run::output_writers() as f64;
-    let measured = 0.3 + 2.0 * frames as f64 * (reconstruct_s + write_s) / writers;
+    let writers = crate::run::output_writers() as u32;
+    let rounds = frames.div_ceil(writers) as f64;
+    let measured = 0.3 + 1.5 * rounds * round_s;
     let wanted = fixed.max(measured) + read_back;
-    if wanted > deadline * 0.5 {
-        eprintln!(
-            "gridlight-master: writing the outputs ({frames} frames, {:.0} s to read the store back) \
-             takes about {wanted:.0} s on this machine, more than half the {deadline:.0} s deadline: \
-             results stop at half of it and the outputs may still end after the deadline — give a \
-             longer deadline",
-            read_back
-        );
+    if wanted > deadline * MAX_RESERVE_SHARE {
+        let works = (wanted / MAX_RESERVE_SHARE).ceil();
+        let secs = |t: f64| if t < 10.0 { format!("{t:.1} s") } else { format!("{t:.0} s") };
+        let reading = if read_back >= 0.05 {
+            format!(", {} of it reading the store back", secs(read_back))
+        } else {
+            String::new()
+        };
+        return Err(ServeError::Other(format!(
+            "writing the outputs ({frames} frames on {writers} threads{reading}) takes about {} on \
+             this machine: more than half the {} deadline, which could not hold — give \
+             --deadline {works:.0}s or more",
+            secs(wanted),
+            secs(deadline)
+        )));
     }
-    wanted.min(deadline * 0.5)
+    Ok(wanted)
 }
 
-/// Seconds this machine takes to reconstruct one W×H frame and to write it (EXR and PNG), measured
-/// on a synthetic frame in a scratch folder under `out` (removed again); zeros if it cannot be
-/// measured (the fixed estimate then stands). The frame is the costly case a short run at a large
-/// size ends with: a quarter of its pixels sampled, scattered, its neighbours sampled elsewhere, so
-/// most holes are searched for in the frame (a half-sampled frame reconstructs 4 × faster).
-fn probe_frame_seconds(out: &std::path::Path, width: u32, height: u32) -> (f64, f64) {
+/// Seconds this machine takes for one round of the outputs: [`crate::run::output_writers`] W×H
+/// frames reconstructed and written (EXR and PNG) at once, one a thread, on synthetic frames in a
+/// scratch folder under `out` (removed again); 0 if it cannot be measured (the fixed estimate then
+/// stands). The frame is the costly case a short run at a large size ends with: a quarter of its
+/// pixels sampled, scattered, its neighbours sampled elsewhere, so most holes are searched for in the
+/// frame (a half-sampled frame reconstructs 4 × faster).
+fn probe_frame_seconds(out: &std::path::Path, width: u32, height: u32) -> f64 {
     use crate::store::FrameSnapshot;
     let n = width as usize * height as usize;
     let snap = |phase: u64| FrameSnapshot {
@@ -397,25 +411,34 @@ fn probe_frame_seconds(out: &std::path::Path, width: u32, height: u32) -> (f64, 
     let (prev, cur, next) = (snap(1), snap(0), snap(2));
     let dir = out.join(format!(".reserve-probe-{}", std::process::id()));
     if std::fs::create_dir_all(&dir).is_err() {
-        return (0.0, 0.0);
+        return 0.0;
     }
+    let writers = crate::run::output_writers() as u32;
     let t = std::time::Instant::now();
-    let rec = crate::recon::reconstruct(
-        &cur,
-        Some(&prev),
-        Some(&next),
-        Reconstruction::SpatioTemporal,
-    );
-    let reconstruct_s = t.elapsed().as_secs_f64();
-    let t = std::time::Instant::now();
-    let ok = crate::output::write_frame(&dir, 0, (width, height), &cur.spp, &rec).is_ok();
-    let write_s = t.elapsed().as_secs_f64();
+    let ok = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..writers)
+            .map(|i| {
+                let (prev, cur, next, dir) = (&prev, &cur, &next, &dir);
+                std::thread::Builder::new()
+                    .name(format!("reserve-probe-{i}"))
+                    .spawn_scoped(scope, move || {
+                        let rec = crate::recon::reconstruct(
+                            cur,
+                            Some(prev),
+                            Some(next),
+                            Reconstruction::SpatioTemporal,
+                        );
+                        crate::output::write_frame(dir, i, (width, height), &cur.spp, &rec).is_ok()
+                    })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .all(|h| h.is_ok_and(|h| h.join().unwrap_or(false)))
+    });
+    let round_s = t.elapsed().as_secs_f64();
     let _ = std::fs::remove_dir_all(&dir);
-    if ok {
-        (reconstruct_s, write_s)
-    } else {
-        (0.0, 0.0)
-    }
+    if ok { round_s } else { 0.0 }
 }
 
 impl Server {
@@ -491,15 +514,32 @@ impl Server {
         let accept_until = if !grid.wall_time() {
             deadline_s
         } else {
-            let frame_seconds = probe_frame_seconds(&cfg.out, k.width, k.height);
-            deadline_s
-                - finish_reserve(
-                    volume.len(),
-                    k.frames,
-                    frame_seconds,
-                    store.read_back_seconds(),
-                    deadline_s,
-                )
+            let round_s = probe_frame_seconds(&cfg.out, k.width, k.height);
+            // On resume the time that is left must hold the outputs too (a resumed run's
+            // --deadline D lets it end D from now).
+            let left = deadline_s - now_ms.saturating_sub(st.started_unix_ms) as f64 / 1000.0;
+            let reserve = finish_reserve(
+                volume.len(),
+                k.frames,
+                round_s,
+                store.read_back_seconds(),
+                left,
+            );
+            match reserve {
+                Ok(r) => deadline_s - r,
+                // A resumed run holds results already: its outputs are written, late and said so,
+                // rather than not at all.
+                Err(e) if cfg.resume => {
+                    eprintln!("gridlight-master: {e}; this resumed run writes them at once and ends late");
+                    deadline_s - left.max(0.0)
+                }
+                Err(e) => {
+                    drop(store);
+                    // Nothing was rendered yet: leave no store behind to trip a later run.
+                    let _ = std::fs::remove_file(&path);
+                    return Err(e);
+                }
+            }
         };
         let sizing = JobSizing {
             max_pixels: cfg.sizing.max_pixels.min(MAX_JOB_PIXELS),
@@ -610,7 +650,9 @@ impl Server {
             .max_encoding_message_size(MAX_MESSAGE_BYTES);
         let mut builder = tonic::transport::Server::builder()
             .tcp_nodelay(true)
-            .http2_keepalive_interval(Some(Duration::from_secs(10)));
+            .http2_keepalive_interval(Some(Duration::from_secs(10)))
+            .initial_stream_window_size(super::gate::STREAM_WINDOW)
+            .initial_connection_window_size(super::gate::CONNECTION_WINDOW);
         if let Some(tls) = &cfg.tls {
             let read = |p: &PathBuf| {
                 std::fs::read(p).map_err(|e| ServeError::Other(format!("{}: {e}", p.display())))
@@ -622,9 +664,9 @@ impl Server {
         }
         let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
         let router = builder
-            .add_service(tonic::service::interceptor::InterceptedService::new(
-                worker,
-                interceptor.clone(),
+            .add_service(super::gate::Gate::new(
+                tonic::service::interceptor::InterceptedService::new(worker, interceptor.clone()),
+                Arc::new(tokio::sync::Semaphore::new(super::gate::RESULT_PERMITS)),
             ))
             .add_service(tonic::service::interceptor::InterceptedService::new(
                 monitor,
