@@ -332,6 +332,16 @@ fn bound_malloc_arenas() {
             libc::mallopt(libc::M_ARENA_MAX, 2);
         }
     }
+    // Result bodies and their decoded vectors (up to ~1 MB each) are mapped and unmapped on their
+    // own, so freeing one gives its memory back at once: with glibc's sliding threshold they come
+    // from the arenas instead and the arenas only grow, which kept the master's memory creeping while
+    // the admission gate (`control::gate`) already bounded what is live.
+    if std::env::var_os("MALLOC_MMAP_THRESHOLD_").is_none() {
+        // SAFETY: as above.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, 128 << 10);
+        }
+    }
 }
 
 #[cfg(not(all(target_os = "linux", target_env = "gnu")))]

@@ -6,6 +6,8 @@
 //! - [`serve::Server`]: the services, the reaper, and the end of the run (outputs by the deadline).
 //! - [`transport`]: the seam between the services and the coordinator — how requests reach it
 //!   ([`transport::Transport`]) and the grid's kind ([`transport::Grid`]: clock, wall or virtual time).
+//! - [`gate::Gate`]: at most a few result uploads read and decoded at once; the rest wait in HTTP/2
+//!   flow control.
 //! - [`shared::Shared`]: what services, transports and reporters share.
 //! - [`local::LocalWorkers`]: worker processes started on this machine.
 //! - [`virtual_grid::VirtualGrid`]: a simulated grid in virtual time, for experiments (the other
@@ -13,6 +15,7 @@
 
 pub mod coord;
 pub mod frame;
+pub mod gate;
 pub mod local;
 pub mod serve;
 pub mod shared;

@@ -33,7 +33,7 @@ pub struct Ingestor {
 /// Bytes of result batches that may wait in the ingestion queue. The queue's length alone does not
 /// bound its memory: a batch of a 2^20-pixel job is 20 MB, and 64 of them waiting while the store
 /// thread waits on write-back would be over a gigabyte. One batch is always let in, however large.
-pub(super) const QUEUED_BYTES: u64 = 32 << 20;
+pub const QUEUED_BYTES: u64 = 32 << 20;
 
 /// Admission by bytes to the ingestion queue (see [`QUEUED_BYTES`]).
 #[derive(Debug, Default)]
@@ -294,7 +294,7 @@ impl Drop for Ingestor {
 pub(super) const MAX_PAGES_BETWEEN_RELEASES: usize = (RESIDENT_BUDGET / 4096) as usize;
 
 /// Commands the consumer takes at once: their ledger entries share one sync.
-pub(super) const GROUP: usize = 64;
+pub const GROUP: usize = 64;
 
 pub(super) fn consume(
     mut store: Store,

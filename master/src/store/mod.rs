@@ -38,6 +38,12 @@ pub use frames::Frames;
 use frames::*;
 pub use ingest::{IngestHandle, Ingestor, IngestorGone};
 
+/// Results the ingestion thread commits at once (their `Done`s share one ledger sync before their
+/// records are written): what one SIGKILL of the master can cost at most (docs/reliability.md).
+pub use ingest::GROUP as INGEST_GROUP;
+/// The bytes of results queued for the ingestion thread at most (a submit waits while it is full).
+pub use ingest::QUEUED_BYTES as INGEST_QUEUED_BYTES;
+
 use std::fs::{File, OpenOptions};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
