@@ -286,10 +286,12 @@ fn check_ledger(out: &Path, s: &Settings) {
         "lost work must have been handed out again (seed={})",
         s.seed
     );
-    // What a kill may still cost: a result the ledger calls done that the dying master had not
-    // finished writing into the records (about a millisecond a result; one job's at most per stop).
+    // What a kill may still cost (docs/reliability.md): the results of the one ingestion group whose
+    // `Done`s were synced but whose records the dying master had not all written yet — at most
+    // GROUP results a stop.
+    let group = gridlight_master::store::INGEST_GROUP as u64;
     assert!(
-        l.short() <= s.master_kills as u64 * l.largest_job,
+        l.short() <= s.master_kills as u64 * group * l.largest_job,
         "{} samples handed out, not outstanding and not in the records: holes the stops left (seed={})",
         l.short(),
         s.seed

@@ -54,13 +54,6 @@ fn size_args() -> Vec<String> {
     .collect()
 }
 
-/// Expected RMSE against the reference at `s` spp, from the measured error `e_c` of a uniform render at
-/// `c` spp with an independent seed (the reference's own 256-spp noise adds): e(s) = k·√(1/s + 1/256).
-fn expected(e_c: f64, c: f64, s: f64) -> f64 {
-    let k = e_c / (1.0 / c + 1.0 / 256.0).sqrt();
-    k * (1.0 / s + 1.0 / 256.0).sqrt()
-}
-
 fn pooled(v: &[f64]) -> f64 {
     (v.iter().map(|e| e * e).sum::<f64>() / v.len() as f64).sqrt()
 }
@@ -111,15 +104,43 @@ fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
             .collect();
         // The calibration: a plain render at the run's mean spp, so the band barely depends on how
         // fast the error falls with spp (scrambled Sobol beats 1/√s by a margin that varies with s).
+        // A pixel with s samples then has squared error k²(1/s + 1/256) against the 256-spp
+        // reference (its own noise adds), k from the calibration's error e_c at c spp.
         let c = s["mean_spp"].as_f64().unwrap().round().max(1.0);
         let dir = tmp.path().join(format!("calib-{method}-{faults}"));
         render(&dir, c as u32, 2);
         let e_c: Vec<f64> = (0..12)
             .map(|f| rmse(&frame(&dir, f), &frame(&reference, f)))
             .collect();
-        // A frame whose every job was rejected (ETPF under RF50 can lose a whole slice) is all
-        // reconstruction: no spp to compare with, so it is left out of the band.
-        let sampled: Vec<usize> = (0..12).filter(|&f| spp[f] >= 1.0).collect();
+        // The band is judged on the pixels that hold samples, each at its own spp: a pixel with s
+        // samples is expected to have k²(1/s + 1/256) squared error (k from the calibration), so a
+        // frame's expected RMSE is k·√(mean over its sampled pixels of 1/s + 1/256). That holds for
+        // MQS's even plane and for ETPF's uneven frames alike — a slice cut short by the workers'
+        // start-up or by the end of the run, or half lost to rejections, covers part of its frame
+        // at whatever spp its jobs reached. Unsampled pixels are reconstruction, not samples: left
+        // out (their accounting is the ledger's, below). A frame with under half its pixels sampled
+        // is left out whole (ETPF under RF50 loses a whole slice when every job of it is
+        // rejected: seen 4 frames of 12, with ~3 jobs a slice).
+        let k = |f: usize| e_c[f] / (1.0 / c + 1.0 / 256.0).sqrt();
+        let plane = (W * H) as usize;
+        let (mut sampled, mut got, mut want) = (Vec::new(), Vec::new(), Vec::new());
+        for f in 0..12usize {
+            let (o, r) = (frame(&out, f as u32), frame(&reference, f as u32));
+            let n = &o.channels["spp"];
+            let px: Vec<usize> = (0..plane).filter(|&i| n[i] >= 1.0).collect();
+            if px.len() * 2 < plane {
+                continue;
+            }
+            let se: f64 = px
+                .iter()
+                .flat_map(|&i| ["R", "G", "B"].map(|ch| (o.channels[ch][i] - r.channels[ch][i]) as f64))
+                .map(|d| d * d)
+                .sum();
+            got.push((se / (3 * px.len()) as f64).sqrt());
+            let inv: f64 = px.iter().map(|&i| 1.0 / n[i] as f64 + 1.0 / 256.0).sum();
+            want.push(k(f) * (inv / px.len() as f64).sqrt());
+            sampled.push(f);
+        }
         if faults == "nf" {
             assert_eq!(
                 sampled.len(),
@@ -127,20 +148,15 @@ fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
                 "{method}: a frame got no samples without faults"
             );
         }
-        // Under RF50 a slice is lost only when every job of it is rejected (seen: 1 frame in 24).
+        // MQS spreads every job over all frames: none is lost. ETPF under RF50 loses a slice (or
+        // most of it) with probability about ¼–0.3 (two or three jobs, each rejected with ½), and
+        // its first one to the start-up: fewer than 3 of 12 left is under 1 in 10⁴ runs.
+        let least = if method == "mqs" { 12 } else { 3 };
         assert!(
-            sampled.len() >= 6,
+            sampled.len() >= least,
             "{method}/{faults}: only {} frames sampled",
             sampled.len()
         );
-        let got: Vec<f64> = sampled
-            .iter()
-            .map(|&f| rmse(&frame(&out, f as u32), &frame(&reference, f as u32)))
-            .collect();
-        let want: Vec<f64> = sampled
-            .iter()
-            .map(|&f| expected(e_c[f], c, spp[f]))
-            .collect();
         let ratios: Vec<f64> = got.iter().zip(&want).map(|(g, w)| g / w).collect();
         let ratio = pooled(&got) / pooled(&want);
         eprintln!(
@@ -157,17 +173,21 @@ fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
             // Per frame: a few hundred pixels and a handful of jobs (measured up to 1.8).
             (0.7..1.7, 0.4..5.0)
         };
+        // Per pixel, from the outputs' spp channel and the run's work ledger, for both methods:
+        // every pixel holds exactly the work handed out to it less what was still outstanding at
+        // the end (lost or rejected and not yet handed out again, or in flight) — no holes, nothing
+        // twice. (ETPF's walk is each frame's own: the ledger's pieces name the frame.)
+        let l = gridlight_tests::ledger_accounting(&out);
+        assert_eq!(
+            l.short(),
+            0,
+            "{method}/{faults}: samples handed out that are neither outstanding nor in the EXRs"
+        );
+        if faults == "rf50" {
+            assert!(l.reissued > 0, "{method}/{faults}: nothing re-issued under RF50");
+        }
         if method == "mqs" {
-            // Per pixel, from the outputs' spp channel and the run's work ledger: every pixel holds
-            // exactly the work handed out to it less what was still outstanding at the end (lost or
-            // rejected and not yet handed out again, or in flight) — no holes, nothing twice — and
-            // what was handed out is as flat under RF50 as without faults.
-            let l = gridlight_tests::ledger_accounting(&out);
-            assert_eq!(
-                l.short(),
-                0,
-                "{method}/{faults}: samples handed out that are neither outstanding nor in the EXRs"
-            );
+            // What was handed out is as flat under RF50 as without faults.
             let spread = |v: &[u64]| v.iter().max().unwrap() - v.iter().min().unwrap();
             let (lo, hi) = (l.spp.iter().min().unwrap(), l.spp.iter().max().unwrap());
             eprintln!(
@@ -186,10 +206,6 @@ fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
                         spread(&l.handed) <= nf + 2,
                         "{method}/{faults}: handed-out spread {} against NF's {nf}",
                         spread(&l.handed)
-                    );
-                    assert!(
-                        l.reissued > 0,
-                        "{method}/{faults}: nothing re-issued under RF50"
                     );
                 }
             }
@@ -396,6 +412,19 @@ fn an_adaptive_run_resumes_after_a_killed_master_with_its_accounting() {
     master.kill().unwrap();
     master.wait().unwrap();
     assert!(!out.join("summary.json").exists());
+    // The counts the killed master left, read from a copy of its store before the resume touches it.
+    let before = {
+        let copy = tmp.path().join("killed.store");
+        std::fs::copy(out.join("run.store"), &copy).unwrap();
+        let store = gridlight_master::store::Store::open(&copy).expect("the killed master's store opens");
+        (0..12u32)
+            .flat_map(|f| store.snapshot(f).spp)
+            .collect::<Vec<u32>>()
+    };
+    assert!(
+        before.iter().all(|&n| n >= 1),
+        "9 s into a 20 s run every pixel has a sample (the floor's first round)"
+    );
     std::thread::sleep(Duration::from_millis(500));
     let mut master = serve_method(port, &token, &out, true, "", "amqs");
     let st = wait(&mut master, Duration::from_secs(40));
@@ -421,6 +450,64 @@ fn an_adaptive_run_resumes_after_a_killed_master_with_its_accounting() {
         max >= 2.0 * min && max > 1.5 * mean,
         "spp {min}..{max} (mean {mean:.1}): not adaptive"
     );
+    // Nothing the killed master had written was taken back, and the resumed one added samples.
+    let after: Vec<u32> = (0..12u32)
+        .flat_map(|f| frame(&out, f).channels["spp"].iter().map(|&n| n as u32).collect::<Vec<_>>())
+        .collect();
+    assert!(
+        before.iter().zip(&after).all(|(b, a)| a >= b),
+        "a pixel holds fewer samples after the resume than the killed master had written"
+    );
+    let added: u64 = after.iter().zip(&before).map(|(a, b)| (a - b) as u64).sum();
+    assert!(added > 0, "the resumed master added no samples");
+    // The render-prefix oracle: a pixel with n samples holds exactly samples 0..n of its own
+    // sequence — equal to a plain `render --spp n` of it — across the kill and the resume (each
+    // pixel went on from the count the store held; a lost result is re-rendered as the pixel's
+    // sequence goes on, never left as a hole, and nothing is counted twice).
+    let compared = prefix_oracle(tmp.path(), &out, &after, 6);
+    assert!(compared >= 200, "only {compared} pixels compared with their renders");
+}
+
+/// Compares the pixels of `out` (spp per pixel `spp`, frame-major over the 12 frames) with plain
+/// renders at their own spp, for the `k` commonest values of spp and the largest: returns how many
+/// pixels were compared, panicking at the first that differs by more than f32 rounding of its sum.
+fn prefix_oracle(tmp: &Path, out: &Path, spp: &[u32], k: usize) -> usize {
+    let mut counts = std::collections::BTreeMap::<u32, usize>::new();
+    for &n in spp {
+        *counts.entry(n).or_default() += 1;
+    }
+    let mut common: Vec<(u32, usize)> = counts.iter().map(|(&n, &c)| (n, c)).collect();
+    common.sort_by_key(|&(n, c)| (std::cmp::Reverse(c), n));
+    let mut ns: Vec<u32> = common.iter().take(k).map(|&(n, _)| n).collect();
+    ns.push(*counts.keys().last().unwrap());
+    ns.sort_unstable();
+    ns.dedup();
+    let plane = (W * H) as usize;
+    let frames: Vec<Exr> = (0..12).map(|f| frame(out, f)).collect();
+    let mut compared = 0;
+    for n in ns {
+        let dir = tmp.join(format!("prefix-{n}"));
+        render(&dir, n, 0);
+        for f in 0..12u32 {
+            let r = frame(&dir, f);
+            let g = &frames[f as usize];
+            for i in 0..plane {
+                if spp[f as usize * plane + i] != n {
+                    continue;
+                }
+                for c in ["R", "G", "B"] {
+                    let (gv, rv) = (g.channels[c][i], r.channels[c][i]);
+                    let tol = 1e-5 * rv.abs().max(1e-3) * n as f32;
+                    assert!(
+                        (gv - rv).abs() <= tol,
+                        "frame {f} pixel {i} channel {c} at {n} spp: run {gv}, render {rv} — not the pixel's first {n} samples"
+                    );
+                }
+                compared += 1;
+            }
+        }
+    }
+    compared
 }
 
 #[test]
