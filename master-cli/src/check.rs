@@ -1,7 +1,8 @@
 //! `gridlight-master check DIR`: whether a finished run's outputs hold what its summary says — every
-//! frame there with its channels, radiance finite and non-negative, the spp of every pixel summing to
-//! `samples_accepted`, no pixel above the passes handed out. Read from the EXRs, not from the store:
-//! what a user (or a cluster script) would hand on.
+//! frame there with its channels, radiance finite and non-negative, every spp a whole number, each
+//! frame's spp summing to its `frame_mean_spp` × pixels and all of them to `samples_accepted`, no
+//! pixel above the passes handed out. Read from the EXRs, not from the store: what a user (or a
+//! cluster script) would hand on. Each problem names its frame (and pixel, where there is one).
 
 use std::path::PathBuf;
 
@@ -24,6 +25,10 @@ pub fn check(a: CheckArgs) -> Result<()> {
     let (mut spp_sum, mut max_spp) = (0u64, 0u64);
     for f in s.first_frame..s.first_frame + s.frames {
         let path = gridlight_frames::frame_path(&a.dir, f, "exr");
+        if !path.exists() {
+            problems.push(format!("frame {f}: {} is missing", path.display()));
+            continue;
+        }
         let frame = match gridlight_frames::read_frame(&path) {
             Ok(fr) => fr,
             Err(e) => {
@@ -40,17 +45,49 @@ pub fn check(a: CheckArgs) -> Result<()> {
             ));
             continue;
         }
-        if frame
-            .rgb
-            .iter()
-            .flatten()
-            .any(|c| !c.is_finite() || *c < 0.0)
-        {
-            problems.push(format!("frame {f}: a non-finite or negative radiance"));
+        let at = |i: usize| (i % s.width as usize, i / s.width as usize);
+        let bad_radiance = frame.rgb.iter().enumerate().find_map(|(i, p)| {
+            (0..3)
+                .find(|&c| !p[c].is_finite() || p[c] < 0.0)
+                .map(|c| (i, ["R", "G", "B"][c], p[c]))
+        });
+        if let Some((i, ch, v)) = bad_radiance {
+            let n = frame
+                .rgb
+                .iter()
+                .filter(|p| p.iter().any(|c| !c.is_finite() || *c < 0.0))
+                .count();
+            problems.push(format!(
+                "frame {f}: pixel {:?} has {ch} = {v} ({n} pixels with a NaN, infinite or negative radiance)",
+                at(i)
+            ));
         }
+        if let Some((i, &v)) = frame
+            .spp
+            .iter()
+            .enumerate()
+            .find(|&(_, &v)| !(v.is_finite() && v >= 0.0 && v.fract() == 0.0))
+        {
+            problems.push(format!(
+                "frame {f}: pixel {:?} has spp = {v}, not a whole number of samples",
+                at(i)
+            ));
+        }
+        let mut frame_sum = 0u64;
         for &spp in &frame.spp {
-            spp_sum += spp as u64;
+            frame_sum += spp as u64;
             max_spp = max_spp.max(spp as u64);
+        }
+        spp_sum += frame_sum;
+        // The summary's per-frame means are the store's sums over the frame's pixels.
+        let k = (f - s.first_frame) as usize;
+        if s.frame_mean_spp.len() == s.frames as usize {
+            let expected = (s.frame_mean_spp[k] * pixels as f64).round() as u64;
+            if frame_sum != expected {
+                problems.push(format!(
+                    "frame {f}: its pixels' spp sum to {frame_sum}, the summary's frame_mean_spp says {expected}"
+                ));
+            }
         }
         if !gridlight_frames::frame_path(&a.dir, f, "png").exists() {
             problems.push(format!("frame {f}: no PNG"));
@@ -59,7 +96,7 @@ pub fn check(a: CheckArgs) -> Result<()> {
     let accepted = s.accounting.samples_accepted;
     if spp_sum != accepted {
         problems.push(format!(
-            "the frames' spp sum to {spp_sum}, the summary accepted {accepted} samples"
+            "the frames' spp sum to {spp_sum}, the summary's samples_accepted is {accepted}"
         ));
     }
     if max_spp > cap {
