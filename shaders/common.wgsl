@@ -10,6 +10,10 @@ const RR_DEPTH: u32 = 5u;
 const WG: u32 = 64u;
 const BLAS_STACK: u32 = 64u;
 const TLAS_STACK: u32 = 32u;
+// Debug check (RendererOptions::count_stack_drops): count every traversal push dropped because the
+// stack was full in counts[Q_STACK_DROPS]. Off, the count is compiled out; either way the push is only
+// dropped when the stack is full, which the BVH builder's depth bound rules out.
+override COUNT_STACK_DROPS: bool = false;
 // Triangle flag (in Tri.flags): the material has alpha, so hits need a stochastic opacity test.
 const TRI_ALPHA: u32 = 1u;
 // Material flags.
@@ -233,13 +237,14 @@ struct IndirectArgs {
 }
 
 // Queue counters: 0/1 ray queues (by parity), 2 hits, 3 misses, 4 shadow rays, 5 rays traced,
-// 6 shadow rays traced, 7 non-finite samples dropped.
+// 6 shadow rays traced, 7 non-finite samples dropped, 8 traversal pushes dropped (COUNT_STACK_DROPS).
 const Q_HITS: u32 = 2u;
 const Q_MISSES: u32 = 3u;
 const Q_SHADOWS: u32 = 4u;
 const Q_RAYS_TRACED: u32 = 5u;
 const Q_SHADOWS_TRACED: u32 = 6u;
 const Q_NONFINITE: u32 = 7u;
+const Q_STACK_DROPS: u32 = 8u;
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> cameras: array<Camera>;
@@ -264,7 +269,7 @@ const Q_NONFINITE: u32 = 7u;
 @group(1) @binding(3) var<storage, read_write> hits: array<HitWork>;
 @group(1) @binding(4) var<storage, read_write> misses: array<u32>;
 @group(1) @binding(5) var<storage, read_write> shadows: array<ShadowWork>;
-@group(1) @binding(6) var<storage, read_write> counts: array<atomic<u32>, 8>;
+@group(1) @binding(6) var<storage, read_write> counts: array<atomic<u32>, 9>;
 @group(1) @binding(7) var<storage, read_write> accum: array<PixelAccum>;
 
 // ---------------------------------------------------------------------------------------------
@@ -636,6 +641,8 @@ fn trace_blas(root: u32, o: vec3<f32>, d: vec3<f32>, tmax_in: f32, any_hit: bool
             if (sp < BLAS_STACK) {
                 stack[sp] = root + select(n.a_child, n.b_child, near_a);
                 sp += 1u;
+            } else if (COUNT_STACK_DROPS) {
+                atomicAdd(&counts[Q_STACK_DROPS], 1u);
             }
             node = root + select(n.b_child, n.a_child, near_a);
         } else if (go_a) {
@@ -700,6 +707,8 @@ fn trace(frame: u32, o: vec3<f32>, d: vec3<f32>, tmax: f32, any_hit: bool, seed:
             if (sp < TLAS_STACK) {
                 stack[sp] = base + select(n.a_child, n.b_child, near_a);
                 sp += 1u;
+            } else if (COUNT_STACK_DROPS) {
+                atomicAdd(&counts[Q_STACK_DROPS], 1u);
             }
             node = base + select(n.b_child, n.a_child, near_a);
         } else if (go_a) {

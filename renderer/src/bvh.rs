@@ -405,8 +405,9 @@ mod tests {
     }
 
     /// Every primitive appears in exactly one leaf (a lone primitive may appear twice in a one-leaf
-    /// tree), and each child box contains what is below it.
-    fn check(bvh: &Bvh, prims: &[Aabb]) {
+    /// tree), no leaf holds more than `max_leaf` (the top-level kernel traces one instance per leaf),
+    /// and each child box contains what is below it.
+    fn check(bvh: &Bvh, prims: &[Aabb], max_leaf: usize) {
         let mut seen = vec![0u32; prims.len()];
         let mut stack = vec![0u32];
         while let Some(i) = stack.pop() {
@@ -423,6 +424,10 @@ mod tests {
                     stack.push(child);
                     continue;
                 }
+                assert!(
+                    count as usize <= max_leaf,
+                    "a leaf of {count} primitives (at most {max_leaf})"
+                );
                 for k in child..child + count {
                     let p = bvh.order[k as usize] as usize;
                     seen[p] += 1;
@@ -442,7 +447,7 @@ mod tests {
         for n in [1, 2, 3, 5, 64, 1000, 20_000] {
             let prims = boxes(n);
             let bvh = build(&prims, 4, BLAS_STACK);
-            check(&bvh, &prims);
+            check(&bvh, &prims, 4);
         }
     }
 
@@ -456,7 +461,7 @@ mod tests {
             100
         ];
         let bvh = build(&prims, 4, BLAS_STACK);
-        check(&bvh, &prims);
+        check(&bvh, &prims, 4);
         assert!(bvh.nodes.len() > 1);
     }
 
@@ -474,6 +479,7 @@ mod tests {
 
     /// 10⁵ boxes along a line whose sizes grow as the 10th power of their position: binned SAH cuts off
     /// the largest few sixteenths at every level (measured: depth 26, where a balanced tree needs 15).
+    /// Below the kernels' stacks, so it tests only a smaller budget.
     fn degenerate() -> Vec<Aabb> {
         let n = 100_000;
         (0..n)
@@ -488,30 +494,189 @@ mod tests {
             .collect()
     }
 
+    /// `n` parallel plates one unit apart along x, `half` wide in y and z: each x-split changes the
+    /// boxes' areas by less than f32 resolves next to the plates' own area, so binned SAH sees every
+    /// split cost the same and peels the first sixteenth off at every level — a chain far deeper than
+    /// any stack (measured: 90 levels for 40 000 plates 10¹² wide, 67 for 1000 plates 10¹¹ wide with
+    /// one primitive per leaf).
+    fn plates(n: usize, half: f32) -> Vec<Aabb> {
+        (0..n)
+            .map(|i| {
+                let x = i as f32;
+                Aabb {
+                    lo: Vec3::new(x, -half, -half),
+                    hi: Vec3::new(x, half, half),
+                }
+            })
+            .collect()
+    }
+
+    /// Boxes nested at a corner, each 2^(1/4) times the last (from 2^-60 to 2^60): SAH splits off
+    /// the largest one or two at every level (measured: 46 levels with one primitive per leaf).
+    fn nested(n: usize) -> Vec<Aabb> {
+        (0..n)
+            .map(|i| Aabb {
+                lo: Vec3::ZERO,
+                hi: Vec3::splat((-60.0 + 120.0 * i as f32 / (n - 1) as f32).exp2()),
+            })
+            .collect()
+    }
+
+    /// The kernels' traversal (`trace_blas` and `trace` in common.wgsl: both child boxes tested by the
+    /// same slab test, leaves tested at once, the nearer inner child next and the farther pushed — or
+    /// dropped when `stack` entries are in use) of a ray that hits no primitive, so nothing is culled:
+    /// (the most stack entries in use, pushes dropped). No hit is the worst case for the stack: a hit
+    /// only shortens the ray and culls boxes.
+    fn walk(nodes: &[GpuBvhNode], o: Vec3, d: Vec3, stack: usize) -> (usize, usize) {
+        const INF: f32 = 3.0e38;
+        let slab = |lo: [f32; 3], hi: [f32; 3], inv_d: Vec3, o_scaled: Vec3| {
+            let t0 = Vec3::from(lo) * inv_d - o_scaled;
+            let t1 = Vec3::from(hi) * inv_d - o_scaled;
+            let tn =
+                t0.x.min(t1.x)
+                    .max(t0.y.min(t1.y))
+                    .max(t0.z.min(t1.z).max(0.0));
+            let tf =
+                t0.x.max(t1.x)
+                    .min(t0.y.max(t1.y))
+                    .min(t0.z.max(t1.z).min(INF));
+            if tn <= tf { tn } else { INF }
+        };
+        // safe_inverse
+        let inv_d = Vec3::from_array(d.to_array().map(|c| {
+            1.0 / if c.abs() < 1e-20 {
+                1e-20f32.copysign(c)
+            } else {
+                c
+            }
+        }));
+        let o_scaled = o * inv_d;
+        let (mut entries, mut used, mut dropped) = (Vec::new(), 0usize, 0usize);
+        let mut node = 0u32;
+        loop {
+            let n = &nodes[node as usize];
+            let mut ta = slab(n.a_lo, n.a_hi, inv_d, o_scaled);
+            let mut tb = slab(n.b_lo, n.b_hi, inv_d, o_scaled);
+            // Leaves are tested here (and hit nothing): neither is a child to go to.
+            if n.a_count > 0 {
+                ta = INF;
+            }
+            if n.b_count > 0 {
+                tb = INF;
+            }
+            let (go_a, go_b) = (ta < INF, tb < INF);
+            if go_a && go_b {
+                let near_a = ta <= tb;
+                if entries.len() < stack {
+                    entries.push(if near_a { n.b_child } else { n.a_child });
+                    used = used.max(entries.len());
+                } else {
+                    dropped += 1;
+                }
+                node = if near_a { n.a_child } else { n.b_child };
+            } else if go_a {
+                node = n.a_child;
+            } else if go_b {
+                node = n.b_child;
+            } else {
+                match entries.pop() {
+                    Some(next) => node = next,
+                    None => break,
+                }
+            }
+        }
+        (used, dropped)
+    }
+
+    /// The most stack entries and the pushes dropped over a fan of 32×32 rays from `o` around `d`.
+    fn worst_walk(bvh: &Bvh, o: Vec3, d: Vec3, stack: usize) -> (usize, usize) {
+        let (u, v) = (d.any_orthonormal_pair().0, d.any_orthonormal_pair().1);
+        let mut worst = (0, 0);
+        for j in 0..32 {
+            for k in 0..32 {
+                let dir = d + (j as f32 - 15.5) * 1e-3 * u + (k as f32 - 15.5) * 1e-3 * v;
+                let (used, dropped) = walk(&bvh.nodes, o, dir.normalize(), stack);
+                worst = (worst.0.max(used), worst.1 + dropped);
+            }
+        }
+        worst
+    }
+
     /// Whatever SAH would build, no path has more inner nodes than the budget (the kernels' stack),
-    /// and every primitive is still in exactly one leaf. (The budget binds here at 20 levels, below
-    /// SAH's own 26; at the kernels' 64 no f32 input we found makes SAH that deep, but nothing in the
-    /// kernels depends on that any more.)
+    /// and every primitive is still in exactly one leaf — on inputs where SAH alone goes deeper than
+    /// the budget, so the bound is what holds the depth: at 20 levels, at the bottom-level trees'
+    /// `BLAS_STACK` and, with one primitive per leaf, at the top-level trees' `TLAS_STACK`. Each
+    /// bounded tree uses its budget to within two levels (the bound is not met by accident).
     #[test]
     fn depth_is_bounded_on_degenerate_input() {
-        let prims = degenerate();
-        let free = build(&prims, 4, 100_000);
-        eprintln!("SAH alone: depth {}", depth(&free));
-        assert!(
-            depth(&free) > 20,
-            "SAH depth {}: the input is not degenerate",
-            depth(&free)
-        );
-        for limit in [20, BLAS_STACK] {
-            let t = build(&prims, 4, limit);
-            assert!(depth(&t) <= limit, "limit {limit}: depth {}", depth(&t));
-            check(&t, &prims);
+        let cases: [(&str, Vec<Aabb>, usize, usize); 5] = [
+            ("powers", degenerate(), 4, 20),
+            ("plates", plates(40_000, 1e12), 4, BLAS_STACK),
+            ("plates", plates(1000, 1e11), 1, TLAS_STACK),
+            ("nested", nested(481), 1, TLAS_STACK),
+            ("nested", nested(481), 4, TLAS_STACK),
+        ];
+        for (name, prims, leaf, limit) in cases {
+            let free = depth(&build(&prims, leaf, 100_000));
+            let t = build(&prims, leaf, limit);
+            eprintln!(
+                "{name} ({} primitives, {leaf} a leaf): SAH alone depth {free}; limit {limit}: depth {}",
+                prims.len(),
+                depth(&t)
+            );
+            assert!(
+                free > limit,
+                "{name}: SAH alone builds depth {free}: the input does not test the limit {limit}"
+            );
+            assert!(
+                depth(&t) <= limit && depth(&t) + 2 >= limit,
+                "{name}, limit {limit}: depth {}",
+                depth(&t)
+            );
+            check(&t, &prims, leaf);
         }
         let few = boxes(4096);
         for limit in [10, 11, 14] {
             let t = build(&few, 4, limit);
             assert!(depth(&t) <= limit, "limit {limit}: depth {}", depth(&t));
-            check(&t, &few);
+            check(&t, &few, 4);
+        }
+    }
+
+    /// The kernels' stack discipline, simulated over the trees the builder makes for the plates (rays
+    /// along the stack, from far out on the side where the traversal pushes at every level): within
+    /// the budget nothing is dropped, and no stack holds more than depth − 1 entries; the same plates
+    /// without the bound drop pushes on both stacks — what the bound and the kernels'
+    /// `COUNT_STACK_DROPS` check guard against. (`stack_depth.rs` counts drops on the device.)
+    #[test]
+    fn traversal_stacks_never_overflow_within_the_budget() {
+        for (prims, leaf, stack) in [
+            (plates(40_000, 1e12), 4, BLAS_STACK),
+            (plates(1000, 1e11), 1, TLAS_STACK),
+        ] {
+            let far = Vec3::new(prims.len() as f32 * 101.0, 0.0, 0.0);
+            let t = build(&prims, leaf, stack);
+            let (used, dropped) = worst_walk(&t, far, Vec3::NEG_X, stack);
+            eprintln!(
+                "{} plates, stack {stack}: tree depth {}, at most {used} entries, {dropped} dropped",
+                prims.len(),
+                depth(&t)
+            );
+            assert_eq!(dropped, 0, "stack {stack}");
+            assert!(
+                used < depth(&t) && used + 4 >= stack,
+                "stack {stack}: {used} entries used"
+            );
+            let free = build(&prims, leaf, 100_000);
+            let (used, dropped) = worst_walk(&free, far, Vec3::NEG_X, stack);
+            eprintln!(
+                "  without the bound: depth {}, {used} entries, {dropped} pushes dropped",
+                depth(&free)
+            );
+            assert!(
+                dropped > 0,
+                "stack {stack}: the unbounded tree overflows no stack"
+            );
         }
     }
 

@@ -119,6 +119,10 @@ pub struct RendererOptions {
     pub chunk_pixels: u32,
     /// Record per-stage GPU timestamps (when the adapter supports them).
     pub profile: bool,
+    /// Count the traversal pushes the kernels drop because a BVH stack is full
+    /// ([`Renderer::stack_drops`]; the depth bound of `bvh::build` should keep it 0). Off, the count is
+    /// compiled out of the kernels (a pipeline-overridable constant); on by default in debug builds.
+    pub count_stack_drops: bool,
 }
 
 impl Default for RendererOptions {
@@ -127,6 +131,7 @@ impl Default for RendererOptions {
             wave_paths: 1 << 18,
             chunk_pixels: 1 << 20,
             profile: false,
+            count_stack_drops: cfg!(debug_assertions),
         }
     }
 }
@@ -141,8 +146,7 @@ impl RendererOptions {
         };
         RendererOptions {
             wave_paths,
-            chunk_pixels: 1 << 20,
-            profile: false,
+            ..RendererOptions::default()
         }
     }
 }
@@ -219,6 +223,8 @@ pub struct Renderer {
     options: RendererOptions,
     frames: std::ops::Range<u32>,
     profiler: Option<Profiler>,
+    /// Traversal pushes dropped on a full stack, over every batch (counted with `count_stack_drops`).
+    stack_drops: u64,
     /// Keeps the scene buffers alive for the bind group.
     _buffers: Vec<wgpu::Buffer>,
 }
@@ -274,16 +280,28 @@ impl Renderer {
         options: RendererOptions,
     ) -> Result<Renderer, RenderError> {
         let arrays = upload::build(scene)?;
+        Self::from_arrays(device, queue, scene, &arrays, options)
+    }
+
+    /// A renderer of `scene` from its arrays as [`upload::build`] makes them (tests pass arrays built
+    /// otherwise, e.g. with trees deeper than the kernels' stacks).
+    pub fn from_arrays(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        scene: &Scene,
+        arrays: &SceneArrays,
+        options: RendererOptions,
+    ) -> Result<Renderer, RenderError> {
         // Validation problems (limits, shader compilation) become errors instead of wgpu's default panic.
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let oom = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
         let options = options.fitted(&device.limits());
-        let scene_buffers = SceneBuffers::upload(device, &arrays)?;
+        let scene_buffers = SceneBuffers::upload(device, arrays)?;
         let queues = WaveBuffers::new(device, &options);
         let layouts = Layouts::new(device);
         let groups = layouts.bind(device, &scene_buffers, &queues);
-        let pipelines = Pipelines::new(device, &layouts);
-        let params = GpuParams::for_scene(scene, &arrays, &options);
+        let pipelines = Pipelines::new(device, &layouts, &options);
+        let params = GpuParams::for_scene(scene, arrays, &options);
         let profiler = (options.profile
             && device.features().contains(wgpu::Features::TIMESTAMP_QUERY))
         .then(|| Profiler::new(device, queue));
@@ -327,12 +345,20 @@ impl Renderer {
             options,
             frames: scene.frame_range(),
             profiler,
+            stack_drops: 0,
             _buffers: scene_buffers.buffers.to_vec(),
         })
     }
 
     pub fn options(&self) -> RendererOptions {
         self.options
+    }
+
+    /// Traversal pushes the kernels dropped because a BVH stack was full, over every batch rendered so
+    /// far: 0 unless a tree is deeper than its stack (`bvh::build` bounds them). Always 0 without
+    /// [`RendererOptions::count_stack_drops`].
+    pub fn stack_drops(&self) -> u64 {
+        self.stack_drops
     }
 
     /// Renders every pixel of the batch with its sample range. Larger batches than the adapter can hold
@@ -442,6 +468,14 @@ impl Renderer {
         out.work.shadow_rays += counts[Q_SHADOWS_TRACED] as u64;
         out.work.nonfinite += counts[Q_NONFINITE] as u64;
         out.work.samples += total;
+        if counts[Q_STACK_DROPS] > 0 {
+            self.stack_drops += counts[Q_STACK_DROPS] as u64;
+            tracing::warn!(
+                dropped = counts[Q_STACK_DROPS],
+                "BVH traversal dropped pushes on a full stack: a tree is deeper than the kernels' stack, \
+                 and some rays missed what they should have hit"
+            );
+        }
         Ok(())
     }
 
@@ -822,7 +856,7 @@ impl Layouts {
 
 impl Pipelines {
     /// One compute pipeline per kernel (compiling the WGSL, slow on lavapipe).
-    fn new(device: &wgpu::Device, layouts: &Layouts) -> Pipelines {
+    fn new(device: &wgpu::Device, layouts: &Layouts, options: &RendererOptions) -> Pipelines {
         let kernel_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some("kernels"),
             bind_group_layouts: &[Some(&layouts.scene), Some(&layouts.wave)],
@@ -843,13 +877,18 @@ impl Pipelines {
                 source: wgpu::ShaderSource::Wgsl(crate::shaders::module_source(file).into()),
             })
         };
+        // Every module declares the override (common.wgsl); off, the count is compiled out.
+        let constants = [("COUNT_STACK_DROPS", options.count_stack_drops as u8 as f64)];
         let pipeline = |m: &wgpu::ShaderModule, layout: &wgpu::PipelineLayout, entry: &str| {
             device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                 label: Some(entry),
                 layout: Some(layout),
                 module: m,
                 entry_point: Some(entry),
-                compilation_options: Default::default(),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants: &constants,
+                    ..Default::default()
+                },
                 cache: None,
             })
         };

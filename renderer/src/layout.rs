@@ -82,10 +82,12 @@ pub const LIGHT_TRIANGLE: u32 = 0;
 pub const LIGHT_POINT: u32 = 1;
 pub const LIGHT_DIRECTIONAL: u32 = 2;
 /// Number of queue counters (`counts` in the WGSL) and the ones read back.
-pub const N_COUNTS: usize = 8;
+pub const N_COUNTS: usize = 9;
 pub const Q_RAYS_TRACED: usize = 5;
 pub const Q_SHADOWS_TRACED: usize = 6;
 pub const Q_NONFINITE: usize = 7;
+/// Traversal pushes dropped on a full stack (counted only with `RendererOptions::count_stack_drops`).
+pub const Q_STACK_DROPS: usize = 8;
 /// No texture / no light.
 pub const NONE: u32 = u32::MAX;
 /// Threads per workgroup of every wavefront kernel.

@@ -136,6 +136,17 @@ pub fn alias_table(weights: &[f32]) -> Vec<GpuAliasEntry> {
 }
 
 pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
+    build_with_depths(scene, bvh::BLAS_STACK, bvh::TLAS_STACK)
+}
+
+/// [`build`] with trees at most `blas_depth` (bottom level) and `tlas_depth` (top level) inner nodes
+/// deep. Anything but the kernels' stack sizes is for tests: a tree deeper than its stack makes the
+/// kernels drop pushes (`Renderer::stack_drops` counts them).
+pub fn build_with_depths(
+    scene: &Scene,
+    blas_depth: usize,
+    tlas_depth: usize,
+) -> Result<SceneArrays, UploadError> {
     let err = |problem: String| UploadError {
         scene: scene.label.clone(),
         problem,
@@ -165,7 +176,7 @@ pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
         if boxes.is_empty() {
             continue;
         }
-        let tree = bvh::build(&boxes, 4, bvh::BLAS_STACK);
+        let tree = bvh::build(&boxes, 4, blas_depth);
         let offset = range.start as u32;
         a.blas.extend(tree.nodes.iter().map(|n| {
             let mut n = *n;
@@ -348,7 +359,7 @@ pub fn build(scene: &Scene) -> Result<SceneArrays, UploadError> {
                 w
             })
             .collect();
-        let tree = bvh::build(&boxes, 1, bvh::TLAS_STACK);
+        let tree = bvh::build(&boxes, 1, tlas_depth);
         let nodes: Vec<GpuBvhNode> = tree
             .nodes
             .iter()

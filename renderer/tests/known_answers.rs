@@ -5,6 +5,7 @@ mod common;
 
 use common::*;
 use glam::Vec3;
+use gridlight_renderer::layout::{GpuAliasEntry, GpuParams};
 use gridlight_renderer::{
     CameraOverride, LookAt, Materials, PixelBatch, PixelRef, RenderSettings, Renderer,
     RendererOptions, Sampler, Scene, SceneSource, SceneSpec,
@@ -214,6 +215,7 @@ fn batch_invariance_is_bit_exact() {
             wave_paths: 64 * 5,
             chunk_pixels: 97,
             profile: false,
+            ..RendererOptions::default()
         },
     )
     .unwrap();
@@ -287,6 +289,7 @@ fn per_pixel_first_samples_are_the_pixels_own_sequences() {
             wave_paths: 64 * 3,
             chunk_pixels: 5,
             profile: false,
+            ..RendererOptions::default()
         },
     )
     .unwrap();
@@ -539,7 +542,8 @@ fn floor_point_radiance(
 /// form factor of the whole rectangle within 0.5 %. (The old pick took its coin from the fraction of a
 /// 24-bit u·n — with 2^18 lights only 64 coin values, each bin's own share up to 1/64 high. Measured
 /// here, that bias stays within the noise, +0.04 %: with a diffuse receiver MIS gives light sampling a
-/// small share of this integral. The pick is now exact by construction: `mul_hi` and its own coin.)
+/// small share of this integral. The pick itself is tested by `the_alias_pick_draws_the_stored_pmf`,
+/// which rejects the old coin.)
 #[test]
 fn a_quarter_million_small_emitters_light_a_point_exactly() {
     let (rho, le, h) = (0.5f32, 2.0f32, 0.3f32);
@@ -562,6 +566,292 @@ fn a_quarter_million_small_emitters_light_a_point_exactly() {
         rel < 0.005,
         "mean {got} vs exact {want}: relative error {rel}"
     );
+}
+
+/// The test kernel appended to the shade module, so `pick_light` is the renderer's own function in the
+/// module the renderer compiles: thread t draws `per_thread` picks, pick j from PCG4D(j, seed) — the bin
+/// from all 32 bits of one word and the coin from another, as `sample_light` passes them — and counts
+/// the light it chose. Bindings 30 and 31 of group 0 are unused by the kernels.
+const PICK_KERNEL: &str = r#"
+// ---- alias pick test ----
+struct PickTest {
+    per_thread: u32,
+    seed: u32,
+    pad0: u32,
+    pad1: u32,
+}
+@group(0) @binding(30) var<uniform> pick_test: PickTest;
+@group(0) @binding(31) var<storage, read_write> pick_counts: array<atomic<u32>>;
+
+@compute @workgroup_size(64)
+fn pick_histogram(@builtin(global_invocation_id) gid: vec3<u32>) {
+    for (var k = 0u; k < pick_test.per_thread; k++) {
+        let j = gid.x * pick_test.per_thread + k;
+        let h = pcg4d(vec4<u32>(j, pick_test.seed, 0x2545f491u, 0x9e3779b9u));
+        let pick = pick_light(h.x, to_unit(h).w);
+        atomicAdd(&pick_counts[bitcast<u32>(pick.x)], 1u);
+    }
+}
+"#;
+
+/// Runs the renderer's `pick_light` over `table` for `threads · per_thread` picks: how often it chose
+/// each entry.
+fn gpu_pick_counts(
+    gpu: &gridlight_renderer::Gpu,
+    table: &[GpuAliasEntry],
+    threads: u32,
+    per_thread: u32,
+    seed: u32,
+) -> Vec<u64> {
+    use wgpu::util::DeviceExt;
+    let device = &gpu.device;
+    let src = format!(
+        "{}\n{PICK_KERNEL}",
+        gridlight_renderer::shaders::module_source("shade.wgsl")
+    );
+    let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some("pick test"),
+        source: wgpu::ShaderSource::Wgsl(src.into()),
+    });
+    let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some("pick test"),
+        layout: None,
+        module: &module,
+        entry_point: Some("pick_histogram"),
+        compilation_options: Default::default(),
+        cache: None,
+    });
+    let mut params: GpuParams = bytemuck::Zeroable::zeroed();
+    params.n_lights = table.len() as u32;
+    let uniform = |contents: &[u8]| {
+        device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: None,
+            contents,
+            usage: wgpu::BufferUsages::UNIFORM,
+        })
+    };
+    let params_buf = uniform(bytemuck::bytes_of(&params));
+    let test_buf = uniform(bytemuck::cast_slice(&[per_thread, seed, 0, 0]));
+    let table_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some("alias table"),
+        contents: bytemuck::cast_slice(table),
+        usage: wgpu::BufferUsages::STORAGE,
+    });
+    let bytes = table.len() as u64 * 4;
+    let counts_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some("pick counts"),
+        contents: &vec![0u8; bytes as usize],
+        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+    });
+    let readback = device.create_buffer(&wgpu::BufferDescriptor {
+        label: None,
+        size: bytes,
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    let group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: None,
+        layout: &pipeline.get_bind_group_layout(0),
+        entries: &[
+            wgpu::BindGroupEntry {
+                binding: 0,
+                resource: params_buf.as_entire_binding(),
+            },
+            wgpu::BindGroupEntry {
+                binding: 12,
+                resource: table_buf.as_entire_binding(),
+            },
+            wgpu::BindGroupEntry {
+                binding: 30,
+                resource: test_buf.as_entire_binding(),
+            },
+            wgpu::BindGroupEntry {
+                binding: 31,
+                resource: counts_buf.as_entire_binding(),
+            },
+        ],
+    });
+    let mut enc = device.create_command_encoder(&Default::default());
+    {
+        let mut pass = enc.begin_compute_pass(&Default::default());
+        pass.set_pipeline(&pipeline);
+        pass.set_bind_group(0, &group, &[]);
+        pass.dispatch_workgroups(threads / 64, 1, 1);
+    }
+    enc.copy_buffer_to_buffer(&counts_buf, 0, &readback, 0, bytes);
+    gpu.queue.submit([enc.finish()]);
+    if let Some(e) = pollster::block_on(scope.pop()) {
+        panic!("the pick kernel: {e}");
+    }
+    let slice = readback.slice(..);
+    slice.map_async(wgpu::MapMode::Read, |r| r.expect("map"));
+    device.poll(wgpu::PollType::wait_indefinitely()).unwrap();
+    let counts: Vec<u64> = bytemuck::cast_slice::<u8, u32>(&slice.get_mapped_range().unwrap())
+        .iter()
+        .map(|&c| c as u64)
+        .collect();
+    counts
+}
+
+/// The distribution an alias table encodes, from its q and alias columns alone (as the upload's own
+/// test reads it): entry i is drawn with (q_i + Σ_{j: alias_j = i} (1 − q_j)) / n.
+fn alias_pmf(table: &[GpuAliasEntry]) -> Vec<f64> {
+    let n = table.len() as f64;
+    let mut p = vec![0.0f64; table.len()];
+    for (i, e) in table.iter().enumerate() {
+        p[i] += e.q as f64 / n;
+        p[e.alias_index as usize] += (1.0 - e.q as f64) / n;
+    }
+    p
+}
+
+/// Pearson's χ² of `counts` against `pmf`, with cells pooled (in pmf order, so that a bias shared by
+/// the light entries stays in their pooled cell) until each expects at least `min_expected`; returns
+/// (χ², degrees of freedom, z) where z is the Wilson–Hilferty normal deviate of χ² — p < 10⁻⁶ is
+/// z > 4.753. A count in a cell of pmf 0 is an infinite χ².
+fn chi_square(counts: &[u64], pmf: &[f64], min_expected: f64) -> (f64, usize, f64) {
+    let n = counts.iter().sum::<u64>() as f64;
+    let mut order: Vec<usize> = (0..pmf.len()).collect();
+    order.sort_by(|&a, &b| pmf[a].total_cmp(&pmf[b]));
+    // (observed, expected) per pooled cell; a short last cell joins the one before it.
+    let mut cells: Vec<(f64, f64)> = Vec::new();
+    let mut open = (0.0f64, 0.0f64);
+    for &i in &order {
+        if pmf[i] == 0.0 {
+            if counts[i] > 0 {
+                return (f64::INFINITY, 0, f64::INFINITY);
+            }
+            continue;
+        }
+        open.0 += counts[i] as f64;
+        open.1 += pmf[i] * n;
+        if open.1 >= min_expected {
+            cells.push(open);
+            open = (0.0, 0.0);
+        }
+    }
+    match cells.last_mut() {
+        Some(last) => {
+            last.0 += open.0;
+            last.1 += open.1;
+        }
+        None => cells.push(open),
+    }
+    let chi2: f64 = cells.iter().map(|&(o, e)| (o - e) * (o - e) / e).sum();
+    let d = (cells.len() - 1) as f64;
+    let z = ((chi2 / d).cbrt() - (1.0 - 2.0 / (9.0 * d))) / (2.0 / (9.0 * d)).sqrt();
+    (chi2, cells.len() - 1, z)
+}
+
+/// The pick before the fix (`pick_light(u)` up to 6f9acd1): bin and coin from one 24-bit u, the coin
+/// being the fraction of u·n in f32.
+fn old_pick(table: &[GpuAliasEntry], u: f32) -> usize {
+    let n = table.len() as u32;
+    let x = u * n as f32;
+    let i = (x as u32).min(n - 1);
+    let e = table[i as usize];
+    if x - (i as f32) < e.q {
+        i as usize
+    } else {
+        e.alias_index as usize
+    }
+}
+
+/// The deliberately uneven weights: log-uniform over [10⁻³, 1] from a fixed LCG.
+fn uneven_weights(n: usize, seed: u64) -> Vec<f32> {
+    let mut x = seed;
+    (0..n)
+        .map(|_| {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let u = (x >> 11) as f64 / (1u64 << 53) as f64;
+            10f64.powf(-3.0 * u) as f32
+        })
+        .collect()
+}
+
+/// The light pick itself, run on the device as the renderer compiles it: over alias tables of uneven
+/// weights (log-uniform over 10⁻³..1), 2^24 picks from hashed inputs (fixed seeds, so deterministic)
+/// must follow the distribution the table stores, by a χ² test that fails at p < 10⁻⁶ (z > 4.753).
+/// The stored pmf column must be that same distribution (NEE divides by it). The test has power: the
+/// old pick (coin from the fraction of a 24-bit u·n), drawn as often on the host from uniform 24-bit
+/// u, is rejected by the same test on the 2^18-entry table — where its coin has 6 bits, as in
+/// `a_quarter_million_small_emitters_light_a_point_exactly`. Measured on lavapipe: the pick gives
+/// z = −0.01, 0.40, 0.88 on the 300-, 2^16- and 2^18-entry tables; the old pick z = 0.29, 7.45, 46.9
+/// (on 300 entries its 16-bit coin hides the bias from any affordable count; only the 2^18 row is
+/// asserted, with the widest margin). A pick whose coin compares against 0.99·q fails at z = 11.3 on
+/// the 300 entries.
+#[test]
+fn the_alias_pick_draws_the_stored_pmf() {
+    const Z_FAIL: f64 = 4.753; // p = 10⁻⁶, one-sided
+    let gpu = gpu();
+    let (threads, per_thread) = (1u32 << 16, 1u32 << 8);
+    for (n, seed, old_rejected) in [
+        (300usize, 11u32, false),
+        (1 << 16, 12, false),
+        (1 << 18, 13, true),
+    ] {
+        let weights = uneven_weights(n, seed as u64);
+        let table = gridlight_renderer::upload::alias_table(&weights);
+        let pmf = alias_pmf(&table);
+        let total: f64 = weights.iter().map(|&w| w as f64).sum();
+        for (i, e) in table.iter().enumerate() {
+            let want = weights[i] as f64 / total;
+            assert!(
+                (pmf[i] - want).abs() <= 1e-6 * want && (e.pmf as f64 - want).abs() <= 1e-6 * want,
+                "{n} entries, entry {i}: q/alias give {}, the pmf column {}, the weights {want}",
+                pmf[i],
+                e.pmf
+            );
+        }
+        let t = std::time::Instant::now();
+        let counts = gpu_pick_counts(&gpu, &table, threads, per_thread, seed);
+        let secs = t.elapsed().as_secs_f64();
+        assert_eq!(
+            counts.iter().sum::<u64>(),
+            threads as u64 * per_thread as u64
+        );
+        let (chi2, df, z) = chi_square(&counts, &pmf, 20.0);
+        eprintln!(
+            "{n} entries, {} picks on the device ({secs:.2} s): χ² = {chi2:.1} on {df} degrees of freedom, z = {z:.2}",
+            counts.iter().sum::<u64>()
+        );
+        assert!(
+            z < Z_FAIL,
+            "{n} entries: the pick does not follow the stored pmf: χ² = {chi2:.1} on {df} df (z = {z:.2})"
+        );
+        // The old pick, drawn as often from uniform 24-bit u (SplitMix64 on the host): what this test
+        // would have measured of it on the device.
+        let mut old = vec![0u64; n];
+        let mut x = 0x9e37_79b9_7f4a_7c15u64 ^ seed as u64;
+        for _ in 0..threads as u64 * per_thread as u64 {
+            x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
+            let mut z = x;
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+            z ^= z >> 31;
+            old[old_pick(&table, (z >> 40) as f32 / 16_777_216.0)] += 1;
+        }
+        let (chi2, df, z) = chi_square(&old, &pmf, 20.0);
+        // Its bias alone: χ² of its exact distribution (every 24-bit u once) — the non-centrality
+        // that sampling noise (≈ df) adds to.
+        let mut exact = vec![0u64; n];
+        for m in 0..1u32 << 24 {
+            exact[old_pick(&table, m as f32 / 16_777_216.0)] += 1;
+        }
+        let (bias, _, _) = chi_square(&exact, &pmf, 20.0);
+        eprintln!(
+            "{n} entries, the old pick drawn as often: χ² = {chi2:.1} on {df} degrees of freedom, z = {z:.2} (its bias alone: {bias:.1})"
+        );
+        if old_rejected {
+            assert!(
+                z > Z_FAIL,
+                "{n} entries: the test cannot tell the old pick from the stored pmf: χ² = {chi2:.1} on {df} df (z = {z:.2})"
+            );
+        }
+    }
 }
 
 /// A blended emitter lights by its opacity, a masked one by its cut-out (none below the cutoff, all

@@ -1,7 +1,9 @@
 //! A real `gridlight-worker connect` given bad jobs by the real master (in-process on 127.0.0.1:0): a
 //! proxy between them damages the first jobs one way each — 0 spp, a sample range past 2^32, a ragged
-//! pixel list, a pixel outside the volume. The worker refuses each with `RefuseJob` (the master ends
-//! that lease at once, its samples lost) and renders every job after them; the run's accounting holds.
+//! pixel list, a pixel outside the volume (u32::MAX, and W·H·F, the first index past it), a ragged
+//! first-sample list, one with more entries than pixels, and one whose last range ends at 2^32. The
+//! worker refuses each with `RefuseJob` (the master ends that lease at once, its samples lost) and
+//! renders every job after them; the run's accounting holds.
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -25,8 +27,19 @@ use tonic::{Request, Response, Status};
 
 const TOKEN: &str = "worker-test-token-0123456789";
 
-/// How the proxy damages the n-th job it passes on (the first four), and what the worker must say.
+/// The run's image size and frame count, and its volume W·H·F.
+const W: u32 = 16;
+const H: u32 = 12;
+const F: u32 = 4;
+const VOLUME: u32 = W * H * F;
+// Named in the refusal `damage` expects.
+const _: () = assert!(VOLUME == 768);
+
+/// How the proxy damages the n-th job it passes on (the first [`DAMAGES`]), and what the worker must
+/// say.
 fn damage(n: usize, job: &mut v1::Job) -> Option<&'static str> {
+    let pixels = job.pixels.len() / 4;
+    let firsts = |v: Vec<u32>| -> Vec<u8> { v.iter().flat_map(|f| f.to_le_bytes()).collect() };
     match n {
         0 => {
             job.spp = 0;
@@ -49,9 +62,40 @@ fn damage(n: usize, job: &mut v1::Job) -> Option<&'static str> {
             job.pixels = p.into();
             Some("outside the")
         }
+        4 => {
+            // The first index past the volume (W·H·F), not only the largest u32: an off-by-one in
+            // the bound shows here.
+            let mut p = job.pixels.to_vec();
+            let k = p.len() - 4;
+            p[k..].copy_from_slice(&VOLUME.to_le_bytes());
+            job.pixels = p.into();
+            Some("pixel 768 is outside the 16x12x4 volume")
+        }
+        5 => {
+            // Per-pixel first samples whose bytes are not a whole number of u32s.
+            let mut f = firsts(vec![0; pixels]);
+            f.extend_from_slice(&[1, 2]);
+            job.first_samples = f.into();
+            Some("the first-sample list")
+        }
+        6 => {
+            // One first sample more than the job has pixels.
+            job.first_samples = firsts(vec![0; pixels + 1]).into();
+            Some("the job names first samples for")
+        }
+        7 => {
+            // The last pixel's range ends exactly at 2^32: one past the last sample index.
+            let mut f = vec![3; pixels];
+            f[pixels - 1] = u32::MAX - job.spp + 1;
+            job.first_samples = firsts(f).into();
+            Some("the first sample")
+        }
         _ => None,
     }
 }
+
+/// Jobs the proxy damages, one way each.
+const DAMAGES: usize = 8;
 
 #[derive(Default)]
 struct Seen {
@@ -143,9 +187,9 @@ async fn a_worker_refuses_bad_jobs_and_goes_on_with_the_next() {
     let out = tempfile::tempdir().unwrap();
     let args = RunArgs {
         scene: SceneFlags {
-            frames: Some("0..4".into()),
-            width: Some(16),
-            height: Some(12),
+            frames: Some(format!("0..{F}")),
+            width: Some(W),
+            height: Some(H),
             ..SceneFlags::default()
         },
         deadline: Some("12s".into()),
@@ -216,9 +260,13 @@ async fn a_worker_refuses_bad_jobs_and_goes_on_with_the_next() {
 
     let report = WorkerReport::read(&out.path().join("report.json")).unwrap();
     let seen = seen.lock().unwrap();
-    assert_eq!(seen.damaged.len(), 4, "the proxy damaged four jobs");
+    assert_eq!(
+        seen.damaged.len(),
+        DAMAGES,
+        "the proxy damaged {DAMAGES} jobs"
+    );
     assert!(
-        seen.jobs > 4 && seen.results >= seen.jobs - 4 - 1,
+        seen.jobs > DAMAGES && seen.results >= seen.jobs - DAMAGES - 1,
         "after the bad jobs the worker rendered the rest: {} jobs, {} results",
         seen.jobs,
         seen.results
@@ -244,8 +292,13 @@ async fn a_worker_refuses_bad_jobs_and_goes_on_with_the_next() {
             "job {job} is not in the worker's report: {report:?}"
         );
     }
-    assert_eq!(seen.refusals.len(), 4, "only the damaged jobs were refused");
-    assert_eq!(report.jobs_refused.len(), 4, "{report:?}");
+    assert_eq!(
+        seen.refusals.len(),
+        DAMAGES,
+        "only the damaged jobs were refused: {:?}",
+        seen.refusals
+    );
+    assert_eq!(report.jobs_refused.len(), DAMAGES, "{report:?}");
     assert!(
         report.finished && report.registrations.len() == 1,
         "{report:?}"

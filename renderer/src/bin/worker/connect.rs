@@ -111,6 +111,7 @@ pub fn connect(args: ConnectArgs) -> Result<()> {
     let name = args.name.clone().unwrap_or_else(default_name);
     let cache = cache_dir(args.cache.clone());
     let gpu = Gpu::new()?;
+    gpu.log_start("connect");
     eprintln!("{name}: adapter {}", gpu.describe());
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -249,7 +250,7 @@ fn job_batch(job: &v1::Job, info: &v1::SceneInfo) -> Result<PixelBatch, String> 
     })?;
     if let Some(&bad) = pixels.iter().find(|&&p| p >= volume) {
         return Err(format!(
-            "pixel {bad} is outside the {w}x{h}x{} volume",
+            "pixel {bad} is outside the {w}x{h}x{} volume (indices 0..{volume})",
             info.frame_count
         ));
     }
@@ -266,12 +267,13 @@ fn job_batch(job: &v1::Job, info: &v1::SceneInfo) -> Result<PixelBatch, String> 
             pixels.len()
         ));
     }
-    if let Some(&bad) = first_samples
+    if let Some((k, &bad)) = first_samples
         .iter()
-        .find(|f| f.checked_add(job.spp).is_none())
+        .enumerate()
+        .find(|(_, f)| f.checked_add(job.spp).is_none())
     {
         return Err(format!(
-            "samples {bad} + {} overflow the 32-bit sample index",
+            "the first sample {bad} of pixel {k} + {} samples overflow the 32-bit sample index",
             job.spp
         ));
     }
@@ -618,4 +620,109 @@ fn build_scene(info: &v1::SceneInfo, dir: &Path) -> Result<Scene> {
     Ok(Scene::build(&SceneSpec::from_settings(
         &settings, source, None,
     ))?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use gridlight_proto::payload::pack_u32s;
+
+    /// A 4×3 image over 2 frames starting at frame 5: volume indices 0..24.
+    fn info() -> v1::SceneInfo {
+        v1::SceneInfo {
+            width: 4,
+            height: 3,
+            first_frame: 5,
+            frame_count: 2,
+            ..v1::SceneInfo::default()
+        }
+    }
+
+    fn job(pixels: &[u32], first_sample: u32, spp: u32, firsts: &[u32]) -> v1::Job {
+        v1::Job {
+            pixels: pack_u32s(pixels).into(),
+            first_sample,
+            spp,
+            first_samples: pack_u32s(firsts).into(),
+            ..v1::Job::default()
+        }
+    }
+
+    fn refused(j: &v1::Job) -> String {
+        match job_batch(j, &info()) {
+            Ok(b) => panic!("accepted {b:?}"),
+            Err(why) => why,
+        }
+    }
+
+    #[test]
+    fn a_well_formed_job_becomes_its_batch() {
+        let b = job_batch(&job(&[0, 23, 13], 7, 2, &[]), &info()).unwrap();
+        assert_eq!(
+            b.pixels,
+            vec![
+                PixelRef {
+                    frame: 5,
+                    x: 0,
+                    y: 0
+                },
+                PixelRef {
+                    frame: 6,
+                    x: 3,
+                    y: 2
+                },
+                PixelRef {
+                    frame: 6,
+                    x: 1,
+                    y: 0
+                },
+            ]
+        );
+        assert_eq!((b.first_sample, b.spp), (7, 2));
+        assert!(b.first_samples.is_empty());
+        // Per-pixel first samples, the largest that still fits with its spp.
+        let b = job_batch(&job(&[1, 2], 0, 3, &[9, u32::MAX - 3]), &info()).unwrap();
+        assert_eq!(b.first_samples, vec![9, u32::MAX - 3]);
+        assert_eq!(b.first_of(1), u32::MAX - 3);
+    }
+
+    #[test]
+    fn the_pixel_right_past_the_volume_is_refused() {
+        // W·H·F = 24: index 23 is the last pixel of the last frame, 24 is outside.
+        assert!(job_batch(&job(&[23], 0, 1, &[]), &info()).is_ok());
+        let why = refused(&job(&[3, 24], 0, 1, &[]));
+        assert!(
+            why.contains("pixel 24 is outside the 4x3x2 volume"),
+            "{why}"
+        );
+        let why = refused(&job(&[u32::MAX], 0, 1, &[]));
+        assert!(why.contains("outside the"), "{why}");
+    }
+
+    #[test]
+    fn damaged_sample_ranges_are_refused_with_their_reason() {
+        assert!(refused(&job(&[0], 0, 0, &[])).contains("0 samples"));
+        let why = refused(&job(&[0], u32::MAX - 1, 2, &[]));
+        assert!(why.contains("overflow the 32-bit sample index"), "{why}");
+        let mut ragged = job(&[0, 1], 0, 1, &[0, 0]);
+        ragged.first_samples = vec![0u8; 7].into();
+        let why = refused(&ragged);
+        assert!(why.contains("first-sample list (7 bytes)"), "{why}");
+        for firsts in [&[0u32][..], &[0, 0, 0]] {
+            let why = refused(&job(&[0, 1], 0, 1, firsts));
+            assert!(
+                why.contains(&format!(
+                    "names first samples for {} of its 2",
+                    firsts.len()
+                )),
+                "{why}"
+            );
+        }
+        // first + spp = 2^32 exactly: one past the last index.
+        let why = refused(&job(&[0, 1], 0, 4, &[0, u32::MAX - 3]));
+        assert!(
+            why.contains("first sample 4294967292 of pixel 1 + 4 samples overflow"),
+            "{why}"
+        );
+    }
 }

@@ -142,6 +142,7 @@ fn render(args: RenderArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let gpu = Gpu::new()?;
+    gpu.log_start("render");
     eprintln!("adapter: {}", gpu.describe());
     let t_build = Instant::now();
     let mut renderer = Renderer::with_options(
@@ -283,6 +284,7 @@ fn find_sponza(explicit: Option<PathBuf>) -> Option<PathBuf> {
 
 fn bench(args: BenchArgs) -> Result<()> {
     let gpu = Gpu::new()?;
+    gpu.log_start("bench");
     let mut cases: Vec<(String, SceneSettings, Option<LookAt>)> = Vec::new();
     // Frames 0..48, as the main job: the coherent tile renders frame 0, the MQS-shaped job samples
     // the whole volume.
@@ -358,6 +360,9 @@ fn bench(args: BenchArgs) -> Result<()> {
             serde_json::json!({
                 "scene": name,
                 "adapter": gpu.describe(),
+                "driver": gpu.info.driver,
+                "driver_info": gpu.info.driver_info,
+                "driver_version": gpu.driver_version(),
                 "width": args.width, "height": args.height, "spp": args.spp, "max_depth": args.max_depth,
                 "materials": "lambert",
                 "wave_paths": r.options().wave_paths,
