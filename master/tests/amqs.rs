@@ -39,14 +39,14 @@ struct Run {
 
 /// Workers of `speeds` (samples/s) ask whenever free; results arrive after samples/speed seconds and
 /// are accepted unless the fault model rejects them (or they come after the deadline). Accepted
-/// results go into `records` as the store would add them.
+/// results go into `records` as the store would add them; `lum(pixel, index)` is a sample's luminance.
 fn simulate(
     mut sched: Box<dyn Scheduler>,
     volume: &Volume,
     deadline: f64,
     speeds: &[f64],
     faults: FaultModel,
-    sigma: &dyn Fn(u64) -> f32,
+    lum: &dyn Fn(u64, u32) -> f32,
     records: Arc<Mutex<Vec<Record>>>,
     spp_per_pass: u32,
 ) -> Run {
@@ -99,9 +99,7 @@ fn simulate(
             let mut recs = run.records.lock().unwrap();
             for (k, &p) in job.pixels.iter().enumerate() {
                 let first = job.first_of(k);
-                let sum: f32 = (first..first + job.spp)
-                    .map(|i| sample(p, i, sigma(p)))
-                    .sum();
+                let sum: f32 = (first..first + job.spp).map(|i| lum(p, i)).sum();
                 // As the store adds a result: a grey of luminance `sum`.
                 let mean = sum / job.spp as f32;
                 let r = &mut recs[p as usize];
@@ -171,15 +169,42 @@ fn expected_mse(run: &Run, sigma: &dyn Fn(u64) -> f32) -> f64 {
 }
 
 fn run_method(method: Method, faults: FaultModel) -> (Run, Volume) {
+    run_method_spp(method, faults, 1)
+}
+
+/// `method` on [`two_halves`] with visits of `spp_per_pass` samples (the same deadline and grid).
+fn run_method_spp(method: Method, faults: FaultModel, spp_per_pass: u32) -> (Run, Volume) {
     let (v, sigma) = two_halves();
-    let deadline = 20.0;
+    let run = run_on(
+        method,
+        &v,
+        20.0,
+        faults,
+        &|p, i| sample(p, i, sigma(p)),
+        spp_per_pass,
+    );
+    (run, v)
+}
+
+/// `method` on `v` to `deadline` on two workers of 4000 and 2500 samples/s, samples from `lum`.
+fn run_on(
+    method: Method,
+    v: &Volume,
+    deadline: f64,
+    faults: FaultModel,
+    lum: &dyn Fn(u64, u32) -> f32,
+    spp_per_pass: u32,
+) -> Run {
     let speeds = [4000.0, 2500.0];
-    let sched = method.scheduler(v.clone(), 1, deadline, sizing(deadline, speeds[0]), None);
-    let recs = records(&v);
-    (
-        simulate(sched, &v, deadline, &speeds, faults, &sigma, recs, 1),
-        v,
-    )
+    let sched = method.scheduler(
+        v.clone(),
+        spp_per_pass,
+        deadline,
+        sizing(deadline, speeds[0]),
+        None,
+    );
+    let recs = records(v);
+    simulate(sched, v, deadline, &speeds, faults, lum, recs, spp_per_pass)
 }
 
 fn mean_spp(run: &Run, which: impl Fn(u64) -> bool) -> f64 {
@@ -317,4 +342,227 @@ fn a_resumed_run_continues_each_pixel_from_the_store() {
         assert_eq!(job.first_of(k), counts[&p] + *before, "pixel {p}");
         *before += job.spp;
     }
+}
+
+/// What a pixel of the sky-and-interior volumes below is.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Kind {
+    /// Black sky: every sample 0 (σ = 0 exactly).
+    Sky,
+    /// Mean 1, σ = 1.
+    Noisy,
+    /// Mean 0.5, σ = [`CALM_SIGMA`].
+    Calm,
+    /// Black in its first `black_for` samples, then mean 2 and σ = 1: a dim pixel lit by paths its
+    /// first samples missed. Its value is 2 (the limit of its mean).
+    LateBright,
+}
+
+const CALM_SIGMA: f32 = 0.003;
+const LATE_VALUE: f64 = 2.0;
+
+/// A 32×32×4 animation whose left half is black sky (no variance at all) and whose right half is
+/// interior, each pixel of the kind `interior(x, y)` says.
+struct SkyAndInterior {
+    volume: Volume,
+    kinds: Vec<Kind>,
+    black_for: u32,
+}
+
+impl SkyAndInterior {
+    fn new(black_for: u32, interior: impl Fn(u64, u64) -> Kind) -> Self {
+        let volume = Volume::new(32, 32, 4).unwrap();
+        let kinds = (0..volume.len())
+            .map(|p| {
+                let (x, y) = (p % 32, p / 32 % 32);
+                if x < 16 { Kind::Sky } else { interior(x, y) }
+            })
+            .collect();
+        SkyAndInterior {
+            volume,
+            kinds,
+            black_for,
+        }
+    }
+
+    fn lum(&self, p: u64, i: u32) -> f32 {
+        match self.kinds[p as usize] {
+            Kind::Sky => 0.0,
+            Kind::Noisy => sample(p, i, 1.0),
+            Kind::Calm => sample(p, i, CALM_SIGMA) - 0.5,
+            Kind::LateBright if i < self.black_for => 0.0,
+            Kind::LateBright => 1.0 + sample(p, i, 1.0),
+        }
+    }
+
+    fn run(&self, method: Method) -> Run {
+        // 6500 samples/s for 40 s over 4096 pixels: ~64 spp a pixel, so the defensive share
+        // (⌈mean visits / 8⌉ = 8) lies above the floor of 4.
+        run_on(
+            method,
+            &self.volume,
+            40.0,
+            FaultModel::None,
+            &|p, i| self.lum(p, i),
+            1,
+        )
+    }
+
+    fn of(&self, kind: Kind) -> impl Iterator<Item = usize> + '_ {
+        (0..self.kinds.len()).filter(move |&p| self.kinds[p] == kind)
+    }
+}
+
+/// The late-bright pixels' RMS error of their means against their value (2), and their fewest samples.
+fn late_bright(scene: &SkyAndInterior, run: &Run) -> (f64, usize) {
+    let recs = run.records.lock().unwrap();
+    let (mut se, mut n, mut min) = (0.0, 0usize, usize::MAX);
+    for p in scene.of(Kind::LateBright) {
+        let r = &recs[p];
+        let mean = r.sum[0] as f64 / r.count.max(1) as f64;
+        se += (mean - LATE_VALUE).powi(2);
+        n += 1;
+        min = min.min(run.indices[p].len());
+    }
+    ((se / n as f64).sqrt(), min)
+}
+
+/// The checks both sky-and-interior cases make of AMQS, against MQS on the same volume and grid.
+///
+/// - Every pixel, sky included, ends with at least the defensive share: ⌈1/8 of the mean visits⌉, less
+///   one visit (the last round may end before its walk reaches a pixel). Guards the defensive share:
+///   without it the defensive case's sky and late-bright pixels stay at the floor of 4.
+/// - The late-bright pixels are visited well past their black samples (at least twice as many), and
+///   their RMS error is at most 1.25× what MQS's uniform samples leave them. Guards that a pixel whose
+///   first samples agreed is not taken for converged: with the old prior (the median of all variances,
+///   0 here: more than half the volume has none) the prior case's stay black at the defensive share
+///   (8 spp, fewer than their 12 black samples), error 2; without the defensive share as well, at 4.
+///
+/// Measured (deterministic: the samples are a hash of pixel and index):
+///
+/// | amqs.rs | case | fewest spp (share 8) | late-bright fewest | their error vs MQS's |
+/// |---|---|---|---|---|
+/// | as built | prior | 28 | 97 | 0.250 vs 0.400 (0.63×) |
+/// | as built | defensive | 8 | 76 | 0.192 vs 0.221 (0.87×) |
+/// | old prior (median of all) | prior | 8 | 8 | 2.000 (5.0×): fails |
+/// | old prior (median of all) | defensive | 8 | 76 | 0.87×: passes (the share reaches them) |
+/// | no defensive share | prior | 28 | 97 | 0.63×: passes (the prior reaches them) |
+/// | no defensive share | defensive | 4 | 4 | 2.000 (9.0×): fails |
+/// | both, as before 5a58d90 | both | 4 | 4 | 2.000: both fail |
+fn check_sky_and_interior(name: &str, scene: &SkyAndInterior) {
+    let amqs = scene.run(Method::Amqs);
+    let mqs = scene.run(Method::Mqs);
+    let n = scene.kinds.len();
+    let mean_visits = amqs.accepted as f64 / n as f64;
+    let defensive = (mean_visits * 0.125).ceil() as usize;
+    let fewest = amqs.indices.iter().map(Vec::len).min().unwrap();
+    let (err, late_min) = late_bright(scene, &amqs);
+    let (err_mqs, _) = late_bright(scene, &mqs);
+    eprintln!(
+        "{name}: AMQS mean {mean_visits:.1} spp (defensive share {defensive}), fewest {fewest}; \
+         late-bright pixels: fewest {late_min} spp, RMS error {err:.4} (MQS {err_mqs:.4}, {:.2}×)",
+        err / err_mqs
+    );
+    assert!(!amqs.floor_broken, "{name}: the floor was broken");
+    // The defensive share only helps once it lies above the floor: the case must be sized for it.
+    assert!(
+        defensive > DEFAULT_FLOOR as usize + 2,
+        "{name}: mean {mean_visits:.1} spp"
+    );
+    assert!(
+        fewest + 1 >= defensive,
+        "{name}: a pixel has {fewest} samples, the defensive share is {defensive} (mean {mean_visits:.1})"
+    );
+    assert!(
+        late_min >= 2 * scene.black_for as usize,
+        "{name}: a pixel black in its first {} samples got only {late_min}",
+        scene.black_for
+    );
+    assert!(
+        err <= 1.25 * err_mqs,
+        "{name}: the late-bright pixels' RMS error is {err:.4}, MQS's {err_mqs:.4} ({:.2}×)",
+        err / err_mqs
+    );
+}
+
+/// Half the volume black sky (σ = 0), the other half noisy interior of which a quarter is black in
+/// its first 12 samples (more than the defensive share, 8, so only the prior can reach them): at the
+/// first read of the variances more than half of all are 0.
+#[test]
+fn a_zero_prior_cannot_starve_pixels_black_in_their_first_samples() {
+    let scene = SkyAndInterior::new(12, |_, y| {
+        if y % 4 == 0 {
+            Kind::LateBright
+        } else {
+            Kind::Noisy
+        }
+    });
+    check_sky_and_interior("prior", &scene);
+}
+
+/// Half the volume black sky, the interior mostly calm (σ = 0.003: the median of the non-zero
+/// variances, the prior, is tiny), a sixteenth of the volume noisy (σ = 1, it takes the adaptive
+/// rounds), and a sixteenth black in its first 6 samples: the prior's pull (2 results' weight of
+/// 9e-6) would not bring them a visit before the deadline; the defensive share (8 visits) does, and
+/// past their black samples their own variance takes over.
+#[test]
+fn the_defensive_share_reaches_pixels_a_small_prior_would_leave() {
+    let scene = SkyAndInterior::new(6, |_, y| match y % 8 {
+        0 => Kind::Noisy,
+        4 => Kind::LateBright,
+        _ => Kind::Calm,
+    });
+    check_sky_and_interior("defensive", &scene);
+}
+
+/// Visits of 2 samples (`--spp-per-pass 2`): the results are pairs, the estimate's results are
+/// count / 2, a visit's first index is visits · 2. Every pixel's samples are the prefix 0..n with n
+/// even, at least the floor of 4 visits (8 samples) each, the noisy half gets several times the calm
+/// half's, and the error of the means falls below MQS's at the same samples. Measured: noisy 55.5 spp,
+/// calm 8.0, 129 996 samples each, MSE of the means 0.64× MQS's (the bound 0.75).
+#[test]
+fn visits_of_two_samples_keep_the_floor_the_prefix_and_the_gain() {
+    let (_, sigma) = two_halves();
+    let (mqs, _) = run_method_spp(Method::Mqs, FaultModel::None, 2);
+    let (amqs, _) = run_method_spp(Method::Amqs, FaultModel::None, 2);
+    let noisy = mean_spp(&amqs, |p| p % 32 < 16);
+    let calm = mean_spp(&amqs, |p| p % 32 >= 16);
+    let (e_mqs, e_amqs) = (expected_mse(&mqs, &sigma), expected_mse(&amqs, &sigma));
+    eprintln!(
+        "spp 2: noisy {noisy:.1} calm {calm:.1}; samples {} vs {}; MSE {e_amqs:.3e} vs {e_mqs:.3e} ({:.2}×)",
+        amqs.accepted,
+        mqs.accepted,
+        e_amqs / e_mqs
+    );
+    for (p, ix) in amqs.indices.iter().enumerate() {
+        let mut sorted = ix.clone();
+        sorted.sort_unstable();
+        assert!(
+            sorted.iter().enumerate().all(|(k, &i)| i == k as u32),
+            "pixel {p}: its samples are not the prefix 0..n: {sorted:?}"
+        );
+        assert!(
+            ix.len() % 2 == 0 && ix.len() >= 2 * DEFAULT_FLOOR as usize,
+            "pixel {p} has {} samples",
+            ix.len()
+        );
+    }
+    assert!(
+        !amqs.floor_broken,
+        "a pixel got more than the floor before another had it"
+    );
+    assert!(
+        noisy > 4.0 * calm,
+        "noisy half {noisy:.1} spp, calm half {calm:.1} spp"
+    );
+    let ratio = amqs.accepted as f64 / mqs.accepted as f64;
+    assert!(
+        (0.97..1.03).contains(&ratio),
+        "samples AMQS/MQS = {ratio:.3}"
+    );
+    assert!(
+        e_amqs < 0.75 * e_mqs,
+        "MSE of the means: AMQS {e_amqs:.3e}, MQS {e_mqs:.3e} ({:.2}×)",
+        e_amqs / e_mqs
+    );
 }

@@ -180,19 +180,36 @@ fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
         assert!((0.35..=0.65).contains(&q), "MQS-{f} rejected {q}");
     }
     // AMQS: the same walks, samples where the error is — every pixel has the floor of 4 visits, some
-    // far more; the worst frame is at least as bad as the average.
-    for f in ["nf", "rf50", "tf50"] {
+    // far more — and a lower avg RMSE than MQS's under the same faults, by the table. Measured here
+    // with two builds a few minutes apart (one build gives the same table on every run, the virtual
+    // clock; the binaries were rebuilt between them): AMQS / MQS = 0.892, 0.889 (NF); 0.672, 0.668
+    // (RF50); 0.664, 0.578 (TF50); worst frames 0.878, 0.923 (NF); 0.606, 0.601; 0.653, 0.574. NF
+    // gains least because the 64-spp reference is about as noisy as a 64-spp run: its noise adds the
+    // same to both RMSEs and pulls the ratio towards 1; under faults the runs have about half the
+    // samples and the reference's share is smaller. Bounds: NF ≤ 0.95, the faults ≤ 0.8 (the
+    // report's own goal), no worst frame above MQS's. An AMQS that picked like MQS gives about 1.
+    let mut amqs_over_mqs = Vec::new();
+    for (f, bound) in [("nf", 0.95), ("rf50", 0.8), ("tf50", 0.8)] {
         let a = row(&rows, "amqs", f);
+        let m = row(&rows, "mqs", f);
         let (lo, hi) = (
             a["min_spp"].as_u64().unwrap(),
             a["max_spp"].as_u64().unwrap(),
         );
         assert!(lo >= 4 && hi >= 2 * lo, "AMQS-{f} spp {lo}..{hi}");
+        let rmse = |r: &Value, k: &str| r[k].as_f64().unwrap();
+        let q = rmse(a, "avg_rmse") / rmse(m, "avg_rmse");
+        let qw = rmse(a, "worst_frame_rmse") / rmse(m, "worst_frame_rmse");
+        eprintln!("AMQS-{f} / MQS-{f}: avg RMSE {q:.3}, worst frame {qw:.3}");
         assert!(
-            a["worst_frame_rmse"].as_f64() >= a["avg_rmse"].as_f64(),
-            "{a}"
+            q <= bound,
+            "AMQS-{f}'s avg RMSE is {q:.3}× MQS-{f}'s (at most {bound}): {a} {m}"
         );
-        assert!(a["rel_mse"].as_f64().unwrap() > 0.0, "{a}");
+        assert!(
+            qw < 1.0,
+            "AMQS-{f}'s worst frame is {qw:.3}× MQS-{f}'s: {a} {m}"
+        );
+        amqs_over_mqs.push((f, q));
     }
     assert_eq!(mqs_nf["loss_factor"].as_f64(), Some(1.0));
     assert_eq!(mqs_nf["rejected_fraction"].as_f64(), Some(0.0));
@@ -243,7 +260,25 @@ fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
     let map = image::open(a.join("amqs_spp.png")).unwrap().to_rgb8();
     assert_eq!(map.dimensions(), (2 * 32 * 4 + 4, 24 * 4));
     assert!(report.contains("![](amqs_spp.png)"));
-    assert!(report.contains("AMQS-NF at least 20 % below MQS-NF"));
+    // The report's verdict on AMQS's goal is the table's: "holds" exactly where AMQS / MQS ≤ 0.8 (at
+    // this size NF's 0.892 does not, and the report must say so).
+    for (f, q) in amqs_over_mqs {
+        let name = f.to_uppercase();
+        let claim = format!("- AMQS-{name} at least 20 % below MQS-{name} (avg RMSE): ");
+        let line = report
+            .lines()
+            .find(|l| l.starts_with(&claim))
+            .unwrap_or_else(|| panic!("report.md has no finding on AMQS-{name}:\n{report}"));
+        let verdict = if q <= 0.8 {
+            "holds"
+        } else {
+            "**does not hold**"
+        };
+        assert!(
+            line.starts_with(&format!("{claim}{verdict} — AMQS / MQS = {q:.3} ")),
+            "the table says AMQS / MQS = {q:.3}, the report: {line}"
+        );
+    }
 }
 
 /// Both samplers in one command: every run made with each, side by side in the table, the report

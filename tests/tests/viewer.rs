@@ -343,9 +343,29 @@ fn a_live_frame_refines_between_two_screenshots() {
     );
 }
 
-/// A live AMQS run: the viewer's "estimate" view draws the master's per-pixel error estimate (a picture
-/// other than the colour view of the same frame), and the run panel's figures say the estimated error
-/// and a smaller one predicted at the deadline.
+/// The viewer's estimate colour scale (viewer/src/view.rs `heat`, the legend's "black 0 → yellow"):
+/// `t` in [0, 1] through five stops, linear between them. The oracle the estimate view is read against.
+fn heat(t: f32) -> [u8; 3] {
+    const STOPS: [[f32; 3]; 5] = [
+        [68.0, 1.0, 84.0],
+        [59.0, 82.0, 139.0],
+        [33.0, 145.0, 140.0],
+        [94.0, 201.0, 98.0],
+        [253.0, 231.0, 37.0],
+    ];
+    let t = t.clamp(0.0, 1.0) * 4.0;
+    let i = (t.floor() as usize).min(3);
+    let f = t - i as f32;
+    [0, 1, 2].map(|c| (STOPS[i][c] + (STOPS[i + 1][c] - STOPS[i][c]) * f).round() as u8)
+}
+
+/// A live AMQS run: the viewer's "estimate" view draws, pixel for pixel, the store's estimated standard
+/// error of each pixel's mean luminance (σ̂/√N from its records); the run panel's estimated RMSE is
+/// the store's; and the frame's estimated RMSE lies within a stated factor of its true error against a
+/// 512-spp reference.
+///
+/// The worker is stopped before the screenshot, so the store the run leaves behind holds exactly the
+/// samples the viewer was shown (the master goes on to its deadline with nothing coming in).
 #[test]
 fn a_live_adaptive_run_shows_where_the_error_is() {
     let _g = lock();
@@ -355,6 +375,7 @@ fn a_live_adaptive_run_shows_where_the_error_is() {
     let port = free_port();
     let out = d.path().join("out");
     let listen = format!("--listen=127.0.0.1:{port}");
+    let (w, h, frame) = (128usize, 96usize, 2u32);
     let mut master = serve_command(
         &token,
         &out,
@@ -378,25 +399,39 @@ fn a_live_adaptive_run_shows_where_the_error_is() {
     while started.elapsed() < Duration::from_secs(9) {
         std::thread::sleep(Duration::from_millis(100));
     }
-    let shot = |view: &str| {
-        let png = d.path().join(format!("{view}.png"));
-        let args = [
+    worker.kill().unwrap();
+    let _ = worker.wait();
+    // Results already sent are ingested, and the run panel's figure (cached for 2 s) is computed
+    // again after the last of them.
+    std::thread::sleep(Duration::from_secs(3));
+    let png = d.path().join("estimate.png");
+    viewer_shot(
+        &[
             "--master",
             &url,
             "--token-file",
             token.to_str().unwrap(),
             "--frame",
-            "2",
+            &frame.to_string(),
             "--view",
-            view,
-        ];
-        viewer_shot(&args, &png);
-        Shot::read(&png)
-    };
-    let estimate = shot("estimate");
-    let colour = shot("colour");
+            "estimate",
+        ],
+        &png,
+    );
+    let estimate = Shot::read(&png);
+    // The reference: the same frame at 512 spp with another seed (the run's is 0).
+    let reference = d.path().join("ref");
+    let st = Command::new(bin("gridlight-worker"))
+        .args([
+            "render", "--frames", "2..3", "--width", "128", "--height", "96",
+        ])
+        .args(["--spp", "512", "--seed", "1", "--out"])
+        .arg(&reference)
+        .stdout(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(st.success(), "the reference render failed");
     let st = master.wait().unwrap();
-    let _ = worker.wait();
     assert!(st.success(), "the master failed");
     let m = &estimate.meta;
     assert_eq!(
@@ -404,23 +439,127 @@ fn a_live_adaptive_run_shows_where_the_error_is() {
         (Some("estimate"), Some("amqs"))
     );
     assert_eq!(m["has_estimate"], true, "{m}");
+    assert_eq!(m["finished"], false, "the run should still be going: {m}");
+    assert_eq!(m["image_size"], serde_json::json!([w, h]), "{m}");
+
+    // The store as the run left it: per pixel of the frame, σ̂/√N (0 where it has fewer than two
+    // results, as the master sends it), and the pixel's mean luminance.
+    let store = gridlight_master::store::Store::open(&out.join("run.store")).unwrap();
+    let per_result = store.keys().spp_per_pass;
+    let est = store.estimates(per_result);
+    let n = w * h;
+    let first = frame as usize * n;
+    let std_error: Vec<f32> = (first..first + n)
+        .map(|i| {
+            let v = est.variance[i];
+            if v.is_finite() {
+                (v / est.count[i] as f32).sqrt()
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let with_estimate = (first..first + n)
+        .filter(|&i| est.variance[i].is_finite())
+        .count();
+    assert!(
+        with_estimate > n * 9 / 10,
+        "only {with_estimate} of {n} pixels have an estimate"
+    );
+
+    // The estimate view, texel by texel: the colour drawn at each pixel's centre is heat(σ̂/√N / s),
+    // s the frame's 99th percentile, as the legend says (measured: every texel exact).
+    let mut sorted = std_error.clone();
+    sorted.sort_by(f32::total_cmp);
+    let scale = sorted[((n - 1) as f64 * 0.99).round() as usize].max(1e-6);
+    let shades: std::collections::HashSet<[u8; 3]> =
+        std_error.iter().map(|&e| heat(e / scale)).collect();
+    assert!(
+        shades.len() > 50,
+        "the frame's estimates take only {} colours: nothing to compare",
+        shades.len()
+    );
+    let r: Vec<f64> = m["image_rect"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let mut off = 0usize;
+    let mut worst = (0i32, 0usize);
+    for y in 0..h {
+        for x in 0..w {
+            let sx = r[0] + (x as f64 + 0.5) * (r[2] - r[0]) / w as f64;
+            let sy = r[1] + (y as f64 + 0.5) * (r[3] - r[1]) / h as f64;
+            let got = estimate.image.get_pixel(sx as u32, sy as u32).0;
+            let want = heat(std_error[y * w + x] / scale);
+            let d = (0..3)
+                .map(|c| (got[c] as i32 - want[c] as i32).abs())
+                .max()
+                .unwrap();
+            if d > worst.0 {
+                worst = (d, y * w + x);
+            }
+            // Two levels: the viewer's f32 arithmetic and the display's rounding.
+            off += (d > 2) as usize;
+        }
+    }
+    eprintln!(
+        "estimate view: {off} of {n} texels off the store's σ̂/√N by more than 2 levels (worst {} at pixel {})",
+        worst.0, worst.1
+    );
+    assert_eq!(off, 0, "the estimate view does not draw the store's σ̂/√N");
+
+    // The run panel's figure is the store's: the RMS over pixels with an estimate of σ̂/√N.
+    let store_rmse = store.mean_error_sq(per_result).unwrap().sqrt();
     let (now, then) = (
         m["estimated_rmse"].as_f64().unwrap(),
         m["predicted_rmse"].as_f64().unwrap(),
     );
+    eprintln!("estimated RMSE: run panel {now:.5}, store {store_rmse:.5}; predicted {then:.5}");
     assert!(
-        now > 0.0 && then > 0.0 && then < now,
-        "estimated RMSE {now}, predicted at the deadline {then}"
+        (now / store_rmse - 1.0).abs() < 1e-3,
+        "the run panel says an estimated RMSE of {now}, the store's estimates {store_rmse}"
     );
-    let (e, c) = (estimate.frame_luma(64, 48), colour.frame_luma(64, 48));
-    let r = correlation(&e, &c);
-    eprintln!("estimate view's correlation with the colour view: {r:.3}");
-    // Error follows brightness in part (0.85 measured), never all of it.
+    // (The predicted figure is the estimate scaled by the samples still to come: shown, not checked.)
+
+    // Calibration: the frame's estimated RMSE against its true error, the RMS over the same pixels of
+    // the mean luminance's distance from the reference's.
+    let recs = store.records();
+    let refl = gridlight_tests::frame(&reference, frame).rgb();
+    let (mut est_sq, mut true_sq, mut k) = (0.0f64, 0.0f64, 0usize);
+    for p in 0..n {
+        let i = first + p;
+        if !est.variance[i].is_finite() {
+            continue;
+        }
+        let r = &recs[store.record_of(i as u64) as usize];
+        let mean = gridlight_master::store::luminance(r.sum) as f64 / r.count as f64;
+        let truth = gridlight_master::store::luminance(refl[p]) as f64;
+        est_sq += (std_error[p] as f64).powi(2);
+        true_sq += (mean - truth).powi(2);
+        k += 1;
+    }
+    let (est_rmse, true_rmse) = ((est_sq / k as f64).sqrt(), (true_sq / k as f64).sqrt());
+    let factor = est_rmse / true_rmse;
+    eprintln!(
+        "frame {frame}: estimated RMSE {est_rmse:.5}, true {true_rmse:.5} (estimate/truth {factor:.3}); mean spp {}",
+        m["mean_spp"]
+    );
+    // σ̂/√N is the standard error of independent samples; the run's Owen-Sobol samples are
+    // stratified, so its means are better than that and the estimate overstates the error, the more
+    // so the more samples a pixel has. Measured on this 2-core machine in three runs: 3.10×, 3.24×
+    // and 3.49× the truth at 17.6, 20.6 and 23.0 spp mean (0.0431 vs 0.0139, 0.0391 vs 0.0121,
+    // 0.0365 vs 0.0105). With `--sampler independent` it was 0.69× (0.0530 vs 0.0769 at 13.0 spp):
+    // there AMQS gives fewer samples to pixels whose first ones missed the rare bright paths. The
+    // band [1.5, 6] leaves about a factor 2 below and 1.7 above what was measured, for a machine that
+    // reaches other spp in 9 s; at the ~20 spp reached here a missing /N (×4.5) or a σ̂ divided by N
+    // twice (÷4.5) falls outside it. The reference's own error (512 spp) is negligible beside the
+    // run's.
     assert!(
-        r < 0.95,
-        "the estimate view looks like the colour view ({r:.3})"
+        (1.5..=6.0).contains(&factor),
+        "frame {frame}: estimated RMSE {est_rmse:.5}, true {true_rmse:.5}: {factor:.2}× the truth"
     );
-    assert!(distinct_colours(&estimate.image) > 20);
 }
 
 #[test]
