@@ -5,7 +5,7 @@
 # Slurm configuration for this machine (its cores and memory) under OUT — the machine's /etc/slurm and
 # /etc/munge are left as they are: the daemons run on their own configuration, key, sockets and
 # ports —, starts munged, slurmctld and slurmd, serves a run (builtin Cornell box, MQS, a deadline of
-# about 60 s, a token file) and submits the workers as `sbatch --array`, one task per worker, the way
+# about 80 s, a token file) and submits the workers as `sbatch --array`, one task per worker, the way
 # docs/deploy.md says. Slurm's files (its daemons run as root) are under OUT/slurm; munged runs as
 # user munge, which may not be able to enter OUT's parents (a `mktemp -d` or root's home is 0700), so
 # its key, socket, log and seed are in a private folder of its own, /run/gridlight-munge.XXXXXX (or
@@ -42,7 +42,7 @@ mkdir -p "$1"
 OUT=$(cd "$1" && pwd)
 BIN=${GRIDLIGHT_BIN:-$ROOT/target/release}
 WORKERS=4
-DEADLINE_S=60
+DEADLINE_S=80
 log() { echo "slurm_grid: $*" >&2; }
 
 # --- packages ---------------------------------------------------------------------------------------
@@ -142,7 +142,7 @@ SlurmUser=root
 SlurmdUser=root
 AuthType=auth/munge
 CredType=cred/munge
-AuthInfo=socket=$SOCK
+AuthInfo=socket=$SOCK,cred_expire=10
 StateSaveLocation=$S/state
 SlurmdSpoolDir=$S/spool
 SlurmctldPidFile=$S/run/slurmctld.pid
@@ -259,6 +259,9 @@ if C=$(rendering_task none 30); then
 else
   log "no task's worker was rendering 40 s in: nothing cancelled"
 fi
+# The requeued task must get its CPU back, start again and register before the run ends: with a 60 s
+# deadline, done ~45 s in after the scancel's wait, it once ran again only after the master had
+# finished; 80 s leave it half a minute.
 if R=$(rendering_task "${CANCELLED:-none}" 15); then
   # The array's tasks that never started wait meanwhile, so the CPU the requeue frees goes back to
   # the requeued task (by job id they would come first). Each by its own id: a hold of the array
@@ -272,8 +275,9 @@ if R=$(rendering_task "${CANCELLED:-none}" 15); then
       [ "$(task_state "$R")" = PENDING ] && break
       sleep 0.25
     done
-    # Slurm holds a requeued job back a while; let it run again at once.
-    scontrol update JobId="${JOB}_$R" StartTime=now >&2 2>/dev/null || true
+    # Slurm holds a requeued job back until its old credential has expired (cred_expire + 1 s:
+    # AuthInfo's cred_expire=10 above instead of the default 120). Forcing it to start sooner (it was
+    # `scontrol update StartTime=now`) has slurmd kill it at once: "Job credential revoked".
     for _ in $(seq 60); do
       [ "$(task_state "$R")" = RUNNING ] && break
       sleep 0.5
