@@ -1,5 +1,5 @@
 //! Workers under a real cluster scheduler: `scripts/slurm_grid.sh` installs Slurm and MUNGE, starts
-//! them on a private one-node configuration, serves a 60 s run and submits its workers as a job
+//! them on a private one-node configuration, serves an 80 s run and submits its workers as a job
 //! array; mid-run one task is cancelled and one requeued. The run must still end by its deadline with
 //! its outputs complete and its accounting intact — recounted here from the EXRs as well —, the
 //! cancelled task's job must be counted lost, and the requeued task must run again and register
