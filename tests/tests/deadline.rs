@@ -19,7 +19,10 @@ fn a_deadline_the_outputs_cannot_meet_is_refused_with_one_that_works() {
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success(), "a 0.5 s deadline for 48 frames of 320×240 was taken");
+    assert!(
+        !o.status.success(),
+        "a 0.5 s deadline for 48 frames of 320×240 was taken"
+    );
     assert!(
         stderr.contains("could not hold") && stderr.contains("give --deadline"),
         "the refusal does not say why and what would work: {stderr}"
@@ -39,13 +42,23 @@ fn a_deadline_the_outputs_cannot_meet_is_refused_with_one_that_works() {
     let deadline = named.max(4.0);
     let out = tmp.path().join("works");
     let st = Command::new(bin("gridlight-master"))
-        .args(["run", "--deadline", &format!("{deadline}s"), "--workers", "1", "--out"])
+        .args([
+            "run",
+            "--deadline",
+            &format!("{deadline}s"),
+            "--workers",
+            "1",
+            "--out",
+        ])
         .arg(&out)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .status()
         .unwrap();
-    assert!(st.success(), "the run with the deadline the refusal named failed");
+    assert!(
+        st.success(),
+        "the run with the deadline the refusal named failed"
+    );
     let s = check_counts(&out);
     let overshoot = s["overshoot_s"].as_f64().unwrap();
     assert!(

@@ -36,7 +36,11 @@ fn markers(readme: &str) -> Vec<(usize, String)> {
         .lines()
         .enumerate()
         .filter_map(|(i, l)| {
-            let rest = l.trim().strip_prefix("<!--")?.trim().strip_prefix("table:")?;
+            let rest = l
+                .trim()
+                .strip_prefix("<!--")?
+                .trim()
+                .strip_prefix("table:")?;
             let path = rest.split_whitespace().next()?;
             Some((i, path.to_owned()))
         })
@@ -86,7 +90,9 @@ fn the_checker_fails_on_a_wrong_figure_and_names_its_line() {
     let mut cells: Vec<String> = lines[row].split('|').map(str::to_owned).collect();
     let k = cells
         .iter()
-        .position(|c| c.contains('.') && c.trim().chars().all(|ch| ch.is_ascii_digit() || ch == '.'))
+        .position(|c| {
+            c.contains('.') && c.trim().chars().all(|ch| ch.is_ascii_digit() || ch == '.')
+        })
         .unwrap_or_else(|| panic!("no decimal figure in README.md:{}: {}", row + 1, lines[row]));
     let was = cells[k].trim().to_owned();
     let last = was.rfind(|ch: char| ch.is_ascii_digit()).unwrap();

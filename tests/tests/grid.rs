@@ -133,7 +133,9 @@ fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
             }
             let se: f64 = px
                 .iter()
-                .flat_map(|&i| ["R", "G", "B"].map(|ch| (o.channels[ch][i] - r.channels[ch][i]) as f64))
+                .flat_map(|&i| {
+                    ["R", "G", "B"].map(|ch| (o.channels[ch][i] - r.channels[ch][i]) as f64)
+                })
                 .map(|d| d * d)
                 .sum();
             got.push((se / (3 * px.len()) as f64).sqrt());
@@ -184,7 +186,10 @@ fn mqs_and_etpf_under_rf50_land_in_their_rmse_band() {
             "{method}/{faults}: samples handed out that are neither outstanding nor in the EXRs"
         );
         if faults == "rf50" {
-            assert!(l.reissued > 0, "{method}/{faults}: nothing re-issued under RF50");
+            assert!(
+                l.reissued > 0,
+                "{method}/{faults}: nothing re-issued under RF50"
+            );
         }
         if method == "mqs" {
             // What was handed out is as flat under RF50 as without faults.
@@ -416,7 +421,8 @@ fn an_adaptive_run_resumes_after_a_killed_master_with_its_accounting() {
     let before = {
         let copy = tmp.path().join("killed.store");
         std::fs::copy(out.join("run.store"), &copy).unwrap();
-        let store = gridlight_master::store::Store::open(&copy).expect("the killed master's store opens");
+        let store =
+            gridlight_master::store::Store::open(&copy).expect("the killed master's store opens");
         (0..12u32)
             .flat_map(|f| store.snapshot(f).spp)
             .collect::<Vec<u32>>()
@@ -452,7 +458,12 @@ fn an_adaptive_run_resumes_after_a_killed_master_with_its_accounting() {
     );
     // Nothing the killed master had written was taken back, and the resumed one added samples.
     let after: Vec<u32> = (0..12u32)
-        .flat_map(|f| frame(&out, f).channels["spp"].iter().map(|&n| n as u32).collect::<Vec<_>>())
+        .flat_map(|f| {
+            frame(&out, f).channels["spp"]
+                .iter()
+                .map(|&n| n as u32)
+                .collect::<Vec<_>>()
+        })
         .collect();
     assert!(
         before.iter().zip(&after).all(|(b, a)| a >= b),
@@ -465,7 +476,10 @@ fn an_adaptive_run_resumes_after_a_killed_master_with_its_accounting() {
     // pixel went on from the count the store held; a lost result is re-rendered as the pixel's
     // sequence goes on, never left as a hole, and nothing is counted twice).
     let compared = prefix_oracle(tmp.path(), &out, &after, 6);
-    assert!(compared >= 200, "only {compared} pixels compared with their renders");
+    assert!(
+        compared >= 200,
+        "only {compared} pixels compared with their renders"
+    );
 }
 
 /// Compares the pixels of `out` (spp per pixel `spp`, frame-major over the 12 frames) with plain

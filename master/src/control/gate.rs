@@ -121,7 +121,11 @@ mod tests {
         for r in results {
             r.await.unwrap();
         }
-        assert_eq!(slow.most.load(Ordering::SeqCst), 3, "the gate lets 3 results in at once");
+        assert_eq!(
+            slow.most.load(Ordering::SeqCst),
+            3,
+            "the gate lets 3 results in at once"
+        );
         slow.most.store(0, Ordering::SeqCst);
         let others: Vec<_> = (0..40)
             .map(|_| call("/gridlight.v1.Worker/Heartbeat"))

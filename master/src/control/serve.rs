@@ -368,7 +368,13 @@ fn finish_reserve(
     let wanted = fixed.max(measured) + read_back;
     if wanted > deadline * MAX_RESERVE_SHARE {
         let works = (wanted / MAX_RESERVE_SHARE).ceil();
-        let secs = |t: f64| if t < 10.0 { format!("{t:.1} s") } else { format!("{t:.0} s") };
+        let secs = |t: f64| {
+            if t < 10.0 {
+                format!("{t:.1} s")
+            } else {
+                format!("{t:.0} s")
+            }
+        };
         let reading = if read_back >= 0.05 {
             format!(", {} of it reading the store back", secs(read_back))
         } else {
@@ -530,7 +536,9 @@ impl Server {
                 // A resumed run holds results already: its outputs are written, late and said so,
                 // rather than not at all.
                 Err(e) if cfg.resume => {
-                    eprintln!("gridlight-master: {e}; this resumed run writes them at once and ends late");
+                    eprintln!(
+                        "gridlight-master: {e}; this resumed run writes them at once and ends late"
+                    );
                     deadline_s - left.max(0.0)
                 }
                 Err(e) => {
