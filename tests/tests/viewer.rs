@@ -383,7 +383,9 @@ fn a_live_adaptive_run_shows_where_the_error_is() {
             "--frames=0..6",
             "--width=128",
             "--height=96",
-            "--deadline=20s",
+            // Long enough that the run is still going when the screenshot is taken (12 s in, then
+            // the viewer's start-up, which a busy machine can stretch to several seconds).
+            "--deadline=40s",
             "--method=amqs",
             &listen,
         ],
