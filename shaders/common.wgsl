@@ -1,6 +1,7 @@
 // common.wgsl — shared by every wavefront kernel: the host↔shader structs (mirrored in
 // renderer/src/layout.rs and checked there against naga's reflection of this file), the bindings, the
-// sampler, ray/BVH traversal and the materials. Each kernel module is this file followed by one stage file.
+// sampler, the geometry helpers and the materials. Each kernel module is this file, one traversal file
+// (traverse_bvh.wgsl or traverse_ray_query.wgsl, which define `trace`) and one stage file.
 
 const PI: f32 = 3.14159265358979;
 const INV_PI: f32 = 0.318309886183791;
@@ -8,11 +9,10 @@ const INF: f32 = 3.0e38;
 const NONE: u32 = 0xffffffffu;
 const RR_DEPTH: u32 = 5u;
 const WG: u32 = 64u;
-const BLAS_STACK: u32 = 64u;
-const TLAS_STACK: u32 = 32u;
-// Debug check (RendererOptions::count_stack_drops): count every traversal push dropped because the
-// stack was full in counts[Q_STACK_DROPS]. Off, the count is compiled out; either way the push is only
-// dropped when the stack is full, which the BVH builder's depth bound rules out.
+// Debug check of the software traversal (RendererOptions::count_stack_drops): count every push dropped
+// because a stack was full in counts[Q_STACK_DROPS]. Off, the count is compiled out; either way a push
+// is only dropped when the stack is full, which the BVH builder's depth bound rules out. Declared here,
+// so every module takes the same pipeline constants.
 override COUNT_STACK_DROPS: bool = false;
 // Triangle flag (in Tri.flags): the material has alpha, so hits need a stochastic opacity test.
 const TRI_ALPHA: u32 = 1u;
@@ -70,17 +70,6 @@ struct Instance {
     identity: u32,
     light_base: u32,
     pad: u32,
-}
-
-struct BvhNode {
-    a_lo: vec3<f32>,
-    a_child: u32,
-    a_hi: vec3<f32>,
-    a_count: u32,
-    b_lo: vec3<f32>,
-    b_child: u32,
-    b_hi: vec3<f32>,
-    b_count: u32,
 }
 
 // Intersection data, in BVH leaf order.
@@ -249,8 +238,6 @@ const Q_STACK_DROPS: u32 = 8u;
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> cameras: array<Camera>;
 @group(0) @binding(2) var<storage, read> instances: array<Instance>;
-@group(0) @binding(3) var<storage, read> tlas: array<BvhNode>;
-@group(0) @binding(4) var<storage, read> blas: array<BvhNode>;
 @group(0) @binding(5) var<storage, read> tris: array<Tri>;
 @group(0) @binding(6) var<storage, read> tri_info: array<TriInfo>;
 @group(0) @binding(7) var<storage, read> vertices: array<Vertex>;
@@ -538,9 +525,13 @@ fn opacity(m: Material, uv: vec2<f32>) -> f32 {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Traversal: a top-level tree per frame over instances, a bottom-level tree per mesh.
+// What a traversal answers. `trace` itself is in one of the traversal files (traverse_bvh.wgsl, the
+// software BVH; traverse_ray_query.wgsl, the driver's acceleration structure): each kernel module is
+// this file, one traversal file, then its stage file.
 // ---------------------------------------------------------------------------------------------
 
+// The closest accepted hit: tri indexes `tris` (leaf order), instance is within the frame; tri = NONE
+// on a miss.
 struct Hit {
     t: f32,
     b1: f32,
@@ -549,180 +540,12 @@ struct Hit {
     instance: u32,
 }
 
-fn slab(lo: vec3<f32>, hi: vec3<f32>, inv_d: vec3<f32>, o_scaled: vec3<f32>, tmax: f32) -> f32 {
-    let t0 = lo * inv_d - o_scaled;
-    let t1 = hi * inv_d - o_scaled;
-    let tn = max(max(min(t0.x, t1.x), min(t0.y, t1.y)), max(min(t0.z, t1.z), 0.0));
-    let tf = min(min(max(t0.x, t1.x), max(t0.y, t1.y)), min(max(t0.z, t1.z), tmax));
-    return select(INF, tn, tn <= tf);
-}
-
-fn safe_inverse(d: vec3<f32>) -> vec3<f32> {
-    let tiny = vec3<f32>(1e-20);
-    let s = select(vec3<f32>(1.0), vec3<f32>(-1.0), d < vec3<f32>(0.0));
-    return 1.0 / select(d, s * tiny, abs(d) < tiny);
-}
-
-// Möller–Trumbore; returns (t, b1, b2) with t < 0 on a miss.
-fn intersect_tri(o: vec3<f32>, d: vec3<f32>, tri: Tri, tmax: f32) -> vec3<f32> {
-    let p = cross(d, tri.e2);
-    let det = dot(tri.e1, p);
-    if (det == 0.0) {
-        return vec3<f32>(-1.0);
-    }
-    let inv = 1.0 / det;
-    let s = o - tri.v0;
-    let b1 = dot(s, p) * inv;
-    let q = cross(s, tri.e1);
-    let b2 = dot(d, q) * inv;
-    let t = dot(tri.e2, q) * inv;
-    if (b1 < 0.0 || b2 < 0.0 || b1 + b2 > 1.0 || t <= 0.0 || t >= tmax) {
-        return vec3<f32>(-1.0);
-    }
-    return vec3<f32>(t, b1, b2);
-}
-
+// The stochastic opacity test of a candidate hit, the same in both traversals: a pure function of
+// (seed, triangle, barycentrics), so the set of accepted hits does not depend on the order in which a
+// traversal meets them.
 fn alpha_passes(tri: u32, b1: f32, b2: f32, seed: u32) -> bool {
     let m = materials[tri_info[tri].material];
     let a = opacity(m, tri_uv(tri, b1, b2));
     let u = f32(hash_combine(seed, tri) >> 8u) * (1.0 / 16777216.0);
     return u >= a;
-}
-
-// Closest hit (any_hit = false) or any hit (true) in one bottom-level tree; object-space ray.
-fn trace_blas(root: u32, o: vec3<f32>, d: vec3<f32>, tmax_in: f32, any_hit: bool, seed: u32, best: ptr<function, Hit>) -> bool {
-    let inv_d = safe_inverse(d);
-    let o_scaled = o * inv_d;
-    var stack: array<u32, BLAS_STACK>;
-    var sp = 0u;
-    var node = root;
-    var found = false;
-    loop {
-        let n = blas[node];
-        var ta = slab(n.a_lo, n.a_hi, inv_d, o_scaled, (*best).t);
-        var tb = slab(n.b_lo, n.b_hi, inv_d, o_scaled, (*best).t);
-        if (ta < INF && n.a_count > 0u) {
-            for (var k = n.a_child; k < n.a_child + n.a_count; k++) {
-                let tri = tris[k];
-                let h = intersect_tri(o, d, tri, (*best).t);
-                if (h.x > 0.0 && ((tri.flags & TRI_ALPHA) == 0u || !alpha_passes(k, h.y, h.z, seed))) {
-                    (*best).t = h.x;
-                    (*best).b1 = h.y;
-                    (*best).b2 = h.z;
-                    (*best).tri = k;
-                    found = true;
-                    if (any_hit) { return true; }
-                }
-            }
-            ta = INF;
-        }
-        // A one-triangle tree repeats its leaf as both children (see bvh::flatten): test it once.
-        if (tb < INF && n.b_count > 0u && !(n.b_child == n.a_child && n.b_count == n.a_count)) {
-            for (var k = n.b_child; k < n.b_child + n.b_count; k++) {
-                let tri = tris[k];
-                let h = intersect_tri(o, d, tri, (*best).t);
-                if (h.x > 0.0 && ((tri.flags & TRI_ALPHA) == 0u || !alpha_passes(k, h.y, h.z, seed))) {
-                    (*best).t = h.x;
-                    (*best).b1 = h.y;
-                    (*best).b2 = h.z;
-                    (*best).tri = k;
-                    found = true;
-                    if (any_hit) { return true; }
-                }
-            }
-        }
-        if (n.b_count > 0u) {
-            tb = INF;
-        }
-        let go_a = ta < (*best).t;
-        let go_b = tb < (*best).t;
-        if (go_a && go_b) {
-            let near_a = ta <= tb;
-            if (sp < BLAS_STACK) {
-                stack[sp] = root + select(n.a_child, n.b_child, near_a);
-                sp += 1u;
-            } else if (COUNT_STACK_DROPS) {
-                atomicAdd(&counts[Q_STACK_DROPS], 1u);
-            }
-            node = root + select(n.b_child, n.a_child, near_a);
-        } else if (go_a) {
-            node = root + n.a_child;
-        } else if (go_b) {
-            node = root + n.b_child;
-        } else {
-            if (sp == 0u) { break; }
-            sp -= 1u;
-            node = stack[sp];
-        }
-    }
-    return found;
-}
-
-fn trace_instance(inst_id: u32, o: vec3<f32>, d: vec3<f32>, any_hit: bool, seed: u32, best: ptr<function, Hit>) -> bool {
-    let inst = instances[inst_id];
-    var hit = false;
-    if (inst.identity != 0u) {
-        hit = trace_blas(inst.blas_root, o, d, (*best).t, any_hit, seed, best);
-    } else {
-        // Unnormalised object-space direction keeps t the same in both spaces.
-        let oo = xform_point(inst.object_from_world, o);
-        let od = xform_vector(inst.object_from_world, d);
-        hit = trace_blas(inst.blas_root, oo, od, (*best).t, any_hit, seed, best);
-    }
-    if (hit) {
-        (*best).instance = inst_id;
-    }
-    return hit;
-}
-
-// Traces a world-space ray in frame `frame` (index into the scene's frame range).
-fn trace(frame: u32, o: vec3<f32>, d: vec3<f32>, tmax: f32, any_hit: bool, seed: u32) -> Hit {
-    var best = Hit(tmax, 0.0, 0.0, NONE, NONE);
-    let base = frame * params.tlas_nodes_per_frame;
-    let inst_base = frame * params.n_instances;
-    let inv_d = safe_inverse(d);
-    let o_scaled = o * inv_d;
-    var stack: array<u32, TLAS_STACK>;
-    var sp = 0u;
-    var node = base;
-    loop {
-        let n = tlas[node];
-        var ta = slab(n.a_lo, n.a_hi, inv_d, o_scaled, best.t);
-        var tb = slab(n.b_lo, n.b_hi, inv_d, o_scaled, best.t);
-        if (ta < INF && n.a_count > 0u) {
-            if (trace_instance(inst_base + n.a_child, o, d, any_hit, seed, &best) && any_hit) { break; }
-            ta = INF;
-        }
-        // A tree of one leaf repeats it as both children (see bvh::flatten): trace it once.
-        if (tb < INF && n.b_count > 0u && !(n.b_child == n.a_child && n.b_count == n.a_count)) {
-            if (trace_instance(inst_base + n.b_child, o, d, any_hit, seed, &best) && any_hit) { break; }
-        }
-        if (n.b_count > 0u) {
-            tb = INF;
-        }
-        let go_a = ta < best.t;
-        let go_b = tb < best.t;
-        if (go_a && go_b) {
-            let near_a = ta <= tb;
-            if (sp < TLAS_STACK) {
-                stack[sp] = base + select(n.a_child, n.b_child, near_a);
-                sp += 1u;
-            } else if (COUNT_STACK_DROPS) {
-                atomicAdd(&counts[Q_STACK_DROPS], 1u);
-            }
-            node = base + select(n.b_child, n.a_child, near_a);
-        } else if (go_a) {
-            node = base + n.a_child;
-        } else if (go_b) {
-            node = base + n.b_child;
-        } else {
-            if (sp == 0u) { break; }
-            sp -= 1u;
-            node = stack[sp];
-        }
-    }
-    if (best.instance != NONE) {
-        best.instance -= inst_base;
-    }
-    return best;
 }

@@ -683,14 +683,15 @@ mod tests {
     /// The stack sizes the builder honours are the ones the WGSL declares (read by naga).
     #[test]
     fn stack_sizes_match_the_shaders() {
-        let module = naga::front::wgsl::parse_str(crate::shaders::COMMON).unwrap();
+        let src = crate::shaders::module_source("intersect.wgsl");
+        let module = naga::front::wgsl::parse_str(&src).unwrap();
         for (name, value) in [("BLAS_STACK", BLAS_STACK), ("TLAS_STACK", TLAS_STACK)] {
             let c = module
                 .constants
                 .iter()
                 .map(|(_, c)| c)
                 .find(|c| c.name.as_deref() == Some(name))
-                .unwrap_or_else(|| panic!("{name} is not declared in common.wgsl"));
+                .unwrap_or_else(|| panic!("{name} is not declared in traverse_bvh.wgsl"));
             match module.global_expressions[c.init] {
                 naga::Expression::Literal(naga::Literal::U32(v)) => {
                     assert_eq!(v as usize, value, "{name}")

@@ -26,7 +26,8 @@ pub enum GpuError {
 impl Gpu {
     /// The first adapter of the preferred kind (a real GPU over a CPU one), with its own limits.
     ///
-    /// `GRIDLIGHT_ADAPTER` picks an adapter whose name contains the given text (e.g. `llvmpipe`).
+    /// `GRIDLIGHT_ADAPTER` picks an adapter whose name contains the given text (e.g. `llvmpipe`);
+    /// `GRIDLIGHT_RAY_QUERY=off` does not ask for ray queries even where the adapter has them.
     pub fn new() -> Result<Gpu, GpuError> {
         // WGPU_BACKEND (e.g. `vulkan`) chooses the backends, as in every wgpu program; GL is left out
         // by default because compute through EGL adds nothing but start-up noise on headless machines.
@@ -63,10 +64,28 @@ impl Gpu {
             })
         })?;
         let info = adapter.get_info();
+        // Ray queries where the adapter has them, so one device serves both traversals
+        // (`Traversal`); wgpu marks the feature experimental and asks for that to be acknowledged.
+        // GRIDLIGHT_RAY_QUERY=off leaves them out (the device then has the software traversal only).
+        let mut wanted = wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::EXPERIMENTAL_RAY_QUERY;
+        if std::env::var("GRIDLIGHT_RAY_QUERY").is_ok_and(|v| v == "off") {
+            wanted.remove(wgpu::Features::EXPERIMENTAL_RAY_QUERY);
+        }
+        let required_features = adapter.features() & wanted;
+        let experimental_features =
+            if required_features.contains(wgpu::Features::EXPERIMENTAL_RAY_QUERY) {
+                // SAFETY: wgpu asks the caller to accept that its experimental ray-query API may
+                // hold bugs; the kernels use it only as `traverse_ray_query.wgsl` does, and the
+                // tests compare it with the software traversal on every run.
+                unsafe { wgpu::ExperimentalFeatures::enabled() }
+            } else {
+                wgpu::ExperimentalFeatures::disabled()
+            };
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("gridlight"),
-            required_features: adapter.features() & wgpu::Features::TIMESTAMP_QUERY,
+            required_features,
             required_limits: adapter.limits(),
+            experimental_features,
             ..Default::default()
         }))
         .map_err(|source| GpuError::Device {
@@ -78,6 +97,13 @@ impl Gpu {
             queue,
             info,
         })
+    }
+
+    /// Whether the device can run the ray-query traversal (`Traversal::RayQuery`).
+    pub fn has_ray_query(&self) -> bool {
+        self.device
+            .features()
+            .contains(wgpu::Features::EXPERIMENTAL_RAY_QUERY)
     }
 
     /// "name (backend, driver)" for logs and test output.
@@ -114,6 +140,24 @@ impl Gpu {
         }
     }
 }
+
+/// What `--traversal auto` takes on an adapter: ray queries where it has them, except on lavapipe,
+/// where its traversal runs on the same CPU cores as the WGSL one and the measurement decides
+/// ([`LAVAPIPE_PREFERS_RAY_QUERY`]).
+pub fn auto_traversal(info: &wgpu::AdapterInfo, has_ray_query: bool) -> crate::Traversal {
+    let ray_query = has_ray_query && (!is_lavapipe(info) || LAVAPIPE_PREFERS_RAY_QUERY);
+    if ray_query {
+        crate::Traversal::RayQuery
+    } else {
+        crate::Traversal::Software
+    }
+}
+
+/// Whether lavapipe's ray queries measured faster than the software traversal on both bench scenes
+/// (docs/perf.md, "Ray queries, and the software traversal written once"): they did not — about the
+/// same on the Cornell box, half the speed on the Sponza stand-in, where lavapipe's own BVH traversal
+/// is slower than the WGSL one.
+pub const LAVAPIPE_PREFERS_RAY_QUERY: bool = false;
 
 /// The lavapipe that renders at a usable speed: measured, Sponza 160×120 at 256 spp took 43 s on Mesa
 /// 25.0.7 and had not finished after 3 minutes on Debian 12's own 22.3.6.
@@ -164,6 +208,27 @@ pub fn slow_driver_warning(info: &wgpu::AdapterInfo) -> Option<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn auto_takes_ray_queries_where_they_are_faster() {
+        let gpu = adapter("NVIDIA GeForce RTX 4090", "NVIDIA", "550.54.14");
+        assert_eq!(auto_traversal(&gpu, true), crate::Traversal::RayQuery);
+        assert_eq!(auto_traversal(&gpu, false), crate::Traversal::Software);
+        let lavapipe = adapter(
+            "llvmpipe (LLVM 15.0.6, 256 bits)",
+            "llvmpipe",
+            "Mesa 25.0.7-2~bpo12+1 (LLVM 15.0.6)",
+        );
+        assert_eq!(
+            auto_traversal(&lavapipe, true),
+            if LAVAPIPE_PREFERS_RAY_QUERY {
+                crate::Traversal::RayQuery
+            } else {
+                crate::Traversal::Software
+            }
+        );
+        assert_eq!(auto_traversal(&lavapipe, false), crate::Traversal::Software);
+    }
 
     #[test]
     fn mesa_versions_are_read_from_real_driver_strings() {

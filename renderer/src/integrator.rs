@@ -13,6 +13,7 @@ use std::time::Duration;
 
 use wgpu::util::DeviceExt;
 
+use crate::accel::{RayQueryScene, RqPlan, Traversal};
 use crate::layout::*;
 use crate::scene::{Materials, Scene};
 use crate::upload::{self, SceneArrays};
@@ -108,6 +109,22 @@ pub enum RenderError {
     FirstSamples { firsts: usize, pixels: usize },
     #[error("the GPU failed: {0}")]
     Device(String),
+    #[error(transparent)]
+    Accel(#[from] crate::accel::AccelError),
+}
+
+/// Seconds of a renderer's start-up, by step (`gridlight-worker bench` prints them).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Startup {
+    /// The software BVH and the flat arrays (`upload::build`; the ray-query path needs its triangle
+    /// order too).
+    pub arrays_s: f64,
+    /// The scene's buffers on the device.
+    pub upload_s: f64,
+    /// The driver's acceleration structures (ray-query traversal only), built and waited for.
+    pub accel_s: f64,
+    /// Compiling the kernels' pipelines (the driver's shader cache makes a second start cheaper).
+    pub pipelines_s: f64,
 }
 
 /// How big the kernels' working set is.
@@ -123,6 +140,9 @@ pub struct RendererOptions {
     /// ([`Renderer::stack_drops`]; the depth bound of `bvh::build` should keep it 0). Off, the count is
     /// compiled out of the kernels (a pipeline-overridable constant); on by default in debug builds.
     pub count_stack_drops: bool,
+    /// How the kernels find hits: the software BVH, or the driver's acceleration structures (the
+    /// device must have been created with `Features::EXPERIMENTAL_RAY_QUERY`).
+    pub traversal: Traversal,
 }
 
 impl Default for RendererOptions {
@@ -132,6 +152,7 @@ impl Default for RendererOptions {
             chunk_pixels: 1 << 20,
             profile: false,
             count_stack_drops: cfg!(debug_assertions),
+            traversal: Traversal::Software,
         }
     }
 }
@@ -225,8 +246,11 @@ pub struct Renderer {
     profiler: Option<Profiler>,
     /// Traversal pushes dropped on a full stack, over every batch (counted with `count_stack_drops`).
     stack_drops: u64,
+    startup: Startup,
     /// Keeps the scene buffers alive for the bind group.
     _buffers: Vec<wgpu::Buffer>,
+    /// The ray-query traversal's acceleration structures (with `Traversal::RayQuery`).
+    _accel: Option<RayQueryScene>,
 }
 
 impl std::fmt::Debug for Renderer {
@@ -279,8 +303,17 @@ impl Renderer {
         scene: &Scene,
         options: RendererOptions,
     ) -> Result<Renderer, RenderError> {
+        let t = std::time::Instant::now();
         let arrays = upload::build(scene)?;
-        Self::from_arrays(device, queue, scene, &arrays, options)
+        let arrays_s = t.elapsed().as_secs_f64();
+        let mut r = Self::from_arrays(device, queue, scene, &arrays, options)?;
+        r.startup.arrays_s = arrays_s;
+        Ok(r)
+    }
+
+    /// Where this renderer's start-up went (the scene's own loading is the caller's).
+    pub fn startup(&self) -> Startup {
+        self.startup
     }
 
     /// A renderer of `scene` from its arrays as [`upload::build`] makes them (tests pass arrays built
@@ -296,11 +329,27 @@ impl Renderer {
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let oom = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
         let options = options.fitted(&device.limits());
-        let scene_buffers = SceneBuffers::upload(device, arrays)?;
+        let mut startup = Startup::default();
+        let t = std::time::Instant::now();
+        let scene_buffers = SceneBuffers::upload(device, arrays, options.traversal)?;
+        startup.upload_s = t.elapsed().as_secs_f64();
+        let t = std::time::Instant::now();
+        let accel = match options.traversal {
+            Traversal::Software => None,
+            Traversal::RayQuery => Some(RayQueryScene::build(
+                device,
+                queue,
+                &RqPlan::new(scene, arrays),
+                arrays,
+            )?),
+        };
+        startup.accel_s = t.elapsed().as_secs_f64();
         let queues = WaveBuffers::new(device, &options);
-        let layouts = Layouts::new(device);
-        let groups = layouts.bind(device, &scene_buffers, &queues);
+        let layouts = Layouts::new(device, options.traversal);
+        let groups = layouts.bind(device, &scene_buffers, accel.as_ref(), &queues);
+        let t = std::time::Instant::now();
         let pipelines = Pipelines::new(device, &layouts, &options);
+        startup.pipelines_s = t.elapsed().as_secs_f64();
         let params = GpuParams::for_scene(scene, arrays, &options);
         let profiler = (options.profile
             && device.features().contains(wgpu::Features::TIMESTAMP_QUERY))
@@ -346,7 +395,9 @@ impl Renderer {
             frames: scene.frame_range(),
             profiler,
             stack_drops: 0,
+            startup,
             _buffers: scene_buffers.buffers.to_vec(),
+            _accel: accel,
         })
     }
 
@@ -596,7 +647,21 @@ struct SceneBuffers {
 }
 
 impl SceneBuffers {
-    fn upload(device: &wgpu::Device, a: &SceneArrays) -> Result<SceneBuffers, RenderError> {
+    /// The software trees are uploaded for the software traversal only: the ray-query kernels never
+    /// read them (their bindings get a placeholder).
+    fn upload(
+        device: &wgpu::Device,
+        a: &SceneArrays,
+        traversal: Traversal,
+    ) -> Result<SceneBuffers, RenderError> {
+        let software = traversal == Traversal::Software;
+        let tree = |nodes: &[GpuBvhNode]| -> Vec<u8> {
+            if software {
+                bytemuck::cast_slice(nodes).to_vec()
+            } else {
+                Vec::new()
+            }
+        };
         let max_binding = device.limits().max_storage_buffer_binding_size;
         let storage =
             |what: &'static str, bytes: &[u8], min: usize| -> Result<wgpu::Buffer, RenderError> {
@@ -623,8 +688,8 @@ impl SceneBuffers {
             buffers: [
                 storage("cameras", bytemuck::cast_slice(&a.cameras), 64)?,
                 storage("instances", bytemuck::cast_slice(&a.instances), 112)?,
-                storage("top-level BVH", bytemuck::cast_slice(&a.tlas), 64)?,
-                storage("bottom-level BVH", bytemuck::cast_slice(&a.blas), 64)?,
+                storage("top-level BVH", &tree(&a.tlas), 64)?,
+                storage("bottom-level BVH", &tree(&a.blas), 64)?,
                 storage("triangles", bytemuck::cast_slice(&a.tris), 48)?,
                 storage(
                     "triangle shading data",
@@ -764,9 +829,21 @@ struct BoundGroups {
 }
 
 impl Layouts {
-    fn new(device: &wgpu::Device) -> Layouts {
+    fn new(device: &wgpu::Device, traversal: Traversal) -> Layouts {
         let mut scene_entries = vec![uniform_entry(0)];
         scene_entries.extend((1..=15).map(|i| storage_entry(i, true)));
+        if traversal == Traversal::RayQuery {
+            // traverse_ray_query.wgsl: the TLAS and its two lookup arrays.
+            scene_entries.push(wgpu::BindGroupLayoutEntry {
+                binding: 16,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::AccelerationStructure {
+                    vertex_return: false,
+                },
+                count: None,
+            });
+            scene_entries.extend((17..=18).map(|i| storage_entry(i, true)));
+        }
         let scene_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("scene"),
             entries: &scene_entries,
@@ -788,7 +865,13 @@ impl Layouts {
         }
     }
 
-    fn bind(&self, device: &wgpu::Device, scene: &SceneBuffers, q: &WaveBuffers) -> BoundGroups {
+    fn bind(
+        &self,
+        device: &wgpu::Device,
+        scene: &SceneBuffers,
+        accel: Option<&RayQueryScene>,
+        q: &WaveBuffers,
+    ) -> BoundGroups {
         let mut scene_bind: Vec<wgpu::BindGroupEntry> = vec![wgpu::BindGroupEntry {
             binding: 0,
             resource: q.params_buf.as_entire_binding(),
@@ -807,6 +890,22 @@ impl Layouts {
             binding: 15,
             resource: q.pixels_buf.as_entire_binding(),
         });
+        if let Some(a) = accel {
+            scene_bind.extend([
+                wgpu::BindGroupEntry {
+                    binding: 16,
+                    resource: a.tlas.as_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 17,
+                    resource: a.instances.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 18,
+                    resource: a.tris.as_entire_binding(),
+                },
+            ]);
+        }
         let scene_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("scene"),
             layout: &self.scene,
@@ -874,7 +973,9 @@ impl Pipelines {
         let module = |file: &str| {
             device.create_shader_module(wgpu::ShaderModuleDescriptor {
                 label: Some(file),
-                source: wgpu::ShaderSource::Wgsl(crate::shaders::module_source(file).into()),
+                source: wgpu::ShaderSource::Wgsl(
+                    crate::shaders::module_source_with(file, options.traversal).into(),
+                ),
             })
         };
         // Every module declares the override (common.wgsl); off, the count is compiled out.

@@ -64,6 +64,10 @@ gpu_structs! {
     struct GpuHitWork => "HitWork" { ray: u32, tri: u32, instance: u32, t: f32, b1: f32, b2: f32, pad0: u32, pad1: u32 }
     struct GpuShadowWork => "ShadowWork" { origin: [f32; 3], path: u32, dir: [f32; 3], tmax: f32, contribution: [f32; 3], depth: u32 }
     struct GpuPixelAccum => "PixelAccum" { sum: [f32; 3], count: u32 }
+    /// A TLAS entry's record for the ray-query traversal (`traverse_ray_query.wgsl`).
+    struct GpuRqInstance => "RqInstance" {
+        instance: u32, frame_lo: u32, frame_hi: u32, alpha_geos: u32, geo0: u32, geo1: u32, pad0: u32, pad1: u32,
+    }
     struct GpuBounce => "Bounce" { parity: u32, pad0: u32, pad1: u32, pad2: u32 }
     struct GpuDispatchArgs => "DispatchArgs" { x: u32, y: u32, z: u32 }
     /// Where each stage's indirect dispatch lies in the indirect-args buffer.

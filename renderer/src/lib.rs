@@ -6,6 +6,9 @@
 //!   only instance transforms, cameras and punctual lights vary per frame.
 //! - [`Renderer`]: the scene on the GPU (two-level SAH BVH, packed textures, light alias table) and the
 //!   wavefront kernels of `shaders/` — generate → intersect → escaped/shade → shadow → accumulate.
+//! - [`Traversal`]: how intersect and shadow find hits — the software BVH (`traverse_bvh.wgsl`) or the
+//!   driver's acceleration structures through ray queries ([`accel`], `traverse_ray_query.wgsl`),
+//!   the same picture either way.
 //! - [`PixelBatch`] → [`BatchResult`]: (frame, x, y) triples with a sample range in, per-pixel RGB sums,
 //!   sample counts and work counters out.
 //! - [`Gpu`]: getting a device, kept apart from using one, so tests and tools pass their own.
@@ -15,6 +18,7 @@
 //! whatever its queue position, and each pixel sums its samples in sample order — so a pixel rendered
 //! alone, in a batch of ten or in a batch of 100 000 from 48 frames gives bit-identical values.
 
+pub mod accel;
 pub mod bvh;
 pub mod exr_out;
 pub mod gpu;
@@ -25,9 +29,11 @@ pub mod shaders;
 pub mod sobol;
 pub mod upload;
 
+pub use accel::Traversal;
 pub use gpu::{Gpu, GpuError};
 pub use integrator::{
-    BatchResult, PixelBatch, PixelRef, RenderError, Renderer, RendererOptions, WorkCounters,
+    BatchResult, PixelBatch, PixelRef, RenderError, Renderer, RendererOptions, Startup,
+    WorkCounters,
 };
 pub use scene::{
     CameraOverride, LookAt, Materials, RenderSettings, Sampler, Scene, SceneError, SceneSource,

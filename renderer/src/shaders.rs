@@ -1,7 +1,24 @@
-//! The WGSL sources, assembled into one module per kernel stage: `common.wgsl` followed by the stage.
+//! The WGSL sources, assembled into one module per kernel stage: `common.wgsl`, the traversal's file
+//! (which defines `trace`), then the stage.
+
+use crate::accel::Traversal;
 
 /// The shared declarations every stage starts with.
 pub const COMMON: &str = include_str!("../../shaders/common.wgsl");
+
+/// The traversal files, by [`Traversal`]: the software BVH and the driver's acceleration structure.
+pub const TRAVERSALS: &[(Traversal, &str, &str)] = &[
+    (
+        Traversal::Software,
+        "traverse_bvh.wgsl",
+        include_str!("../../shaders/traverse_bvh.wgsl"),
+    ),
+    (
+        Traversal::RayQuery,
+        "traverse_ray_query.wgsl",
+        include_str!("../../shaders/traverse_ray_query.wgsl"),
+    ),
+];
 
 /// Stage files, named after the kernels they hold (pbrt-v4's wavefront stages), with their entry points.
 pub const STAGES: &[(&str, &str, &[&str])] = &[
@@ -42,14 +59,38 @@ pub const STAGES: &[(&str, &str, &[&str])] = &[
     ),
 ];
 
-/// The complete source of the module for stage file `file`.
+/// The complete source of the module for stage file `file` with the software traversal.
 pub fn module_source(file: &str) -> String {
+    module_source_with(file, Traversal::Software)
+}
+
+/// The complete source of the module for stage file `file` with traversal `traversal`. Only the
+/// stages that trace (intersect, shadow) take the ray-query file; the others keep the software one,
+/// which they never call, so their bindings are the same under both traversals.
+pub fn module_source_with(file: &str, traversal: Traversal) -> String {
     let (_, src, _) = STAGES
         .iter()
         .find(|(f, _, _)| *f == file)
         .unwrap_or_else(|| panic!("unknown stage {file}"));
-    format!("{COMMON}\n// ---- {file} ----\n{src}")
+    let traversal = if TRACING_STAGES.contains(&file) {
+        traversal
+    } else {
+        Traversal::Software
+    };
+    let (_, tfile, tsrc) = TRAVERSALS
+        .iter()
+        .find(|(t, _, _)| *t == traversal)
+        .expect("every traversal has a file");
+    // WGSL directives come before any declaration.
+    let enable = match traversal {
+        Traversal::RayQuery => "enable wgpu_ray_query;\n",
+        Traversal::Software => "",
+    };
+    format!("{enable}{COMMON}\n// ---- {tfile} ----\n{tsrc}\n// ---- {file} ----\n{src}")
 }
+
+/// The stages that call `trace`.
+pub const TRACING_STAGES: &[&str] = &["intersect.wgsl", "shadow.wgsl"];
 
 #[cfg(test)]
 mod tests {
@@ -75,29 +116,53 @@ mod tests {
             let name = entry.unwrap().file_name().into_string().unwrap();
             if name.ends_with(".wgsl") && name != "common.wgsl" {
                 assert!(
-                    STAGES.iter().any(|(f, _, _)| *f == name),
-                    "{name} is not listed in STAGES"
+                    STAGES.iter().any(|(f, _, _)| *f == name)
+                        || TRAVERSALS.iter().any(|(_, f, _)| *f == name),
+                    "{name} is not listed in STAGES or TRAVERSALS"
                 );
             }
         }
-        for (file, _, entries) in STAGES {
-            let (module, _) = parse_and_validate(&module_source(file), file);
-            for e in *entries {
-                assert!(
-                    module.entry_points.iter().any(|ep| ep.name == *e),
-                    "{file} lacks entry point {e}"
-                );
+        for (traversal, _, _) in TRAVERSALS {
+            for (file, _, entries) in STAGES {
+                let label = format!("{file} ({traversal:?})");
+                let (module, _) = parse_and_validate(&module_source_with(file, *traversal), &label);
+                for e in *entries {
+                    assert!(
+                        module.entry_points.iter().any(|ep| ep.name == *e),
+                        "{label} lacks entry point {e}"
+                    );
+                }
             }
         }
     }
 
-    /// The Rust mirrors in `layout.rs` have the sizes and offsets naga computes for the WGSL structs.
+    /// The Rust mirrors in `layout.rs` have the sizes and offsets naga computes for the WGSL structs
+    /// (each struct checked in the first module that declares it: the ray-query structs live in the
+    /// ray-query traversal's file only).
     #[test]
     fn host_structs_match_wgsl_layout() {
-        let (module, _) = parse_and_validate(&module_source("shade.wgsl"), "shade");
-        let mut layouter = naga::proc::Layouter::default();
-        layouter.update(module.to_ctx()).unwrap();
+        let modules = [
+            parse_and_validate(&module_source("shade.wgsl"), "shade").0,
+            parse_and_validate(
+                &module_source_with("intersect.wgsl", Traversal::RayQuery),
+                "intersect (ray query)",
+            )
+            .0,
+        ];
+        let layouters: Vec<naga::proc::Layouter> = modules
+            .iter()
+            .map(|m| {
+                let mut l = naga::proc::Layouter::default();
+                l.update(m.to_ctx()).unwrap();
+                l
+            })
+            .collect();
         for (name, size, fields) in crate::layout::reflection() {
+            let at = modules
+                .iter()
+                .position(|m| m.types.iter().any(|(_, t)| t.name.as_deref() == Some(name)))
+                .unwrap_or_else(|| panic!("WGSL has no struct {name}"));
+            let (module, layouter) = (&modules[at], &layouters[at]);
             let (handle, ty) = module
                 .types
                 .iter()
@@ -125,6 +190,10 @@ mod tests {
 /// serves a stale picture. `gridlight-worker build-id` prints it.
 pub fn build_id() -> String {
     let mut all = String::from(COMMON);
+    for (_, name, src) in TRAVERSALS {
+        all.push_str(name);
+        all.push_str(src);
+    }
     for (name, src, _) in STAGES {
         all.push_str(name);
         all.push_str(src);

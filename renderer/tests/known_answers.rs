@@ -1,5 +1,6 @@
 //! Known-answer tests on the real kernels (lavapipe in CI): white furnaces, analytic direct lighting,
-//! and the batch invariance that the master's scheduling rests on.
+//! and the batch invariance that the master's scheduling rests on — each under both traversals (the
+//! software BVH and ray queries) where the device has them.
 
 mod common;
 
@@ -8,7 +9,7 @@ use glam::Vec3;
 use gridlight_renderer::layout::{GpuAliasEntry, GpuParams};
 use gridlight_renderer::{
     CameraOverride, LookAt, Materials, PixelBatch, PixelRef, RenderSettings, Renderer,
-    RendererOptions, Sampler, Scene, SceneSource, SceneSpec,
+    RendererOptions, Sampler, Scene, SceneSource, SceneSpec, Traversal,
 };
 use serde_json::json;
 
@@ -46,16 +47,18 @@ fn white_furnace_convex_sphere() {
         yfov: 45.0,
     });
     let scene = Scene::build(&s).unwrap();
-    let img = render_frame(&gpu, &scene, 0, 16);
-    let worst = img
-        .iter()
-        .flatten()
-        .map(|&v| ((v - 0.5) / 0.5).abs())
-        .fold(0.0f32, f32::max);
-    assert!(
-        worst <= 1e-3,
-        "worst relative deviation from the environment: {worst}"
-    );
+    for t in traversals(&gpu, "white_furnace_convex_sphere") {
+        let img = render_frame_with(&gpu, &scene, 0, 16, t);
+        let worst = img
+            .iter()
+            .flatten()
+            .map(|&v| ((v - 0.5) / 0.5).abs())
+            .fold(0.0f32, f32::max);
+        assert!(
+            worst <= 1e-3,
+            "{t:?}: worst relative deviation from the environment: {worst}"
+        );
+    }
 }
 
 /// Inside a closed sphere whose albedo-a surface emits Le everywhere, radiance after D segments is
@@ -78,15 +81,17 @@ fn white_furnace_emissive_closed_sphere() {
         yfov: 60.0,
     });
     let scene = Scene::build(&s).unwrap();
-    let img = render_frame(&gpu, &scene, 0, 64);
     let expected = le * (1.0 - a.powi(depth as i32)) / (1.0 - a);
-    let mean = channel_means(&img);
-    for c in mean {
-        let rel = (c as f32 - expected).abs() / expected;
-        assert!(
-            rel < 0.01,
-            "mean {c} vs analytic {expected} (relative {rel})"
-        );
+    for t in traversals(&gpu, "white_furnace_emissive_closed_sphere") {
+        let img = render_frame_with(&gpu, &scene, 0, 64, t);
+        let mean = channel_means(&img);
+        for c in mean {
+            let rel = (c as f32 - expected).abs() / expected;
+            assert!(
+                rel < 0.01,
+                "{t:?}: mean {c} vs analytic {expected} (relative {rel})"
+            );
+        }
     }
 }
 
@@ -130,7 +135,6 @@ fn analytic_direct_lighting() {
         let path = g.write(&output_dir("direct"), "plane.gltf");
         let (w, hpx) = (64u32, 64u32);
         let scene = Scene::build(&spec(path, w, hpx, 2)).unwrap();
-        let img = render_frame(&gpu, &scene, 0, 16);
         let mut expected = Vec::new();
         for j in 0..hpx {
             for i in 0..w {
@@ -145,17 +149,20 @@ fn analytic_direct_lighting() {
                 expected.push([rho / std::f32::consts::PI * irradiance; 3]);
             }
         }
-        let worst = img
-            .iter()
-            .zip(&expected)
-            .map(|(a, b)| ((a[0] - b[0]) / b[0]).abs())
-            .fold(0.0f32, f32::max);
-        if worst > 2e-3 {
-            let d = write_failure_images("direct", w, hpx, &img, &expected, 2.0);
-            panic!(
-                "point light {point_light}: worst relative error {worst} (images in {})",
-                d.display()
-            );
+        for t in traversals(&gpu, "analytic_direct_lighting") {
+            let img = render_frame_with(&gpu, &scene, 0, 16, t);
+            let worst = img
+                .iter()
+                .zip(&expected)
+                .map(|(a, b)| ((a[0] - b[0]) / b[0]).abs())
+                .fold(0.0f32, f32::max);
+            if worst > 2e-3 {
+                let d = write_failure_images("direct", w, hpx, &img, &expected, 2.0);
+                panic!(
+                    "{t:?}, point light {point_light}: worst relative error {worst} (images in {})",
+                    d.display()
+                );
+            }
         }
     }
 }
@@ -191,77 +198,80 @@ fn batch_invariance_is_bit_exact() {
     }
     pixels.sort_by_key(|p| (p.frame, p.y, p.x));
     pixels.dedup();
-    let (first_sample, spp) = (5, 7);
-    let mut big = Renderer::new(&gpu.device, &gpu.queue, &scene).unwrap();
-    let in_order = big
-        .render(&PixelBatch {
-            first_samples: Vec::new(),
-            pixels: pixels.clone(),
-            first_sample,
-            spp,
-        })
-        .unwrap();
-
     let mut shuffled: Vec<usize> = (0..pixels.len()).collect();
     for i in (1..shuffled.len()).rev() {
         h = h.wrapping_mul(1664525).wrapping_add(1013904223);
         shuffled.swap(i, (h as usize) % (i + 1));
     }
-    let mut small = Renderer::with_options(
-        &gpu.device,
-        &gpu.queue,
-        &scene,
-        RendererOptions {
-            wave_paths: 64 * 5,
-            chunk_pixels: 97,
-            profile: false,
-            ..RendererOptions::default()
-        },
-    )
-    .unwrap();
-    let batch: Vec<PixelRef> = shuffled.iter().map(|&i| pixels[i]).collect();
-    let mixed = small
-        .render(&PixelBatch {
-            first_samples: Vec::new(),
-            pixels: batch,
-            first_sample,
-            spp,
-        })
-        .unwrap();
-    for (k, &i) in shuffled.iter().enumerate() {
-        assert_eq!(
-            mixed.sums[k].map(f32::to_bits),
-            in_order.sums[i].map(f32::to_bits),
-            "pixel {:?}",
-            pixels[i]
-        );
-        assert_eq!(mixed.counts[k], in_order.counts[i]);
-    }
-    for &i in shuffled.iter().take(12) {
-        let alone = big
+    for traversal in traversals(&gpu, "batch_invariance_is_bit_exact") {
+        let (first_sample, spp) = (5, 7);
+        let mut big = renderer(&gpu, &scene, traversal);
+        let in_order = big
             .render(&PixelBatch {
                 first_samples: Vec::new(),
-                pixels: vec![pixels[i]],
+                pixels: pixels.clone(),
                 first_sample,
                 spp,
             })
             .unwrap();
+
+        let mut small = Renderer::with_options(
+            &gpu.device,
+            &gpu.queue,
+            &scene,
+            RendererOptions {
+                wave_paths: 64 * 5,
+                chunk_pixels: 97,
+                profile: false,
+                traversal,
+                ..RendererOptions::default()
+            },
+        )
+        .unwrap();
+        let batch: Vec<PixelRef> = shuffled.iter().map(|&i| pixels[i]).collect();
+        let mixed = small
+            .render(&PixelBatch {
+                first_samples: Vec::new(),
+                pixels: batch,
+                first_sample,
+                spp,
+            })
+            .unwrap();
+        for (k, &i) in shuffled.iter().enumerate() {
+            assert_eq!(
+                mixed.sums[k].map(f32::to_bits),
+                in_order.sums[i].map(f32::to_bits),
+                "{traversal:?}: pixel {:?}",
+                pixels[i]
+            );
+            assert_eq!(mixed.counts[k], in_order.counts[i]);
+        }
+        for &i in shuffled.iter().take(12) {
+            let alone = big
+                .render(&PixelBatch {
+                    first_samples: Vec::new(),
+                    pixels: vec![pixels[i]],
+                    first_sample,
+                    spp,
+                })
+                .unwrap();
+            assert_eq!(
+                alone.sums[0].map(f32::to_bits),
+                in_order.sums[i].map(f32::to_bits),
+                "{traversal:?}: pixel {:?} alone",
+                pixels[i]
+            );
+        }
+        assert!(
+            in_order.sums.iter().any(|s| s[0] > 0.0),
+            "the batch rendered something"
+        );
+        assert_eq!(in_order.work.samples, pixels.len() as u64 * spp as u64);
         assert_eq!(
-            alone.sums[0].map(f32::to_bits),
-            in_order.sums[i].map(f32::to_bits),
-            "pixel {:?} alone",
-            pixels[i]
+            in_order.work, mixed.work,
+            "work counters do not depend on the batching"
         );
     }
-    assert!(
-        in_order.sums.iter().any(|s| s[0] > 0.0),
-        "the batch rendered something"
-    );
-    assert_eq!(in_order.work.samples, pixels.len() as u64 * spp as u64);
-    assert_eq!(
-        in_order.work, mixed.work,
-        "work counters do not depend on the batching"
-    );
 }
 
 /// Per-pixel first samples (an adaptive job) give each pixel exactly what a batch of its own first
@@ -513,6 +523,17 @@ fn floor_point_radiance(
     eye: Vec3,
     add: impl FnOnce(&mut GltfBuilder),
 ) -> f64 {
+    floor_point_radiance_with(name, rho, eye, add, Traversal::Software)
+}
+
+/// [`floor_point_radiance`] with `traversal`.
+fn floor_point_radiance_with(
+    name: &str,
+    rho: f32,
+    eye: Vec3,
+    add: impl FnOnce(&mut GltfBuilder),
+    traversal: Traversal,
+) -> f64 {
     let gpu = gpu();
     let mut g = GltfBuilder::default();
     let floor = g.material([rho; 3], [0.0; 3]);
@@ -533,7 +554,7 @@ fn floor_point_radiance(
         yfov: 0.01,
     });
     let scene = Scene::build(&sp).unwrap();
-    let img = render_frame(&gpu, &scene, 0, 64);
+    let img = render_frame_with(&gpu, &scene, 0, 64, traversal);
     channel_means(&img)[0]
 }
 
@@ -856,8 +877,15 @@ fn the_alias_pick_draws_the_stored_pmf() {
 
 /// A blended emitter lights by its opacity, a masked one by its cut-out (none below the cutoff, all
 /// above): BSDF rays pass through transparent points, so light sampling must weight them the same way.
+/// Under ray queries the emitters are alpha-tested geometry whose candidates the shader confirms.
 #[test]
 fn blended_and_masked_emitters_light_by_their_opacity() {
+    for t in traversals(&gpu(), "blended_and_masked_emitters_light_by_their_opacity") {
+        blended_and_masked_emitters_with(t);
+    }
+}
+
+fn blended_and_masked_emitters_with(traversal: Traversal) {
     let (rho, le, h) = (0.5f32, 3.0f32, 0.5f32);
     let (x, z) = ((-0.8f32, 0.6f32), (-0.5f32, 0.9f32));
     let f = rect_form_factor(x.0 as f64, x.1 as f64, z.0 as f64, z.1 as f64, h as f64);
@@ -867,20 +895,26 @@ fn blended_and_masked_emitters_light_by_their_opacity() {
         ("MASK", 0.3, 0.0),
         ("MASK", 0.7, 1.0),
     ] {
-        let got = floor_point_radiance("alpha_emitters", rho, Vec3::new(0.05, 0.3, 0.02), |g| {
-            let m = g.material([0.8; 3], [le; 3]);
-            g.materials[m]["alphaMode"] = json!(mode);
-            g.materials[m]["alphaCutoff"] = json!(0.5);
-            g.materials[m]["pbrMetallicRoughness"]["baseColorFactor"] =
-                json!([0.8, 0.8, 0.8, alpha]);
-            let (p, i) = emitter_grid(x, z, h, 8, 8, 9.0);
-            g.mesh(&p, None, &i, Some(m));
-        });
+        let got = floor_point_radiance_with(
+            "alpha_emitters",
+            rho,
+            Vec3::new(0.05, 0.3, 0.02),
+            |g| {
+                let m = g.material([0.8; 3], [le; 3]);
+                g.materials[m]["alphaMode"] = json!(mode);
+                g.materials[m]["alphaCutoff"] = json!(0.5);
+                g.materials[m]["pbrMetallicRoughness"]["baseColorFactor"] =
+                    json!([0.8, 0.8, 0.8, alpha]);
+                let (p, i) = emitter_grid(x, z, h, 8, 8, 9.0);
+                g.mesh(&p, None, &i, Some(m));
+            },
+            traversal,
+        );
         let want = opaque * opacity;
-        eprintln!("{mode} alpha {alpha}: {got:.6} vs {want:.6}");
+        eprintln!("{traversal:?}: {mode} alpha {alpha}: {got:.6} vs {want:.6}");
         assert!(
             (got - want).abs() <= 0.005 * opaque,
-            "{mode} with alpha {alpha}: {got} vs {want} (fully opaque: {opaque})"
+            "{traversal:?}: {mode} with alpha {alpha}: {got} vs {want} (fully opaque: {opaque})"
         );
     }
 }
@@ -970,11 +1004,11 @@ fn a_sample_does_not_depend_on_the_frame_range() {
         seed: 7,
         sampler: Default::default(),
     };
-    let frame_of = |source: SceneSource, range: std::ops::Range<u32>, f: u32| {
+    let frame_of = |source: SceneSource, range: std::ops::Range<u32>, f: u32, t: Traversal| {
         let mut s = SceneSpec::new(source, range, settings.clone());
         s.env = [0.05, 0.05, 0.1];
         let scene = Scene::build(&s).unwrap();
-        let mut r = Renderer::new(&gpu.device, &gpu.queue, &scene).unwrap();
+        let mut r = renderer(&gpu, &scene, t);
         let pixels: Vec<PixelRef> = (0..settings.height)
             .flat_map(|y| (0..settings.width).map(move |x| PixelRef { frame: f, x, y }))
             .collect();
@@ -1005,19 +1039,23 @@ fn a_sample_does_not_depend_on_the_frame_range() {
         // The issue's own case: builtin:cornell, frame 1 of 0..3 and of 1..2.
         (SceneSource::Cornell, 1, vec![0..3, 1..2]),
     ] {
-        let first = frame_of(source.clone(), ranges[0].clone(), f);
-        assert!(
-            first.iter().any(|s| s[0] != 0),
-            "frame {f} rendered something"
-        );
-        for r in &ranges[1..] {
-            let other = frame_of(source.clone(), r.clone(), f);
-            let differ = first.iter().zip(&other).filter(|(a, b)| a != b).count();
-            assert_eq!(
-                differ, 0,
-                "{source:?}: frame {f} built for {:?} and for {r:?} differs in {differ} pixels",
-                ranges[0]
+        // Under ray queries the TLAS itself differs between ranges (the animated instances' runs of
+        // frames), and the sample must not.
+        for t in traversals(&gpu, "a_sample_does_not_depend_on_the_frame_range") {
+            let first = frame_of(source.clone(), ranges[0].clone(), f, t);
+            assert!(
+                first.iter().any(|s| s[0] != 0),
+                "frame {f} rendered something"
             );
+            for r in &ranges[1..] {
+                let other = frame_of(source.clone(), r.clone(), f, t);
+                let differ = first.iter().zip(&other).filter(|(a, b)| a != b).count();
+                assert_eq!(
+                    differ, 0,
+                    "{t:?}, {source:?}: frame {f} built for {:?} and for {r:?} differs in {differ} pixels",
+                    ranges[0]
+                );
+            }
         }
     }
 }

@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use gridlight_renderer::{Gpu, PixelBatch, PixelRef, Renderer, Scene};
+use gridlight_renderer::{Gpu, PixelBatch, PixelRef, Renderer, RendererOptions, Scene, Traversal};
 use serde_json::{Value, json};
 
 /// A device for one test; fails (never skips) with instructions when there is no adapter.
@@ -45,10 +45,56 @@ pub fn shared(test: &str) -> Option<PathBuf> {
     None
 }
 
+/// The traversals `test` runs under on this device: the software BVH, and ray queries where the device
+/// has them. Under `CI=true` it must (CI's lavapipe, Mesa 25, has them): a device without fails the
+/// test; elsewhere the test says the ray-query half did not run.
+pub fn traversals(gpu: &Gpu, test: &str) -> Vec<Traversal> {
+    if gpu.has_ray_query() {
+        return vec![Traversal::Software, Traversal::RayQuery];
+    }
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!(
+            "{test}: the adapter {} has no ray queries under CI=true (lavapipe from Mesa 25 has \
+             them: run scripts/setup.sh)",
+            gpu.describe()
+        );
+    }
+    eprintln!(
+        "{test}: the ray-query traversal DID NOT RUN: the adapter {} has none",
+        gpu.describe()
+    );
+    vec![Traversal::Software]
+}
+
+/// A renderer of `scene` with `traversal` and otherwise default options.
+pub fn renderer(gpu: &Gpu, scene: &Scene, traversal: Traversal) -> Renderer {
+    Renderer::with_options(
+        &gpu.device,
+        &gpu.queue,
+        scene,
+        RendererOptions {
+            traversal,
+            ..RendererOptions::default()
+        },
+    )
+    .expect("renderer")
+}
+
 /// Mean radiance of every pixel of frame `frame` (row-major), rendered with `spp` samples.
 pub fn render_frame(gpu: &Gpu, scene: &Scene, frame: u32, spp: u32) -> Vec<[f32; 3]> {
+    render_frame_with(gpu, scene, frame, spp, Traversal::Software)
+}
+
+/// [`render_frame`] with `traversal`.
+pub fn render_frame_with(
+    gpu: &Gpu,
+    scene: &Scene,
+    frame: u32,
+    spp: u32,
+    traversal: Traversal,
+) -> Vec<[f32; 3]> {
     let (w, h) = (scene.settings.width, scene.settings.height);
-    let mut r = Renderer::new(&gpu.device, &gpu.queue, scene).expect("renderer");
+    let mut r = renderer(gpu, scene, traversal);
     let pixels: Vec<PixelRef> = (0..h)
         .flat_map(|y| (0..w).map(move |x| PixelRef { frame, x, y }))
         .collect();
