@@ -92,6 +92,7 @@ async fn register(w: &mut Worker) -> (u64, u64, v1::SceneInfo) {
             backend: "none".into(),
             rate_samples_per_s: 0.0,
             protocol: PROTOCOL_VERSION,
+            traversal: "ray-query".into(),
         })
         .await
         .unwrap()
@@ -457,6 +458,29 @@ async fn leases_expire_and_silent_workers_are_dropped() {
         "outputs {:.3} s after the deadline",
         s.overshoot_s
     );
+}
+
+/// What a worker says of itself at Register — its adapter and its traversal — is what viewers see in
+/// the workers panel (ProgressUpdate.workers).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_workers_traversal_reaches_the_progress_stream() {
+    let run = start(small("2s"), Timing::default(), None, false).await;
+    let (mut w, mut m) = clients(&run.url, TOKEN).await;
+    let (_, me, _) = register(&mut w).await;
+    let p = m
+        .progress(v1::ProgressRequest { interval_ms: 50 })
+        .await
+        .unwrap()
+        .into_inner()
+        .message()
+        .await
+        .unwrap()
+        .unwrap();
+    let mine: Vec<&v1::WorkerStatus> = p.workers.iter().filter(|x| x.id == me).collect();
+    assert_eq!(mine.len(), 1, "{:?}", p.workers);
+    assert_eq!(mine[0].traversal, "ray-query");
+    assert_eq!(mine[0].adapter, "none");
+    run.task.await.unwrap().unwrap();
 }
 
 /// Protocol 1 sent the scene settings as text: such a worker cannot read this master's typed fields

@@ -187,7 +187,7 @@ proptest! {
         let mut now = 0.0;
         for op in ops {
             match op {
-                Op::Register => workers.push(c.register(format!("w{}", workers.len()), "test".into())),
+                Op::Register => workers.push(c.register(format!("w{}", workers.len()), "test".into(), "software".into())),
                 Op::GetJob { worker } => {
                     let Some(&w) = workers.get(worker) else { continue };
                     // Otherwise stop, retry, or refused (left, dropped as silent): nothing issued.

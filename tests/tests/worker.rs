@@ -105,6 +105,8 @@ struct Seen {
     /// (job, reason, the master's answer) for every refusal the worker sent.
     refusals: Vec<(u64, String, Result<(), tonic::Code>)>,
     results: usize,
+    /// RegisterRequest.traversal of every registration.
+    traversals: Vec<String>,
 }
 
 struct Proxy {
@@ -118,7 +120,13 @@ impl Worker for Proxy {
         &self,
         r: Request<v1::RegisterRequest>,
     ) -> Result<Response<v1::RegisterReply>, Status> {
-        self.master.clone().register(r.into_inner()).await
+        let r = r.into_inner();
+        self.seen
+            .lock()
+            .unwrap()
+            .traversals
+            .push(r.traversal.clone());
+        self.master.clone().register(r).await
     }
     async fn fetch_scene(
         &self,
@@ -299,6 +307,14 @@ async fn a_worker_refuses_bad_jobs_and_goes_on_with_the_next() {
         seen.refusals
     );
     assert_eq!(report.jobs_refused.len(), DAMAGES, "{report:?}");
+    // It said at Register which traversal `--traversal auto` took, as its log does.
+    assert_eq!(seen.traversals.len(), 1, "{:?}", seen.traversals);
+    let t = &seen.traversals[0];
+    assert!(
+        ["software", "ray-query"].contains(&t.as_str())
+            && log.contains(&format!("(traversal {t})")),
+        "registered with traversal {t:?}; log {log}"
+    );
     assert!(
         report.finished && report.registrations.len() == 1,
         "{report:?}"

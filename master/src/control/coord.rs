@@ -103,6 +103,7 @@ struct Lease {
 struct WorkerEntry {
     name: String,
     adapter: String,
+    traversal: String,
     last_seen: f64,
     jobs_done: u64,
 }
@@ -240,7 +241,7 @@ impl Coordinator {
         self.leases.len()
     }
 
-    pub fn register(&mut self, name: String, adapter: String) -> u64 {
+    pub fn register(&mut self, name: String, adapter: String, traversal: String) -> u64 {
         let id = self.next_worker;
         self.next_worker += 1;
         let now = self.now();
@@ -249,6 +250,7 @@ impl Coordinator {
             WorkerEntry {
                 name,
                 adapter,
+                traversal,
                 last_seen: now,
                 jobs_done: 0,
             },
@@ -514,6 +516,7 @@ impl Coordinator {
                 rate: self.sched.worker_rate(id),
                 last_seen_s_ago: now - w.last_seen,
                 jobs_done: w.jobs_done,
+                traversal: w.traversal.clone(),
             })
             .collect();
         v.sort_by_key(|w| w.id);

@@ -109,7 +109,7 @@ impl worker_server::Worker for WorkerSvc {
         let reply = tokio::task::block_in_place(|| {
             shared
                 .transport
-                .register(shared, clip(r.name), clip(r.adapter))
+                .register(shared, clip(r.name), clip(r.adapter), clip(r.traversal))
         })?;
         Ok(Response::new(reply))
     }

@@ -21,6 +21,7 @@ pub trait Transport: Send + Sync {
         s: &Shared,
         name: String,
         adapter: String,
+        traversal: String,
     ) -> Result<v1::RegisterReply, Status>;
     fn get_job(&self, s: &Shared, r: v1::GetJobRequest)
     -> Result<v1::get_job_reply::Reply, Status>;
@@ -71,12 +72,13 @@ impl Transport for Direct {
         s: &Shared,
         name: String,
         adapter: String,
+        traversal: String,
     ) -> Result<v1::RegisterReply, Status> {
         let mut c = s.coord();
         if c.finished() {
             return Err(Status::unavailable("the run is over"));
         }
-        let id = c.register(name, adapter);
+        let id = c.register(name, adapter, traversal);
         Ok(s.register_reply(&c, id))
     }
 

@@ -133,7 +133,13 @@ impl VirtualGrid {
     }
 
     /// The real worker registers: the virtual workers join the coordinator (once).
-    pub fn register(&mut self, shared: &Shared, name: &str, adapter: &str) -> Result<(), Status> {
+    pub fn register(
+        &mut self,
+        shared: &Shared,
+        name: &str,
+        adapter: &str,
+        traversal: &str,
+    ) -> Result<(), Status> {
         let mut c = shared.coord();
         if c.finished() {
             return Err(Status::unavailable("the run is over"));
@@ -143,6 +149,7 @@ impl VirtualGrid {
                 let id = c.register(
                     format!("virtual-{i} ×{speed} via {name}"),
                     adapter.to_string(),
+                    traversal.to_string(),
                 );
                 self.workers.push(VWorker {
                     id,
@@ -440,8 +447,9 @@ impl Transport for Simulated {
         s: &Shared,
         name: String,
         adapter: String,
+        traversal: String,
     ) -> Result<v1::RegisterReply, Status> {
-        self.grid().register(s, &name, &adapter)?;
+        self.grid().register(s, &name, &adapter, &traversal)?;
         Ok(s.register_reply(&s.coord(), REAL_WORKER_ID))
     }
 

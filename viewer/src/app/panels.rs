@@ -242,7 +242,14 @@ impl ViewerApp {
             .max_height(140.0)
             .show(ui, |ui| {
                 egui::Grid::new("workers").striped(true).show(ui, |ui| {
-                    for h in ["name", "adapter", "M samples/s", "last seen", "jobs"] {
+                    for h in [
+                        "name",
+                        "adapter",
+                        "traversal",
+                        "M samples/s",
+                        "last seen",
+                        "jobs",
+                    ] {
                         ui.label(RichText::new(h).strong());
                     }
                     ui.end_row();
@@ -251,6 +258,12 @@ impl ViewerApp {
                     for w in ws {
                         ui.label(&w.name);
                         ui.label(&w.adapter);
+                        // Workers before the field report nothing.
+                        ui.label(if w.traversal.is_empty() {
+                            "?"
+                        } else {
+                            &w.traversal
+                        });
                         ui.label(format!("{:.2}", w.rate / 1e6));
                         ui.label(format!("{:.1} s ago", w.last_seen_s_ago));
                         ui.label(w.jobs_done.to_string());

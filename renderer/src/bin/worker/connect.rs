@@ -17,7 +17,7 @@ use gridlight_proto::settings::SceneSettings;
 use gridlight_proto::v1::{self, worker_client::WorkerClient};
 use gridlight_proto::{MAX_CHUNK, MAX_MESSAGE_BYTES, PROTOCOL_VERSION, payload};
 use gridlight_renderer::{
-    Gpu, PixelBatch, PixelRef, Renderer, RendererOptions, Scene, SceneSource, SceneSpec,
+    Gpu, PixelBatch, PixelRef, Renderer, RendererOptions, Scene, SceneSource, SceneSpec, Traversal,
 };
 use tonic::Code;
 use tonic::service::interceptor::InterceptedService;
@@ -47,6 +47,9 @@ pub struct ConnectArgs {
     /// rewritten as it changes (`gridlight_frames::WorkerReport`).
     #[arg(long)]
     report: Option<PathBuf>,
+    /// How the kernels find hits.
+    #[arg(long, value_enum, default_value = "auto")]
+    traversal: crate::TraversalArg,
 }
 
 type Client = WorkerClient<InterceptedService<Channel, gridlight_proto::auth::Attach>>;
@@ -112,7 +115,12 @@ pub fn connect(args: ConnectArgs) -> Result<()> {
     let cache = cache_dir(args.cache.clone());
     let gpu = Gpu::new()?;
     gpu.log_start("connect");
-    eprintln!("{name}: adapter {}", gpu.describe());
+    let traversal = crate::choose_traversal(&gpu, args.traversal)?;
+    eprintln!(
+        "{name}: adapter {} (traversal {})",
+        gpu.describe(),
+        traversal.name()
+    );
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -154,7 +162,7 @@ pub fn connect(args: ConnectArgs) -> Result<()> {
                 WorkerClient::with_interceptor(channel, token.client_interceptor())
                     .max_decoding_message_size(MAX_MESSAGE_BYTES)
                     .max_encoding_message_size(MAX_MESSAGE_BYTES);
-            match session(client, &gpu, &name, &cache, &mut built, &mut tally).await {
+            match session(client, &gpu, traversal, &name, &cache, &mut built, &mut tally).await {
                 Ok(End::Stop) => {
                     let r = &mut tally.report;
                     eprintln!(
@@ -330,6 +338,7 @@ async fn refuse(
 async fn session(
     mut client: Client,
     gpu: &Gpu,
+    traversal: Traversal,
     name: &str,
     cache: &Path,
     built: &mut Option<Built>,
@@ -342,6 +351,7 @@ async fn session(
             backend: format!("{:?}", gpu.info.backend),
             rate_samples_per_s: 0.0,
             protocol: PROTOCOL_VERSION,
+            traversal: traversal.name().to_owned(),
         })
         .await
     {
@@ -408,7 +418,10 @@ async fn session(
                 &gpu.device,
                 &gpu.queue,
                 &scene,
-                RendererOptions::for_adapter(&gpu.info),
+                RendererOptions {
+                    traversal,
+                    ..RendererOptions::for_adapter(&gpu.info)
+                },
             )
         })?;
         // Compile every pipeline now, not inside the first lease.

@@ -16,7 +16,42 @@ use glam::Vec3;
 use gridlight_proto::settings::{Materials, SceneFlags, SceneSettings, parse_floats};
 use gridlight_renderer::{
     Gpu, LookAt, PixelBatch, PixelRef, Renderer, RendererOptions, Scene, SceneSource, SceneSpec,
+    Traversal,
 };
+
+/// `--traversal`: how the kernels find hits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum TraversalArg {
+    /// Ray queries where the adapter has them and they are the faster path on it (see
+    /// `choose_traversal`), else the software BVH.
+    Auto,
+    /// The software BVH, walked in WGSL: every adapter.
+    Software,
+    /// The driver's acceleration structures (wgpu's EXPERIMENTAL_RAY_QUERY): an error where the
+    /// adapter has none.
+    RayQuery,
+}
+
+/// The traversal `arg` asks for on this adapter, or why it cannot have it.
+///
+/// `auto` takes ray queries on every adapter that has them except lavapipe, where the measured
+/// figures of docs/perf.md decide: there the driver's traversal runs on the same CPU cores as the
+/// WGSL one, and ray queries are the faster path on it only if they measured faster.
+pub fn choose_traversal(gpu: &Gpu, arg: TraversalArg) -> Result<Traversal> {
+    match arg {
+        TraversalArg::Software => Ok(Traversal::Software),
+        TraversalArg::RayQuery if gpu.has_ray_query() => Ok(Traversal::RayQuery),
+        TraversalArg::RayQuery => bail!(
+            "--traversal ray-query: the adapter {} has no ray queries (wgpu's \
+             EXPERIMENTAL_RAY_QUERY; Vulkan's VK_KHR_ray_query); use --traversal software or auto",
+            gpu.describe()
+        ),
+        TraversalArg::Auto => Ok(gridlight_renderer::gpu::auto_traversal(
+            &gpu.info,
+            gpu.has_ray_query(),
+        )),
+    }
+}
 
 #[derive(Parser)]
 #[command(
@@ -72,6 +107,9 @@ struct RenderArgs {
     /// Also write the work done (seconds, samples, rays; in total and per frame) as JSON to this file.
     #[arg(long)]
     stats: Option<PathBuf>,
+    /// How the kernels find hits.
+    #[arg(long, value_enum, default_value = "auto")]
+    traversal: TraversalArg,
 }
 
 #[derive(Args)]
@@ -93,6 +131,10 @@ struct BenchArgs {
     /// Paths per wave (default: chosen for the adapter).
     #[arg(long)]
     wave: Option<u32>,
+    /// Only this traversal (`auto`: the one `render` and `connect` would take) [default: each the
+    /// adapter has, side by side].
+    #[arg(long, value_enum)]
+    traversal: Option<TraversalArg>,
 }
 
 impl SceneArgs {
@@ -143,13 +185,21 @@ fn render(args: RenderArgs) -> Result<()> {
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let gpu = Gpu::new()?;
     gpu.log_start("render");
-    eprintln!("adapter: {}", gpu.describe());
+    let traversal = choose_traversal(&gpu, args.traversal)?;
+    eprintln!(
+        "adapter: {} (traversal {})",
+        gpu.describe(),
+        traversal.name()
+    );
     let t_build = Instant::now();
     let mut renderer = Renderer::with_options(
         &gpu.device,
         &gpu.queue,
         &scene,
-        RendererOptions::for_adapter(&gpu.info),
+        RendererOptions {
+            traversal,
+            ..RendererOptions::for_adapter(&gpu.info)
+        },
     )?;
     tracing::info!(seconds = t_build.elapsed().as_secs_f64(), "renderer ready");
     let (w, h) = (settings.width, settings.height);
@@ -285,6 +335,17 @@ fn find_sponza(explicit: Option<PathBuf>) -> Option<PathBuf> {
 fn bench(args: BenchArgs) -> Result<()> {
     let gpu = Gpu::new()?;
     gpu.log_start("bench");
+    let traversals: Vec<Traversal> = match args.traversal {
+        Some(t) => vec![choose_traversal(&gpu, t)?],
+        None if gpu.has_ray_query() => vec![Traversal::Software, Traversal::RayQuery],
+        None => {
+            eprintln!(
+                "the adapter {} has no ray queries: the ray-query traversal is not measured",
+                gpu.describe()
+            );
+            vec![Traversal::Software]
+        }
+    };
     let mut cases: Vec<(String, SceneSettings, Option<LookAt>)> = Vec::new();
     // Frames 0..48, as the main job: the coherent tile renders frame 0, the MQS-shaped job samples
     // the whole volume.
@@ -319,24 +380,47 @@ fn bench(args: BenchArgs) -> Result<()> {
         }
     }
     for (name, settings, look_at) in cases {
+        let t = Instant::now();
         let scene = build_scene(&settings, look_at)?;
+        let load_s = t.elapsed().as_secs_f64();
+        for &traversal in &traversals {
+            bench_one(&gpu, &args, &name, &scene, load_s, traversal)?;
+        }
+    }
+    Ok(())
+}
+
+/// One bench line: `scene` with `traversal`.
+fn bench_one(
+    gpu: &Gpu,
+    args: &BenchArgs,
+    name: &str,
+    scene: &Scene,
+    load_s: f64,
+    traversal: Traversal,
+) -> Result<()> {
+    {
         let mut options = RendererOptions::for_adapter(&gpu.info);
         options.profile = true;
+        options.traversal = traversal;
         if let Some(w) = args.wave {
             options.wave_paths = w;
         }
         let t = Instant::now();
-        let mut r = Renderer::with_options(&gpu.device, &gpu.queue, &scene, options)?;
+        let mut r = Renderer::with_options(&gpu.device, &gpu.queue, scene, options)?;
         let setup = t.elapsed().as_secs_f64();
+        let startup = r.startup();
         let pixels: Vec<PixelRef> = (0..args.height)
             .flat_map(|y| (0..args.width).map(move |x| PixelRef { frame: 0, x, y }))
             .collect();
+        let t = Instant::now();
         r.render(&PixelBatch {
             first_samples: Vec::new(),
             pixels: pixels.clone(),
             first_sample: 0,
             spp: 1,
         })?; // warm-up
+        let first_dispatch_s = t.elapsed().as_secs_f64();
         r.take_profile();
         let t = Instant::now();
         let res = r.render(&PixelBatch {
@@ -359,6 +443,7 @@ fn bench(args: BenchArgs) -> Result<()> {
             "{}",
             serde_json::json!({
                 "scene": name,
+                "traversal": traversal.name(),
                 "adapter": gpu.describe(),
                 "driver": gpu.info.driver,
                 "driver_info": gpu.info.driver_info,
@@ -367,6 +452,14 @@ fn bench(args: BenchArgs) -> Result<()> {
                 "materials": "lambert",
                 "wave_paths": r.options().wave_paths,
                 "setup_s": setup,
+                "startup_s": {
+                    "scene_load": load_s,
+                    "arrays": startup.arrays_s,
+                    "acceleration_structures": startup.accel_s,
+                    "upload": startup.upload_s,
+                    "pipelines": startup.pipelines_s,
+                    "first_dispatch": first_dispatch_s,
+                },
                 "render_s": secs,
                 "samples_per_s": res.work.samples as f64 / secs,
                 "rays_per_s": rays as f64 / secs,
