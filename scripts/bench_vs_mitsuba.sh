@@ -3,7 +3,8 @@
 # the two scenes of ../shared/reference in their reference settings: the Cornell box (128x128, depth 8)
 # and the Sponza stand-in (160x120, uniform sky 1, depth 8), same spp and seed on both sides.
 #
-#   bash scripts/bench_vs_mitsuba.sh [SPP] [RUNS]    # default 256 spp, 3 runs; needs ../shared
+#   bash scripts/bench_vs_mitsuba.sh [SPP] [RUNS] [--traversal auto|software|ray-query]
+#                                    # default 256 spp, 3 runs, auto; needs ../shared
 #
 # Each run renders one scene with each renderer in turn (alternating, so the machine's mood falls on
 # both); times are whole-process wall seconds (scene load, pipeline setup and the render, as a user
@@ -15,8 +16,17 @@
 #                          mitsuba_rmse)^-2. The goal (issue 15) is >= 1 on both scenes.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-SPP="${1:-256}"
-RUNS="${2:-3}"
+TRAVERSAL=auto
+POS=()
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --traversal) TRAVERSAL="${2:?--traversal needs auto, software or ray-query}"; shift 2 ;;
+    --traversal=*) TRAVERSAL="${1#--traversal=}"; shift ;;
+    *) POS+=("$1"); shift ;;
+  esac
+done
+SPP="${POS[0]:-256}"
+RUNS="${POS[1]:-3}"
 SHARED="$(cd "${SHARED:-../shared}" 2>/dev/null && pwd)" || { echo "no ../shared: set SHARED"; exit 1; }
 TOOL="$SHARED/reference/tool"
 VENV="${REF_VENV:-/tmp/refvenv}"
@@ -43,14 +53,14 @@ for c in "${CASES[@]}"; do
   if [ -n "$env" ]; then env_m=(--env "$env"); env_g=(--env "$env"); fi
   m_times=(); g_times=(); m_rmse=(); g_rmse=(); variant=""
   # One untimed render each at 1 spp first: the first run of a build compiles the kernels (lavapipe:
-  # over a minute, then Mesa's shader cache; Dr.Jit: its own cache), which a user pays once, not per
+  # about 15 s, then Mesa's shader cache; Dr.Jit: its own cache), which a user pays once, not per
   # render.
   REF_SAMPLER=orthogonal "$VENV/bin/python" "$TOOL/render.py" "$SHARED/$scene" --out "$OUT/warm.exr" \
     --width "$w" --height "$h" --spp 1 --max-depth 8 "${env_m[@]}" "--lookat=$lookat" --yfov "$yfov" \
     >/dev/null 2>&1 || true
   "$WORKER" render --scene "$SHARED/$scene" --materials lambert "--lookat=$lookat" --yfov "$yfov" \
     --max-depth 8 --frames 0..1 --width "$w" --height "$h" --spp 1 "${env_g[@]}" --out "$OUT/warm" \
-    >/dev/null 2>&1 || true
+    --traversal "$TRAVERSAL" >/dev/null 2>&1 || true
   for run in $(seq 1 "$RUNS"); do
     t0=$(now)
     REF_SAMPLER=orthogonal "$VENV/bin/python" "$TOOL/render.py" "$SHARED/$scene" --out "$OUT/m-$name.exr" \
@@ -64,24 +74,29 @@ for c in "${CASES[@]}"; do
     t0=$(now)
     "$WORKER" render --scene "$SHARED/$scene" --materials lambert --seed 7 "--lookat=$lookat" \
       --yfov "$yfov" --max-depth 8 --frames 0..1 --width "$w" --height "$h" --spp "$SPP" \
-      "${env_g[@]}" --out "$OUT/g-$name" >"$OUT/g-$name.log" 2>&1 || { cat "$OUT/g-$name.log"; exit 1; }
+      "${env_g[@]}" --traversal "$TRAVERSAL" --out "$OUT/g-$name" >"$OUT/g-$name.log" 2>&1 \
+      || { cat "$OUT/g-$name.log"; exit 1; }
     t1=$(now)
     g_times+=("$(python3 -c "print($t1 - $t0)")")
     g_rmse+=("$(rmse "$OUT/g-$name/frame_0000.exr" "$SHARED/$ref")")
   done
   adapter=$("$WORKER" bench --only cornell --width 8 --height 8 --spp 1 2>/dev/null | tail -n 1 \
     | python3 -c 'import json,sys; print(json.load(sys.stdin)["adapter"])' || echo unknown)
+  # The traversal the renders took (auto resolves per adapter), from the worker's own log line.
+  traversal=$(grep -oE '\(traversal [a-z-]+\)' "$OUT/g-$name.log" | head -n 1 | tr -d '()' | awk '{print $2}')
   python3 - "$name" "$w" "$h" "$SPP" "$variant" "$adapter" "${m_times[*]}" "${g_times[*]}" \
-    "${m_rmse[*]}" "${g_rmse[*]}" <<'PY'
+    "${m_rmse[*]}" "${g_rmse[*]}" "${traversal:-unknown}" <<'PY'
 import json, statistics, sys
 name, w, h, spp, variant, adapter = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), sys.argv[5], sys.argv[6]
 mt, gt, mr, gr = ([float(x) for x in a.split()] for a in sys.argv[7:11])
+traversal = sys.argv[11]
 m_s, g_s = statistics.median(mt), statistics.median(gt)
 m_e, g_e = statistics.median(mr), statistics.median(gr)
 samples = w * h * spp
 print(json.dumps({
     "scene": f"{name} {w}x{h}", "spp": spp, "max_depth": 8, "runs": len(mt),
     "mitsuba_variant": variant, "mitsuba_sampler": "orthogonal", "gridlight_adapter": adapter,
+    "traversal": traversal,
     "mitsuba_s": round(m_s, 3), "gridlight_s": round(g_s, 3),
     "mitsuba_rmse": m_e, "gridlight_rmse": g_e,
     "mitsuba_samples_per_s": samples / m_s, "gridlight_samples_per_s": samples / g_s,

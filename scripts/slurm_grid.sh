@@ -61,7 +61,8 @@ if [ ! -x "$BIN/gridlight-master" ] || [ ! -x "$BIN/gridlight-worker" ]; then
 fi
 
 # The workers compile their pipelines when they register, inside the deadline: a cold Mesa shader
-# cache (a new build) made that 70 s here on a busy 2-core machine, longer than the run. One tiny
+# cache (a new build) made that 70 s here on a busy 2-core machine before the traversal was written
+# with one call site per body (docs/perf.md), and still takes about 15 s. One tiny
 # render first fills the cache they share (same user, same HOME).
 log "warming the shader cache: one 8x8 render"
 "$BIN/gridlight-worker" render --scene builtin:cornell --frames 0..1 --width 8 --height 8 --spp 1 \
