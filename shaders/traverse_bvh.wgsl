@@ -1,7 +1,7 @@
-// traverse_bvh — the software traversal: a top-level tree per frame over instances, a bottom-level
-// tree per mesh (renderer/src/bvh.rs builds both), walked with a short stack.
+// traverse_bvh — the software traversal: a binary top-level tree per frame over instances and a wide
+// bottom-level tree per mesh (renderer/src/bvh.rs builds both, renderer/src/wide.rs collapses the
+// bottom level to four children with 8-bit boxes), each walked with a short stack.
 
-const BLAS_STACK: u32 = 64u;
 const TLAS_STACK: u32 = 32u;
 
 struct BvhNode {
@@ -16,7 +16,7 @@ struct BvhNode {
 }
 
 @group(0) @binding(3) var<storage, read> tlas: array<BvhNode>;
-@group(0) @binding(4) var<storage, read> blas: array<BvhNode>;
+@group(0) @binding(4) var<storage, read> wide: array<WideNode>;
 
 fn slab(lo: vec3<f32>, hi: vec3<f32>, inv_d: vec3<f32>, o_scaled: vec3<f32>, tmax: f32) -> f32 {
     let t0 = lo * inv_d - o_scaled;
@@ -83,21 +83,67 @@ fn leaf_at(r: LeafRuns, k: u32) -> u32 {
     return select(r.first1 + (k - r.n0), r.first0 + k, k < r.n0);
 }
 
+// A wide bottom-level node: four children's boxes in 8 bits a plane on a power-of-two grid over the
+// node's box (renderer/src/wide.rs; decoded boxes always hold the exact ones), four vec4 loads.
+struct WideNode {
+    // xyz: origin (f32 bits); w: three biased exponents, 8 bits each.
+    a: vec4<u32>,
+    // lo_x, lo_y, lo_z, hi_x: one byte per child.
+    b: vec4<u32>,
+    // hi_y, hi_z, kinds of children 0|1 and 2|3 (16 bits each: 0 none, WIDE_INNER, else a leaf's count).
+    c: vec4<u32>,
+    // Inner child: node index (from the tree's root); leaf: its first triangle.
+    d: vec4<u32>,
+}
+const WIDE_INNER: u32 = 0xffffu;
+// wide::STACK: three pushes per level of a tree at most wide::MAX_DEPTH deep.
+const WIDE_STACK: u32 = 96u;
+
+fn cswap(ka: ptr<function, f32>, ia: ptr<function, u32>, kb: ptr<function, f32>, ib: ptr<function, u32>) {
+    if (*kb < *ka) {
+        let k = *ka; *ka = *kb; *kb = k;
+        let i = *ia; *ia = *ib; *ib = i;
+    }
+}
+
 // Closest hit (any_hit = false) or any hit (true) in one bottom-level tree; object-space ray.
 fn trace_blas(root: u32, o: vec3<f32>, d: vec3<f32>, any_hit: bool, seed: u32, best: ptr<function, Hit>) -> bool {
     let inv_d = safe_inverse(d);
     let o_scaled = o * inv_d;
-    var stack: array<u32, BLAS_STACK>;
+    var stack: array<u32, WIDE_STACK>;
     var sp = 0u;
     var node = root;
     var found = false;
     loop {
-        let n = blas[node];
-        var ta = slab(n.a_lo, n.a_hi, inv_d, o_scaled, (*best).t);
-        var tb = slab(n.b_lo, n.b_hi, inv_d, o_scaled, (*best).t);
-        let leaves = leaf_runs(n, ta, tb);
-        for (var i = 0u; i < leaves.n0 + leaves.n1; i++) {
-            let k = leaf_at(leaves, i);
+        let n = wide[node];
+        let origin = bitcast<vec3<f32>>(n.a.xyz);
+        let e = vec3<u32>(n.a.w, n.a.w >> 8u, n.a.w >> 16u) & vec3<u32>(0xffu);
+        let s = bitcast<vec3<f32>>(e << vec3<u32>(23u));
+        let t0x = (origin.x + vec4<f32>(unpack4xU8(n.b.x)) * s.x) * inv_d.x - o_scaled.x;
+        let t0y = (origin.y + vec4<f32>(unpack4xU8(n.b.y)) * s.y) * inv_d.y - o_scaled.y;
+        let t0z = (origin.z + vec4<f32>(unpack4xU8(n.b.z)) * s.z) * inv_d.z - o_scaled.z;
+        let t1x = (origin.x + vec4<f32>(unpack4xU8(n.b.w)) * s.x) * inv_d.x - o_scaled.x;
+        let t1y = (origin.y + vec4<f32>(unpack4xU8(n.c.x)) * s.y) * inv_d.y - o_scaled.y;
+        let t1z = (origin.z + vec4<f32>(unpack4xU8(n.c.y)) * s.z) * inv_d.z - o_scaled.z;
+        let tn = max(max(min(t0x, t1x), min(t0y, t1y)), max(min(t0z, t1z), vec4<f32>(0.0)));
+        let tf = min(min(max(t0x, t1x), max(t0y, t1y)), min(max(t0z, t1z), vec4<f32>((*best).t)));
+        let kind = vec4<u32>(n.c.z & 0xffffu, n.c.z >> 16u, n.c.w & 0xffffu, n.c.w >> 16u);
+        let hit = (tn <= tf) & (kind != vec4<u32>(0u));
+        let leaf = hit & (kind != vec4<u32>(WIDE_INNER));
+        // The hit leaves' triangles as one run: the body below appears once (see leaf_runs).
+        var c = 0u;
+        var k = 0u;
+        var end = 0u;
+        loop {
+            if (k >= end) {
+                if (c >= 4u) { break; }
+                if (leaf[c]) {
+                    k = n.d[c];
+                    end = k + kind[c];
+                }
+                c += 1u;
+                continue;
+            }
             let tri = tris[k];
             let h = intersect_tri(o, d, tri, (*best).t);
             if (h.x > 0.0 && ((tri.flags & TRI_ALPHA) == 0u || !alpha_passes(k, h.y, h.z, seed))) {
@@ -108,28 +154,35 @@ fn trace_blas(root: u32, o: vec3<f32>, d: vec3<f32>, any_hit: bool, seed: u32, b
                 found = true;
                 if (any_hit) { return true; }
             }
+            k += 1u;
         }
-        if (n.a_count > 0u) {
-            ta = INF;
-        }
-        if (n.b_count > 0u) {
-            tb = INF;
-        }
-        let go_a = ta < (*best).t;
-        let go_b = tb < (*best).t;
-        if (go_a && go_b) {
-            let near_a = ta <= tb;
-            if (sp < BLAS_STACK) {
-                stack[sp] = root + select(n.a_child, n.b_child, near_a);
-                sp += 1u;
-            } else if (COUNT_STACK_DROPS) {
-                atomicAdd(&counts[Q_STACK_DROPS], 1u);
+        // Inner children still nearer than the best hit, nearest first.
+        let go = hit & !leaf & (tn < vec4<f32>((*best).t));
+        var k0 = select(INF, tn.x, go.x);
+        var k1 = select(INF, tn.y, go.y);
+        var k2 = select(INF, tn.z, go.z);
+        var k3 = select(INF, tn.w, go.w);
+        var i0 = n.d.x;
+        var i1 = n.d.y;
+        var i2 = n.d.z;
+        var i3 = n.d.w;
+        cswap(&k0, &i0, &k1, &i1);
+        cswap(&k2, &i2, &k3, &i3);
+        cswap(&k0, &i0, &k2, &i2);
+        cswap(&k1, &i1, &k3, &i3);
+        cswap(&k1, &i1, &k2, &i2);
+        if (k0 < INF) {
+            // Farthest first, so the nearest of the rest is popped next.
+            if (k3 < INF) {
+                if (sp < WIDE_STACK) { stack[sp] = root + i3; sp += 1u; } else if (COUNT_STACK_DROPS) { atomicAdd(&counts[Q_STACK_DROPS], 1u); }
             }
-            node = root + select(n.b_child, n.a_child, near_a);
-        } else if (go_a) {
-            node = root + n.a_child;
-        } else if (go_b) {
-            node = root + n.b_child;
+            if (k2 < INF) {
+                if (sp < WIDE_STACK) { stack[sp] = root + i2; sp += 1u; } else if (COUNT_STACK_DROPS) { atomicAdd(&counts[Q_STACK_DROPS], 1u); }
+            }
+            if (k1 < INF) {
+                if (sp < WIDE_STACK) { stack[sp] = root + i1; sp += 1u; } else if (COUNT_STACK_DROPS) { atomicAdd(&counts[Q_STACK_DROPS], 1u); }
+            }
+            node = root + i0;
         } else {
             if (sp == 0u) { break; }
             sp -= 1u;

@@ -9,8 +9,9 @@ use glam::Vec3;
 use crate::layout::GpuBvhNode;
 
 const BINS: usize = 16;
-/// Entries of the kernels' traversal stacks (`BLAS_STACK`, `TLAS_STACK` in `shaders/common.wgsl`; a
-/// test checks them against naga's reading of the WGSL). Trees are built no deeper than these.
+/// Depth bounds of the trees: the top level's is the kernels' `TLAS_STACK` (`traverse_bvh.wgsl`); the
+/// bottom level's binary trees are collapsed into wide ones half as deep, whose stack is `wide::STACK`
+/// (`WIDE_STACK`; a test checks both against naga's reading of the WGSL). Trees are built no deeper.
 pub const BLAS_STACK: usize = 64;
 pub const TLAS_STACK: usize = 32;
 /// Cost of one node visit relative to one primitive test.
@@ -685,7 +686,10 @@ mod tests {
     fn stack_sizes_match_the_shaders() {
         let src = crate::shaders::module_source("intersect.wgsl");
         let module = naga::front::wgsl::parse_str(&src).unwrap();
-        for (name, value) in [("BLAS_STACK", BLAS_STACK), ("TLAS_STACK", TLAS_STACK)] {
+        for (name, value) in [
+            ("WIDE_STACK", crate::wide::STACK),
+            ("TLAS_STACK", TLAS_STACK),
+        ] {
             let c = module
                 .constants
                 .iter()

@@ -154,9 +154,9 @@ pub fn auto_traversal(info: &wgpu::AdapterInfo, has_ray_query: bool) -> crate::T
 }
 
 /// Whether lavapipe's ray queries measured faster than the software traversal on both bench scenes
-/// (docs/perf.md, "Ray queries, and the software traversal written once"): they did not — about the
-/// same on the Cornell box, half the speed on the Sponza stand-in, where lavapipe's own BVH traversal
-/// is slower than the WGSL one.
+/// (docs/perf.md, "Ray queries, the software traversal written once, a wide BVH"): they did not —
+/// about the same or slower on the Cornell box, a half to a third of the software path's speed on the
+/// Sponza stand-in, where lavapipe's own BVH traversal is slower than the WGSL one.
 pub const LAVAPIPE_PREFERS_RAY_QUERY: bool = false;
 
 /// The lavapipe that renders at a usable speed: measured, Sponza 160×120 at 256 spp took 43 s on Mesa

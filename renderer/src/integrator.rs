@@ -689,7 +689,15 @@ impl SceneBuffers {
                 storage("cameras", bytemuck::cast_slice(&a.cameras), 64)?,
                 storage("instances", bytemuck::cast_slice(&a.instances), 112)?,
                 storage("top-level BVH", &tree(&a.tlas), 64)?,
-                storage("bottom-level BVH", &tree(&a.blas), 64)?,
+                storage(
+                    "bottom-level BVH",
+                    &if software {
+                        bytemuck::cast_slice(&a.wide).to_vec()
+                    } else {
+                        Vec::new()
+                    },
+                    64,
+                )?,
                 storage("triangles", bytemuck::cast_slice(&a.tris), 48)?,
                 storage(
                     "triangle shading data",

@@ -44,6 +44,10 @@ gpu_structs! {
         a_lo: [f32; 3], a_child: u32, a_hi: [f32; 3], a_count: u32,
         b_lo: [f32; 3], b_child: u32, b_hi: [f32; 3], b_count: u32,
     }
+    /// A wide bottom-level node (`wide.rs` writes it): a: origin.xyz as f32 bits and three biased
+    /// exponents; b: lo_x, lo_y, lo_z, hi_x; c: hi_y, hi_z, the children's kinds (16 bits each);
+    /// d: the children's indices. One byte per child in each plane word.
+    struct GpuWideNode => "WideNode" { a: [u32; 4], b: [u32; 4], c: [u32; 4], d: [u32; 4] }
     struct GpuTri => "Tri" { v0: [f32; 3], flags: u32, e1: [f32; 3], pad0: u32, e2: [f32; 3], pad1: u32 }
     struct GpuTriInfo => "TriInfo" { v: [u32; 3], material: u32 }
     struct GpuVertex => "Vertex" { p: [f32; 3], u: f32, n: [f32; 3], v: f32 }

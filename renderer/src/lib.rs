@@ -4,7 +4,8 @@
 //!
 //! - [`Scene`] (built from a [`SceneSpec`]): a glTF file or `builtin:cornell` flattened for a frame range;
 //!   only instance transforms, cameras and punctual lights vary per frame.
-//! - [`Renderer`]: the scene on the GPU (two-level SAH BVH, packed textures, light alias table) and the
+//! - [`Renderer`]: the scene on the GPU (two-level SAH BVH, its bottom level 4-wide with 8-bit boxes,
+//!   [`wide`]; packed textures, light alias table) and the
 //!   wavefront kernels of `shaders/` — generate → intersect → escaped/shade → shadow → accumulate.
 //! - [`Traversal`]: how intersect and shadow find hits — the software BVH (`traverse_bvh.wgsl`) or the
 //!   driver's acceleration structures through ray queries ([`accel`], `traverse_ray_query.wgsl`),
@@ -28,6 +29,7 @@ pub mod scene;
 pub mod shaders;
 pub mod sobol;
 pub mod upload;
+pub mod wide;
 
 pub use accel::Traversal;
 pub use gpu::{Gpu, GpuError};

@@ -15,7 +15,9 @@ pub struct SceneArrays {
     pub instances: Vec<GpuInstance>,
     pub tlas: Vec<GpuBvhNode>,
     pub tlas_nodes_per_frame: u32,
-    pub blas: Vec<GpuBvhNode>,
+    /// The bottom-level trees, one per mesh (`Instance.blas_root` is its root): the binary SAH trees
+    /// of `bvh.rs` collapsed to four children with 8-bit boxes (`wide.rs`).
+    pub wide: Vec<crate::wide::GpuWideNode>,
     pub tris: Vec<GpuTri>,
     pub tri_info: Vec<GpuTriInfo>,
     pub vertices: Vec<GpuVertex>,
@@ -172,22 +174,22 @@ pub fn build_with_depths(
         let mut bounds = Aabb::EMPTY;
         boxes.iter().for_each(|b| bounds.grow(b));
         mesh_bounds.push(bounds);
-        blas_root.push(a.blas.len() as u32);
+        blas_root.push(a.wide.len() as u32);
         if boxes.is_empty() {
             continue;
         }
         let tree = bvh::build(&boxes, 4, blas_depth);
         let offset = range.start as u32;
-        a.blas.extend(tree.nodes.iter().map(|n| {
-            let mut n = *n;
-            if n.a_count > 0 {
-                n.a_child += offset;
+        // Leaves index the triangle array (mesh by mesh); inner children stay tree-local.
+        for mut n in crate::wide::collapse(&tree.nodes) {
+            for k in 0..4 {
+                let kind = crate::wide::kind(&n, k);
+                if kind != crate::wide::EMPTY && kind != crate::wide::INNER {
+                    n.d[k] += offset;
+                }
             }
-            if n.b_count > 0 {
-                n.b_child += offset;
-            }
-            n
-        }));
+            a.wide.push(n);
+        }
         new_order.extend(tree.order.iter().map(|&k| offset + k));
     }
 

@@ -213,16 +213,17 @@ fn shared_scenes_load() {
         let secs = t.elapsed().as_secs_f64();
         // No tree is deeper than the kernels' stack (box_animated: instanced meshes under a top
         // level per frame; the city: 10⁵ triangles).
-        use gridlight_renderer::bvh::{BLAS_STACK, TLAS_STACK, depth_of};
+        use gridlight_renderer::bvh::{TLAS_STACK, depth_of};
+        use gridlight_renderer::wide;
         let mut roots: Vec<u32> = arrays.instances.iter().map(|i| i.blas_root).collect();
         roots.sort_unstable();
         roots.dedup();
         for r in roots
             .into_iter()
-            .filter(|&r| (r as usize) < arrays.blas.len())
+            .filter(|&r| (r as usize) < arrays.wide.len())
         {
-            let d = depth_of(&arrays.blas[r as usize..]);
-            assert!(d <= BLAS_STACK, "{name}: a bottom-level tree {d} deep");
+            let d = wide::depth_of(&arrays.wide[r as usize..]);
+            assert!(d <= wide::MAX_DEPTH, "{name}: a bottom-level tree {d} deep");
         }
         for frame in arrays.tlas.chunks(arrays.tlas_nodes_per_frame as usize) {
             let d = depth_of(frame);

@@ -1,5 +1,5 @@
 //! The kernels' traversal stacks on the device: scenes whose SAH trees, left alone, are far deeper than
-//! the stacks (`BLAS_STACK`, `TLAS_STACK`) render with no push dropped, counted by the kernels
+//! the stacks (`wide::STACK` over trees `wide::MAX_DEPTH` deep, `TLAS_STACK`) render with no push dropped, counted by the kernels
 //! themselves (`RendererOptions::count_stack_drops`, the `COUNT_STACK_DROPS` override). The same scenes
 //! with unbounded trees do drop pushes: the count sees an overflow when there is one.
 
@@ -7,7 +7,7 @@ mod common;
 
 use common::*;
 use glam::Vec3;
-use gridlight_renderer::bvh::{self, BLAS_STACK, TLAS_STACK};
+use gridlight_renderer::bvh::{self, TLAS_STACK};
 use gridlight_renderer::{
     CameraOverride, Gpu, LookAt, Materials, PixelBatch, PixelRef, RenderSettings, Renderer,
     RendererOptions, Scene, SceneSource, SceneSpec, upload,
@@ -78,7 +78,7 @@ fn depths(a: &upload::SceneArrays) -> (usize, usize) {
     let blas = a
         .instances
         .iter()
-        .map(|i| bvh::depth_of(&a.blas[i.blas_root as usize..]))
+        .map(|i| gridlight_renderer::wide::depth_of(&a.wide[i.blas_root as usize..]))
         .max()
         .unwrap();
     (
@@ -118,7 +118,13 @@ fn no_traversal_push_is_dropped_on_degenerate_scenes() {
         }
     });
     for (name, scene, which, stack) in [
-        ("bottom level", &blas_scene, 0, BLAS_STACK),
+        // The wide bottom-level trees: at most MAX_DEPTH levels, three pushes each (wide::STACK).
+        (
+            "bottom level",
+            &blas_scene,
+            0,
+            gridlight_renderer::wide::MAX_DEPTH,
+        ),
         ("top level", &tlas_scene, 1, TLAS_STACK),
     ] {
         let bounded = upload::build(scene).unwrap();
@@ -135,7 +141,7 @@ fn no_traversal_push_is_dropped_on_degenerate_scenes() {
         let within = drops(&gpu, scene, &bounded);
         let without = drops(&gpu, scene, &free);
         eprintln!(
-            "{name}: depth {d_bounded} (stack {stack}): {within} pushes dropped; unbounded depth \
+            "{name}: depth {d_bounded} (bound {stack}): {within} pushes dropped; unbounded depth \
              {d_free}: {without} dropped ({:.1} s)",
             t.elapsed().as_secs_f64()
         );
