@@ -5,8 +5,9 @@
 #
 #   bash scripts/bench_main_job.sh [OLD_DIR]
 #
-# OLD_DIR: a folder holding an older build's gridlight-master and gridlight-worker side by side (the
-# master starts the worker beside it), measured the same way first. Prints one JSON line per (build,
+# OLD_DIR: a folder holding an older build's gridlight-worker beside a gridlight-master of the same
+# protocol (the master starts the worker beside it; this build's master measures the old renderer),
+# measured the same way first. Prints one JSON line per (build,
 # cache): mean spp, the least spp of any pixel, and how many of the 48 frames got no sample.
 set -euo pipefail
 cd "$(dirname "$0")/.."

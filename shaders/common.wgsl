@@ -1,5 +1,6 @@
 // common.wgsl — shared by every wavefront kernel: the host↔shader structs (mirrored in
-// renderer/src/layout.rs and checked there against naga's reflection of this file), the bindings, the
+// renderer/src/layout.rs and checked there against naga's reflection of the modules; the trees' and
+// the acceleration structures' own structs are in the traversal files), the bindings, the
 // sampler, the geometry helpers and the materials. Each kernel module is this file, one traversal file
 // (traverse_bvh.wgsl or traverse_ray_query.wgsl, which define `trace`) and one stage file.
 

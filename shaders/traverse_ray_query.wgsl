@@ -37,6 +37,9 @@ fn rq_tri(ri: RqInstance, geometry: u32, primitive: u32) -> u32 {
 fn trace(frame: u32, o: vec3<f32>, d: vec3<f32>, tmax: f32, any_hit: bool, seed: u32) -> Hit {
     var rq: ray_query;
     let flags = select(RAY_FLAG_NONE, RAY_FLAG_TERMINATE_ON_FIRST_HIT, any_hit);
+    // Vulkan accepts t in [tmin, tmax] where the software test takes (0, tmax): the difference is a hit
+    // at exactly 0 or exactly tmax, which offset ray origins and shadow rays ending short of their
+    // target keep from mattering (the two paths' pictures are compared in traversal.rs).
     rayQueryInitialize(&rq, scene_as, RayDesc(flags, 0xffu, 0.0, tmax, o, d));
     // Only non-opaque candidates come here: alpha-tested triangles, and every triangle of an entry
     // that holds some frames only.

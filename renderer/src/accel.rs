@@ -404,7 +404,8 @@ mod tests {
     use crate::scene::{RenderSettings, SceneSource, SceneSpec};
 
     /// A static scene: one entry per placed instance, serving every frame; every triangle once in the
-    /// BLAS order, each mesh's opaque triangles before its alpha-tested ones.
+    /// BLAS order, in its own mesh's geometries. (Alpha-tested geometry and moving instances:
+    /// `renderer/tests/traversal.rs::the_plan_splits_alpha_geometry_and_runs_of_frames`.)
     #[test]
     fn a_static_scene_is_one_entry_per_instance_and_every_triangle_once() {
         let scene = Scene::build(&SceneSpec::new(
@@ -441,7 +442,6 @@ mod tests {
                     assert_eq!(arrays.tris[k as usize].flags & TRI_ALPHA != 0, g.alpha);
                 }
             }
-            assert!(geos.windows(2).all(|w| !w[0].alpha && w[1].alpha));
         }
         let gi = plan.gpu_instances();
         for (e, g) in plan.entries.iter().zip(&gi) {

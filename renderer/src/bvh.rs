@@ -1,8 +1,8 @@
-//! Binned SAH bounding volume hierarchy, built on the CPU, flattened into the layout the kernels walk.
+//! Binned SAH bounding volume hierarchy, built on the CPU, flattened into binary nodes.
 //!
-//! Each GPU node stores the bounds of both children, so a traversal step tests two boxes with one fetch
-//! and descends into the nearer child first (Aila & Laine's layout). The same builder serves both levels:
-//! bottom-level trees over triangles and top-level trees over instance bounds, one per frame.
+//! Each node stores the bounds of both children (Aila & Laine's layout). The same builder serves both
+//! levels: top-level trees over instance bounds, one per frame, which the kernels walk in this layout,
+//! and bottom-level trees over triangles, which `wide.rs` collapses into 4-wide nodes first.
 
 use glam::Vec3;
 

@@ -209,8 +209,10 @@ pub fn slow_driver_warning(info: &wgpu::AdapterInfo) -> Option<String> {
 mod tests {
     use super::*;
 
+    /// The rule `--traversal auto` follows: ray queries on an adapter that has them, except lavapipe,
+    /// where the measurement chose the software BVH.
     #[test]
-    fn auto_takes_ray_queries_where_they_are_faster() {
+    fn auto_takes_ray_queries_except_on_lavapipe() {
         let gpu = adapter("NVIDIA GeForce RTX 4090", "NVIDIA", "550.54.14");
         assert_eq!(auto_traversal(&gpu, true), crate::Traversal::RayQuery);
         assert_eq!(auto_traversal(&gpu, false), crate::Traversal::Software);
@@ -219,14 +221,7 @@ mod tests {
             "llvmpipe",
             "Mesa 25.0.7-2~bpo12+1 (LLVM 15.0.6)",
         );
-        assert_eq!(
-            auto_traversal(&lavapipe, true),
-            if LAVAPIPE_PREFERS_RAY_QUERY {
-                crate::Traversal::RayQuery
-            } else {
-                crate::Traversal::Software
-            }
-        );
+        assert_eq!(auto_traversal(&lavapipe, true), crate::Traversal::Software);
         assert_eq!(auto_traversal(&lavapipe, false), crate::Traversal::Software);
     }
 

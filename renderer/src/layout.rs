@@ -1,4 +1,5 @@
-//! Host mirrors of the structs in `shaders/common.wgsl`: the one place their layout is written in Rust.
+//! Host mirrors of the structs in `shaders/common.wgsl` and the traversal files (`traverse_bvh.wgsl`,
+//! `traverse_ray_query.wgsl`): the one place their layout is written in Rust.
 //!
 //! `reflection()` lists every struct's size and field offsets; a test compares them with naga's layout
 //! of the WGSL, so a field added on one side only fails the build's tests instead of corrupting data.

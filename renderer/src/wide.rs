@@ -20,8 +20,9 @@ pub const MAX_DEPTH: usize = crate::bvh::BLAS_STACK.div_ceil(2);
 /// Entries of the wide traversal's stack: three pushes per level.
 pub const STACK: usize = 3 * MAX_DEPTH;
 
-/// `meta` of a child: none, an inner node, else a leaf of that many triangles.
+/// Kind of a child (16 bits of `GpuWideNode::c`): none.
 pub const EMPTY: u32 = 0;
+/// Kind of a child: an inner node. Any other kind is a leaf of that many triangles (1 ..= 0xfffe).
 pub const INNER: u32 = 0xffff;
 
 #[derive(Clone, Copy)]
@@ -116,8 +117,8 @@ fn quantize(kids: &[Child]) -> GpuWideNode {
     let mut all = Aabb::EMPTY;
     for k in kids {
         assert!(
-            k.meta == INNER || k.meta < INNER,
-            "a leaf of {} triangles",
+            k.meta == INNER || (k.meta != EMPTY && k.meta < INNER),
+            "a leaf of {} triangles does not fit a wide node",
             k.meta
         );
         all.grow(&k.bounds);
@@ -155,6 +156,8 @@ fn quantize(kids: &[Child]) -> GpuWideNode {
             }
             break;
         }
+        // 2^127 steps of 255 would be boxes beyond f32's range: scenes are checked finite on load.
+        assert!(e <= 127, "a node {ext} wide cannot be quantized");
         exps[axis] = e;
     }
     let pack = |v: [u32; 4]| v[0] | v[1] << 8 | v[2] << 16 | v[3] << 24;
@@ -242,7 +245,9 @@ mod tests {
     }
 
     /// Random child boxes at every scale the scenes have (10⁻⁶ to 10⁶ from the origin, extents from 0
-    /// to 10⁴): each decoded box holds the exact one, and is at most two grid steps looser a plane.
+    /// to 10⁴): each decoded box holds the exact one; each plane is at most two grid steps (plus the
+    /// rounding of the origin's magnitude) outside it, and the grid is no coarser than twice the
+    /// finest one whose 255 steps span the node.
     #[test]
     fn decoded_child_boxes_hold_the_exact_ones() {
         let mut r = Lcg(7);
@@ -264,6 +269,17 @@ mod tests {
                 .collect();
             let q = quantize(&kids);
             let e = |a: usize| ((q.a[3] >> (8 * a)) & 0xff) as i32 - 127;
+            let mut all = Aabb::EMPTY;
+            kids.iter().for_each(|c| all.grow(&c.bounds));
+            for a in 0..3 {
+                let step = (e(a) as f32).exp2();
+                let finest = (all.hi[a] - all.lo[a]) / 255.0;
+                assert!(
+                    step <= (2.0 * finest).max(f32::MIN_POSITIVE),
+                    "case {case} axis {a}: grid step {step} for a node {} wide",
+                    all.hi[a] - all.lo[a]
+                );
+            }
             for (k, c) in kids.iter().enumerate() {
                 let d = decoded(&q, k);
                 assert!(
@@ -272,11 +288,11 @@ mod tests {
                     c.bounds
                 );
                 for a in 0..3 {
-                    let step = (e(a) as f32).exp2();
-                    let slack = (c.bounds.lo[a] - d.lo[a]) + (d.hi[a] - c.bounds.hi[a]);
+                    let tol = 2.0 * (e(a) as f32).exp2() + 4.0 * f32::EPSILON * offset.abs();
+                    let (below, above) = (c.bounds.lo[a] - d.lo[a], d.hi[a] - c.bounds.hi[a]);
                     assert!(
-                        slack <= 4.0 * step + 4.0 * f32::EPSILON * offset.abs(),
-                        "case {case}: slack {slack}, step {step}"
+                        below <= tol && above <= tol,
+                        "case {case} child {k} axis {a}: planes {below}, {above} outside (tolerance {tol})"
                     );
                 }
                 assert_eq!(kind(&q, k), 4);

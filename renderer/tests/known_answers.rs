@@ -1,6 +1,8 @@
 //! Known-answer tests on the real kernels (lavapipe in CI): white furnaces, analytic direct lighting,
-//! and the batch invariance that the master's scheduling rests on — each under both traversals (the
-//! software BVH and ray queries) where the device has them.
+//! and the batch invariance that the master's scheduling rests on. The white furnaces, analytic direct
+//! lighting, the alpha-tested emitters and both invariance tests run under both traversals (the
+//! software BVH and ray queries) where the device has them; the rest test the sampler and light
+//! selection, which no traversal touches.
 
 mod common;
 

@@ -1,5 +1,6 @@
 //! The kernels' traversal stacks on the device: scenes whose SAH trees, left alone, are far deeper than
-//! the stacks (`wide::STACK` over trees `wide::MAX_DEPTH` deep, `TLAS_STACK`) render with no push dropped, counted by the kernels
+//! the depth bounds (`wide::MAX_DEPTH` for the wide bottom level, whose stack `wide::STACK` holds three
+//! pushes a level; `TLAS_STACK`) render with no push dropped, counted by the kernels
 //! themselves (`RendererOptions::count_stack_drops`, the `COUNT_STACK_DROPS` override). The same scenes
 //! with unbounded trees do drop pushes: the count sees an overflow when there is one.
 
@@ -118,7 +119,9 @@ fn no_traversal_push_is_dropped_on_degenerate_scenes() {
         }
     });
     for (name, scene, which, stack) in [
-        // The wide bottom-level trees: at most MAX_DEPTH levels, three pushes each (wide::STACK).
+        // The wide bottom-level trees: at most MAX_DEPTH levels, three pushes each (wide::STACK). A
+        // tree deeper than the bound may or may not overflow the stack; the plates make it: every ray
+        // crosses every plate, so each level pushes its siblings (measured: 1024 drops at depth 45).
         (
             "bottom level",
             &blas_scene,
@@ -148,7 +151,7 @@ fn no_traversal_push_is_dropped_on_degenerate_scenes() {
         assert_eq!(within, 0, "{name}: pushes dropped within the stack budget");
         assert!(
             without > 0,
-            "{name}: a tree {d_free} deep overflows a stack of {stack}, yet no drop was counted"
+            "{name}: a tree {d_free} deep (bound {stack}) overflows its stack, yet no drop was counted"
         );
     }
 }

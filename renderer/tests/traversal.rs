@@ -3,7 +3,10 @@
 //! test, so they differ only where the driver's triangle test rounds differently from the WGSL one
 //! (a hit at an edge, a t in the last bits) and a path then goes elsewhere. The bound: the RMSE between
 //! the two images at most a hundredth of the image's own noise (RMSE between two seeds of the software
-//! traversal), and channel means within 0.5 %. Failures leave actual/expected/diff PNGs.
+//! traversal), and channel means within 0.5 %. Measured: 10⁻⁶ of the noise on both scenes; a traversal
+//! that ignores the frames of the TLAS entries (tried by breaking the shader's frame test) reads 18 ×
+//! the noise, so the hundredth leaves four orders of magnitude on each side. Failures leave
+//! actual/expected/diff PNGs.
 
 mod common;
 
@@ -128,11 +131,9 @@ fn ray_queries_render_sponza_as_the_software_bvh() {
     compare("traversal_sponza", spec, &whole_frame(0, w, h), 16, w, h);
 }
 
-/// A floor, a masked and a blended panel, and two moving objects (a TLAS entry per run of frames,
-/// skipped by candidates of other frames), every pixel of 12 frames in one shuffled batch as MQS sends
-/// it: each frame's own placement must be hit.
-#[test]
-fn ray_queries_render_moving_and_alpha_geometry_as_the_software_bvh() {
+/// A floor, a masked and a blended panel (static: baked into mesh 0 with the floor) and two moving
+/// objects (instances), 12 frames of 32×24: (spec, width, height, frames).
+fn moving_alpha_scene() -> (SceneSpec, u32, u32, u32) {
     let mut g = GltfBuilder::default();
     let grey = g.material([0.6; 3], [0.0; 3]);
     let glow = g.material([0.2; 3], [4.0, 3.0, 2.0]);
@@ -197,6 +198,107 @@ fn ray_queries_render_moving_and_alpha_geometry_as_the_software_bvh() {
         up: Vec3::Y,
         yfov: 50.0,
     });
+    (spec, w, h, frames)
+}
+
+/// The plan of that scene, on the CPU (no device needed): each instance's entries are runs of frames
+/// that cover the range once, each with the frame's own placement; the static instance is one entry;
+/// mesh 0 has an opaque geometry (the floor) and an alpha-tested one (the panels), opaque first; the
+/// shader's records name the geometries' starts, their alpha bits and the frames.
+#[test]
+fn the_plan_splits_alpha_geometry_and_runs_of_frames() {
+    use gridlight_renderer::accel::RqPlan;
+    use gridlight_renderer::layout::TRI_ALPHA;
+    let (spec, _, _, frames) = moving_alpha_scene();
+    let scene = Scene::build(&spec).unwrap();
+    let arrays = gridlight_renderer::upload::build(&scene).unwrap();
+    let plan = RqPlan::new(&scene, &arrays);
+    let records = plan.gpu_instances();
+    let mut moving = 0;
+    for (i, inst) in scene.instances.iter().enumerate() {
+        let mine: Vec<(usize, &gridlight_renderer::accel::PlanEntry)> = plan
+            .entries
+            .iter()
+            .enumerate()
+            .filter(|(_, e)| e.instance == i as u32)
+            .collect();
+        if scene.meshes[inst.mesh as usize].triangles.is_empty() {
+            assert!(mine.is_empty());
+            continue;
+        }
+        let mut next = 0u32;
+        for (at, e) in &mine {
+            assert_eq!(
+                *e.frames.start(),
+                next,
+                "instance {i}: runs cover the frames in order"
+            );
+            next = e.frames.end() + 1;
+            for f in e.frames.clone() {
+                let t = scene.frames[f as usize].instance_world[i].transpose();
+                let want: Vec<f32> = [t.x_axis, t.y_axis, t.z_axis]
+                    .iter()
+                    .flat_map(|r| r.to_array())
+                    .collect();
+                assert_eq!(e.transform.to_vec(), want, "instance {i} frame {f}");
+            }
+            let r = &records[*at];
+            assert_eq!(
+                (r.instance, r.frame_lo, r.frame_hi),
+                (i as u32, *e.frames.start(), *e.frames.end())
+            );
+        }
+        assert_eq!(next, frames, "instance {i}: every frame placed");
+        if mine.len() > 1 {
+            moving += 1;
+        } else {
+            assert!(mine[0].1.all_frames(frames));
+        }
+    }
+    assert_eq!(moving, 2, "the ball and the rock move");
+    let mut alpha_geometries = 0;
+    for (m, geos) in plan.geometries.iter().enumerate() {
+        for (g, geo) in geos.iter().enumerate() {
+            for &k in &plan.tris[geo.start as usize..(geo.start + geo.count) as usize] {
+                assert_eq!(
+                    arrays.tris[k as usize].flags & TRI_ALPHA != 0,
+                    geo.alpha,
+                    "mesh {m} geometry {g}"
+                );
+            }
+            alpha_geometries += geo.alpha as usize;
+        }
+        assert!(
+            geos.windows(2).all(|w| !w[0].alpha && w[1].alpha),
+            "mesh {m}: opaque first"
+        );
+    }
+    assert_eq!(
+        plan.geometries[0].len(),
+        2,
+        "mesh 0: the floor and the panels"
+    );
+    assert!(alpha_geometries >= 2, "the panels and the blended rock");
+    for (e, r) in plan.entries.iter().zip(&records) {
+        let geos = &plan.geometries[e.mesh as usize];
+        let bits: u32 = geos
+            .iter()
+            .enumerate()
+            .map(|(g, x)| (x.alpha as u32) << g)
+            .sum();
+        assert_eq!(r.alpha_geos, bits);
+        assert_eq!(r.geo0, geos[0].start);
+        if let Some(g1) = geos.get(1) {
+            assert_eq!(r.geo1, g1.start);
+        }
+    }
+}
+
+/// The same scene, every pixel of its 12 frames in one shuffled batch as MQS sends it: each frame's
+/// own placement must be hit (a TLAS entry per run of frames, skipped by candidates of other frames).
+#[test]
+fn ray_queries_render_moving_and_alpha_geometry_as_the_software_bvh() {
+    let (spec, w, h, frames) = moving_alpha_scene();
     let mut pixels: Vec<PixelRef> = (0..frames).flat_map(|f| whole_frame(f, w, h)).collect();
     let mut x = 77u32;
     for i in (1..pixels.len()).rev() {

@@ -22,8 +22,8 @@ use gridlight_renderer::{
 /// `--traversal`: how the kernels find hits.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum TraversalArg {
-    /// Ray queries where the adapter has them and they are the faster path on it (see
-    /// `choose_traversal`), else the software BVH.
+    /// Ray queries where the adapter has them, except lavapipe, where they measured slower (see
+    /// `choose_traversal`); else the software BVH.
     Auto,
     /// The software BVH, walked in WGSL: every adapter.
     Software,
@@ -34,9 +34,9 @@ pub enum TraversalArg {
 
 /// The traversal `arg` asks for on this adapter, or why it cannot have it.
 ///
-/// `auto` takes ray queries on every adapter that has them except lavapipe, where the measured
-/// figures of docs/perf.md decide: there the driver's traversal runs on the same CPU cores as the
-/// WGSL one, and ray queries are the faster path on it only if they measured faster.
+/// `auto` takes ray queries on every adapter that has them — on a GPU, its ray-tracing hardware (not
+/// yet measured: no GPU was lent) — except lavapipe, where the driver's traversal runs on the same CPU
+/// cores as the WGSL one and measured slower (docs/perf.md).
 pub fn choose_traversal(gpu: &Gpu, arg: TraversalArg) -> Result<Traversal> {
     match arg {
         TraversalArg::Software => Ok(Traversal::Software),
@@ -399,77 +399,74 @@ fn bench_one(
     load_s: f64,
     traversal: Traversal,
 ) -> Result<()> {
-    {
-        let mut options = RendererOptions::for_adapter(&gpu.info);
-        options.profile = true;
-        options.traversal = traversal;
-        if let Some(w) = args.wave {
-            options.wave_paths = w;
-        }
-        let t = Instant::now();
-        let mut r = Renderer::with_options(&gpu.device, &gpu.queue, scene, options)?;
-        let setup = t.elapsed().as_secs_f64();
-        let startup = r.startup();
-        let pixels: Vec<PixelRef> = (0..args.height)
-            .flat_map(|y| (0..args.width).map(move |x| PixelRef { frame: 0, x, y }))
-            .collect();
-        let t = Instant::now();
-        r.render(&PixelBatch {
-            first_samples: Vec::new(),
-            pixels: pixels.clone(),
-            first_sample: 0,
-            spp: 1,
-        })?; // warm-up
-        let first_dispatch_s = t.elapsed().as_secs_f64();
-        r.take_profile();
-        let t = Instant::now();
-        let res = r.render(&PixelBatch {
-            first_samples: Vec::new(),
-            pixels,
-            first_sample: 0,
-            spp: args.spp,
-        })?;
-        let secs = t.elapsed().as_secs_f64();
-        let profile = r.take_profile();
-        let rays = res.work.rays + res.work.shadow_rays;
-        let (mqs_secs, mqs_samples) =
-            mqs_shaped(&mut r, args.width, args.height, res.work.samples)?;
-        r.take_profile();
-        let kernels: serde_json::Map<String, serde_json::Value> = profile
-            .iter()
-            .map(|(n, d)| (n.to_string(), serde_json::json!(d.as_secs_f64())))
-            .collect();
-        println!(
-            "{}",
-            serde_json::json!({
-                "scene": name,
-                "traversal": traversal.name(),
-                "adapter": gpu.describe(),
-                "driver": gpu.info.driver,
-                "driver_info": gpu.info.driver_info,
-                "driver_version": gpu.driver_version(),
-                "width": args.width, "height": args.height, "spp": args.spp, "max_depth": args.max_depth,
-                "materials": "lambert",
-                "wave_paths": r.options().wave_paths,
-                "setup_s": setup,
-                "startup_s": {
-                    "scene_load": load_s,
-                    "arrays": startup.arrays_s,
-                    "acceleration_structures": startup.accel_s,
-                    "upload": startup.upload_s,
-                    "pipelines": startup.pipelines_s,
-                    "first_dispatch": first_dispatch_s,
-                },
-                "render_s": secs,
-                "samples_per_s": res.work.samples as f64 / secs,
-                "rays_per_s": rays as f64 / secs,
-                "rays": res.work.rays, "shadow_rays": res.work.shadow_rays,
-                "kernel_s": kernels,
-                "mqs_samples_per_s": mqs_samples as f64 / mqs_secs,
-                "mqs_over_tile": (mqs_samples as f64 / mqs_secs) / (res.work.samples as f64 / secs),
-            })
-        );
+    let mut options = RendererOptions::for_adapter(&gpu.info);
+    options.profile = true;
+    options.traversal = traversal;
+    if let Some(w) = args.wave {
+        options.wave_paths = w;
     }
+    let t = Instant::now();
+    let mut r = Renderer::with_options(&gpu.device, &gpu.queue, scene, options)?;
+    let setup = t.elapsed().as_secs_f64();
+    let startup = r.startup();
+    let pixels: Vec<PixelRef> = (0..args.height)
+        .flat_map(|y| (0..args.width).map(move |x| PixelRef { frame: 0, x, y }))
+        .collect();
+    let t = Instant::now();
+    r.render(&PixelBatch {
+        first_samples: Vec::new(),
+        pixels: pixels.clone(),
+        first_sample: 0,
+        spp: 1,
+    })?; // warm-up
+    let first_dispatch_s = t.elapsed().as_secs_f64();
+    r.take_profile();
+    let t = Instant::now();
+    let res = r.render(&PixelBatch {
+        first_samples: Vec::new(),
+        pixels,
+        first_sample: 0,
+        spp: args.spp,
+    })?;
+    let secs = t.elapsed().as_secs_f64();
+    let profile = r.take_profile();
+    let rays = res.work.rays + res.work.shadow_rays;
+    let (mqs_secs, mqs_samples) = mqs_shaped(&mut r, args.width, args.height, res.work.samples)?;
+    r.take_profile();
+    let kernels: serde_json::Map<String, serde_json::Value> = profile
+        .iter()
+        .map(|(n, d)| (n.to_string(), serde_json::json!(d.as_secs_f64())))
+        .collect();
+    println!(
+        "{}",
+        serde_json::json!({
+            "scene": name,
+            "traversal": traversal.name(),
+            "adapter": gpu.describe(),
+            "driver": gpu.info.driver,
+            "driver_info": gpu.info.driver_info,
+            "driver_version": gpu.driver_version(),
+            "width": args.width, "height": args.height, "spp": args.spp, "max_depth": args.max_depth,
+            "materials": "lambert",
+            "wave_paths": r.options().wave_paths,
+            "setup_s": setup,
+            "startup_s": {
+                "scene_load": load_s,
+                "arrays": startup.arrays_s,
+                "acceleration_structures": startup.accel_s,
+                "upload": startup.upload_s,
+                "pipelines": startup.pipelines_s,
+                "first_dispatch": first_dispatch_s,
+            },
+            "render_s": secs,
+            "samples_per_s": res.work.samples as f64 / secs,
+            "rays_per_s": rays as f64 / secs,
+            "rays": res.work.rays, "shadow_rays": res.work.shadow_rays,
+            "kernel_s": kernels,
+            "mqs_samples_per_s": mqs_samples as f64 / mqs_secs,
+            "mqs_over_tile": (mqs_samples as f64 / mqs_secs) / (res.work.samples as f64 / secs),
+        })
+    );
     Ok(())
 }
 
