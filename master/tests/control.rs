@@ -84,6 +84,18 @@ async fn clients(url: &str, token: &str) -> (Worker, Monitor) {
     )
 }
 
+/// The first update of the monitor's progress stream.
+async fn first_progress(m: &mut Monitor) -> v1::ProgressUpdate {
+    m.progress(v1::ProgressRequest { interval_ms: 50 })
+        .await
+        .unwrap()
+        .into_inner()
+        .message()
+        .await
+        .unwrap()
+        .unwrap()
+}
+
 async fn register(w: &mut Worker) -> (u64, u64, v1::SceneInfo) {
     let r = w
         .register(v1::RegisterRequest {
@@ -432,15 +444,7 @@ async fn leases_expire_and_silent_workers_are_dropped() {
         .await
         .unwrap_err();
     assert_eq!(e.code(), Code::FailedPrecondition);
-    let p = m
-        .progress(v1::ProgressRequest { interval_ms: 50 })
-        .await
-        .unwrap()
-        .into_inner()
-        .message()
-        .await
-        .unwrap()
-        .unwrap();
+    let p = first_progress(&mut m).await;
     assert_eq!(p.samples_accepted, 0);
     assert!(
         p.samples_lost >= ((j.pixels.len() / 4) as u64) * j.spp as u64,
@@ -467,15 +471,7 @@ async fn the_workers_traversal_reaches_the_progress_stream() {
     let run = start(small("2s"), Timing::default(), None, false).await;
     let (mut w, mut m) = clients(&run.url, TOKEN).await;
     let (_, me, _) = register(&mut w).await;
-    let p = m
-        .progress(v1::ProgressRequest { interval_ms: 50 })
-        .await
-        .unwrap()
-        .into_inner()
-        .message()
-        .await
-        .unwrap()
-        .unwrap();
+    let p = first_progress(&mut m).await;
     let mine: Vec<&v1::WorkerStatus> = p.workers.iter().filter(|x| x.id == me).collect();
     assert_eq!(mine.len(), 1, "{:?}", p.workers);
     assert_eq!(mine[0].traversal, "ray-query");

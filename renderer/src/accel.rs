@@ -112,19 +112,15 @@ impl RqPlan {
         plan
     }
 
-    /// Whether mesh `m` is placed by an entry that holds only some frames (then it needs a BLAS whose
-    /// every geometry is non-opaque, so the shader sees each candidate and checks its frame).
-    fn needs_non_opaque(&self, m: u32) -> bool {
-        self.entries
-            .iter()
-            .any(|e| e.mesh == m && !e.all_frames(self.frame_count))
-    }
-
-    /// Whether mesh `m` is placed by an entry that serves every frame.
-    fn needs_opaque(&self, m: u32) -> bool {
-        self.entries
-            .iter()
-            .any(|e| e.mesh == m && e.all_frames(self.frame_count))
+    /// Per mesh, which BLAS variants its entries need: [opaque where it may be (an entry serving every
+    /// frame), every geometry non-opaque (an entry holding some frames only, whose candidates the
+    /// shader must see to check their frame)]. One pass over the entries.
+    fn variants(&self) -> Vec<[bool; 2]> {
+        let mut v = vec![[false; 2]; self.geometries.len()];
+        for e in &self.entries {
+            v[e.mesh as usize][!e.all_frames(self.frame_count) as usize] = true;
+        }
+        v
     }
 
     /// The shader's record of each TLAS entry (`rq_instances`, indexed by the entry's custom index).
@@ -277,14 +273,12 @@ impl RayQueryScene {
             Vec<wgpu::BlasTriangleGeometrySizeDescriptor>,
             usize,
         )> = Vec::new();
+        let variants = plan.variants();
         for (m, geos) in plan.geometries.iter().enumerate() {
             if geos.is_empty() {
                 continue;
             }
-            for (variant, wanted) in [
-                (0usize, plan.needs_opaque(m as u32)),
-                (1, plan.needs_non_opaque(m as u32)),
-            ] {
+            for (variant, &wanted) in variants[m].iter().enumerate() {
                 if !wanted {
                     continue;
                 }

@@ -13,35 +13,10 @@ mod common;
 use common::*;
 use glam::Vec3;
 use gridlight_renderer::{
-    CameraOverride, LookAt, Materials, PixelBatch, PixelRef, RenderError, RenderSettings, Renderer,
+    CameraOverride, LookAt, Materials, PixelRef, RenderError, RenderSettings, Renderer,
     RendererOptions, Scene, SceneSource, SceneSpec, Traversal,
 };
 use serde_json::json;
-
-/// Mean radiance per pixel of `pixels`, rendered in one batch.
-fn render_pixels(
-    gpu: &gridlight_renderer::Gpu,
-    scene: &Scene,
-    pixels: &[PixelRef],
-    spp: u32,
-    traversal: Traversal,
-) -> Vec<[f32; 3]> {
-    let mut r = renderer(gpu, scene, traversal);
-    let res = r
-        .render(&PixelBatch {
-            first_samples: Vec::new(),
-            pixels: pixels.to_vec(),
-            first_sample: 0,
-            spp,
-        })
-        .unwrap();
-    assert_eq!(res.work.nonfinite, 0, "{traversal:?}: non-finite samples");
-    res.sums
-        .iter()
-        .zip(&res.counts)
-        .map(|(s, &n)| s.map(|c| c / n.max(1) as f32))
-        .collect()
-}
 
 /// Compares the two traversals on `pixels` of `spec`'s scene (rendered as one batch, as a job is).
 fn compare(name: &str, mut spec: SceneSpec, pixels: &[PixelRef], spp: u32, w: u32, h: u32) {

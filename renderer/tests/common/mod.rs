@@ -94,19 +94,31 @@ pub fn render_frame_with(
     traversal: Traversal,
 ) -> Vec<[f32; 3]> {
     let (w, h) = (scene.settings.width, scene.settings.height);
-    let mut r = renderer(gpu, scene, traversal);
     let pixels: Vec<PixelRef> = (0..h)
         .flat_map(|y| (0..w).map(move |x| PixelRef { frame, x, y }))
         .collect();
+    render_pixels(gpu, scene, &pixels, spp, traversal)
+}
+
+/// Mean radiance of each of `pixels` (any frames, any order), rendered in one batch as a job is, with
+/// `spp` samples and `traversal`; no sample may be dropped as non-finite.
+pub fn render_pixels(
+    gpu: &Gpu,
+    scene: &Scene,
+    pixels: &[PixelRef],
+    spp: u32,
+    traversal: Traversal,
+) -> Vec<[f32; 3]> {
+    let mut r = renderer(gpu, scene, traversal);
     let res = r
         .render(&PixelBatch {
             first_samples: Vec::new(),
-            pixels,
+            pixels: pixels.to_vec(),
             first_sample: 0,
             spp,
         })
         .expect("render");
-    assert_eq!(res.work.nonfinite, 0, "non-finite samples");
+    assert_eq!(res.work.nonfinite, 0, "{traversal:?}: non-finite samples");
     res.sums
         .iter()
         .zip(&res.counts)
