@@ -333,6 +333,10 @@ pub struct Summary {
     /// How samples were drawn: `owen-sobol` or `independent`.
     #[serde(default)]
     pub sampler: String,
+    /// What became of rejected and lost work: `reissue` or `discard` (older outputs: empty, which
+    /// was reissue).
+    #[serde(default)]
+    pub lost_work: String,
     /// Worker registrations this master took (a worker that registers again counts again; a resumed
     /// run counts those since its resume; older outputs: 0).
     #[serde(default)]

@@ -146,6 +146,7 @@ pub(crate) fn bench_store(b: StoreBench) -> Result<()> {
         spp_per_pass: 1,
         scene: Default::default(),
         reconstruction: Default::default(),
+        lost_work: Default::default(),
     };
     let state = RunState {
         scheduler: SchedulerState::default(),

@@ -44,6 +44,7 @@ pub fn write_outputs(
         fps: facts.fps,
         reconstruction: how.label().into(),
         sampler: k.scene.sampler.label().into(),
+        lost_work: k.lost_work.label().into(),
         min_spp: u32::MAX,
         max_spp: 0,
         ..Summary::default()

@@ -135,6 +135,40 @@ pub trait Scheduler: Send {
     /// jobs claimed, and job ids go on after the highest issued. Called once, before the first job
     /// (and after [`Scheduler::use_walk_order`]). An error: the ledger does not fit this run.
     fn restore(&mut self, replayed: &crate::ledger::Replayed) -> Result<(), String>;
+    /// What becomes of rejected and lost work ([`LostWork`]); called before the first job and before
+    /// [`Scheduler::restore`].
+    fn use_lost_work(&mut self, policy: LostWork);
+}
+
+/// What a scheduler does with work whose result was rejected or never came back.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum LostWork {
+    /// Hand the same pixels and sample indices out again before new work ([`Redo`]): no pixel's
+    /// sample indices get holes.
+    #[default]
+    Reissue,
+    /// The paper's MQS: forget it; later passes cover its pixels, whose sample indices keep the hole.
+    Discard,
+}
+
+impl LostWork {
+    pub fn label(&self) -> &'static str {
+        match self {
+            LostWork::Reissue => "reissue",
+            LostWork::Discard => "discard",
+        }
+    }
+
+    pub fn parse(s: &str) -> Result<LostWork, String> {
+        match s {
+            "reissue" => Ok(LostWork::Reissue),
+            "discard" => Ok(LostWork::Discard),
+            x => Err(format!(
+                "unknown lost-work policy '{x}' (reissue or discard)"
+            )),
+        }
+    }
 }
 
 /// Persisted scheduler progress. On resume every walk restarts at a pass that was never begun, so the
@@ -362,14 +396,24 @@ fn finish_job(sizer: &mut JobSizer, redo: &mut Redo, job: &Job, outcome: Outcome
 /// punched at random loses its stratification, so a lost job would otherwise cost far more than its
 /// samples. Nothing is waited for and nothing is rendered twice: a re-issued job is one more job (it
 /// may be lost or rejected again, and then comes back here).
+///
+/// Under [`LostWork::Discard`] it keeps nothing: the work is gone, as in the paper.
 #[derive(Debug, Default)]
 pub struct Redo {
     queue: std::collections::VecDeque<Job>,
+    policy: LostWork,
 }
 
 impl Redo {
+    fn set_policy(&mut self, policy: LostWork) {
+        self.policy = policy;
+        if policy == LostWork::Discard {
+            self.queue.clear();
+        }
+    }
+
     fn push(&mut self, job: &Job) {
-        if !job.pixels.is_empty() {
+        if self.policy == LostWork::Reissue && !job.pixels.is_empty() {
             self.queue.push_back(job.clone());
         }
     }
@@ -471,6 +515,10 @@ impl Redo {
         walk: impl Fn(&crate::ledger::Piece) -> Result<Vec<u64>, String>,
         records: impl Fn(u64) -> Option<u64>,
     ) -> Result<(), String> {
+        // Discarded: what a stop cut off is lost work like any other.
+        if self.policy == LostWork::Discard {
+            return Ok(());
+        }
         for p in pieces {
             let pixels = walk(p)?;
             let first_record = pixels.first().and_then(|&q| records(q));
@@ -843,6 +891,10 @@ impl Scheduler for Mqs {
         self.sizer.observe_render(worker, samples, seconds);
     }
 
+    fn use_lost_work(&mut self, policy: LostWork) {
+        self.redo.set_policy(policy);
+    }
+
     fn restore(&mut self, r: &crate::ledger::Replayed) -> Result<(), String> {
         let volume = &self.volume;
         if let Some(p) = r.pieces.iter().find(|p| p.frame.is_some()) {
@@ -1053,6 +1105,10 @@ impl Scheduler for Etpf {
 
     fn forget(&mut self, worker: WorkerId) {
         self.sizer.forget(worker);
+    }
+
+    fn use_lost_work(&mut self, policy: LostWork) {
+        self.redo.set_policy(policy);
     }
 
     fn restore(&mut self, r: &crate::ledger::Replayed) -> Result<(), String> {

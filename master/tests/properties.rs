@@ -301,6 +301,7 @@ fn keys() -> RunKeys {
         spp_per_pass: 1,
         scene: Default::default(),
         reconstruction: Default::default(),
+        lost_work: Default::default(),
     }
 }
 

@@ -22,6 +22,7 @@ fn keys(w: u32, h: u32, f: u32) -> RunKeys {
         spp_per_pass: 2,
         scene: Default::default(),
         reconstruction: Default::default(),
+        lost_work: Default::default(),
     }
 }
 

@@ -33,6 +33,7 @@ fn keys(w: u32, h: u32, f: u32, layout: &str) -> RunKeys {
         spp_per_pass: 1,
         scene: Default::default(),
         reconstruction: Default::default(),
+        lost_work: Default::default(),
     }
 }
 

@@ -560,6 +560,7 @@ impl Server {
             sizing,
             Some(&st.scheduler),
         );
+        sched.use_lost_work(k.lost_work);
         if let Some(order) = store.walk_order() {
             sched.use_walk_order(order);
         }

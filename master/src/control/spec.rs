@@ -11,7 +11,7 @@ use serde::Deserialize;
 
 use crate::fault::FaultModel;
 use crate::recon::Reconstruction;
-use crate::sched::Method;
+use crate::sched::{LostWork, Method};
 use crate::store::RunKeys;
 
 pub use gridlight_proto::settings::BUILTIN_SCENES;
@@ -42,6 +42,11 @@ pub struct RunArgs {
     /// [default: spatio-temporal]. On --resume it may be given again to change the outputs.
     #[arg(long)]
     pub reconstruction: Option<String>,
+    /// What becomes of a rejected or lost job's work: reissue (the same pixels and sample indices
+    /// again, ahead of new work) or discard (the paper's MQS: later passes cover its pixels)
+    /// [default: reissue].
+    #[arg(long)]
+    pub lost_work: Option<String>,
     /// Job-file keys that are none of the above: refused (serde cannot deny unknown fields beside a
     /// flattened struct, so they are collected here).
     #[arg(skip)]
@@ -60,6 +65,7 @@ pub struct RunSpec {
     pub method: Method,
     pub faults: FaultModel,
     pub reconstruction: Reconstruction,
+    pub lost_work: LostWork,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -138,6 +144,7 @@ impl RunArgs {
             method,
             faults,
             reconstruction,
+            lost_work,
             unknown,
         } = self;
         RunArgs {
@@ -147,6 +154,7 @@ impl RunArgs {
             method: method.or(file.method),
             faults: faults.or(file.faults),
             reconstruction: reconstruction.or(file.reconstruction),
+            lost_work: lost_work.or(file.lost_work),
             unknown: unknown.into_iter().chain(file.unknown).collect(),
         }
     }
@@ -176,6 +184,10 @@ impl RunArgs {
                 Some(r) => Reconstruction::parse(r).map_err(invalid)?,
                 None => Reconstruction::default(),
             },
+            lost_work: match &self.lost_work {
+                Some(l) => LostWork::parse(l).map_err(invalid)?,
+                None => LostWork::default(),
+            },
         };
         spec.check()?;
         Ok(spec)
@@ -203,6 +215,10 @@ impl RunArgs {
             let f = FaultModel::parse(f).map_err(invalid)?;
             cmp("faults", f.label(), keys.faults.label());
         }
+        if let Some(l) = &self.lost_work {
+            let l = LostWork::parse(l).map_err(invalid)?;
+            cmp("lost-work", l.label().into(), keys.lost_work.label().into());
+        }
         if !mismatches.is_empty() {
             return Err(invalid(format!(
                 "the keys given do not match the run being resumed: {}",
@@ -225,6 +241,7 @@ impl RunArgs {
             method: keys.method,
             faults: keys.faults,
             reconstruction,
+            lost_work: keys.lost_work,
         })
     }
 }
@@ -258,14 +275,17 @@ impl RunSpec {
 
     /// The store's keys for this run.
     pub fn run_keys(&self, pkg: &ScenePackage) -> RunKeys {
-        RunKeys::new(
-            &self.settings,
-            &pkg.sha256,
-            self.method,
-            self.faults,
-            self.spp_per_pass,
-            self.reconstruction,
-        )
+        RunKeys {
+            lost_work: self.lost_work,
+            ..RunKeys::new(
+                &self.settings,
+                &pkg.sha256,
+                self.method,
+                self.faults,
+                self.spp_per_pass,
+                self.reconstruction,
+            )
+        }
     }
 
     /// What workers are told to render.
@@ -439,6 +459,56 @@ mod tests {
         let mut bad = json;
         bad["scene"]["up"] = "0,1".into();
         assert!(serde_json::from_value::<RunKeys>(bad).is_err());
+    }
+
+    /// `--lost-work`: reissue by default, discard on request; kept in the store's keys (a reissuing
+    /// run's header as before, without the key), checked on resume; a bad value named.
+    #[test]
+    fn lost_work_resolves_is_stored_and_checked_on_resume() {
+        let d = RunArgs::default().resolve().unwrap();
+        assert_eq!(d.lost_work, LostWork::Reissue);
+        let pkg = d.package().unwrap();
+        let json = serde_json::to_value(d.run_keys(&pkg)).unwrap();
+        assert!(json.get("lost_work").is_none(), "{json}");
+        let spec = RunArgs {
+            lost_work: Some("discard".into()),
+            ..Default::default()
+        }
+        .resolve()
+        .unwrap();
+        assert_eq!(spec.lost_work, LostWork::Discard);
+        let keys = spec.run_keys(&pkg);
+        assert_eq!(serde_json::to_value(&keys).unwrap()["lost_work"], "discard");
+        let back: RunKeys = serde_json::from_value(serde_json::to_value(&keys).unwrap()).unwrap();
+        assert_eq!(back.lost_work, LostWork::Discard);
+        assert_eq!(
+            RunArgs::default().resume(&keys).unwrap().lost_work,
+            LostWork::Discard
+        );
+        let e = RunArgs {
+            lost_work: Some("reissue".into()),
+            ..Default::default()
+        }
+        .resume(&keys)
+        .unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("--lost-work reissue (the run has discard)"),
+            "{e}"
+        );
+        let e = RunArgs {
+            lost_work: Some("retry".into()),
+            ..Default::default()
+        }
+        .resolve()
+        .unwrap_err();
+        assert!(
+            e.to_string().contains("unknown lost-work policy 'retry'"),
+            "{e}"
+        );
+        // A job file takes the key too.
+        let file: RunArgs = toml::from_str("lost-work = \"discard\"").unwrap();
+        assert_eq!(file.resolve().unwrap().lost_work, LostWork::Discard);
     }
 
     #[test]

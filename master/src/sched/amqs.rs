@@ -529,6 +529,10 @@ impl Scheduler for Amqs {
         self.sizer.observe_render(worker, samples, seconds);
     }
 
+    fn use_lost_work(&mut self, policy: LostWork) {
+        self.redo.set_policy(policy);
+    }
+
     fn restore(&mut self, r: &crate::ledger::Replayed) -> Result<(), String> {
         if let Some(p) = r.pieces.iter().find(|p| p.frame.is_some()) {
             return Err(format!(

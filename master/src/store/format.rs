@@ -124,6 +124,14 @@ pub struct RunKeys {
     /// How the outputs fill pixels without samples (stores from before the key: the default).
     #[serde(default)]
     pub reconstruction: crate::recon::Reconstruction,
+    /// What the schedulers did with lost work (stores from before the key, and every reissuing run,
+    /// whose header it leaves as it was: reissue).
+    #[serde(default, skip_serializing_if = "is_reissue")]
+    pub lost_work: crate::sched::LostWork,
+}
+
+fn is_reissue(l: &crate::sched::LostWork) -> bool {
+    *l == crate::sched::LostWork::Reissue
 }
 
 /// The scene settings in the store header: [`SceneSettings`] less what [`RunKeys`] holds itself
@@ -248,6 +256,7 @@ impl RunKeys {
             spp_per_pass,
             scene,
             reconstruction,
+            lost_work: crate::sched::LostWork::default(),
         }
     }
 
