@@ -14,7 +14,8 @@ fn accumulate(@builtin(global_invocation_id) gid: vec3<u32>) {
     for (var g = s0; g < s1; g++) {
         let p = paths[g - params.wave_base];
         let l = p.radiance;
-        if (p.invalid == 0u && is_finite3(l)) {
+        acc.rays += tally_rays(p.tally);
+        if ((p.tally & TALLY_INVALID) == 0u && is_finite3(l)) {
             acc.sum += l;
             acc.count += 1u;
         } else {

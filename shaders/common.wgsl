@@ -166,8 +166,19 @@ struct PathState {
     // Solid-angle pdf of the BSDF sample that produced the current ray (for MIS on emitter hits).
     bsdf_pdf: f32,
     throughput: vec3<f32>,
-    // Non-zero when the path went numerically wrong; its sample is then dropped and counted.
-    invalid: u32,
+    // Bit 0 (TALLY_INVALID): the path went numerically wrong; its sample is then dropped and counted.
+    // Bits 8–19: the closest-hit rays it traced; bits 20–31: its shadow rays (each at most the
+    // maximum depth, 64): a sample's cost, which `accumulate` adds to its pixel.
+    tally: u32,
+}
+
+const TALLY_INVALID: u32 = 1u;
+const TALLY_RAY: u32 = 256u;
+const TALLY_SHADOW: u32 = 1048576u;
+
+// Rays (closest-hit and shadow) a path's tally counts.
+fn tally_rays(t: u32) -> u32 {
+    return ((t >> 8u) & 0xfffu) + (t >> 20u);
 }
 
 struct RayWork {
@@ -201,6 +212,11 @@ struct ShadowWork {
 struct PixelAccum {
     sum: vec3<f32>,
     count: u32,
+    // Rays its samples traced in this batch, finite or not (the renderer's counters, per pixel).
+    rays: u32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
 }
 
 struct Bounce {

@@ -24,6 +24,6 @@ fn generate(@builtin(global_invocation_id) gid: vec3<u32>) {
     } else {
         o += ndc.x * cam.right.xyz + ndc.y * cam.up.xyz;
     }
-    paths[path] = PathState(vec3<f32>(0.0), 0.0, vec3<f32>(1.0), 0u);
+    paths[path] = PathState(vec3<f32>(0.0), 0.0, vec3<f32>(1.0), TALLY_RAY);
     rays[path] = RayWork(o, path, d, 1u);
 }

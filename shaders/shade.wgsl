@@ -341,6 +341,7 @@ fn shade(@builtin(global_invocation_id) gid: vec3<u32>) {
                     d = to / tmax;
                 }
                 shadows[atomicAdd(&counts[Q_SHADOWS], 1u)] = ShadowWork(o, ray.path, d, tmax, c, vertex);
+                path.tally += TALLY_SHADOW;
             }
         }
     }
@@ -362,12 +363,13 @@ fn shade(@builtin(global_invocation_id) gid: vec3<u32>) {
         throughput /= q;
     }
     if (!is_finite3(throughput)) {
-        path.invalid = 1u;
+        path.tally |= TALLY_INVALID;
         paths[ray.path] = path;
         return;
     }
     path.throughput = throughput;
     path.bsdf_pdf = bs.pdf;
+    path.tally += TALLY_RAY;
     paths[ray.path] = path;
     let o = offset_ray(s.p, select(-ng, ng, dot(ng, bs.wi) > 0.0));
     let out_slot = (1u - bounce.parity) * params.queue_capacity + atomicAdd(&counts[1u - bounce.parity], 1u);

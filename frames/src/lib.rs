@@ -24,6 +24,7 @@ use exr::prelude::{
 };
 use serde::{Deserialize, Serialize};
 
+pub mod tape;
 mod tonemap;
 pub use tonemap::{srgb8, tonemap};
 

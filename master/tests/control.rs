@@ -783,6 +783,7 @@ fn grid(speeds: Vec<f64>) -> gridlight_master::control::virtual_grid::VirtualGri
         depart_at: None,
         probe_at: Vec::new(),
         probe: None,
+        tape: None,
     }
 }
 

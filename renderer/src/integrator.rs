@@ -71,13 +71,20 @@ impl std::ops::AddAssign for WorkCounters {
     }
 }
 
-/// Per pixel, in batch order: the sum of its finite samples and how many there were.
+/// Per pixel, in batch order: the sum of its finite samples, how many there were, and the rays its
+/// samples traced (closest-hit and shadow, finite samples or not: summed over the batch they are
+/// `work.rays + work.shadow_rays`). Like a sample's value, a sample's rays depend only on the
+/// sample, never on the batch that carried it.
 #[derive(Clone, Debug, Default)]
 pub struct BatchResult {
     pub sums: Vec<[f32; 3]>,
     pub counts: Vec<u32>,
+    pub rays: Vec<u32>,
     pub work: WorkCounters,
 }
+
+/// Bytes of one pixel's accumulator on the device.
+const ACCUM_BYTES: u64 = size_of::<GpuPixelAccum>() as u64;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RenderError {
@@ -443,6 +450,7 @@ impl Renderer {
         let mut result = BatchResult {
             sums: Vec::with_capacity(batch.pixels.len()),
             counts: Vec::with_capacity(batch.pixels.len()),
+            rays: Vec::with_capacity(batch.pixels.len()),
             work: WorkCounters::default(),
         };
         // Paths of a chunk are numbered in 32 bits.
@@ -477,7 +485,7 @@ impl Renderer {
         self.queue
             .write_buffer(&self.pixels_buf, 0, bytemuck::cast_slice(&gpu_pixels));
         let mut enc = self.device.create_command_encoder(&Default::default());
-        enc.clear_buffer(&self.accum_buf, 0, Some(pixels.len() as u64 * 16));
+        enc.clear_buffer(&self.accum_buf, 0, Some(pixels.len() as u64 * ACCUM_BYTES));
         enc.clear_buffer(&self.counts_buf, 0, None);
         self.queue.submit([enc.finish()]);
 
@@ -495,7 +503,7 @@ impl Renderer {
             base += count as u64;
         }
 
-        let accum_bytes = pixels.len() as u64 * 16;
+        let accum_bytes = pixels.len() as u64 * ACCUM_BYTES;
         let mut enc = self.device.create_command_encoder(&Default::default());
         enc.copy_buffer_to_buffer(&self.accum_buf, 0, &self.readback, 0, accum_bytes);
         enc.copy_buffer_to_buffer(
@@ -515,6 +523,7 @@ impl Renderer {
         let counts: &[u32] = bytemuck::cast_slice(&bytes[accum_bytes as usize..]);
         out.sums.extend(accum.iter().map(|a| a.sum));
         out.counts.extend(accum.iter().map(|a| a.count));
+        out.rays.extend(accum.iter().map(|a| a.rays));
         out.work.rays += counts[Q_RAYS_TRACED] as u64;
         out.work.shadow_rays += counts[Q_SHADOWS_TRACED] as u64;
         out.work.nonfinite += counts[Q_NONFINITE] as u64;
@@ -635,7 +644,10 @@ impl RendererOptions {
         self.wave_paths = self.wave_paths.clamp(WORKGROUP, max_wave);
         self.chunk_pixels = self
             .chunk_pixels
-            .clamp(1, (max_binding / size_of::<GpuPixel>() as u64) as u32)
+            .clamp(
+                1,
+                (max_binding / (size_of::<GpuPixel>() as u64).max(ACCUM_BYTES)) as u32,
+            )
             .min(limits.max_compute_workgroups_per_dimension * WORKGROUP);
         self
     }
@@ -763,7 +775,7 @@ impl WaveBuffers {
         );
         let accum_buf = create(
             "accum",
-            options.chunk_pixels as u64 * 16,
+            options.chunk_pixels as u64 * ACCUM_BYTES,
             sto | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
         );
         let counts_buf = create(
@@ -773,7 +785,7 @@ impl WaveBuffers {
         );
         let readback = create(
             "readback",
-            options.chunk_pixels as u64 * 16 + (N_COUNTS * 4) as u64,
+            options.chunk_pixels as u64 * ACCUM_BYTES + (N_COUNTS * 4) as u64,
             wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
         );
         let paths_buf = create("path states", w * 32, sto);

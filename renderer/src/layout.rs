@@ -64,11 +64,11 @@ gpu_structs! {
     struct GpuAliasEntry => "AliasEntry" { q: f32, alias_index: u32, pmf: f32, pad: u32 }
     struct GpuPunctual => "Punctual" { pos_or_dir: [f32; 4], value: [f32; 4] }
     struct GpuPixel => "Pixel" { frame: u32, x: u32, y: u32, seed: u32, first_sample: u32 }
-    struct GpuPathState => "PathState" { radiance: [f32; 3], bsdf_pdf: f32, throughput: [f32; 3], invalid: u32 }
+    struct GpuPathState => "PathState" { radiance: [f32; 3], bsdf_pdf: f32, throughput: [f32; 3], tally: u32 }
     struct GpuRayWork => "RayWork" { origin: [f32; 3], path: u32, dir: [f32; 3], depth: u32 }
     struct GpuHitWork => "HitWork" { ray: u32, tri: u32, instance: u32, t: f32, b1: f32, b2: f32, pad0: u32, pad1: u32 }
     struct GpuShadowWork => "ShadowWork" { origin: [f32; 3], path: u32, dir: [f32; 3], tmax: f32, contribution: [f32; 3], depth: u32 }
-    struct GpuPixelAccum => "PixelAccum" { sum: [f32; 3], count: u32 }
+    struct GpuPixelAccum => "PixelAccum" { sum: [f32; 3], count: u32, rays: u32, pad0: u32, pad1: u32, pad2: u32 }
     /// A TLAS entry's record for the ray-query traversal (`traverse_ray_query.wgsl`).
     struct GpuRqInstance => "RqInstance" {
         instance: u32, frame_lo: u32, frame_hi: u32, alpha_geos: u32, geo0: u32, geo1: u32, pad0: u32, pad1: u32,

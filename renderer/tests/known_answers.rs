@@ -247,6 +247,55 @@ fn batch_invariance_is_bit_exact() {
                 pixels[i]
             );
             assert_eq!(mixed.counts[k], in_order.counts[i]);
+            assert_eq!(
+                mixed.rays[k], in_order.rays[i],
+                "{traversal:?}: rays of {:?}",
+                pixels[i]
+            );
+        }
+        // A pixel's rays are its samples' rays: summed over the batch, the renderer's counters.
+        assert_eq!(
+            in_order.rays.iter().map(|&r| r as u64).sum::<u64>(),
+            in_order.work.rays + in_order.work.shadow_rays
+        );
+        // One sample per entry, as a sample tape is rendered: summed in index order in f32, each
+        // pixel's samples are bit for bit what the batch of all of them gave it, and so are its rays
+        // (the experiments' replay rests on this).
+        let some: Vec<usize> = shuffled.iter().copied().take(40).collect();
+        let singles = big
+            .render(&PixelBatch {
+                pixels: some
+                    .iter()
+                    .flat_map(|&i| std::iter::repeat_n(pixels[i], spp as usize))
+                    .collect(),
+                first_samples: some
+                    .iter()
+                    .flat_map(|_| first_sample..first_sample + spp)
+                    .collect(),
+                first_sample: 0,
+                spp: 1,
+            })
+            .unwrap();
+        for (j, &i) in some.iter().enumerate() {
+            let (mut sum, mut count, mut rays) = ([0f32; 3], 0u32, 0u32);
+            for k in j * spp as usize..(j + 1) * spp as usize {
+                assert!(singles.counts[k] <= 1);
+                for c in 0..3 {
+                    sum[c] += singles.sums[k][c];
+                }
+                count += singles.counts[k];
+                rays += singles.rays[k];
+            }
+            assert_eq!(
+                sum.map(f32::to_bits),
+                in_order.sums[i].map(f32::to_bits),
+                "{traversal:?}"
+            );
+            assert_eq!(
+                (count, rays),
+                (in_order.counts[i], in_order.rays[i]),
+                "{traversal:?}"
+            );
         }
         for &i in shuffled.iter().take(12) {
             let alone = big

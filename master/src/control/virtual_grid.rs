@@ -12,10 +12,18 @@
 //! Only one job is rendered at a time: the next event cannot be known before the duration of the job
 //! in flight is. The grid's throughput is therefore the real worker's; the simulated grid may be
 //! any size.
+//!
+//! With a sample tape ([`gridlight_frames::tape`]) a job whose samples are all on it is not rendered
+//! at all: its sums, counts and rays come off the tape — by the invariant exactly what the worker
+//! would have sent — and the simulation goes on without a round trip. A job reaching past the tape's
+//! depth goes to the real worker as before, so a tape of any depth gives the same run.
 
 use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
 
+use gridlight_frames::tape::Tape;
 use gridlight_proto::v1;
 use tonic::Status;
 
@@ -45,6 +53,16 @@ pub struct VirtualGridConfig {
     /// Probe times (virtual seconds, ascending).
     pub probe_at: Vec<f64>,
     pub probe: Option<Probe>,
+    /// Samples to replay instead of rendering, with the tally of what was replayed (the caller
+    /// checked that the tape is this run's: its settings, size and frames).
+    pub tape: Option<(Arc<Tape>, Arc<ReplayTally>)>,
+}
+
+/// Samples a simulated run took from its tape and sent to the real worker.
+#[derive(Debug, Default)]
+pub struct ReplayTally {
+    pub replayed: AtomicU64,
+    pub rendered: AtomicU64,
 }
 
 impl std::fmt::Debug for VirtualGridConfig {
@@ -54,6 +72,7 @@ impl std::fmt::Debug for VirtualGridConfig {
             .field("rays_per_second", &self.rays_per_second)
             .field("depart_at", &self.depart_at)
             .field("probes", &self.probe_at.len())
+            .field("tape", &self.tape.as_ref().map(|t| t.0.header().depth))
             .finish_non_exhaustive()
     }
 }
@@ -87,6 +106,31 @@ struct Rendering {
     cost: f64,
     pixels: usize,
     spp: u32,
+}
+
+/// Wall time a replaying simulation runs inside one request before the real worker asks again.
+const REPLAY_SLICE: Duration = Duration::from_millis(50);
+
+/// A job's result from the tape, as the worker would send it (packed sums, counts as the wire's
+/// check makes them, rays of every sample), or `None` where a pixel's samples reach past it.
+fn replay(tape: &Tape, job: &crate::sched::Job) -> Option<(bytes::Bytes, Counts, u64)> {
+    let mut sums = Vec::with_capacity(job.pixels.len() * 12);
+    let mut counts = Vec::with_capacity(job.pixels.len());
+    let mut rays = 0u64;
+    for (k, &p) in job.pixels.iter().enumerate() {
+        let (sum, count, r) = tape.replay(p, job.first_of(k), job.spp)?;
+        for c in sum {
+            sums.extend_from_slice(&c.to_le_bytes());
+        }
+        counts.push(count);
+        rays += r;
+    }
+    let counts = if counts.iter().all(|&c| c == job.spp) {
+        Counts::Each(job.spp)
+    } else {
+        Counts::PerPixel(counts)
+    };
+    Some((bytes::Bytes::from(sums), counts, rays))
 }
 
 /// The id the real worker process gets; the coordinator never sees it.
@@ -222,7 +266,13 @@ impl VirtualGrid {
         if self.workers.is_empty() {
             return Err(Status::failed_precondition("register first"));
         }
+        // Replaying, the simulation could run to the deadline inside this one request: it hands the
+        // real worker a "now" now and then, so that no request holds a server thread for long.
+        let started = Instant::now();
         loop {
+            if started.elapsed() > REPLAY_SLICE {
+                return Ok(Reply::RetryAfterMs(0));
+            }
             match self.next_event() {
                 Next::End(t) => {
                     self.advance(shared, t);
@@ -300,6 +350,18 @@ impl VirtualGrid {
                                     / job.pixels.len().max(1) as f64
                             };
                             self.workers[i].busy = true;
+                            if let Some((tape, tally)) = &self.cfg.tape
+                                && let Some((sums, counts, rays)) = replay(tape, &job)
+                            {
+                                tally.replayed.fetch_add(job.samples(), Ordering::Relaxed);
+                                let duration = rays as f64 * cost
+                                    / (self.cfg.rays_per_second * self.workers[i].speed);
+                                self.arrive(i, job.id, t, duration, sums, counts);
+                                continue;
+                            }
+                            if let Some((_, tally)) = &self.cfg.tape {
+                                tally.rendered.fetch_add(job.samples(), Ordering::Relaxed);
+                            }
                             self.rendering = Some(Rendering {
                                 job_id: job.id,
                                 vw: i,
@@ -364,18 +426,31 @@ impl VirtualGrid {
         let w = &self.workers[job.vw];
         let rays = (work.rays + work.shadow_rays) as f64;
         let duration = rays * job.cost / (self.cfg.rays_per_second * w.speed);
-        let arrival = job.issued_at + duration.max(1e-9);
+        self.arrive(job.vw, job.job_id, job.issued_at, duration, r.sums, counts);
+        Ok(())
+    }
+
+    /// Queues virtual worker `vw`'s result of `job_id`, issued at `issued_at` and `duration` long.
+    fn arrive(
+        &mut self,
+        vw: usize,
+        job_id: u64,
+        issued_at: f64,
+        duration: f64,
+        sums: bytes::Bytes,
+        counts: Counts,
+    ) {
+        let arrival = issued_at + duration.max(1e-9);
         self.seq += 1;
         self.pending.insert(
             (arrival.to_bits(), self.seq),
             Pending {
-                vw: job.vw,
-                job_id: job.job_id,
-                sums: r.sums,
+                vw,
+                job_id,
+                sums,
                 counts,
             },
         );
-        Ok(())
     }
 
     /// Virtual seconds now.

@@ -70,6 +70,9 @@ enum Command {
     Connect(connect::ConnectArgs),
     /// Render whole frames to DIR/frame_NNNN.exr.
     Render(RenderArgs),
+    /// Render every sample of every pixel up to a depth into a sample tape (the experiments replay
+    /// it instead of rendering the same samples again; `gridlight_frames::tape`).
+    Tape(TapeArgs),
     /// Print samples/s and rays/s (JSON lines) on builtin:cornell and the Sponza stand-in.
     Bench(BenchArgs),
     /// Print the renderer's build id (version + shader hash) that keys caches of rendered pictures.
@@ -107,6 +110,20 @@ struct RenderArgs {
     /// Also write the work done (seconds, samples, rays; in total and per frame) as JSON to this file.
     #[arg(long)]
     stats: Option<PathBuf>,
+    /// How the kernels find hits.
+    #[arg(long, value_enum, default_value = "auto")]
+    traversal: TraversalArg,
+}
+
+#[derive(Args)]
+struct TapeArgs {
+    #[command(flatten)]
+    settings: SceneFlags,
+    /// Samples per pixel: indices 0..DEPTH.
+    #[arg(long)]
+    depth: u32,
+    #[arg(long)]
+    out: PathBuf,
     /// How the kernels find hits.
     #[arg(long, value_enum, default_value = "auto")]
     traversal: TraversalArg,
@@ -320,6 +337,100 @@ fn render(args: RenderArgs) -> Result<()> {
     Ok(())
 }
 
+/// The tape's key: the settings as the worker's flags, which the reader rebuilds from its own.
+pub fn tape_key(settings: &SceneSettings) -> String {
+    settings.flags().join(" ")
+}
+
+fn tape(args: TapeArgs) -> Result<()> {
+    use gridlight_frames::tape::{TapeHeader, TapeSample, TapeWriter};
+    if args.depth == 0 {
+        bail!("--depth must be at least 1");
+    }
+    let settings = args.settings.resolve(&SceneSettings::default())?;
+    let scene = build_scene(&settings, None)?;
+    let gpu = Gpu::new()?;
+    gpu.log_start("tape");
+    let traversal = choose_traversal(&gpu, args.traversal)?;
+    let mut renderer = Renderer::with_options(
+        &gpu.device,
+        &gpu.queue,
+        &scene,
+        RendererOptions {
+            traversal,
+            ..RendererOptions::for_adapter(&gpu.info)
+        },
+    )?;
+    let (w, h) = (settings.width, settings.height);
+    let header = TapeHeader {
+        width: w,
+        height: h,
+        frames: [settings.frames.start, settings.frames.end],
+        depth: args.depth,
+        key: tape_key(&settings),
+    };
+    let total = header.samples();
+    let mut out = TapeWriter::create(&args.out, header)?;
+    let start = Instant::now();
+    let mut last_log = Instant::now();
+    let frame_px = w as u64 * h as u64;
+    let pixels = frame_px * settings.frames.len() as u64;
+    // One sample per entry, each pixel's samples side by side: the batch's results are the tape's
+    // records in order.
+    let per_batch = ((1u64 << 18) / args.depth as u64).max(1);
+    let mut p = 0u64;
+    while p < pixels {
+        let end = (p + per_batch).min(pixels);
+        let mut batch = PixelBatch {
+            pixels: Vec::with_capacity(((end - p) * args.depth as u64) as usize),
+            first_samples: Vec::with_capacity(((end - p) * args.depth as u64) as usize),
+            first_sample: 0,
+            spp: 1,
+        };
+        for q in p..end {
+            let r = q % frame_px;
+            let px = PixelRef {
+                frame: settings.frames.start + (q / frame_px) as u32,
+                x: (r % w as u64) as u32,
+                y: (r / w as u64) as u32,
+            };
+            for i in 0..args.depth {
+                batch.pixels.push(px);
+                batch.first_samples.push(i);
+            }
+        }
+        let r = renderer.render(&batch)?;
+        for k in 0..batch.pixels.len() {
+            out.push(TapeSample {
+                rgb: r.sums[k],
+                finite: r.counts[k] == 1,
+                rays: r.rays[k],
+            })?;
+        }
+        p = end;
+        if last_log.elapsed().as_secs_f64() >= 10.0 {
+            last_log = Instant::now();
+            let t = start.elapsed().as_secs_f64();
+            let done = out.written();
+            eprintln!(
+                "tape: {:.1} % of {total} samples, {t:.0} s elapsed, about {:.0} s left",
+                100.0 * done as f64 / total as f64,
+                t * (total - done) as f64 / done.max(1) as f64
+            );
+        }
+    }
+    let path = out.finish()?;
+    let secs = start.elapsed().as_secs_f64();
+    println!(
+        "taped {total} samples ({} pixels × {}) to {} in {secs:.1} s: {:.3} M samples/s",
+        pixels,
+        args.depth,
+        path.display(),
+        total as f64 / secs / 1e6
+    );
+    Ok(())
+}
+
 fn find_sponza(explicit: Option<PathBuf>) -> Option<PathBuf> {
     explicit.or_else(|| {
         [
@@ -517,6 +628,7 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Connect(a) => connect::connect(a),
         Command::Render(a) => render(a),
+        Command::Tape(a) => tape(a),
         Command::Bench(a) => bench(a),
         Command::BuildId => {
             println!("{}", gridlight_renderer::shaders::build_id());
