@@ -25,14 +25,16 @@ use std::time::{Duration, Instant};
 use gridlight_proto::auth::Token;
 use serde::Serialize;
 
+use gridlight_frames::tape::Tape;
 use gridlight_master::control::coord::Timing;
 use gridlight_master::control::local::LocalWorkers;
 use gridlight_master::control::serve::{ServeConfig, Server};
 use gridlight_master::control::spec::{RunArgs, RunSpec};
-use gridlight_master::control::virtual_grid::{Probe, VirtualGridConfig};
+use gridlight_master::control::virtual_grid::{Probe, ReplayTally, VirtualGridConfig};
 use gridlight_master::fault::FaultModel;
 use gridlight_master::output::Summary;
-use gridlight_master::sched::{JobSizing, Method};
+use gridlight_master::recon::Reconstruction;
+use gridlight_master::sched::{JobSizing, LostWork, Method};
 use gridlight_proto::settings::{Sampler, SceneFlags, SceneSettings};
 use reference::Reference;
 
@@ -120,19 +122,38 @@ pub struct ExperimentArgs {
     pub deadline: String,
     #[arg(long, default_value_t = 1024)]
     pub reference_spp: u32,
-    /// Seed of the runs' samples and faults (the reference uses an independent one).
-    #[arg(long, default_value_t = 0)]
+    /// Seed of the runs' samples and faults (the reference uses independent ones).
+    #[arg(long, default_value_t = 0, conflicts_with = "seeds")]
     pub seed: u32,
+    /// Seeds: every configuration runs once per seed (sample seed and fault draws both change), and
+    /// Table 2 and the findings give means with 95 % confidence intervals over them. A list (1,2,7) or
+    /// an inclusive range (1..5 = 1, 2, 3, 4, 5) [default: --seed].
+    #[arg(long)]
+    pub seeds: Option<String>,
+    /// Comma-separated: reissue (a lost job's work handed out again), discard (the paper's MQS). With
+    /// both, every Table 2 run is made with each.
+    #[arg(long, default_value = "reissue")]
+    pub lost_work: String,
     /// Comma-separated samplers: owen-sobol, independent (the paper's). With both, every Table 2 run
     /// is made with each and they are charted side by side; the stress scenarios use the first.
     #[arg(long, default_value = "owen-sobol")]
     pub sampler: String,
-    /// How the outputs fill pixels without samples: nearest (the paper's) or spatio-temporal.
+    /// How the outputs fill pixels without samples, comma-separated: nearest (the paper's),
+    /// spatio-temporal. The first shapes each run's outputs; the others are measured from the same
+    /// run (a reconstruction changes no sample), each as its own Table 2 rows.
     #[arg(long, default_value = "spatio-temporal")]
     pub reconstruction: String,
     /// Also run the stability scenarios (stress.json/.md).
     #[arg(long)]
     pub stress: bool,
+    /// Render every run's samples (with --clock virtual the runs otherwise replay them from a sample
+    /// tape per seed and sampler, rendered once: the same tables, without rendering a sample twice).
+    #[arg(long)]
+    pub no_tape: bool,
+    /// Samples per pixel on each tape [default: from the deadline: what the runs are expected to
+    /// reach, with ETPF's cheapest frame's share]; jobs reaching past it are rendered.
+    #[arg(long)]
+    pub tape_depth: Option<u32>,
     /// Where references are cached [default: ~/.cache/gridlight/references].
     #[arg(long)]
     pub reference_cache: Option<PathBuf>,
@@ -183,6 +204,11 @@ pub struct Plan {
     pub faults: Vec<FaultModel>,
     /// `owen-sobol` / `independent`, in the order given.
     pub samplers: Vec<String>,
+    /// The run seeds, in the order given.
+    pub seeds: Vec<u32>,
+    pub lost_works: Vec<LostWork>,
+    /// The first shapes the outputs.
+    pub reconstructions: Vec<Reconstruction>,
     pub speeds: Vec<f64>,
     pub worker_exe: PathBuf,
     pub cache: PathBuf,
@@ -197,6 +223,16 @@ pub struct RunResult {
     #[serde(default = "default_sampler")]
     pub sampler: String,
     pub scenario: String,
+    /// The run's seed (samples and fault draws).
+    #[serde(default)]
+    pub seed: u32,
+    /// `reissue` or `discard` (results from before the key: reissue).
+    #[serde(default = "default_lost_work")]
+    pub lost_work: String,
+    /// Mean over frames of the reference's own variance over the run's MSE against it: the share of
+    /// the measured error that is the reference's, not the run's.
+    #[serde(default)]
+    pub reference_share: f64,
     pub dir: PathBuf,
     pub deadline_s: f64,
     pub avg_rmse: f64,
@@ -224,10 +260,53 @@ pub struct RunResult {
     /// No pixel holds more samples than the passes handed out.
     pub within_passes: bool,
     pub wall_seconds: f64,
+    /// Samples its jobs took from the sample tape, and samples rendered for it (virtual clock).
+    #[serde(default)]
+    pub replayed_samples: u64,
+    #[serde(default)]
+    pub rendered_samples: u64,
 }
 
 fn default_sampler() -> String {
     Sampler::default().label().into()
+}
+
+fn default_lost_work() -> String {
+    LostWork::default().label().into()
+}
+
+/// `1..5` (inclusive) or `1,2,7`.
+pub fn parse_seeds(s: &str) -> Result<Vec<u32>, ExperimentError> {
+    let bad = |m: String| ExperimentError::Invalid(format!("--seeds '{s}': {m}"));
+    let mut out = Vec::new();
+    for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+        let num = |x: &str| {
+            x.trim()
+                .parse::<u32>()
+                .map_err(|_| bad(format!("'{x}' is not a seed (0 to 4294967295)")))
+        };
+        match part.split_once("..") {
+            Some((a, b)) => {
+                let (a, b) = (num(a)?, num(b.strip_prefix('=').unwrap_or(b))?);
+                if a > b {
+                    return Err(bad(format!("the range {a}..{b} is empty")));
+                }
+                if b - a >= 1000 {
+                    return Err(bad("more than 1000 seeds".into()));
+                }
+                out.extend(a..=b);
+            }
+            None => out.push(num(part)?),
+        }
+    }
+    if out.is_empty() {
+        return Err(bad("no seed given".into()));
+    }
+    let mut seen = std::collections::HashSet::new();
+    if let Some(d) = out.iter().find(|x| !seen.insert(**x)) {
+        return Err(bad(format!("seed {d} is given twice")));
+    }
+    Ok(out)
 }
 
 fn parse_list<T>(
@@ -290,6 +369,27 @@ impl Plan {
             }
         }
         let methods = parse_list(&args.methods, "--methods", Method::parse)?;
+        let seeds = match &args.seeds {
+            Some(s) => parse_seeds(s)?,
+            None => vec![args.seed],
+        };
+        reference::check_run_seeds(&seeds)?;
+        let mut lost_works = Vec::new();
+        for l in parse_list(&args.lost_work, "--lost-work", LostWork::parse)? {
+            if !lost_works.contains(&l) {
+                lost_works.push(l);
+            }
+        }
+        let mut reconstructions = Vec::new();
+        for r in parse_list(
+            &args.reconstruction,
+            "--reconstruction",
+            Reconstruction::parse,
+        )? {
+            if !reconstructions.contains(&r) {
+                reconstructions.push(r);
+            }
+        }
         let faults = parse_list(&args.faults, "--faults", FaultModel::parse)?;
         if args.workers == 0 || args.workers > 4096 {
             return Err(ExperimentError::Invalid(
@@ -327,9 +427,10 @@ impl Plan {
                     .into(),
             ));
         }
-        if args.reference_spp == 0 {
+        if args.reference_spp < 2 {
             return Err(ExperimentError::Invalid(
-                "--reference-spp must be at least 1".into(),
+                "--reference-spp must be at least 2 (the reference is two independent halves)"
+                    .into(),
             ));
         }
         if args.snapshots < 2 {
@@ -350,10 +451,10 @@ impl Plan {
                 up: args.up.clone(),
                 yfov: args.yfov,
                 max_depth: args.max_depth,
-                seed: Some(args.seed),
+                seed: Some(seeds[0]),
                 ..SceneFlags::default()
             },
-            reconstruction: Some(args.reconstruction.clone()),
+            reconstruction: Some(reconstructions[0].label().into()),
             ..RunArgs::default()
         }
         .resolve()?;
@@ -377,18 +478,108 @@ impl Plan {
             methods,
             faults,
             samplers,
+            seeds,
+            lost_works,
+            reconstructions,
             speeds,
             worker_exe,
             cache,
         })
     }
 
-    /// The deadline in seconds of a run on the reference worker's clock.
+    /// The grid's speed in reference workers: the sum of the virtual workers' speeds, or 1 for local
+    /// workers (they share this machine, whose one worker rendered the reference).
+    pub fn grid_speed(&self) -> f64 {
+        match self.args.clock {
+            ClockKind::Virtual => self.speeds.iter().sum(),
+            ClockKind::Wall => 1.0,
+        }
+    }
+
+    /// The deadline in seconds of a run on the reference worker's clock. `P%` is the paper's rule: P %
+    /// of the time the reference would take on this grid (its time over the grid's speed), so a run
+    /// reaches about P % of the reference's spp whatever the grid's size.
     pub fn deadline_s(&self, r: &Reference) -> f64 {
         match parse_deadline(&self.args.deadline).expect("checked in new") {
-            Deadline::OfReference(f) => f * r.stats.seconds,
+            Deadline::OfReference(f) => f * r.stats.seconds / self.grid_speed(),
             Deadline::Seconds(s) => s,
         }
+    }
+
+    /// The mean spp the runs are expected to reach: the deadline's share of the grid's samples.
+    pub fn expected_spp(&self, r: &Reference) -> f64 {
+        let s = &self.base.settings;
+        let pixels = s.width as f64 * s.height as f64 * s.frames.len() as f64;
+        self.deadline_s(r) * r.stats.samples_per_second() * self.grid_speed() / pixels
+    }
+
+    /// Samples per pixel a tape holds: `--tape-depth`, or what the runs are expected to reach with a
+    /// margin — ETPF's cheapest frame gets the mean cost over its own times the mean spp.
+    pub fn tape_depth(&self, r: &Reference) -> u32 {
+        if let Some(d) = self.args.tape_depth {
+            return d;
+        }
+        let cost = r.stats.frame_cost();
+        let cheapest = cost.iter().copied().fold(f64::MAX, f64::min).max(1e-3);
+        let etpf = if self.methods.contains(&Method::Etpf) {
+            (1.0 / cheapest).max(1.0)
+        } else {
+            1.0
+        };
+        (1.15 * self.expected_spp(r) * etpf).ceil() as u32 + 1
+    }
+
+    /// The tape of `seed` and `sampler` where runs replay (virtual clock, no --no-tape): the one in
+    /// `current` if it is theirs, else made (or found in the cache) and kept there.
+    fn tape_for(
+        &self,
+        r: &Reference,
+        seed: u32,
+        sampler: &str,
+        current: &mut Option<((u32, String), Arc<Tape>)>,
+    ) -> Result<Option<Arc<Tape>>, ExperimentError> {
+        if self.args.clock != ClockKind::Virtual || self.args.no_tape {
+            return Ok(None);
+        }
+        if let Some((k, t)) = current.as_ref()
+            && k.0 == seed
+            && k.1 == sampler
+        {
+            return Ok(Some(t.clone()));
+        }
+        // One tape at a time: the last one is unmapped before the next is made.
+        *current = None;
+        let settings = SceneSettings {
+            seed,
+            sampler: Sampler::parse(sampler)
+                .map_err(|e| ExperimentError::Invalid(e.to_string()))?,
+            ..self.base.settings.clone()
+        };
+        let t = Arc::new(reference::tape(
+            &self.worker_exe,
+            &settings,
+            self.tape_depth(r),
+            &self.cache,
+        )?);
+        *current = Some(((seed, sampler.to_string()), t.clone()));
+        Ok(Some(t))
+    }
+
+    /// Table 2's runs, in order: (seed, sampler, lost work, method, faults).
+    pub fn table2_runs(&self) -> Vec<(u32, String, LostWork, Method, FaultModel)> {
+        let mut v = Vec::new();
+        for &seed in &self.seeds {
+            for sampler in &self.samplers {
+                for &l in &self.lost_works {
+                    for &m in &self.methods {
+                        for &f in &self.faults {
+                            v.push((seed, sampler.clone(), l, m, f));
+                        }
+                    }
+                }
+            }
+        }
+        v
     }
 
     /// The stability scenarios of `--stress`.
@@ -481,48 +672,65 @@ pub fn run(plan: &Plan) -> Result<Vec<RunResult>, ExperimentError> {
         .build()
         .map_err(|e| ExperimentError::Invalid(format!("tokio: {e}")))?;
     let mut results = Vec::new();
+    let table2_runs = plan.table2_runs();
     // Runs in all, for the progress lines' "run k of n".
-    let n_runs = plan.samplers.len() * plan.methods.len() * plan.faults.len()
+    let n_runs = table2_runs.len()
         + if plan.args.stress {
             plan.stress_scenarios().len() * plan.methods.len()
         } else {
             0
         };
     let mut k = 0;
-    for sampler in &plan.samplers {
-        for &m in &plan.methods {
-            for &f in &plan.faults {
-                let sc = Scenario {
-                    name: "table2".into(),
-                    ..Scenario::default()
-                };
-                k += 1;
-                let r = rt.block_on(run_one(
-                    plan,
-                    &reference,
-                    (m, f, sampler),
-                    &sc,
-                    &out.join("runs"),
-                    &(k, n_runs),
-                ))?;
-                results.push(r);
-            }
-        }
+    let table2 = Scenario {
+        name: "table2".into(),
+        ..Scenario::default()
+    };
+    let mut tape: Option<((u32, String), Arc<Tape>)> = None;
+    for (seed, sampler, lost_work, m, f) in &table2_runs {
+        k += 1;
+        let tape_here = plan.tape_for(&reference, *seed, sampler, &mut tape)?;
+        let run = RunKind {
+            method: *m,
+            faults: *f,
+            sampler,
+            seed: *seed,
+            lost_work: *lost_work,
+            tape: tape_here,
+        };
+        results.extend(rt.block_on(run_one(
+            plan,
+            &reference,
+            &run,
+            &table2,
+            &out.join("runs"),
+            &(k, n_runs),
+        ))?);
     }
     let mut stress = Vec::new();
     if plan.args.stress {
         for sc in plan.stress_scenarios() {
             for &m in &plan.methods {
-                let f = sc.faults.unwrap_or(FaultModel::None);
                 k += 1;
-                stress.push(rt.block_on(run_one(
-                    plan,
-                    &reference,
-                    (m, f, &plan.samplers[0]),
-                    &sc,
-                    &out.join("stress"),
-                    &(k, n_runs),
-                ))?);
+                let run = RunKind {
+                    method: m,
+                    faults: sc.faults.unwrap_or(FaultModel::None),
+                    sampler: &plan.samplers[0],
+                    seed: plan.seeds[0],
+                    lost_work: plan.lost_works[0],
+                    tape: plan.tape_for(&reference, plan.seeds[0], &plan.samplers[0], &mut tape)?,
+                };
+                // The stability table is made with the first reconstruction.
+                stress.push(
+                    rt.block_on(run_one(
+                        plan,
+                        &reference,
+                        &run,
+                        &sc,
+                        &out.join("stress"),
+                        &(k, n_runs),
+                    ))?
+                    .swap_remove(0),
+                );
             }
         }
     }
@@ -557,14 +765,37 @@ fn probe_times(deadline: f64, n: usize) -> Vec<f64> {
         .collect()
 }
 
+/// What one run of the experiment is, beside its scenario.
+#[derive(Clone, Debug)]
+pub struct RunKind<'a> {
+    pub method: Method,
+    pub faults: FaultModel,
+    pub sampler: &'a str,
+    pub seed: u32,
+    pub lost_work: LostWork,
+    /// The samples of this seed and sampler, where the run replays them.
+    pub tape: Option<Arc<Tape>>,
+}
+
+/// Runs one configuration and measures it once per reconstruction of `--reconstruction` (the first
+/// is the outputs' own; the others reconstruct the same samples).
 async fn run_one(
     plan: &Plan,
     reference: &Reference,
-    (method, faults, sampler): (Method, FaultModel, &str),
+    run: &RunKind<'_>,
     sc: &Scenario,
     root: &Path,
     progress: &(usize, usize),
-) -> Result<RunResult, ExperimentError> {
+) -> Result<Vec<RunResult>, ExperimentError> {
+    let RunKind {
+        method,
+        faults,
+        sampler,
+        seed,
+        lost_work,
+        ref tape,
+    } = *run;
+    let tally = Arc::new(ReplayTally::default());
     let wall = Instant::now();
     let mut label = if sc.name == "table2" {
         format!("{}-{}", method.label(), faults.label())
@@ -573,6 +804,12 @@ async fn run_one(
     };
     if plan.samplers.len() > 1 {
         label = format!("{label}-{sampler}");
+    }
+    if plan.lost_works.len() > 1 {
+        label = format!("{label}-{}", lost_work.label());
+    }
+    if plan.seeds.len() > 1 {
+        label = format!("{label}-s{seed}");
     }
     let dir = root.join(&label);
     let _ = std::fs::remove_dir_all(&dir);
@@ -592,23 +829,28 @@ async fn run_one(
         method,
         faults,
         deadline,
+        lost_work,
         settings: SceneSettings {
             sampler: Sampler::parse(sampler)
                 .map_err(|e| ExperimentError::Invalid(e.to_string()))?,
+            seed,
             ..plan.base.settings.clone()
         },
         ..plan.base.clone()
     };
-    // (t, RMSE, mean spp the store held then).
-    let curve: Arc<Mutex<Vec<(f64, f64, f64)>>> = Arc::default();
+    // Per reconstruction: (t, RMSE, mean spp the store held then).
+    let curve: Arc<Mutex<Vec<Vec<(f64, f64, f64)>>>> =
+        Arc::new(Mutex::new(vec![Vec::new(); plan.reconstructions.len()]));
     let frames = Arc::new(reference.frames.clone());
     let probe: Probe = {
         let curve = curve.clone();
         let frames = frames.clone();
-        let how = plan.base.reconstruction;
+        let hows = plan.reconstructions.clone();
         Arc::new(move |t, ingest| {
-            if let Some((e, spp)) = metrics::store_rmse(ingest, &frames, how) {
-                curve.lock().unwrap().push((t, e, spp));
+            for (i, &how) in hows.iter().enumerate() {
+                if let Some((e, spp)) = metrics::store_rmse(ingest, &frames, how) {
+                    curve.lock().unwrap()[i].push((t, e, spp));
+                }
             }
         })
     };
@@ -630,6 +872,7 @@ async fn run_one(
             depart_at: sc.depart_at.map(|f| f * deadline),
             probe_at: probe_at.clone(),
             probe: Some(probe.clone()),
+            tape: tape.clone().map(|t| (t, tally.clone())),
         }
     });
     // Jobs small against the deadline (the paper's many small jobs), and the control plane's timeouts
@@ -796,44 +1039,71 @@ async fn run_one(
     }
     children.wait(&label).await;
     let outputs = metrics::read_outputs(&dir, plan.base.settings.frames.clone())?;
-    let frame_rmse: Vec<f64> = outputs
-        .rgb
-        .iter()
-        .zip(&reference.frames)
-        .map(|(a, b)| metrics::rmse(a, b))
-        .collect();
-    let all_rgb: Vec<[f32; 3]> = outputs.rgb.iter().flatten().copied().collect();
-    let all_ref: Vec<[f32; 3]> = reference.frames.iter().flatten().copied().collect();
     let spp_sum: u64 = outputs.spp.iter().flatten().map(|&s| s as u64).sum();
     let cap = summary.passes * summary.spp_per_pass as u64;
     let max_pixel = outputs.spp.iter().flatten().copied().max().unwrap_or(0) as u64;
-    let mut snapshots = curve.lock().unwrap().clone();
-    snapshots.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let curve: Vec<(f64, f64)> = snapshots.iter().map(|s| (s.0, s.1)).collect();
-    let curve_spp: Vec<f64> = snapshots.iter().map(|s| s.2).collect();
-    let r = RunResult {
-        method: method.label().into(),
-        faults: faults.label(),
-        sampler: sampler.into(),
-        scenario: sc.name.clone(),
-        dir: dir.clone(),
-        deadline_s: deadline,
-        avg_rmse: frame_rmse.iter().sum::<f64>() / frame_rmse.len().max(1) as f64,
-        rmse_all: metrics::rmse(&all_rgb, &all_ref),
-        rel_mse: metrics::relative_mse(&all_rgb, &all_ref),
-        frame_rmse,
-        min_spp: summary.min_spp,
-        mean_spp: summary.mean_spp,
-        max_spp: summary.max_spp,
-        frame_mean_spp: summary.frame_mean_spp.clone(),
-        curve,
-        curve_spp,
-        spp_hist: metrics::spp_histograms(&outputs.spp),
-        samples_conserved: spp_sum == summary.accounting.samples_accepted,
-        within_passes: max_pixel <= cap,
-        summary,
-        wall_seconds: wall.elapsed().as_secs_f64(),
-    };
+    let spp_hist = metrics::spp_histograms(&outputs.spp);
+    let all_ref: Vec<[f32; 3]> = reference.frames.iter().flatten().copied().collect();
+    let curves = curve.lock().unwrap().clone();
+    let mut results = Vec::new();
+    for (i, &how) in plan.reconstructions.iter().enumerate() {
+        // The outputs hold the first reconstruction; the others fill the same samples again.
+        let rgb = if i == 0 {
+            outputs.rgb.clone()
+        } else {
+            metrics::reconstruct_outputs(
+                &outputs,
+                (plan.base.settings.width, plan.base.settings.height),
+                how,
+            )
+        };
+        let frame_rmse: Vec<f64> = rgb
+            .iter()
+            .zip(&reference.frames)
+            .map(|(a, b)| metrics::rmse(a, b))
+            .collect();
+        let all_rgb: Vec<[f32; 3]> = rgb.iter().flatten().copied().collect();
+        let mut snapshots = curves[i].clone();
+        snapshots.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let reference_share = frame_rmse
+            .iter()
+            .zip(&reference.noise)
+            .map(|(e, v)| if *e > 0.0 { v / (e * e) } else { 0.0 })
+            .sum::<f64>()
+            / frame_rmse.len().max(1) as f64;
+        results.push(RunResult {
+            method: method.label().into(),
+            faults: faults.label(),
+            sampler: sampler.into(),
+            scenario: sc.name.clone(),
+            seed,
+            lost_work: lost_work.label().into(),
+            reference_share,
+            dir: dir.clone(),
+            deadline_s: deadline,
+            avg_rmse: frame_rmse.iter().sum::<f64>() / frame_rmse.len().max(1) as f64,
+            rmse_all: metrics::rmse(&all_rgb, &all_ref),
+            rel_mse: metrics::relative_mse(&all_rgb, &all_ref),
+            frame_rmse,
+            min_spp: summary.min_spp,
+            mean_spp: summary.mean_spp,
+            max_spp: summary.max_spp,
+            frame_mean_spp: summary.frame_mean_spp.clone(),
+            curve: snapshots.iter().map(|s| (s.0, s.1)).collect(),
+            curve_spp: snapshots.iter().map(|s| s.2).collect(),
+            spp_hist: spp_hist.clone(),
+            samples_conserved: spp_sum == summary.accounting.samples_accepted,
+            within_passes: max_pixel <= cap,
+            summary: Summary {
+                reconstruction: how.label().into(),
+                ..summary.clone()
+            },
+            wall_seconds: wall.elapsed().as_secs_f64(),
+            replayed_samples: tally.replayed.load(std::sync::atomic::Ordering::Relaxed),
+            rendered_samples: tally.rendered.load(std::sync::atomic::Ordering::Relaxed),
+        });
+    }
+    let r = &results[0];
     eprintln!(
         "{label:>20}: avg RMSE {:.5}, spp min {} / mean {:.1} / max {}, rejected {} / lost {} samples ({:.0} s)",
         r.avg_rmse,
@@ -844,5 +1114,5 @@ async fn run_one(
         r.summary.accounting.samples_lost,
         r.wall_seconds
     );
-    Ok(r)
+    Ok(results)
 }

@@ -7,7 +7,7 @@ use gridlight_frames::squared_error;
 
 use super::ExperimentError;
 use gridlight_master::recon::{Reconstruction, each_frame};
-use gridlight_master::store::IngestHandle;
+use gridlight_master::store::{FrameSnapshot, IngestHandle};
 
 /// RMSE of the whole animation as the store holds it now, reconstructed as the outputs would be, and
 /// the mean spp it holds; `None` while no pixel has a sample.
@@ -63,6 +63,34 @@ pub fn read_outputs(
     Ok(o)
 }
 
+/// The outputs' frames reconstructed again with `how`: a sampled pixel's output is its mean, so the
+/// sampled pixels and their counts are all a reconstruction needs.
+pub fn reconstruct_outputs(
+    o: &OutputFrames,
+    (width, height): (u32, u32),
+    how: Reconstruction,
+) -> Vec<Vec<[f32; 3]>> {
+    let mut out = Vec::with_capacity(o.rgb.len());
+    let _ = each_frame(
+        o.rgb.len() as u32,
+        how,
+        |f| {
+            Ok::<_, std::convert::Infallible>(FrameSnapshot {
+                width,
+                height,
+                mean: o.rgb[f as usize].clone(),
+                spp: o.spp[f as usize].clone(),
+                error: Vec::new(),
+            })
+        },
+        |_, _, rec| {
+            out.push(rec.rgb.clone());
+            Ok(())
+        },
+    );
+    out
+}
+
 /// Relative MSE: the mean over pixels and R, G, B of (a − b)² / (b² + 0.01), b the reference — the
 /// error over brightness that adaptive samplers usually aim at (the 0.01 keeps black pixels finite).
 pub fn relative_mse(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
@@ -111,6 +139,79 @@ mod tests {
         assert!((dark - 0.01 / 0.02).abs() < 1e-6, "{dark}");
         assert!((bright - 0.01 / 1.01).abs() < 1e-6, "{bright}");
         assert_eq!(relative_mse(&[[0.5; 3]], &[[0.5; 3]]), 0.0);
+    }
+
+    /// The outputs' sampled pixels reconstructed again give what the master's reconstruction gives
+    /// on the store's frames (with their neighbours): sampled pixels kept, holes filled — by the
+    /// nearest pixel of the frame, or first by the same pixel of a neighbouring frame.
+    #[test]
+    fn outputs_reconstruct_again_as_the_store_would() {
+        let (w, h) = (4u32, 3u32);
+        let spp = vec![
+            vec![1, 0, 2, 2, 0, 0, 1, 1, 1, 0, 0, 3],
+            vec![0, 0, 0, 5, 1, 0, 0, 0, 2, 0, 0, 0],
+            vec![2, 2, 0, 0, 0, 1, 1, 0, 0, 0, 4, 1],
+        ];
+        let rgb: Vec<Vec<[f32; 3]>> = spp
+            .iter()
+            .enumerate()
+            .map(|(f, s)| {
+                s.iter()
+                    .enumerate()
+                    .map(|(i, &n)| {
+                        if n > 0 {
+                            [f as f32, i as f32, n as f32]
+                        } else {
+                            [0.0; 3]
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        let o = OutputFrames {
+            rgb: rgb.clone(),
+            spp: spp.clone(),
+        };
+        let snap = |f: usize| FrameSnapshot {
+            width: w,
+            height: h,
+            mean: rgb[f].clone(),
+            spp: spp[f].clone(),
+            error: Vec::new(),
+        };
+        for how in [Reconstruction::Nearest, Reconstruction::SpatioTemporal] {
+            let got = reconstruct_outputs(&o, (w, h), how);
+            assert_eq!(got.len(), 3);
+            for f in 0..3 {
+                let prev = (f > 0).then(|| snap(f - 1));
+                let next = (f < 2).then(|| snap(f + 1));
+                let want = gridlight_master::recon::reconstruct(
+                    &snap(f),
+                    prev.as_ref(),
+                    next.as_ref(),
+                    how,
+                );
+                assert_eq!(got[f], want.rgb, "{how:?} frame {f}");
+                for i in 0..12 {
+                    if spp[f][i] > 0 {
+                        assert_eq!(got[f][i], rgb[f][i]);
+                    } else {
+                        assert_ne!(
+                            got[f][i], [0.0; 3],
+                            "{how:?} frame {f} pixel {i} left empty"
+                        );
+                    }
+                }
+            }
+        }
+        // Frame 1 pixel 0 has no sample: the spatio-temporal rule takes the same pixel of the frames
+        // before and after (both sampled: their mean), nearest a neighbour within frame 1.
+        let st = reconstruct_outputs(&o, (w, h), Reconstruction::SpatioTemporal)[1][0];
+        assert_eq!(st, [1.0, 0.0, 1.5]);
+        assert_ne!(
+            reconstruct_outputs(&o, (w, h), Reconstruction::Nearest)[1][0],
+            st
+        );
     }
 
     #[test]

@@ -9,6 +9,8 @@ use plotters::prelude::*;
 
 use super::reference::Reference;
 use super::{ExperimentError, Plan, RunResult};
+use gridlight_master::fault::FaultModel;
+use gridlight_master::sched::Method;
 
 /// DejaVu Sans (Bitstream Vera licence, `assets/fonts/DejaVu-LICENSE.txt`).
 static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
@@ -114,12 +116,21 @@ fn colour(r: &RunResult, i: usize) -> RGBColor {
         "amqs" => AMQS[k],
         _ => ETPF[k],
     };
-    // Independent samples in a paler shade of the same run's colour.
-    if r.sampler == "independent" {
+    // Independent samples in a paler shade of the same run's colour, discarded work in a darker one.
+    let c = if r.sampler == "independent" {
         RGBColor(
             ((c.0 as u16 + 255) / 2) as u8,
             ((c.1 as u16 + 255) / 2) as u8,
             ((c.2 as u16 + 255) / 2) as u8,
+        )
+    } else {
+        c
+    };
+    if r.lost_work == "discard" {
+        RGBColor(
+            (c.0 as u16 * 3 / 5) as u8,
+            (c.1 as u16 * 3 / 5) as u8,
+            (c.2 as u16 * 3 / 5) as u8,
         )
     } else {
         c
@@ -132,23 +143,56 @@ fn label(r: &RunResult) -> String {
     } else {
         format!("{} {}", r.method.to_uppercase(), r.scenario)
     };
-    if r.sampler == "independent" {
+    let l = if r.sampler == "independent" {
         l + " (indep.)"
+    } else {
+        l
+    };
+    if r.lost_work == "discard" {
+        l + " discard"
     } else {
         l
     }
 }
 
+/// The runs of one configuration, one per seed (the first is the chart's representative).
+type Group = Vec<RunResult>;
+
+/// The runs grouped by configuration (all but the seed), in the order they were made.
+fn groups(runs: &[RunResult]) -> Vec<Group> {
+    let mut out: Vec<Group> = Vec::new();
+    for r in runs {
+        let key = |x: &RunResult| {
+            (
+                x.method.clone(),
+                x.faults.clone(),
+                x.sampler.clone(),
+                x.lost_work.clone(),
+                x.scenario.clone(),
+                x.summary.reconstruction.clone(),
+            )
+        };
+        match out.iter_mut().find(|g| key(&g[0]) == key(r)) {
+            Some(g) => g.push(r.clone()),
+            None => out.push(vec![r.clone()]),
+        }
+    }
+    out
+}
+
+/// Each configuration's RMSE per frame: the mean over its seeds, with the band from the lowest to
+/// the highest seed where there are several.
 fn rmse_per_frame<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
-    runs: &[RunResult],
+    groups: &[Group],
     first_frame: u32,
     title: &str,
 ) -> DrawResult<DB> {
     root.fill(&WHITE)?;
-    let frames = runs[0].frame_rmse.len() as u32;
-    let ymax = runs
+    let frames = groups[0][0].frame_rmse.len() as u32;
+    let ymax = groups
         .iter()
+        .flatten()
         .flat_map(|r| r.frame_rmse.iter().copied())
         .fold(0.0f64, f64::max)
         * 1.1;
@@ -170,17 +214,32 @@ fn rmse_per_frame<DB: DrawingBackend>(
         .label_style((SANS, 13))
         .light_line_style(WHITE.mix(0.0))
         .draw()?;
-    for (i, r) in runs.iter().enumerate() {
-        let c = colour(r, i);
+    for (i, g) in groups.iter().enumerate() {
+        let c = colour(&g[0], i);
+        let x = |f: usize| (first_frame + f as u32) as f64;
+        let at = |f: usize| g.iter().map(move |r| r.frame_rmse[f]);
+        if g.len() > 1 {
+            let lo = (0..frames as usize).map(|f| (x(f), at(f).fold(f64::MAX, f64::min)));
+            let hi = (0..frames as usize)
+                .rev()
+                .map(|f| (x(f), at(f).fold(0.0, f64::max)));
+            chart.draw_series(std::iter::once(Polygon::new(
+                lo.chain(hi).collect::<Vec<_>>(),
+                c.mix(0.18).filled(),
+            )))?;
+        }
+        let n = g.len() as f64;
+        let seeds = if g.len() > 1 {
+            format!(" ({} seeds)", g.len())
+        } else {
+            String::new()
+        };
         chart
             .draw_series(LineSeries::new(
-                r.frame_rmse
-                    .iter()
-                    .enumerate()
-                    .map(|(f, &e)| ((first_frame + f as u32) as f64, e)),
+                (0..frames as usize).map(|f| (x(f), at(f).sum::<f64>() / n)),
                 c.stroke_width(2),
             ))?
-            .label(label(r))
+            .label(label(&g[0]) + &seeds)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
     }
     legend(&mut chart)
@@ -203,6 +262,7 @@ fn heat(t: f64) -> RGBColor {
     RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
 }
 
+/// Each configuration's pixels per (frame, spp), pooled over its seeds.
 fn count_vs_spp<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     runs: &[RunResult],
@@ -275,15 +335,163 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
 }
 
-fn series_of(runs: &[RunResult]) -> Vec<Series> {
-    runs.iter()
+/// One line per configuration: its first seed's snapshots.
+fn series_of(groups: &[Group]) -> Vec<Series> {
+    groups
+        .iter()
         .enumerate()
-        .map(|(i, r)| Series {
-            label: label(r),
-            colour: colour(r, i),
-            points: r.curve.clone(),
+        .map(|(i, g)| Series {
+            label: if g.len() > 1 {
+                format!("{} (seed {})", label(&g[0]), g[0].seed)
+            } else {
+                label(&g[0])
+            },
+            colour: colour(&g[0], i),
+            points: g[0].curve.clone(),
         })
         .collect()
+}
+
+/// A configuration's runs as one for the Fig 6 chart: the pixels-per-spp histograms summed over seeds.
+fn pooled_hist(g: &Group) -> RunResult {
+    let mut r = g[0].clone();
+    let frames = r.spp_hist.len();
+    let depth = g
+        .iter()
+        .flat_map(|x| x.spp_hist.iter().map(|h| h.len()))
+        .max()
+        .unwrap_or(0);
+    r.spp_hist = (0..frames)
+        .map(|f| {
+            let mut h = vec![0u64; depth];
+            for x in g {
+                for (s, &c) in x.spp_hist[f].iter().enumerate() {
+                    h[s] += c;
+                }
+            }
+            h
+        })
+        .collect();
+    r
+}
+
+/// Tonemapped frames side by side, each `zoom` times, `gap` white pixels apart.
+fn strip(
+    frames: &[&[[f32; 3]]],
+    (width, height): (u32, u32),
+    zoom: u32,
+    gap: u32,
+) -> (u32, u32, Vec<u8>) {
+    let n = frames.len() as u32;
+    let (w, h) = (n * width * zoom + (n - 1) * gap, height * zoom);
+    let mut img = vec![255u8; (w * h * 3) as usize];
+    for (k, f) in frames.iter().enumerate() {
+        let x0 = k as u32 * (width * zoom + gap);
+        for y in 0..h {
+            for x in 0..width * zoom {
+                let c = f[((y / zoom) * width + x / zoom) as usize].map(gridlight_frames::tonemap);
+                let o = ((y * w + x0 + x) * 3) as usize;
+                img[o..o + 3].copy_from_slice(&c);
+            }
+        }
+    }
+    (w, h, img)
+}
+
+/// The central half (width and height) of a frame.
+fn crop(frame: &[[f32; 3]], (width, height): (u32, u32)) -> Vec<[f32; 3]> {
+    let (x0, y0, cw, ch) = (width / 4, height / 4, width / 2, height / 2);
+    (y0..y0 + ch)
+        .flat_map(|y| (x0..x0 + cw).map(move |x| frame[(y * width + x) as usize]))
+        .collect()
+}
+
+/// Fig 3: the reference's first, middle and last frames. Fig 5: the middle frame's central crop for
+/// each method (rows) × fault model (columns) of the first seed, sampler and lost-work policy, under
+/// a row with the reference's crop. Returns the frames shown and Fig 5's rows.
+pub fn frames_and_crops(
+    dir: &Path,
+    plan: &Plan,
+    reference: &Reference,
+    runs: &[RunResult],
+) -> Result<(Vec<u32>, Vec<String>), ExperimentError> {
+    let b = &plan.base.settings;
+    let size = (b.width, b.height);
+    let n = reference.frames.len();
+    let picks: Vec<usize> = if n >= 3 {
+        vec![0, n / 2, n - 1]
+    } else {
+        (0..n).collect()
+    };
+    let zoom = (480 / b.width).clamp(1, 8);
+    let refs: Vec<&[[f32; 3]]> = picks
+        .iter()
+        .map(|&f| reference.frames[f].as_slice())
+        .collect();
+    let (w, h, img) = strip(&refs, size, zoom, 6);
+    gridlight_frames::write_png(&dir.join("frames.png"), (w, h), &img)
+        .map_err(ExperimentError::Invalid)?;
+    let mid = n / 2;
+    let f = b.frames.start + mid as u32;
+    let csize = (b.width / 2, b.height / 2);
+    let czoom = (240 / csize.0.max(1)).clamp(1, 8);
+    let pick = |m: &Method, fault: &FaultModel| {
+        runs.iter().find(|r| {
+            r.method == m.label()
+                && r.faults == fault.label()
+                && r.seed == plan.seeds[0]
+                && r.sampler == plan.samplers[0]
+                && r.lost_work == plan.lost_works[0].label()
+                && r.summary.reconstruction == plan.reconstructions[0].label()
+        })
+    };
+    let ref_crop = crop(&reference.frames[mid], size);
+    let blank = vec![[1e9f32; 3]; (csize.0 * csize.1) as usize];
+    let mut rows: Vec<Vec<Vec<[f32; 3]>>> = vec![
+        std::iter::once(ref_crop)
+            .chain(std::iter::repeat_n(
+                blank.clone(),
+                plan.faults.len().saturating_sub(1),
+            ))
+            .collect(),
+    ];
+    let mut names = vec!["reference".to_string()];
+    for m in &plan.methods {
+        let mut row = Vec::new();
+        for fault in &plan.faults {
+            match pick(m, fault) {
+                Some(r) => {
+                    let out = super::metrics::read_outputs(&r.dir, f..f + 1)?;
+                    row.push(crop(&out.rgb[0], size));
+                }
+                None => row.push(blank.clone()),
+            }
+        }
+        rows.push(row);
+        names.push(m.label().to_uppercase());
+    }
+    let mut lines = Vec::new();
+    let mut cw = 0;
+    for row in &rows {
+        let cells: Vec<&[[f32; 3]]> = row.iter().map(|c| c.as_slice()).collect();
+        let (w, h, img) = strip(&cells, csize, czoom, 6);
+        cw = w;
+        lines.push((h, img));
+    }
+    let total_h: u32 = lines.iter().map(|l| l.0).sum::<u32>() + 6 * (lines.len() as u32 - 1);
+    let mut img = vec![255u8; (cw * total_h * 3) as usize];
+    let mut y0 = 0;
+    for (h, line) in &lines {
+        let at = (y0 * cw * 3) as usize;
+        img[at..at + line.len()].copy_from_slice(line);
+        y0 += h + 6;
+    }
+    gridlight_frames::write_png(&dir.join("crops.png"), (cw, total_h), &img)
+        .map_err(ExperimentError::Invalid)?;
+    Ok((
+        picks.iter().map(|&p| b.frames.start + p as u32).collect(),
+        names,
+    ))
 }
 
 fn speed_accuracy<DB: DrawingBackend>(
@@ -425,37 +633,46 @@ pub fn write_all(
     if runs.is_empty() {
         return Ok(());
     }
+    // The charts show the first reconstruction's runs (another changes only the unsampled pixels).
+    let main: Vec<RunResult> = runs
+        .iter()
+        .filter(|r| r.summary.reconstruction == plan.reconstructions[0].label())
+        .cloned()
+        .collect();
+    let g = groups(&main);
     both(
         dir,
         "rmse_per_frame",
         (960, 540),
-        |a| rmse_per_frame(a, runs, first, "RMSE per frame (Fig 4)"),
-        |a| rmse_per_frame(a, runs, first, "RMSE per frame (Fig 4)"),
+        |a| rmse_per_frame(a, &g, first, "RMSE per frame (Fig 4)"),
+        |a| rmse_per_frame(a, &g, first, "RMSE per frame (Fig 4)"),
     )?;
+    let pooled: Vec<RunResult> = g.iter().map(pooled_hist).collect();
     let cols = plan.faults.len().clamp(1, 4);
-    let rows = runs.len().div_ceil(cols);
+    let rows = pooled.len().div_ceil(cols);
     let size = (300 * cols as u32, 40 + 240 * rows as u32);
     both(
         dir,
         "count_vs_spp",
         size,
-        |a| count_vs_spp(a, runs, first, cols),
-        |a| count_vs_spp(a, runs, first, cols),
+        |a| count_vs_spp(a, &pooled, first, cols),
+        |a| count_vs_spp(a, &pooled, first, cols),
     )?;
     speed_accuracy_chart(
         dir,
         "speed_accuracy",
-        &series_of(runs),
+        &series_of(&g),
         "RMSE of the whole animation against time",
         clock,
     )?;
     if !stress.is_empty() {
+        let s = groups(stress);
         both(
             dir,
             "stress_rmse_per_frame",
             (960, 540),
-            |a| rmse_per_frame(a, stress, first, "RMSE per frame under stress"),
-            |a| rmse_per_frame(a, stress, first, "RMSE per frame under stress"),
+            |a| rmse_per_frame(a, &s, first, "RMSE per frame under stress"),
+            |a| rmse_per_frame(a, &s, first, "RMSE per frame under stress"),
         )?;
     }
     Ok(())
@@ -463,6 +680,33 @@ pub fn write_all(
 
 #[cfg(test)]
 mod tests {
+    use super::{RunResult, groups, pooled_hist};
+
+    /// Seeds of one configuration chart as one: grouped by everything but the seed, their Fig 6
+    /// histograms summed frame by frame (every pixel of every seed counted once).
+    #[test]
+    fn seeds_of_a_configuration_are_pooled() {
+        let run = |m: &str, seed: u32, hist: Vec<Vec<u64>>| RunResult {
+            method: m.into(),
+            faults: "nf".into(),
+            seed,
+            scenario: "table2".into(),
+            spp_hist: hist,
+            ..RunResult::default()
+        };
+        let runs = vec![
+            run("mqs", 1, vec![vec![0, 4], vec![1, 3]]),
+            run("etpf", 1, vec![vec![4], vec![4]]),
+            run("mqs", 2, vec![vec![0, 2, 2], vec![4]]),
+        ];
+        let g = groups(&runs);
+        assert_eq!(g.len(), 2);
+        assert_eq!(g[0].iter().map(|r| r.seed).collect::<Vec<_>>(), vec![1, 2]);
+        let h = pooled_hist(&g[0]).spp_hist;
+        assert_eq!(h, vec![vec![0, 6, 2], vec![5, 3, 0]]);
+        assert!(h.iter().all(|f| f.iter().sum::<u64>() == 8));
+    }
+
     #[test]
     fn axis_numbers_have_three_significant_digits() {
         assert_eq!(super::num(&0.30000000000000004), "0.3");

@@ -11,31 +11,56 @@ use super::metrics::mean_std;
 use super::reference::Reference;
 use super::{ClockKind, ExperimentError, Plan, RunResult};
 
-/// A row of the paper's Table 2, with what tells a fault's cost apart from its lost samples.
+/// A row of the paper's Table 2: one configuration over its seeds, with what tells a fault's cost
+/// apart from its lost samples. Per-seed values are kept (`avg_rmse`, `loss_factors`) so that anyone
+/// can recompute the means and intervals; the other columns are means over the seeds (spp: the
+/// smallest minimum and the largest maximum).
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct Table2Row {
     pub method: String,
     pub faults: String,
     pub sampler: String,
     pub reconstruction: String,
-    pub avg_rmse: f64,
+    pub lost_work: String,
+    pub seeds: Vec<u32>,
+    /// Per seed, in the order of `seeds`.
+    pub avg_rmse: Vec<f64>,
+    pub avg_rmse_mean: f64,
+    /// 95 % confidence interval of the mean over seeds (Student's t); `None` with one seed.
+    pub avg_rmse_ci95: Option<[f64; 2]>,
+    pub mean_spp: f64,
+    pub reference_spp: u32,
     /// The RMSE of the run's worst frame.
     pub worst_frame_rmse: f64,
     /// Relative MSE over every pixel of every frame (error² over brightness²).
     pub rel_mse: f64,
     pub min_spp: u32,
-    pub mean_spp: f64,
     pub max_spp: u32,
-    /// The run's whole-animation RMSE over the one its method's NF run had at the same mean spp
-    /// (1 for NF itself; `None` without an NF run to compare with, or outside its snapshots).
+    /// The share of the measured MSE that is the reference's own noise.
+    pub reference_share: f64,
+    /// Per seed: the run's whole-animation RMSE over the one its method's NF run had at the same mean
+    /// spp (1 for NF itself; `None` without an NF run to compare with, or outside its snapshots).
+    pub loss_factors: Vec<Option<f64>>,
+    /// Their mean, where every seed has one.
     pub loss_factor: Option<f64>,
+    pub loss_factor_ci95: Option<[f64; 2]>,
     /// Results the run's workers returned or lost (accepted + rejected + lost).
-    pub jobs: u64,
+    pub jobs: f64,
     /// Rejected results over returned ones.
     pub rejected_fraction: f64,
-    /// Why the run is left out of the findings: its realised rejected fraction lies outside the 99 %
-    /// binomial band of its fault model's rate.
-    pub flagged: Option<String>,
+    /// The seeds whose run is left out of the findings, and why: its realised rejected fraction lies
+    /// outside the 99 % binomial band of its fault model's rate.
+    pub flagged: Vec<String>,
+}
+
+/// One run's row, before the seeds are pooled.
+#[derive(Clone, Debug, PartialEq)]
+struct RunRow {
+    worst_frame_rmse: f64,
+    loss_factor: Option<f64>,
+    jobs: u64,
+    rejected_fraction: f64,
+    flagged: Option<String>,
 }
 
 /// z of the two-sided 99 % normal band.
@@ -82,6 +107,8 @@ fn nf_rmse_at(runs: &[RunResult], run: &RunResult, spp: f64) -> Option<f64> {
             r.method == m
                 && r.faults == "nf"
                 && r.sampler == run.sampler
+                && r.seed == run.seed
+                && r.lost_work == run.lost_work
                 && r.summary.reconstruction == run.summary.reconstruction
         })
     };
@@ -142,34 +169,131 @@ fn worst_frame(r: &RunResult) -> f64 {
     r.frame_rmse.iter().copied().fold(0.0, f64::max)
 }
 
-pub fn table2(runs: &[RunResult]) -> Vec<Table2Row> {
-    runs.iter()
-        .map(|r| {
-            let s = &r.summary;
-            let returned = s.accounting.jobs_accepted + s.accounting.jobs_rejected;
+fn run_row(runs: &[RunResult], r: &RunResult) -> RunRow {
+    let s = &r.summary;
+    let returned = s.accounting.jobs_accepted + s.accounting.jobs_rejected;
+    RunRow {
+        worst_frame_rmse: worst_frame(r),
+        loss_factor: loss_factor(runs, r),
+        jobs: returned + s.accounting.jobs_lost,
+        rejected_fraction: s.accounting.jobs_rejected as f64 / returned.max(1) as f64,
+        flagged: binomial_flag(
+            &r.faults,
+            s.accounting.jobs_rejected,
+            returned,
+            (
+                s.accounting.rejections_expected,
+                s.accounting.rejections_variance,
+            ),
+        ),
+    }
+}
+
+/// What makes two runs the same configuration (all but the seed).
+fn config(r: &RunResult) -> (&str, &str, &str, &str, &str) {
+    (
+        &r.method,
+        &r.faults,
+        &r.sampler,
+        &r.summary.reconstruction,
+        &r.lost_work,
+    )
+}
+
+/// Two-sided 95 % quantile of Student's t with `df` degrees of freedom.
+pub fn t95(df: usize) -> f64 {
+    const T: [f64; 30] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+        2.052, 2.048, 2.045, 2.042,
+    ];
+    match df {
+        0 => f64::INFINITY,
+        d if d <= 30 => T[d - 1],
+        _ => 1.96,
+    }
+}
+
+/// Mean and 95 % confidence interval of the mean (Student's t over the values); with `log`, of the
+/// log values, returned as the geometric mean and its interval (for ratios, which multiply). `None`
+/// interval with fewer than two values.
+pub fn interval(values: &[f64], log: bool) -> (f64, Option<[f64; 2]>) {
+    let v: Vec<f64> = if log {
+        values.iter().map(|x| x.max(1e-300).ln()).collect()
+    } else {
+        values.to_vec()
+    };
+    let n = v.len();
+    let mean = v.iter().sum::<f64>() / n.max(1) as f64;
+    let ci = (n >= 2).then(|| {
+        let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+        let h = t95(n - 1) * (var / n as f64).sqrt();
+        [mean - h, mean + h]
+    });
+    if log {
+        (mean.exp(), ci.map(|[a, b]| [a.exp(), b.exp()]))
+    } else {
+        (mean, ci)
+    }
+}
+
+/// Table 2: one row per configuration, in the order the runs were made, its seeds pooled.
+pub fn table2(runs: &[RunResult], reference_spp: u32) -> Vec<Table2Row> {
+    let mut groups: Vec<Vec<(&RunResult, RunRow)>> = Vec::new();
+    for r in runs {
+        let row = run_row(runs, r);
+        match groups.iter_mut().find(|g| config(g[0].0) == config(r)) {
+            Some(g) => g.push((r, row)),
+            None => groups.push(vec![(r, row)]),
+        }
+    }
+    groups
+        .into_iter()
+        .map(|g| {
+            let r0 = g[0].0;
+            let n = g.len() as f64;
+            let mean = |f: &dyn Fn(&(&RunResult, RunRow)) -> f64| g.iter().map(f).sum::<f64>() / n;
+            let avg_rmse: Vec<f64> = g.iter().map(|x| x.0.avg_rmse).collect();
+            let (avg_rmse_mean, avg_rmse_ci95) = interval(&avg_rmse, false);
+            let loss_factors: Vec<Option<f64>> = g.iter().map(|x| x.1.loss_factor).collect();
+            let (loss_factor, loss_factor_ci95) =
+                match loss_factors.iter().copied().collect::<Option<Vec<f64>>>() {
+                    Some(l) => {
+                        let (m, ci) = interval(&l, false);
+                        (Some(m), ci)
+                    }
+                    None => (None, None),
+                };
             Table2Row {
-                method: r.method.clone(),
-                faults: r.faults.clone(),
-                sampler: r.sampler.clone(),
-                reconstruction: s.reconstruction.clone(),
-                avg_rmse: r.avg_rmse,
-                worst_frame_rmse: worst_frame(r),
-                rel_mse: r.rel_mse,
-                min_spp: r.min_spp,
-                mean_spp: r.mean_spp,
-                max_spp: r.max_spp,
-                loss_factor: loss_factor(runs, r),
-                jobs: returned + s.accounting.jobs_lost,
-                rejected_fraction: s.accounting.jobs_rejected as f64 / returned.max(1) as f64,
-                flagged: binomial_flag(
-                    &r.faults,
-                    s.accounting.jobs_rejected,
-                    returned,
-                    (
-                        s.accounting.rejections_expected,
-                        s.accounting.rejections_variance,
-                    ),
-                ),
+                method: r0.method.clone(),
+                faults: r0.faults.clone(),
+                sampler: r0.sampler.clone(),
+                reconstruction: r0.summary.reconstruction.clone(),
+                lost_work: r0.lost_work.clone(),
+                seeds: g.iter().map(|x| x.0.seed).collect(),
+                avg_rmse,
+                avg_rmse_mean,
+                avg_rmse_ci95,
+                mean_spp: mean(&|x| x.0.mean_spp),
+                reference_spp,
+                worst_frame_rmse: mean(&|x| x.1.worst_frame_rmse),
+                rel_mse: mean(&|x| x.0.rel_mse),
+                min_spp: g.iter().map(|x| x.0.min_spp).min().unwrap_or(0),
+                max_spp: g.iter().map(|x| x.0.max_spp).max().unwrap_or(0),
+                reference_share: mean(&|x| x.0.reference_share),
+                loss_factors,
+                loss_factor,
+                loss_factor_ci95,
+                jobs: mean(&|x| x.1.jobs as f64),
+                rejected_fraction: mean(&|x| x.1.rejected_fraction),
+                flagged: g
+                    .iter()
+                    .filter_map(|x| {
+                        x.1.flagged
+                            .as_ref()
+                            .map(|w| format!("seed {}: {w}", x.0.seed))
+                    })
+                    .collect(),
             }
         })
         .collect()
@@ -284,25 +408,141 @@ fn rmse_at_spp(r: &RunResult, spp: f64) -> Option<f64> {
     None
 }
 
-/// The paper's claims, each with this run's numbers and whether it holds. `cost_ratio`: the
-/// costliest frame's work over the cheapest's, from the reference.
-pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<(String, Option<bool>, String)> {
+/// What a finding claims of its statistic.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Rule {
+    AtMost(f64),
+    AtLeast(f64),
+    Within(f64, f64),
+}
+
+impl Rule {
+    /// `holds` where the whole interval satisfies the rule, `does not hold` where none of it does,
+    /// `not resolved` where it straddles the threshold — or where there is no interval (one seed).
+    pub fn verdict(&self, ci: Option<[f64; 2]>) -> &'static str {
+        let Some([lo, hi]) = ci else {
+            return "not resolved";
+        };
+        let (yes, no) = match *self {
+            Rule::AtMost(t) => (hi <= t, lo > t),
+            Rule::AtLeast(t) => (lo >= t, hi < t),
+            Rule::Within(a, b) => (a <= lo && hi <= b, hi < a || lo > b),
+        };
+        if yes {
+            "holds"
+        } else if no {
+            "does not hold"
+        } else {
+            "not resolved"
+        }
+    }
+
+    fn threshold(&self) -> serde_json::Value {
+        match *self {
+            Rule::AtMost(t) | Rule::AtLeast(t) => serde_json::json!(t),
+            Rule::Within(a, b) => serde_json::json!([a, b]),
+        }
+    }
+
+    fn label(&self) -> &'static str {
+        match self {
+            Rule::AtMost(_) => "at most",
+            Rule::AtLeast(_) => "at least",
+            Rule::Within(..) => "within",
+        }
+    }
+}
+
+/// A claim measured on one seed's runs: its statistic (a ratio unless `log` is false), the rule it
+/// is judged by, and the numbers behind it.
+#[derive(Clone, Debug)]
+pub struct Claim {
+    pub finding: String,
+    pub value: f64,
+    /// A ratio: pooled over seeds as a geometric mean, its interval on the log scale.
+    pub log: bool,
+    pub rule: Rule,
+    pub numbers: String,
+}
+
+/// A claim over every seed (`findings.json`'s objects).
+#[derive(Clone, Debug, Serialize)]
+pub struct Finding {
+    pub finding: String,
+    /// The statistic pooled over seeds (for ratios: paired per seed, geometric mean).
+    pub ratio: f64,
+    pub ci95: Option<[f64; 2]>,
+    pub threshold: serde_json::Value,
+    /// How `ratio` is held against `threshold`: `at most`, `at least` or `within`.
+    pub rule: &'static str,
+    pub verdict: &'static str,
+    pub seeds: Vec<u32>,
+    /// Per seed, in the order of `seeds`.
+    pub values: Vec<f64>,
+    /// The first seed's numbers.
+    pub numbers: String,
+}
+
+/// Pools each claim over the seeds that measured it (claims of the same text, in first-seen order).
+pub fn pool(per_seed: &[(u32, Vec<Claim>)]) -> Vec<Finding> {
+    let mut out: Vec<(Claim, Vec<u32>, Vec<f64>)> = Vec::new();
+    for (seed, claims) in per_seed {
+        for c in claims {
+            match out.iter_mut().find(|o| o.0.finding == c.finding) {
+                Some(o) => {
+                    o.1.push(*seed);
+                    o.2.push(c.value);
+                }
+                None => out.push((c.clone(), vec![*seed], vec![c.value])),
+            }
+        }
+    }
+    out.into_iter()
+        .map(|(c, seeds, values)| {
+            let (ratio, ci95) = interval(&values, c.log);
+            Finding {
+                verdict: c.rule.verdict(ci95),
+                threshold: c.rule.threshold(),
+                rule: c.rule.label(),
+                finding: c.finding,
+                ratio,
+                ci95,
+                seeds,
+                values,
+                numbers: c.numbers,
+            }
+        })
+        .collect()
+}
+
+/// The paper's claims on one seed's runs of one sampler, lost-work policy and reconstruction, each
+/// with its statistic. `cost_ratio`: the costliest frame's work over the cheapest's, from the
+/// reference.
+pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<Claim> {
     let mut v = Vec::new();
     let pair =
         |a: (&str, &str), b: (&str, &str)| Some((find(runs, a.0, a.1)?, find(runs, b.0, b.1)?));
+    let ratio = |finding: String, value: f64, rule: Rule, numbers: String| Claim {
+        finding,
+        value,
+        log: true,
+        rule,
+        numbers,
+    };
     for f in ["nf", "rf25", "rf50", "tf50"] {
         let Some((a, m)) = pair(("amqs", f), ("mqs", f)) else {
             continue;
         };
         let q = a.avg_rmse / m.avg_rmse.max(1e-30);
-        v.push((
+        v.push(ratio(
             format!(
                 "AMQS-{} at least {:.0} % below MQS-{} (avg RMSE)",
                 f.to_uppercase(),
                 100.0 * (1.0 - AMQS_GOAL),
                 f.to_uppercase()
             ),
-            Some(q <= AMQS_GOAL),
+            q,
+            Rule::AtMost(AMQS_GOAL),
             format!(
                 "AMQS / MQS = {q:.3} (avg RMSE {:.5} vs {:.5}); worst frame {:.5} vs {:.5} = {:.3}; relative MSE {:.3e} vs {:.3e} = {:.3}; spp {}–{} (mean {:.1}) vs {}–{} (mean {:.1})",
                 a.avg_rmse,
@@ -324,23 +564,22 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<(String, Option<bool
     }
     if let Some((m, e)) = pair(("mqs", "nf"), ("etpf", "nf")) {
         let q = m.avg_rmse / e.avg_rmse;
-        let worst = |r: &RunResult| r.frame_rmse.iter().copied().fold(0.0, f64::max);
         if cost_ratio < 1.5 {
-            v.push((
-                "MQS-NF ≈ ETPF-NF where the per-frame cost is constant".into(),
-                Some((0.9..=1.1).contains(&q)),
-                format!(
-                    "MQS-NF / ETPF-NF = {q:.3} (≈: within 10 %; frame costs vary {cost_ratio:.2}×)"
-                ),
+            v.push(ratio(
+                "MQS-NF ≈ ETPF-NF where the per-frame cost is constant (within 10 %)".into(),
+                q,
+                Rule::Within(0.9, 1.1),
+                format!("MQS-NF / ETPF-NF = {q:.3}; frame costs vary {cost_ratio:.2}×"),
             ));
         } else {
-            v.push((
-                "MQS-NF below ETPF-NF where the per-frame cost varies".into(),
-                Some(q < 0.95),
+            v.push(ratio(
+                "MQS-NF at least 5 % below ETPF-NF where the per-frame cost varies".into(),
+                q,
+                Rule::AtMost(0.95),
                 format!(
                     "frame costs vary {cost_ratio:.2}×: MQS-NF / ETPF-NF = {q:.3} on the average, worst frame {:.5} against {:.5}; ETPF's frames got {:.0}–{:.0} spp, MQS's {:.0}",
-                    worst(m),
-                    worst(e),
+                    worst_frame(m),
+                    worst_frame(e),
                     e.frame_mean_spp.iter().copied().fold(f64::MAX, f64::min),
                     e.frame_mean_spp.iter().copied().fold(0.0, f64::max),
                     m.mean_spp
@@ -348,20 +587,34 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<(String, Option<bool
             ));
         }
     }
+    for f in ["rf25", "rf50"] {
+        if let Some((m, e)) = pair(("mqs", f), ("etpf", f)) {
+            let q = m.avg_rmse / e.avg_rmse;
+            let name = f.to_uppercase();
+            v.push(ratio(
+                format!("MQS-{name} no worse than ETPF-{name}"),
+                q,
+                Rule::AtMost(1.0),
+                format!("MQS-{name} / ETPF-{name} = {q:.3}"),
+            ));
+        }
+    }
     if let Some((m, e)) = pair(("mqs", "tf50"), ("etpf", "tf50")) {
         let q = m.avg_rmse / e.avg_rmse;
-        v.push((
+        v.push(ratio(
             "MQS-TF50 at least 10 % below ETPF-TF50".into(),
-            Some(q <= 0.9),
+            q,
+            Rule::AtMost(0.9),
             format!("MQS-TF50 / ETPF-TF50 = {q:.3}"),
         ));
     }
     if let Some((t, r)) = pair(("mqs", "tf50"), ("mqs", "rf50")) {
         let q = t.avg_rmse / r.avg_rmse;
-        v.push((
-            "MQS-TF50 ≈ MQS-RF50".into(),
-            Some((0.9..=1.1).contains(&q)),
-            format!("MQS-TF50 / MQS-RF50 = {q:.3} (≈: within 10 %)"),
+        v.push(ratio(
+            "MQS-TF50 ≈ MQS-RF50 (within 10 %)".into(),
+            q,
+            Rule::Within(0.9, 1.1),
+            format!("MQS-TF50 / MQS-RF50 = {q:.3}"),
         ));
     }
     for m in ["mqs", "etpf"] {
@@ -370,10 +623,14 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<(String, Option<bool
             .filter_map(|f| find(runs, m, f))
             .collect();
         if seq.len() == 3 {
-            let rises = seq.windows(2).all(|w| w[1].avg_rmse > w[0].avg_rmse);
-            v.push((
-                format!("{} RMSE rises with the fault rate", m.to_uppercase()),
-                Some(rises),
+            let q = (seq[1].avg_rmse / seq[0].avg_rmse).min(seq[2].avg_rmse / seq[1].avg_rmse);
+            v.push(ratio(
+                format!(
+                    "{} RMSE rises with the fault rate (the smaller of RF25/NF and RF50/RF25 above 1)",
+                    m.to_uppercase()
+                ),
+                q,
+                Rule::AtLeast(1.0),
                 format!(
                     "NF {:.5} → RF25 {:.5} → RF50 {:.5}",
                     seq[0].avg_rmse, seq[1].avg_rmse, seq[2].avg_rmse
@@ -384,72 +641,102 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<(String, Option<bool
     // Whether each fault costs only its samples: `loss_findings`, from the table's loss factors.
     if let Some(m) = find(runs, "mqs", "nf") {
         let cv = pixel_cv(m);
-        v.push((
-            "MQS's spp plane is flat under NF".into(),
-            Some(cv < 0.1),
-            format!(
-                "pixel spp {}..{} (mean {:.1}), coefficient of variation {cv:.3} (flat: < 0.1)",
+        v.push(Claim {
+            finding: "MQS's spp plane is flat under NF (coefficient of variation of the pixels' spp at most 0.1)".into(),
+            value: cv,
+            log: false,
+            rule: Rule::AtMost(0.1),
+            numbers: format!(
+                "pixel spp {}..{} (mean {:.1}), coefficient of variation {cv:.3}",
                 m.min_spp, m.max_spp, m.mean_spp
             ),
-        ));
+        });
     }
     if let (Some(m), Some(n)) = (find(runs, "mqs", "rf50"), find(runs, "mqs", "nf")) {
         // The paper saw a Gaussian-like spread under RF: its rejected samples were gone for good.
         // Re-issued ahead of new work, they keep every pixel within the work in flight of the others.
         let cv = pixel_cv(m);
         let nf_cv = pixel_cv(n);
-        v.push((
-            "MQS's spp plane stays as flat under RF50 as under NF (the paper's Gaussian-like spread came from work never re-issued)".into(),
-            Some(cv <= 1.5 * nf_cv + 0.02),
-            format!(
-                "RF50: pixel spp {}..{} around {:.1}, coefficient of variation {cv:.3} (NF {nf_cv:.3}; as flat: ≤ 1.5 × NF's + 0.02)",
-                m.min_spp, m.max_spp, m.mean_spp
-            ),
-        ));
+        let q = cv / (1.5 * nf_cv + 0.02);
+        let numbers = format!(
+            "RF50: pixel spp {}..{} around {:.1}, coefficient of variation {cv:.3} (NF {nf_cv:.3}); over 1.5 × NF's + 0.02: {q:.2}",
+            m.min_spp, m.max_spp, m.mean_spp
+        );
+        v.push(if m.lost_work == "discard" {
+            ratio(
+                "MQS's spp spreads under RF50 when lost work is discarded (the paper's Gaussian-like spread; coefficient of variation above 1.5 × NF's + 0.02)".into(),
+                q,
+                Rule::AtLeast(1.0),
+                numbers,
+            )
+        } else {
+            ratio(
+                "MQS's spp plane stays as flat under RF50 as under NF (coefficient of variation at most 1.5 × NF's + 0.02)".into(),
+                q,
+                Rule::AtMost(1.0),
+                numbers,
+            )
+        });
     }
     if let Some(e) = find(runs, "etpf", "tf50") {
         let q = halves_ratio(e);
-        v.push((
-            "ETPF's spp shows two lobes under TF50".into(),
-            Some(q > 1.5),
-            format!(
-                "mean spp of the first half of the frames / the second half = {q:.2} (two lobes: > 1.5)"
-            ),
+        v.push(ratio(
+            "ETPF's spp shows two lobes under TF50 (the first half's frames above 1.5 × the second's)".into(),
+            q,
+            Rule::AtLeast(1.5),
+            format!("mean spp of the first half of the frames / the second half = {q:.2}"),
         ));
     }
     v
 }
 
+fn ci_text(ci: Option<[f64; 2]>, digits: usize) -> String {
+    match ci {
+        Some([a, b]) => format!("{a:.digits$}–{b:.digits$}"),
+        None => "–".into(),
+    }
+}
+
 fn md_table2(rows: &[Table2Row]) -> String {
     let mut s = String::from(
-        "| method | faults | sampler | reconstruction | avg RMSE | worst frame | rel. MSE | min spp | mean spp | max spp | loss factor | jobs | rejected |\n|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+        "| method | faults | sampler | reconstruction | lost work | seeds | avg RMSE | 95 % CI | worst frame | min spp | mean spp | max spp | ref. share | loss factor | jobs | rejected |\n|---|---|---|---|---|---:|---:|---|---:|---:|---:|---:|---:|---|---:|---:|\n",
     );
     for r in rows {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {:.5} | {:.5} | {:.3e} | {} | {:.1} | {} | {} | {} | {:.1} %{} |",
+            "| {} | {} | {} | {} | {} | {} | {:.5} | {} | {:.5} | {} | {:.1} | {} | {:.1} % | {} | {:.0} | {:.1} %{} |",
             r.method.to_uppercase(),
             r.faults.to_uppercase(),
             r.sampler,
             r.reconstruction,
-            r.avg_rmse,
+            r.lost_work,
+            r.seeds.len(),
+            r.avg_rmse_mean,
+            ci_text(r.avg_rmse_ci95, 5),
             r.worst_frame_rmse,
-            r.rel_mse,
             r.min_spp,
             r.mean_spp,
             r.max_spp,
-            r.loss_factor.map_or("–".into(), |l| format!("{l:.2}")),
+            100.0 * r.reference_share,
+            match (r.loss_factor, r.loss_factor_ci95) {
+                (Some(l), Some(ci)) => format!("{l:.2} ({})", ci_text(Some(ci), 2)),
+                (Some(l), None) => format!("{l:.2}"),
+                _ => "–".into(),
+            },
             r.jobs,
             100.0 * r.rejected_fraction,
-            if r.flagged.is_some() {
-                " **flagged**"
+            if r.flagged.is_empty() {
+                String::new()
             } else {
-                ""
+                format!(" **flagged ({})**", r.flagged.len())
             }
         );
     }
     s
 }
+
+/// The reference's spp over the best run's mean spp, at least (else its noise weighs on every ratio).
+pub const REFERENCE_TIMES: f64 = 10.0;
 
 /// AMQS's goal: avg RMSE at most this times MQS's at the same deadline and faults.
 const AMQS_GOAL: f64 = 0.8;
@@ -459,59 +746,175 @@ fn run_name(method: &str, faults: &str) -> String {
     format!("{}-{}", method.to_uppercase(), faults.to_uppercase())
 }
 
-/// One line per fault model run: whether it cost only its lost samples.
-fn loss_findings(rows: &[Table2Row]) -> Vec<(String, Option<bool>, String)> {
+/// One finding per fault model's row: whether it cost only its lost samples, over the seeds whose
+/// run is not flagged.
+fn loss_findings(rows: &[Table2Row]) -> Vec<Finding> {
     rows.iter()
-        .filter(|r| r.faults != "nf" && r.flagged.is_none())
+        .filter(|r| r.faults != "nf")
         .map(|r| {
-            (
-                format!(
-                    "{} ({}) costs only its lost samples (loss factor ≤ {LOSS_FACTOR_MAX})",
+            let kept: Vec<(u32, f64)> = r
+                .seeds
+                .iter()
+                .zip(&r.loss_factors)
+                .filter(|(s, _)| !r.flagged.iter().any(|f| f.starts_with(&format!("seed {s}:"))))
+                .filter_map(|(s, l)| Some((*s, (*l)?)))
+                .collect();
+            let per_seed: Vec<(u32, Vec<Claim>)> = kept
+                .iter()
+                .map(|&(seed, l)| {
+                    (
+                        seed,
+                        vec![Claim {
+                            finding: format!(
+                                "{} ({}, {}, {}) costs only its lost samples (loss factor at most {LOSS_FACTOR_MAX})",
+                                run_name(&r.method, &r.faults),
+                                r.sampler,
+                                r.lost_work,
+                                r.reconstruction
+                            ),
+                            value: l,
+                            log: false,
+                            rule: Rule::AtMost(LOSS_FACTOR_MAX),
+                            numbers: format!(
+                                "pooled RMSE {l:.2}× that of {}-NF at the same mean spp ({:.1})",
+                                r.method.to_uppercase(),
+                                r.mean_spp
+                            ),
+                        }],
+                    )
+                })
+                .collect();
+            pool(&per_seed).into_iter().next().unwrap_or_else(|| Finding {
+                finding: format!(
+                    "{} ({}, {}, {}) costs only its lost samples (loss factor at most {LOSS_FACTOR_MAX})",
                     run_name(&r.method, &r.faults),
-                    r.sampler
+                    r.sampler,
+                    r.lost_work,
+                    r.reconstruction
                 ),
-                r.loss_factor.map(|l| l <= LOSS_FACTOR_MAX),
-                match r.loss_factor {
-                    Some(l) => format!(
-                        "pooled RMSE {l:.2}× that of {}-NF at the same mean spp ({:.1})",
-                        r.method.to_uppercase(),
-                        r.mean_spp
-                    ),
-                    None => format!(
-                        "no {}-NF run whose snapshots reach mean spp {:.1}",
-                        r.method.to_uppercase(),
-                        r.mean_spp
-                    ),
-                },
-            )
+                ratio: f64::NAN,
+                ci95: None,
+                threshold: Rule::AtMost(LOSS_FACTOR_MAX).threshold(),
+                rule: "at most",
+                verdict: "not resolved",
+                seeds: Vec::new(),
+                values: Vec::new(),
+                numbers: format!(
+                    "no {}-NF run whose snapshots reach mean spp {:.1}",
+                    r.method.to_uppercase(),
+                    r.mean_spp
+                ),
+            })
         })
         .collect()
 }
 
-/// Where a method and fault model ran with both samplers: the RMSE independent samples had at the
-/// same deadline over Owen-Sobol's (no claim of the paper's: a measurement, so no verdict).
-fn sampler_findings(runs: &[RunResult]) -> Vec<(String, Option<bool>, String)> {
-    runs.iter()
-        .filter(|r| r.sampler == "owen-sobol")
-        .filter_map(|o| {
-            let i = runs.iter().find(|r| {
-                r.sampler == "independent" && r.method == o.method && r.faults == o.faults
-            })?;
-            Some((
-                format!(
-                    "What Owen-Sobol buys over independent samples, {}",
-                    run_name(&o.method, &o.faults)
-                ),
-                None,
-                format!(
-                    "avg RMSE {:.5} independent vs {:.5} Owen-Sobol at the same deadline = ×{:.2}",
-                    i.avg_rmse,
-                    o.avg_rmse,
-                    i.avg_rmse / o.avg_rmse.max(1e-30)
-                ),
-            ))
-        })
-        .collect()
+/// Per seed, `a`'s avg RMSE over `b`'s for every configuration where both ran: (label, per-seed
+/// claims). `pick(run)` names the run's counterpart's key, or `None` where it has none.
+fn paired(
+    runs: &[RunResult],
+    pick: impl Fn(&RunResult) -> Option<(String, Box<dyn Fn(&RunResult) -> bool + '_>)>,
+    rule: Rule,
+) -> Vec<Finding> {
+    let mut per_seed: Vec<(u32, Vec<Claim>)> = Vec::new();
+    for a in runs {
+        let Some((finding, is_b)) = pick(a) else {
+            continue;
+        };
+        let Some(b) = runs.iter().find(|b| b.seed == a.seed && is_b(b)) else {
+            continue;
+        };
+        let q = a.avg_rmse / b.avg_rmse.max(1e-30);
+        let c = Claim {
+            finding,
+            value: q,
+            log: true,
+            rule,
+            numbers: format!("avg RMSE {:.5} over {:.5} = {q:.3}", a.avg_rmse, b.avg_rmse),
+        };
+        match per_seed.iter_mut().find(|(s, _)| *s == a.seed) {
+            Some((_, v)) => v.push(c),
+            None => per_seed.push((a.seed, vec![c])),
+        }
+    }
+    pool(&per_seed)
+}
+
+/// Re-issued lost work against the paper's discarding, run by run (the same method, faults, sampler,
+/// reconstruction and seed).
+fn lost_work_findings(runs: &[RunResult]) -> Vec<Finding> {
+    paired(
+        runs,
+        |a| {
+            (a.lost_work == "reissue" && a.faults != "nf").then(|| {
+                let f: Box<dyn Fn(&RunResult) -> bool> = Box::new(move |b: &RunResult| {
+                    b.lost_work == "discard"
+                        && (b.method.as_str(), b.faults.as_str(), b.sampler.as_str(), b.summary.reconstruction.as_str())
+                            == (a.method.as_str(), a.faults.as_str(), a.sampler.as_str(), a.summary.reconstruction.as_str())
+                });
+                (
+                    format!(
+                        "{} ({}, {}): re-issuing lost work no worse than discarding it (reissue / discard avg RMSE at most 1)",
+                        run_name(&a.method, &a.faults),
+                        a.sampler,
+                        a.summary.reconstruction
+                    ),
+                    f,
+                )
+            })
+        },
+        Rule::AtMost(1.0),
+    )
+}
+
+/// Where a method and fault model ran with both samplers, or both reconstructions: what one buys over
+/// the other at the same deadline (no claim of the paper's: measurements, shown without a verdict).
+fn measurements(runs: &[RunResult]) -> Vec<Finding> {
+    let mut v = paired(
+        runs,
+        |a| {
+            (a.sampler == "independent").then(|| {
+                let f: Box<dyn Fn(&RunResult) -> bool> = Box::new(move |b: &RunResult| {
+                    b.sampler == "owen-sobol"
+                        && (b.method.as_str(), b.faults.as_str(), b.lost_work.as_str(), b.summary.reconstruction.as_str())
+                            == (a.method.as_str(), a.faults.as_str(), a.lost_work.as_str(), a.summary.reconstruction.as_str())
+                });
+                (
+                    format!(
+                        "What Owen-Sobol buys over independent samples, {} ({}, {}): independent / Owen-Sobol avg RMSE",
+                        run_name(&a.method, &a.faults),
+                        a.lost_work,
+                        a.summary.reconstruction
+                    ),
+                    f,
+                )
+            })
+        },
+        Rule::AtLeast(1.0),
+    );
+    v.extend(paired(
+        runs,
+        |a| {
+            (a.summary.reconstruction == "nearest").then(|| {
+                let f: Box<dyn Fn(&RunResult) -> bool> = Box::new(move |b: &RunResult| {
+                    b.summary.reconstruction == "spatio-temporal"
+                        && (b.method.as_str(), b.faults.as_str(), b.sampler.as_str(), b.lost_work.as_str())
+                            == (a.method.as_str(), a.faults.as_str(), a.sampler.as_str(), a.lost_work.as_str())
+                });
+                (
+                    format!(
+                        "What spatio-temporal reconstruction buys over nearest, {} ({}, {}): nearest / spatio-temporal avg RMSE",
+                        run_name(&a.method, &a.faults),
+                        a.sampler,
+                        a.lost_work
+                    ),
+                    f,
+                )
+            })
+        },
+        Rule::AtLeast(1.0),
+    ));
+    v
 }
 
 /// A fault costs only its samples when the run's RMSE is within this of NF's at the same spp.
@@ -552,30 +955,35 @@ pub fn write_all(
     versus: &[super::renderers::Comparison],
 ) -> Result<(), ExperimentError> {
     let dir = &plan.args.out;
-    let rows = table2(runs);
+    let rows = table2(runs, reference.spp);
     write(&dir.join("table2.json"), &json(&rows))?;
     write(&dir.join("table2.md"), &md_table2(&rows))?;
+    // One line per run: every seed's numbers, for whoever pools them otherwise.
     let mut csv = String::from(
-        "method,faults,sampler,reconstruction,avg_rmse,worst_frame_rmse,rel_mse,min_spp,mean_spp,max_spp,loss_factor,jobs,rejected_fraction,flagged\n",
+        "method,faults,sampler,reconstruction,lost_work,seed,avg_rmse,worst_frame_rmse,rel_mse,min_spp,mean_spp,max_spp,reference_share,loss_factor,jobs,rejected_fraction,flagged\n",
     );
-    for r in &rows {
+    for r in runs {
+        let row = run_row(runs, r);
         let _ = writeln!(
             csv,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             r.method,
             r.faults,
             r.sampler,
-            r.reconstruction,
+            r.summary.reconstruction,
+            r.lost_work,
+            r.seed,
             r.avg_rmse,
-            r.worst_frame_rmse,
+            row.worst_frame_rmse,
             r.rel_mse,
             r.min_spp,
             r.mean_spp,
             r.max_spp,
-            r.loss_factor.map_or(String::new(), |l| l.to_string()),
-            r.jobs,
-            r.rejected_fraction,
-            r.flagged.is_some()
+            r.reference_share,
+            row.loss_factor.map_or(String::new(), |l| l.to_string()),
+            row.jobs,
+            row.rejected_fraction,
+            row.flagged.is_some()
         );
     }
     write(&dir.join("table2.csv"), &csv)?;
@@ -598,9 +1006,33 @@ pub fn write_all(
     let (cmin, cmax) = cost
         .iter()
         .fold((f64::MAX, 0.0f64), |(a, b), &c| (a.min(c), b.max(c)));
+    let cost_ratio = cmax / cmin.max(1e-12);
+    let deadline = runs.first().map_or(0.0, |r| r.deadline_s);
     let mut r = String::new();
     let _ = writeln!(r, "# gridlight experiment\n");
     let _ = writeln!(r, "Regenerate with:\n\n```\n{}\n```\n", plan.command);
+    let _ = writeln!(r, "## Table 1\n");
+    let _ = writeln!(
+        r,
+        "| scene | frames | resolution | reference spp | reference time | deadline | workers | seeds |\n|---|---:|---|---:|---:|---:|---:|---|"
+    );
+    let _ = writeln!(
+        r,
+        "| `{}` | {} | {}×{} | {} | {:.1} s | {} = {deadline:.2} s | {} | {} |\n",
+        b.scene,
+        b.frames.len(),
+        b.width,
+        b.height,
+        reference.spp,
+        reference.stats.seconds,
+        plan.args.deadline,
+        plan.speeds.len(),
+        plan.seeds
+            .iter()
+            .map(|s| s.to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
     let _ = writeln!(r, "## Settings\n");
     let _ = writeln!(
         r,
@@ -622,10 +1054,10 @@ pub fn write_all(
     );
     let _ = writeln!(
         r,
-        "- reference: {} spp (seed {}, independent of the runs' seed {}), rendered by the same renderer in {:.1} s on {} ({:.2} M rays/s, {:.0} k samples/s){}",
+        "- reference: {} spp as two independent halves (seeds {:#x} and {:#x}, independent of the runs'), rendered by the same renderer in {:.1} s on {} ({:.2} M rays/s, {:.0} k samples/s){}",
         reference.spp,
-        reference.seed,
-        b.seed,
+        reference.seeds[0],
+        reference.seeds[1],
         reference.stats.seconds,
         reference.stats.adapter,
         reference.stats.rays_per_second() / 1e6,
@@ -636,16 +1068,40 @@ pub fn write_all(
             ""
         }
     );
+    let best = runs.iter().map(|x| x.mean_spp).fold(0.0, f64::max);
+    let times = reference.spp as f64 / best.max(1e-12);
     let _ = writeln!(
         r,
-        "- per-frame cost (rays per frame over the mean, from the reference): {cmin:.2}–{cmax:.2}, max/min = {:.2}",
-        cmax / cmin.max(1e-12)
+        "- the reference has {times:.1}× the mean spp of the best run ({best:.1}): {} (at least {REFERENCE_TIMES}× wanted); its own noise (from its halves' difference) is {:.1}–{:.1} % of the runs' MSE (column ref. share)",
+        if times >= REFERENCE_TIMES {
+            "enough"
+        } else {
+            "**too few**: its noise weighs on every ratio"
+        },
+        100.0
+            * rows
+                .iter()
+                .map(|x| x.reference_share)
+                .fold(f64::MAX, f64::min),
+        100.0 * rows.iter().map(|x| x.reference_share).fold(0.0, f64::max)
     );
-    let deadline = runs.first().map_or(0.0, |r| r.deadline_s);
     let _ = writeln!(
         r,
-        "- deadline {} = {deadline:.2} s; {} workers{}; clock: {}",
+        "- per-frame cost (rays per frame over the mean, from the reference): {cmin:.2}–{cmax:.2}, max/min = {cost_ratio:.2}"
+    );
+    let _ = writeln!(
+        r,
+        "- deadline {} = {deadline:.2} s{}; {} workers{}; clock: {}",
         plan.args.deadline,
+        if plan.args.deadline.trim().ends_with('%') {
+            format!(
+                " (of the reference's time on this grid: {:.1} s over the grid's speed of {:.2} reference workers)",
+                reference.stats.seconds,
+                plan.grid_speed()
+            )
+        } else {
+            String::new()
+        },
         plan.speeds.len(),
         if plan.speeds.iter().any(|&s| s != 1.0) {
             format!(" of speeds {:?}", plan.speeds)
@@ -675,45 +1131,81 @@ pub fn write_all(
     );
     let _ = writeln!(
         r,
-        "- reconstruction of pixels without samples: {} ({})",
-        plan.base.reconstruction.label(),
-        match plan.base.reconstruction {
-            gridlight_master::recon::Reconstruction::Nearest =>
-                "the paper's: the nearest sampled pixel of the same frame",
-            gridlight_master::recon::Reconstruction::SpatioTemporal =>
-                "the same pixel in the previous or next frame where sampled there, else the nearest in the frame",
-        }
+        "- lost work: {}",
+        plan.lost_works
+            .iter()
+            .map(|l| match l {
+                gridlight_master::sched::LostWork::Reissue =>
+                    "reissue (a rejected or lost job's pixels and sample indices handed out again before new work)",
+                gridlight_master::sched::LostWork::Discard =>
+                    "discard (the paper's MQS: later passes cover its pixels; their sample indices keep the hole)",
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
     );
     let _ = writeln!(
         r,
-        "- RMSE: per frame over pixels and R, G, B of the reconstructed output against the reference; avg = mean over frames"
+        "- reconstruction of pixels without samples: {}",
+        plan.reconstructions
+            .iter()
+            .map(|h| match h {
+                gridlight_master::recon::Reconstruction::Nearest =>
+                    "nearest (the paper's: the nearest sampled pixel of the same frame)",
+                gridlight_master::recon::Reconstruction::SpatioTemporal =>
+                    "spatio-temporal (the same pixel in the previous or next frame where sampled there, else the nearest in the frame)",
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    let _ = writeln!(
+        r,
+        "- RMSE: per frame over pixels and R, G, B of the reconstructed output against the reference; avg = mean over frames; 95 % CI: Student's t over the seeds"
     );
     let _ = writeln!(
         r,
         "- loss factor: the run's RMSE over every pixel of every frame, over the one its method's NF run had at the same mean spp (from the NF run's store snapshots, interpolated log–log; ETPF's NF snapshots hold finished and empty frames, so its NF end point is carried along MQS-NF's curve); 1 = the faults cost only their samples. jobs: results returned or lost; rejected: rejected results over returned ones, flagged when outside the 99 % binomial band of the fault model's rate\n"
     );
     let _ = writeln!(r, "## Table 2\n\n{}", md_table2(&rows));
-    let _ = writeln!(r, "## Findings\n");
-    // A run whose faults did not happen at their nominal rate says nothing about the model.
-    let kept: Vec<RunResult> = runs
+    let _ = writeln!(
+        r,
+        "## Findings\n\nEach finding's statistic is measured on every seed (ratios paired: both runs of a ratio share a seed) and pooled: ratios as a geometric mean with its 95 % interval on the log scale. A finding **holds** when its whole interval satisfies it, **does not hold** when none of it does, and is **not resolved** when the interval straddles the threshold (or with one seed, which has no interval). `findings.json` holds them with every seed's value.\n"
+    );
+    let flagged: Vec<(u32, String, String, String, String, String)> = runs
         .iter()
-        .zip(&rows)
-        .filter(|(_, row)| row.flagged.is_none())
-        .map(|(x, _)| x.clone())
+        .filter_map(|x| {
+            let row = run_row(runs, x);
+            row.flagged.map(|why| {
+                (
+                    x.seed,
+                    x.method.clone(),
+                    x.faults.clone(),
+                    x.sampler.clone(),
+                    x.lost_work.clone(),
+                    why,
+                )
+            })
+        })
         .collect();
-    for (x, row) in runs.iter().zip(&rows) {
-        if let Some(why) = &row.flagged {
-            let _ = writeln!(
-                r,
-                "- {} is left out of the findings: {why}",
-                run_name(&x.method, &x.faults)
-            );
-        }
+    for (seed, m, f, sampler, lost, why) in &flagged {
+        let _ = writeln!(
+            r,
+            "- {} ({sampler}, {lost}), seed {seed}, is left out of the findings: {why}",
+            run_name(m, f)
+        );
     }
-    let few: Vec<String> = rows
+    let few: Vec<String> = runs
         .iter()
-        .filter(|row| row.jobs < 200)
-        .map(|row| format!("{} ({})", run_name(&row.method, &row.faults), row.jobs))
+        .filter(|x| x.summary.reconstruction == plan.reconstructions[0].label())
+        .filter_map(|x| {
+            let jobs = run_row(runs, x).jobs;
+            (jobs < 200).then(|| {
+                format!(
+                    "{} seed {} ({jobs})",
+                    run_name(&x.method, &x.faults),
+                    x.seed
+                )
+            })
+        })
         .collect();
     if !few.is_empty() {
         let _ = writeln!(
@@ -722,39 +1214,92 @@ pub fn write_all(
             few.join(", ")
         );
     }
-    // The paper's claims within each sampler's runs; then what each fault cost; then what
-    // low-discrepancy sampling buys where both samplers ran.
-    let mut all = Vec::new();
+    // The paper's claims within each sampler's and lost-work policy's runs (the first
+    // reconstruction's), seed by seed; then what each fault cost; then re-issue against discard.
+    let kept: Vec<RunResult> = runs
+        .iter()
+        .filter(|x| run_row(runs, x).flagged.is_none())
+        .cloned()
+        .collect();
+    let mut all: Vec<Finding> = Vec::new();
+    let groups = plan.samplers.len() * plan.lost_works.len();
     for sampler in &plan.samplers {
-        let of: Vec<RunResult> = kept
-            .iter()
-            .filter(|x| &x.sampler == sampler)
-            .cloned()
-            .collect();
-        for (claim, holds, numbers) in findings(&of, cmax / cmin.max(1e-12)) {
-            let claim = if plan.samplers.len() > 1 {
-                format!("[{sampler}] {claim}")
-            } else {
-                claim
-            };
-            all.push((claim, holds, numbers));
+        for lost in &plan.lost_works {
+            let per_seed: Vec<(u32, Vec<Claim>)> = plan
+                .seeds
+                .iter()
+                .map(|&seed| {
+                    let of: Vec<RunResult> = kept
+                        .iter()
+                        .filter(|x| {
+                            &x.sampler == sampler
+                                && x.lost_work == lost.label()
+                                && x.seed == seed
+                                && x.summary.reconstruction == plan.reconstructions[0].label()
+                        })
+                        .cloned()
+                        .collect();
+                    (seed, findings(&of, cost_ratio))
+                })
+                .collect();
+            for mut f in pool(&per_seed) {
+                if groups > 1 {
+                    f.finding = format!("[{sampler}, {}] {}", lost.label(), f.finding);
+                }
+                all.push(f);
+            }
         }
     }
     all.extend(loss_findings(&rows));
-    for (claim, holds, numbers) in all {
-        let mark = match holds {
-            Some(true) => "holds",
-            Some(false) => "**does not hold**",
-            None => "n/a",
+    all.extend(lost_work_findings(&kept));
+    write(&dir.join("findings.json"), &json(&all))?;
+    for f in &all {
+        let mark = match f.verdict {
+            "holds" => "holds".to_string(),
+            v => format!("**{v}**"),
         };
-        let _ = writeln!(r, "- {claim}: {mark} — {numbers}");
+        let _ = writeln!(
+            r,
+            "- {}: {mark} — {:.3} (95 % CI {}) over {} seed{}; seed {}: {}",
+            f.finding,
+            f.ratio,
+            ci_text(f.ci95, 3),
+            f.seeds.len(),
+            if f.seeds.len() == 1 { "" } else { "s" },
+            f.seeds.first().copied().unwrap_or(0),
+            f.numbers
+        );
     }
-    for (what, _, numbers) in sampler_findings(&kept) {
-        let _ = writeln!(r, "- {what}: {numbers}");
+    for m in measurements(&kept) {
+        let _ = writeln!(
+            r,
+            "- {}: ×{:.2} (95 % CI {}) over {} seed{}",
+            m.finding,
+            m.ratio,
+            ci_text(m.ci95, 2),
+            m.seeds.len(),
+            if m.seeds.len() == 1 { "" } else { "s" },
+        );
     }
+    let (shown, rows_of) = super::plots::frames_and_crops(dir, plan, reference, runs)?;
     let _ = writeln!(
         r,
-        "\n## Figures\n\n- RMSE per frame (Fig 4): ![](rmse_per_frame.png)\n- Pixels per frame and spp (Fig 6): ![](count_vs_spp.png)\n- RMSE against time, log–log, with the ideal 1/√t: ![](speed_accuracy.png)"
+        "\n## Figures\n\n- The reference's frames {} (Fig 3): ![](frames.png)\n- The central crop of frame {} for each method (rows: {}) × fault model (columns: {}), seed {}, {}, lost work {} (Fig 5): ![](crops.png)\n- RMSE per frame, each configuration's mean over its seeds with the band from the lowest to the highest (Fig 4): ![](rmse_per_frame.png)\n- Pixels per frame and spp, pooled over the seeds (Fig 6): ![](count_vs_spp.png)\n- RMSE against time (first seed), log–log, with the ideal 1/√t: ![](speed_accuracy.png)",
+        shown
+            .iter()
+            .map(|f| f.to_string())
+            .collect::<Vec<_>>()
+            .join(", "),
+        shown.get(1).copied().unwrap_or(b.frames.start),
+        rows_of.join(", "),
+        plan.faults
+            .iter()
+            .map(|f| f.label().to_uppercase())
+            .collect::<Vec<_>>()
+            .join(", "),
+        plan.seeds[0],
+        plan.samplers[0],
+        plan.lost_works[0].label()
     );
     // Where the adaptive schedule put its samples: its first run (NF where it ran), middle frame.
     let adaptive = runs
@@ -896,7 +1441,7 @@ mod tests {
             run("etpf", "nf", 17.0, 0.012, true),
             run("etpf", "rf50", 8.5, 0.012 * 2f64.sqrt(), false),
         ];
-        let rows = table2(&runs);
+        let rows = table2(&runs, 64);
         let l: Vec<f64> = rows.iter().map(|r| r.loss_factor.unwrap()).collect();
         assert!((l[0] - 1.0).abs() < 1e-12, "{l:?}");
         assert!((l[1] - 1.0).abs() < 1e-9, "{l:?}");
@@ -904,12 +1449,13 @@ mod tests {
         assert!((l[3] - 1.0).abs() < 1e-12, "{l:?}");
         // ETPF along MQS-NF's curve through ETPF-NF's end point.
         assert!((l[4] - 1.0).abs() < 1e-9, "{l:?}");
+        // One seed: a finding has no interval and so no verdict, whatever its value.
         let found = loss_findings(&rows);
         assert_eq!(found.len(), 3);
-        assert_eq!(found[0].1, Some(true));
-        assert_eq!(found[1].1, Some(false));
+        assert!((found[0].ratio - 1.0).abs() < 1e-9);
+        assert!(found.iter().all(|f| f.verdict == "not resolved"));
         // Without an NF run there is nothing to compare with.
-        assert_eq!(table2(&runs[1..2])[0].loss_factor, None);
+        assert_eq!(table2(&runs[1..2], 64)[0].loss_factor, None);
     }
 
     #[test]
@@ -935,14 +1481,86 @@ mod tests {
             rmse_all: c / 7f64.sqrt(),
             ..RunResult::default()
         };
-        let l = table2(&[nf.clone(), rf.clone()])[1].loss_factor.unwrap();
+        let l = table2(&[nf.clone(), rf.clone()], 64)[1]
+            .loss_factor
+            .unwrap();
         assert!((l - 1.0).abs() < 1e-9, "{l}");
         // Placed at spp ∝ t instead, the lagging snapshots would make the fault look cheaper.
         let old = RunResult {
             curve_spp: Vec::new(),
             ..nf
         };
-        let l = table2(&[old, rf])[1].loss_factor.unwrap();
+        let l = table2(&[old, rf], 64)[1].loss_factor.unwrap();
         assert!(l < 0.97, "{l}");
+    }
+
+    /// Known intervals: n = 5 values 1..5 have mean 3, s = √2.5, t₄ = 2.776: 3 ± 2.776·√(2.5/5).
+    #[test]
+    fn intervals_are_students_t_over_the_seeds() {
+        let (m, ci) = interval(&[1.0, 2.0, 3.0, 4.0, 5.0], false);
+        let h = 2.776 * (2.5f64 / 5.0).sqrt();
+        assert!((m - 3.0).abs() < 1e-12);
+        let [lo, hi] = ci.unwrap();
+        assert!((lo - (3.0 - h)).abs() < 1e-9 && (hi - (3.0 + h)).abs() < 1e-9);
+        // Ratios pool on the log scale: 0.5 and 2 average to 1.
+        let (g, _) = interval(&[0.5, 2.0], true);
+        assert!((g - 1.0).abs() < 1e-12);
+        assert_eq!(interval(&[0.7], true).1, None);
+    }
+
+    #[test]
+    fn verdicts_follow_the_whole_interval() {
+        let at_most = Rule::AtMost(0.9);
+        assert_eq!(at_most.verdict(Some([0.80, 0.88])), "holds");
+        assert_eq!(at_most.verdict(Some([0.85, 0.95])), "not resolved");
+        assert_eq!(at_most.verdict(Some([0.91, 0.99])), "does not hold");
+        assert_eq!(at_most.verdict(None), "not resolved");
+        let within = Rule::Within(0.9, 1.1);
+        assert_eq!(within.verdict(Some([0.95, 1.05])), "holds");
+        assert_eq!(within.verdict(Some([1.05, 1.2])), "not resolved");
+        assert_eq!(within.verdict(Some([1.15, 1.2])), "does not hold");
+        assert_eq!(Rule::AtLeast(1.5).verdict(Some([1.6, 2.0])), "holds");
+        assert_eq!(
+            Rule::AtLeast(1.5).verdict(Some([1.0, 1.4])),
+            "does not hold"
+        );
+    }
+
+    /// Five seeds of MQS and ETPF under TF50, MQS 0.8× ETPF on each give or take noise: the paired
+    /// ratio holds "at least 10 % below"; with one seed it is not resolved; where MQS is 0.9× ± 0.05
+    /// the interval straddles 0.9.
+    #[test]
+    fn findings_pool_paired_ratios_over_seeds() {
+        let run = |m: &str, seed: u32, rmse: f64| RunResult {
+            method: m.into(),
+            faults: "tf50".into(),
+            seed,
+            avg_rmse: rmse,
+            ..RunResult::default()
+        };
+        let per_seed = |q: &dyn Fn(u32) -> f64| -> Vec<(u32, Vec<Claim>)> {
+            (1..=5)
+                .map(|s| {
+                    let e = 0.01 * (1.0 + 0.1 * s as f64);
+                    let runs = vec![run("mqs", s, q(s) * e), run("etpf", s, e)];
+                    (s, findings(&runs, 1.0))
+                })
+                .collect()
+        };
+        let name = "MQS-TF50 at least 10 % below ETPF-TF50";
+        let get = |v: Vec<Finding>| v.into_iter().find(|f| f.finding == name).unwrap();
+        let f = get(pool(&per_seed(&|s| 0.8 + 0.01 * (s as f64 - 3.0))));
+        assert_eq!(f.seeds, vec![1, 2, 3, 4, 5]);
+        assert!((f.ratio - 0.8).abs() < 0.005, "{f:?}");
+        assert_eq!(f.verdict, "holds", "{f:?}");
+        assert_eq!(f.threshold, serde_json::json!(0.9));
+        let one = get(pool(&per_seed(&|_| 0.8)[..1]));
+        assert_eq!(one.verdict, "not resolved");
+        let f = get(pool(&per_seed(&|s| {
+            0.9 + 0.05 * if s % 2 == 0 { 1.0 } else { -1.0 }
+        })));
+        assert_eq!(f.verdict, "not resolved", "{f:?}");
+        let f = get(pool(&per_seed(&|s| 1.0 + 0.01 * s as f64)));
+        assert_eq!(f.verdict, "does not hold", "{f:?}");
     }
 }

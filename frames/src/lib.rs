@@ -9,6 +9,9 @@
 //! summary.json     the run's figures ([`Summary`])
 //! ```
 //!
+//! [`tape`] is the other file between renderer and master: a volume's samples by index, rendered once
+//! by `gridlight-worker tape` and replayed by the experiments' simulated grid.
+//!
 //! Core items: [`Exr`] with [`read_exr`]/[`write_exr`] (any channels), [`Frame`] with
 //! [`read_frame`]/[`write_frame`] (the output frame's channels), [`Summary`] with
 //! [`read_summary`]/[`write_summary`], [`RenderStats`] (what `gridlight-worker render --stats`

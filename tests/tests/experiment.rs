@@ -10,26 +10,32 @@ use serde_json::Value;
 
 use gridlight_tests::bin;
 
-const WORKERS: f64 = 2.0;
-const REFERENCE_SPP: f64 = 64.0;
-/// Of the reference's time: enough jobs per frame for the fault models' statistics to show.
-const DEADLINE: f64 = 0.5;
+/// Ten times the runs' spp, as the paper's rule asks: the reference's own noise is then a small share
+/// of a run's error (at 64 spp, as noisy as the runs, it was a third and pulled every ratio to 1).
+const REFERENCE_SPP: f64 = 640.0;
+/// Of the reference's time on the grid: the runs reach about this share of its spp, whatever the
+/// grid's size (the paper's rule).
+const DEADLINE: f64 = 0.1;
 
 /// Runs the experiment at the toy size; `set` replaces a default flag's value or adds a flag
-/// (`("--stress", "")` for a switch).
+/// (`("--stress", "")` for a switch, `("--seed", "-")` to leave a default flag out).
 fn experiment(out: &Path, cache: &Path, set: &[(&str, &str)]) -> String {
     let mut flags: Vec<(&str, &str)> = vec![
         ("--frames", "0..6"),
         ("--width", "32"),
         ("--height", "24"),
-        ("--reference-spp", "64"),
+        ("--reference-spp", "640"),
         ("--workers", "2"),
         ("--methods", "mqs,amqs,etpf"),
         ("--faults", "nf,rf50,tf50"),
-        ("--deadline", "50%"),
+        ("--deadline", "10%"),
         ("--seed", "3"),
     ];
     for &(k, v) in set {
+        if v == "-" {
+            flags.retain(|f| f.0 != k);
+            continue;
+        }
         match flags.iter_mut().find(|f| f.0 == k) {
             Some(f) => f.1 = v,
             None => flags.push((k, v)),
@@ -104,10 +110,10 @@ fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
     let a = tmp.path().join("a");
     let b = tmp.path().join("b");
     let first = experiment(&a, &cache, &[]);
-    assert!(first.contains("rendering the reference"), "{first}");
+    assert!(first.contains("rendering half of the reference"), "{first}");
     let second = experiment(&b, &cache, &[]);
     assert!(
-        second.contains("cached") && !second.contains("rendering the reference"),
+        second.contains("cached") && !second.contains("rendering half of the reference"),
         "the second run must take the reference from the cache:\n{second}"
     );
 
@@ -128,29 +134,48 @@ fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
             keys,
             [
                 "avg_rmse",
+                "avg_rmse_ci95",
+                "avg_rmse_mean",
                 "faults",
                 "flagged",
                 "jobs",
                 "loss_factor",
+                "loss_factor_ci95",
+                "loss_factors",
+                "lost_work",
                 "max_spp",
                 "mean_spp",
                 "method",
                 "min_spp",
                 "reconstruction",
+                "reference_share",
+                "reference_spp",
                 "rejected_fraction",
                 "rel_mse",
                 "sampler",
+                "seeds",
                 "worst_frame_rmse"
             ]
         );
         assert_eq!(r["sampler"], "owen-sobol");
         assert_eq!(r["reconstruction"], "spatio-temporal");
+        assert_eq!(r["lost_work"], "reissue");
+        assert_eq!(r["seeds"], serde_json::json!([3]));
+        assert_eq!(r["reference_spp"], 640);
+        // One seed: its value, and no interval.
+        assert_eq!(r["avg_rmse"][0], r["avg_rmse_mean"]);
+        assert!(r["avg_rmse_ci95"].is_null(), "{r}");
         // Enough results for a fault model's rate to mean something, and realised near it.
-        assert!(r["jobs"].as_u64().unwrap() >= 200, "{r}");
-        assert!(r["flagged"].is_null(), "{r}");
+        assert!(r["jobs"].as_f64().unwrap() >= 200.0, "{r}");
+        assert_eq!(r["flagged"], serde_json::json!([]), "{r}");
+        // The reference's noise is a share of the runs' error: at ten times their spp, about a tenth
+        // for MQS-NF (more under faults' fewer samples would be less; AMQS's lower error, more).
+        let share = r["reference_share"].as_f64().unwrap();
+        assert!(share > 0.0 && share < 0.3, "{r}");
     }
-    // A virtual worker does its share of the reference's work in the deadline: 50 % × 64 spp each.
-    let budget = WORKERS * DEADLINE * REFERENCE_SPP;
+    // The paper's deadline rule: P % of the reference's time on the grid (its time over the grid's
+    // speed, 2 workers), so the runs reach P % of its spp — not P % per worker.
+    let budget = DEADLINE * REFERENCE_SPP;
     let mqs_nf = row(&rows, "mqs", "nf");
     let mean = mqs_nf["mean_spp"].as_f64().unwrap();
     assert!(
@@ -170,7 +195,9 @@ fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
         (0.3..=0.7).contains(&ratio),
         "RF50 keeps {ratio} of NF's samples"
     );
-    assert!(mqs_rf50["avg_rmse"].as_f64().unwrap() > mqs_nf["avg_rmse"].as_f64().unwrap());
+    assert!(
+        mqs_rf50["avg_rmse_mean"].as_f64().unwrap() > mqs_nf["avg_rmse_mean"].as_f64().unwrap()
+    );
     // Lost work re-issued keeps each pixel's indices a prefix: the faults cost about their samples
     // (holes in the sequences cost ×2.6–3.4 here before).
     for f in ["rf50", "tf50"] {
@@ -198,7 +225,7 @@ fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
         );
         assert!(lo >= 4 && hi >= 2 * lo, "AMQS-{f} spp {lo}..{hi}");
         let rmse = |r: &Value, k: &str| r[k].as_f64().unwrap();
-        let q = rmse(a, "avg_rmse") / rmse(m, "avg_rmse");
+        let q = rmse(a, "avg_rmse_mean") / rmse(m, "avg_rmse_mean");
         let qw = rmse(a, "worst_frame_rmse") / rmse(m, "worst_frame_rmse");
         eprintln!("AMQS-{f} / MQS-{f}: avg RMSE {q:.3}, worst frame {qw:.3}");
         assert!(
@@ -260,24 +287,33 @@ fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
     let map = image::open(a.join("amqs_spp.png")).unwrap().to_rgb8();
     assert_eq!(map.dimensions(), (2 * 32 * 4 + 4, 24 * 4));
     assert!(report.contains("![](amqs_spp.png)"));
-    // The report's verdict on AMQS's goal is the table's: "holds" exactly where AMQS / MQS ≤ 0.8 (at
-    // this size NF's 0.892 does not, and the report must say so).
+    // The report's finding on AMQS's goal carries the table's ratio, and one seed gives no verdict:
+    // "not resolved", however far the ratio is from the goal.
+    let findings = json(&a.join("findings.json"));
     for (f, q) in amqs_over_mqs {
         let name = f.to_uppercase();
-        let claim = format!("- AMQS-{name} at least 20 % below MQS-{name} (avg RMSE): ");
+        let claim = format!("AMQS-{name} at least 20 % below MQS-{name} (avg RMSE)");
         let line = report
             .lines()
-            .find(|l| l.starts_with(&claim))
+            .find(|l| l.starts_with(&format!("- {claim}: ")))
             .unwrap_or_else(|| panic!("report.md has no finding on AMQS-{name}:\n{report}"));
-        let verdict = if q <= 0.8 {
-            "holds"
-        } else {
-            "**does not hold**"
-        };
         assert!(
-            line.starts_with(&format!("{claim}{verdict} — AMQS / MQS = {q:.3} ")),
+            line.starts_with(&format!("- {claim}: **not resolved** — {q:.3} (95 % CI –) over 1 seed; seed 3: AMQS / MQS = {q:.3} ")),
             "the table says AMQS / MQS = {q:.3}, the report: {line}"
         );
+        let found = findings
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|x| x["finding"] == claim.as_str())
+            .unwrap_or_else(|| panic!("findings.json has no {claim}"));
+        assert!(
+            (found["ratio"].as_f64().unwrap() - q).abs() < 1e-9,
+            "{found}"
+        );
+        assert_eq!(found["verdict"], "not resolved");
+        assert_eq!(found["threshold"], 0.8);
+        assert!(found["ci95"].is_null());
     }
 }
 
@@ -324,7 +360,7 @@ fn both_samplers_run_side_by_side_with_the_nearest_reconstruction() {
     let (sob, ind) = (&rows[0], &rows[2]);
     let spp = |r: &Value| r["mean_spp"].as_f64().unwrap();
     assert!((spp(sob) / spp(ind) - 1.0).abs() < 0.1, "{sob} {ind}");
-    let rmse = |r: &Value| r["avg_rmse"].as_f64().unwrap();
+    let rmse = |r: &Value| r["avg_rmse_mean"].as_f64().unwrap();
     assert!(
         rmse(ind) > 1.5 * rmse(sob),
         "independent {ind} vs Owen-Sobol {sob}"
@@ -347,12 +383,207 @@ fn both_samplers_run_side_by_side_with_the_nearest_reconstruction() {
         report.contains("reconstruction of pixels without samples: nearest"),
         "{report}"
     );
-    assert!(report.contains("[independent] "), "{report}");
+    assert!(report.contains("[independent, reissue] "), "{report}");
     assert!(
         report.contains("What Owen-Sobol buys over independent samples, MQS-NF"),
         "{report}"
     );
     check_chart(&out, "speed_accuracy", "MQS-RF50 (indep.)");
+}
+
+/// Seeds, lost-work policies and reconstructions in one command: a row per configuration with every
+/// seed's value and a 95 % interval; discarding lost work (the paper's MQS) leaves holes that spread
+/// the pixels' spp and are never filled again, where re-issue keeps the plane flat; the nearest
+/// reconstruction is measured from the same runs; findings.json carries each paired ratio over the
+/// seeds with its interval and verdict.
+#[test]
+fn seeds_lost_work_and_reconstructions_pool_into_intervals() {
+    let _one = gridlight_tests::one_at_a_time();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("s");
+    experiment(
+        &out,
+        &tmp.path().join("cache"),
+        &[
+            ("--methods", "mqs,etpf"),
+            ("--faults", "nf,rf50"),
+            ("--seed", "-"),
+            ("--seeds", "1..3"),
+            ("--lost-work", "reissue,discard"),
+            ("--reconstruction", "spatio-temporal,nearest"),
+        ],
+    );
+    let rows = json(&out.join("table2.json"));
+    let rows = rows.as_array().unwrap();
+    // 2 methods × 2 faults × 2 policies × 2 reconstructions.
+    assert_eq!(rows.len(), 16);
+    let get = |m: &str, f: &str, l: &str, rec: &str| {
+        rows.iter()
+            .find(|r| {
+                r["method"] == m
+                    && r["faults"] == f
+                    && r["lost_work"] == l
+                    && r["reconstruction"] == rec
+            })
+            .unwrap_or_else(|| panic!("no row {m}-{f} {l} {rec}"))
+    };
+    let st = "spatio-temporal";
+    for r in rows {
+        assert_eq!(r["seeds"], serde_json::json!([1, 2, 3]), "{r}");
+        let v: Vec<f64> = r["avg_rmse"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        assert_eq!(v.len(), 3);
+        // Each seed its own samples: three different errors, their mean inside the interval.
+        assert!(v[0] != v[1] && v[1] != v[2], "{r}");
+        let mean = r["avg_rmse_mean"].as_f64().unwrap();
+        assert!((mean - v.iter().sum::<f64>() / 3.0).abs() < 1e-12);
+        let ci: Vec<f64> = r["avg_rmse_ci95"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        assert!(ci[0] < mean && mean < ci[1], "{r}");
+    }
+    let spp = |r: &Value, k: &str| r[k].as_f64().unwrap();
+    let (keep, gone) = (
+        get("mqs", "rf50", "reissue", st),
+        get("mqs", "rf50", "discard", st),
+    );
+    // The same faults cost about the same samples either way...
+    assert!(
+        (spp(keep, "mean_spp") / spp(gone, "mean_spp") - 1.0).abs() < 0.15,
+        "{keep} {gone}"
+    );
+    // ...but discarded holes spread the plane: re-issue stays within a few samples, discard does not.
+    let spread = |r: &Value| r["max_spp"].as_u64().unwrap() - r["min_spp"].as_u64().unwrap();
+    assert!(spread(keep) <= 4, "{keep}");
+    assert!(spread(gone) > 2 * spread(keep).max(2), "{gone}");
+    // Without faults the policy changes nothing: the same runs, the same numbers.
+    assert_eq!(
+        get("mqs", "nf", "reissue", st)["avg_rmse"],
+        get("mqs", "nf", "discard", st)["avg_rmse"]
+    );
+    // The nearest reconstruction reconstructs the same samples: equal spp and, where no pixel lacks a
+    // sample (a reconstruction fills only those), equal errors (its own are tested in `metrics`).
+    let near = get("mqs", "rf50", "discard", "nearest");
+    assert_eq!(near["mean_spp"], gone["mean_spp"]);
+    assert!(gone["min_spp"].as_u64().unwrap() > 0, "{gone}");
+    assert_eq!(near["avg_rmse"], gone["avg_rmse"]);
+    // Every run's summary says its policy, and the discarding runs' outputs account for every sample.
+    let results = json(&out.join("results.json"));
+    for r in results["table2"].as_array().unwrap() {
+        recount(r);
+        assert_eq!(r["summary"]["lost_work"], r["lost_work"]);
+    }
+    assert!(out.join("runs/mqs-rf50-discard-s2/summary.json").is_file());
+    let findings = json(&out.join("findings.json"));
+    let findings = findings.as_array().unwrap();
+    for f in findings {
+        let mut keys: Vec<&str> = f.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+        keys.sort_unstable();
+        for k in ["ci95", "finding", "ratio", "threshold", "verdict"] {
+            assert!(keys.contains(&k), "{f} lacks {k}");
+        }
+        assert!(
+            ["holds", "does not hold", "not resolved"].contains(&f["verdict"].as_str().unwrap()),
+            "{f}"
+        );
+    }
+    // The re-issue finding is a paired ratio over the three seeds, its interval around it.
+    let lw = findings
+        .iter()
+        .find(|f| {
+            f["finding"]
+                .as_str()
+                .unwrap()
+                .starts_with("MQS-RF50 (owen-sobol, spatio-temporal): re-issuing lost work")
+        })
+        .expect("a re-issue finding");
+    let (q, ci) = (lw["ratio"].as_f64().unwrap(), &lw["ci95"]);
+    assert!(
+        ci[0].as_f64().unwrap() <= q && q <= ci[1].as_f64().unwrap(),
+        "{lw}"
+    );
+    let per: Vec<f64> = lw["values"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    let k = |l: &str, i: usize| get("mqs", "rf50", l, st)["avg_rmse"][i].as_f64().unwrap();
+    for (i, v) in per.iter().enumerate() {
+        assert!(
+            (v - k("reissue", i) / k("discard", i)).abs() < 1e-12,
+            "{lw}"
+        );
+    }
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.contains("## Table 1"), "{report}");
+    assert!(report.contains("[owen-sobol, discard] "), "{report}");
+    assert!(
+        report.contains("What spatio-temporal reconstruction buys over nearest"),
+        "{report}"
+    );
+}
+
+/// The virtual clock replays samples from a tape instead of rendering them: the tables must be
+/// exactly those rendering gives — byte for byte, under faults, discarded work and AMQS's uneven
+/// visits — with a tape deep enough for nearly every job and with one so shallow that most jobs
+/// reach past it and are rendered (the two mix).
+#[test]
+fn replayed_runs_give_exactly_the_tables_rendering_gives() {
+    let _one = gridlight_tests::one_at_a_time();
+    let tmp = tempfile::tempdir().unwrap();
+    let cache = tmp.path().join("cache");
+    let flags = [("--faults", "nf,rf50"), ("--lost-work", "reissue,discard")];
+    let run = |name: &str, extra: &[(&'static str, &'static str)]| {
+        let out = tmp.path().join(name);
+        let set: Vec<(&str, &str)> = flags.iter().chain(extra).copied().collect();
+        let log = experiment(&out, &cache, &set);
+        (out, log)
+    };
+    let (taped, log) = run("taped", &[]);
+    assert!(log.contains("rendering the sample tape"), "{log}");
+    let (shallow, _) = run("shallow", &[("--tape-depth", "5")]);
+    let (rendered, log) = run("rendered", &[("--no-tape", "")]);
+    assert!(!log.contains("sample tape"), "{log}");
+    for f in ["table2.json", "table2.csv", "findings.json"] {
+        let want = std::fs::read(rendered.join(f)).unwrap();
+        assert!(want.len() > 100, "{f}");
+        assert_eq!(std::fs::read(taped.join(f)).unwrap(), want, "{f}: taped");
+        assert_eq!(
+            std::fs::read(shallow.join(f)).unwrap(),
+            want,
+            "{f}: shallow tape"
+        );
+    }
+    let tally = |d: &Path| -> (u64, u64) {
+        let r = json(&d.join("results.json"));
+        r["table2"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .fold((0, 0), |(a, b), x| {
+                (
+                    a + x["replayed_samples"].as_u64().unwrap(),
+                    b + x["rendered_samples"].as_u64().unwrap(),
+                )
+            })
+    };
+    let (deep, deep_rendered) = tally(&taped);
+    let (some, most) = tally(&shallow);
+    // The default depth covers all but AMQS's deepest visits; 5 samples cover little of a 64-spp run.
+    assert!(
+        deep > 4 * deep_rendered,
+        "{deep} replayed, {deep_rendered} rendered"
+    );
+    assert!(some > 0 && most > some, "{some} replayed, {most} rendered");
+    assert_eq!(tally(&rendered), (0, 0));
 }
 
 #[test]
@@ -430,6 +661,22 @@ fn bad_experiment_arguments_are_refused_clearly() {
             vec!["--reconstruction", "bilinear"],
             "unknown reconstruction 'bilinear'",
         ),
+        (vec!["--seeds", "5..2"], "the range 5..2 is empty"),
+        (vec!["--seeds", "1,2,1"], "seed 1 is given twice"),
+        (vec!["--seeds", "1..x"], "'x' is not a seed"),
+        (
+            vec!["--seed", "1", "--seeds", "1..2"],
+            "cannot be used with",
+        ),
+        (
+            vec!["--seeds", "1592590337"],
+            "one of the reference's seeds",
+        ),
+        (
+            vec!["--lost-work", "reissue,keep"],
+            "unknown lost-work policy 'keep'",
+        ),
+        (vec!["--reference-spp", "1"], "at least 2"),
     ] {
         let o = Command::new(bin("gridlight-master"))
             .arg("experiment")
