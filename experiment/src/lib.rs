@@ -433,6 +433,19 @@ impl Plan {
                     .into(),
             ));
         }
+        match (args.tape_depth, args.no_tape, args.clock) {
+            (Some(0), ..) => {
+                return Err(ExperimentError::Invalid(
+                    "--tape-depth must be at least 1".into(),
+                ));
+            }
+            (Some(_), true, _) | (Some(_), _, ClockKind::Wall) => {
+                return Err(ExperimentError::Invalid(
+                    "--tape-depth sizes the sample tape of --clock virtual runs; with --no-tape or --clock wall nothing is replayed".into(),
+                ));
+            }
+            _ => {}
+        }
         if args.snapshots < 2 {
             return Err(ExperimentError::Invalid(
                 "--snapshots must be at least 2".into(),
@@ -558,6 +571,7 @@ impl Plan {
         let t = Arc::new(reference::tape(
             &self.worker_exe,
             &settings,
+            &self.base.package()?,
             self.tape_depth(r),
             &self.cache,
         )?);

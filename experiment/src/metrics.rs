@@ -64,7 +64,9 @@ pub fn read_outputs(
 }
 
 /// The outputs' frames reconstructed again with `how`: a sampled pixel's output is its mean, so the
-/// sampled pixels and their counts are all a reconstruction needs.
+/// sampled pixels and their counts are all a reconstruction needs. The other pixels hold the first
+/// reconstruction's fill: they are cleared first, as the store holds them, so none of it leaks into
+/// this one (a frame without any sample stays black, as it would from the store).
 pub fn reconstruct_outputs(
     o: &OutputFrames,
     (width, height): (u32, u32),
@@ -78,7 +80,11 @@ pub fn reconstruct_outputs(
             Ok::<_, std::convert::Infallible>(FrameSnapshot {
                 width,
                 height,
-                mean: o.rgb[f as usize].clone(),
+                mean: o.rgb[f as usize]
+                    .iter()
+                    .zip(&o.spp[f as usize])
+                    .map(|(&c, &n)| if n > 0 { c } else { [0.0; 3] })
+                    .collect(),
                 spp: o.spp[f as usize].clone(),
                 error: Vec::new(),
             })
@@ -143,7 +149,9 @@ mod tests {
 
     /// The outputs' sampled pixels reconstructed again give what the master's reconstruction gives
     /// on the store's frames (with their neighbours): sampled pixels kept, holes filled — by the
-    /// nearest pixel of the frame, or first by the same pixel of a neighbouring frame.
+    /// nearest pixel of the frame, or first by the same pixel of a neighbouring frame — and nothing of
+    /// the first reconstruction's fill, which the outputs hold in the holes, shows through (not even
+    /// in a frame without a sample, which nearest cannot fill).
     #[test]
     fn outputs_reconstruct_again_as_the_store_would() {
         let (w, h) = (4u32, 3u32);
@@ -151,40 +159,48 @@ mod tests {
             vec![1, 0, 2, 2, 0, 0, 1, 1, 1, 0, 0, 3],
             vec![0, 0, 0, 5, 1, 0, 0, 0, 2, 0, 0, 0],
             vec![2, 2, 0, 0, 0, 1, 1, 0, 0, 0, 4, 1],
+            vec![0; 12],
         ];
-        let rgb: Vec<Vec<[f32; 3]>> = spp
+        let value = |f: usize, i: usize, n: u32| [f as f32, i as f32, n as f32];
+        // As the store holds them: means where sampled, zero elsewhere.
+        let store: Vec<Vec<[f32; 3]>> = spp
             .iter()
             .enumerate()
             .map(|(f, s)| {
                 s.iter()
                     .enumerate()
-                    .map(|(i, &n)| {
-                        if n > 0 {
-                            [f as f32, i as f32, n as f32]
-                        } else {
-                            [0.0; 3]
-                        }
-                    })
+                    .map(|(i, &n)| if n > 0 { value(f, i, n) } else { [0.0; 3] })
                     .collect()
             })
             .collect();
+        // As the outputs hold them: the holes filled by a first reconstruction.
+        let fill = [7.0f32, 8.0, 9.0];
         let o = OutputFrames {
-            rgb: rgb.clone(),
+            rgb: store
+                .iter()
+                .zip(&spp)
+                .map(|(f, s)| {
+                    f.iter()
+                        .zip(s)
+                        .map(|(&c, &n)| if n > 0 { c } else { fill })
+                        .collect()
+                })
+                .collect(),
             spp: spp.clone(),
         };
         let snap = |f: usize| FrameSnapshot {
             width: w,
             height: h,
-            mean: rgb[f].clone(),
+            mean: store[f].clone(),
             spp: spp[f].clone(),
             error: Vec::new(),
         };
         for how in [Reconstruction::Nearest, Reconstruction::SpatioTemporal] {
             let got = reconstruct_outputs(&o, (w, h), how);
-            assert_eq!(got.len(), 3);
-            for f in 0..3 {
+            assert_eq!(got.len(), 4);
+            for f in 0..4 {
                 let prev = (f > 0).then(|| snap(f - 1));
-                let next = (f < 2).then(|| snap(f + 1));
+                let next = (f < 3).then(|| snap(f + 1));
                 let want = gridlight_master::recon::reconstruct(
                     &snap(f),
                     prev.as_ref(),
@@ -193,13 +209,9 @@ mod tests {
                 );
                 assert_eq!(got[f], want.rgb, "{how:?} frame {f}");
                 for i in 0..12 {
+                    assert_ne!(got[f][i], fill, "{how:?} frame {f} pixel {i}: the old fill");
                     if spp[f][i] > 0 {
-                        assert_eq!(got[f][i], rgb[f][i]);
-                    } else {
-                        assert_ne!(
-                            got[f][i], [0.0; 3],
-                            "{how:?} frame {f} pixel {i} left empty"
-                        );
+                        assert_eq!(got[f][i], store[f][i]);
                     }
                 }
             }
@@ -211,6 +223,16 @@ mod tests {
         assert_ne!(
             reconstruct_outputs(&o, (w, h), Reconstruction::Nearest)[1][0],
             st
+        );
+        // Frame 3 has no sample at all: nearest has nothing to take, the spatio-temporal rule
+        // borrows frame 2's sampled pixels.
+        assert_eq!(
+            reconstruct_outputs(&o, (w, h), Reconstruction::Nearest)[3][0],
+            [0.0; 3]
+        );
+        assert_eq!(
+            reconstruct_outputs(&o, (w, h), Reconstruction::SpatioTemporal)[3][0],
+            store[2][0]
         );
     }
 

@@ -279,10 +279,12 @@ fn half(
 
 /// The sample tape of `settings` (the runs' own: their seed and sampler) at `depth` samples per
 /// pixel: from `cache` when there, else rendered by the worker (`gridlight-worker tape`) and kept
-/// there. Checked against the settings and volume it must hold.
+/// there, under a name that hashes the renderer's build, the settings, the depth and the scene's
+/// bundle. Checked against the settings and volume it must hold.
 pub fn tape(
     worker: &Path,
     settings: &SceneSettings,
+    pkg: &ScenePackage,
     depth: u32,
     cache: &Path,
 ) -> Result<gridlight_frames::tape::Tape, ExperimentError> {
@@ -291,9 +293,12 @@ pub fn tape(
     let want = flags.join(" ");
     let renderer = renderer_build(worker)?;
     let name = gridlight_proto::bundle::sha256_hex(
-        serde_json::json!({ "renderer": renderer, "settings": want, "depth": depth })
-            .to_string()
-            .as_bytes(),
+        // The scene's bytes too: the flags name its file, which may change under the same name.
+        serde_json::json!({
+            "renderer": renderer, "settings": want, "depth": depth, "bundle": pkg.sha256,
+        })
+        .to_string()
+        .as_bytes(),
     )[..24]
         .to_string();
     let dir = cache.join("tapes");

@@ -867,10 +867,10 @@ fn lost_work_findings(runs: &[RunResult]) -> Vec<Finding> {
     )
 }
 
-/// Where a method and fault model ran with both samplers, or both reconstructions: what one buys over
-/// the other at the same deadline (no claim of the paper's: measurements, shown without a verdict).
-fn measurements(runs: &[RunResult]) -> Vec<Finding> {
-    let mut v = paired(
+/// Where a method and fault model ran with both samplers: what Owen-Sobol buys over independent
+/// samples at the same deadline (no claim of the paper's: a measurement, shown without a verdict).
+fn sampler_measurements(runs: &[RunResult]) -> Vec<Finding> {
+    paired(
         runs,
         |a| {
             (a.sampler == "independent").then(|| {
@@ -891,8 +891,12 @@ fn measurements(runs: &[RunResult]) -> Vec<Finding> {
             })
         },
         Rule::AtLeast(1.0),
-    );
-    v.extend(paired(
+    )
+}
+
+/// Where both reconstructions were measured: what spatio-temporal buys over nearest (a measurement).
+fn reconstruction_measurements(runs: &[RunResult]) -> Vec<Finding> {
+    paired(
         runs,
         |a| {
             (a.summary.reconstruction == "nearest").then(|| {
@@ -913,8 +917,7 @@ fn measurements(runs: &[RunResult]) -> Vec<Finding> {
             })
         },
         Rule::AtLeast(1.0),
-    ));
-    v
+    )
 }
 
 /// A fault costs only its samples when the run's RMSE is within this of NF's at the same spp.
@@ -1072,12 +1075,13 @@ pub fn write_all(
     let times = reference.spp as f64 / best.max(1e-12);
     let _ = writeln!(
         r,
-        "- the reference has {times:.1}× the mean spp of the best run ({best:.1}): {} (at least {REFERENCE_TIMES}× wanted); its own noise (from its halves' difference) is {:.1}–{:.1} % of the runs' MSE (column ref. share)",
-        if times >= REFERENCE_TIMES {
+        "- the reference has {times:.2}× the mean spp of the best run ({best:.2}): {} (at least {REFERENCE_TIMES}× wanted, within 1 %: a {}-deadline run reaches at best that share of the reference's spp); its own noise (from its halves' difference) is {:.1}–{:.1} % of the runs' MSE (column ref. share)",
+        if times >= 0.99 * REFERENCE_TIMES {
             "enough"
         } else {
             "**too few**: its noise weighs on every ratio"
         },
+        format_args!("{:.0} %", 100.0 / REFERENCE_TIMES),
         100.0
             * rows
                 .iter()
@@ -1250,8 +1254,21 @@ pub fn write_all(
             }
         }
     }
-    all.extend(loss_findings(&rows));
-    all.extend(lost_work_findings(&kept));
+    // What each fault cost and what re-issue buys, on the first reconstruction's runs (the others
+    // differ only where pixels have no sample: the reconstruction measurements below).
+    let first_rec = plan.reconstructions[0].label();
+    let first_rows: Vec<Table2Row> = rows
+        .iter()
+        .filter(|x| x.reconstruction == first_rec)
+        .cloned()
+        .collect();
+    let first_kept: Vec<RunResult> = kept
+        .iter()
+        .filter(|x| x.summary.reconstruction == first_rec)
+        .cloned()
+        .collect();
+    all.extend(loss_findings(&first_rows));
+    all.extend(lost_work_findings(&first_kept));
     write(&dir.join("findings.json"), &json(&all))?;
     for f in &all {
         let mark = match f.verdict {
@@ -1270,7 +1287,27 @@ pub fn write_all(
             f.numbers
         );
     }
-    for m in measurements(&kept) {
+    // The reconstructions differ only where a pixel has no sample: compared where some seed's run
+    // left one.
+    let holes = |x: &RunResult| {
+        kept.iter().any(|y| {
+            (
+                y.method.as_str(),
+                y.faults.as_str(),
+                y.sampler.as_str(),
+                y.lost_work.as_str(),
+            ) == (
+                x.method.as_str(),
+                x.faults.as_str(),
+                x.sampler.as_str(),
+                x.lost_work.as_str(),
+            ) && y.min_spp == 0
+        })
+    };
+    let with_holes: Vec<RunResult> = kept.iter().filter(|x| holes(x)).cloned().collect();
+    let mut measured = sampler_measurements(&first_kept);
+    measured.extend(reconstruction_measurements(&with_holes));
+    for m in measured {
         let _ = writeln!(
             r,
             "- {}: ×{:.2} (95 % CI {}) over {} seed{}",
@@ -1352,7 +1389,26 @@ pub fn write_all(
         }
     }
     let _ = writeln!(r, "## Runs\n");
-    for x in runs.iter().chain(stress) {
+    let first = plan.reconstructions[0].label();
+    let (replayed, rendered) = runs
+        .iter()
+        .chain(stress)
+        .filter(|x| x.summary.reconstruction == first)
+        .fold((0u64, 0u64), |(a, b), x| {
+            (a + x.replayed_samples, b + x.rendered_samples)
+        });
+    if replayed + rendered > 0 {
+        let _ = writeln!(
+            r,
+            "The runs took {replayed} samples from the sample tapes and rendered {rendered} ({:.1} % replayed).\n",
+            100.0 * replayed as f64 / (replayed + rendered) as f64
+        );
+    }
+    for x in runs
+        .iter()
+        .chain(stress)
+        .filter(|x| x.summary.reconstruction == first)
+    {
         let _ = writeln!(
             r,
             "- `{}`: {} — samples accepted {} / rejected {} / lost {}, {} passes, outputs {:+.3} s from the deadline, {:.0} s of wall time",

@@ -164,8 +164,8 @@ impl TapeWriter {
         Ok(())
     }
 
-    /// Completes the tape under its name; an incomplete one is refused (and left under its
-    /// temporary name for nobody to take).
+    /// Completes the tape under its name; an incomplete one is refused and its temporary file
+    /// removed, so no tape of that name appears.
     pub fn finish(mut self) -> Result<PathBuf, TapeError> {
         if self.written != self.header.samples() {
             let _ = std::fs::remove_file(&self.tmp);

@@ -293,10 +293,22 @@ async fn local_run(a: LocalRunArgs) -> Result<()> {
 fn experiment(a: gridlight_experiment::ExperimentArgs) -> Result<()> {
     use gridlight_experiment as experiment;
     let worker = local::worker_beside_master().map_err(anyhow::Error::msg)?;
-    // The command as given, for report.md ("regenerate with").
+    // The command as given, for report.md ("regenerate with"), with the output folder as DIR: the
+    // command regenerates the run wherever it is given.
+    let mut after_out = false;
     let command = std::iter::once("gridlight-master".to_string())
         // --replot redraws what this same command measured: the report names the command itself.
         .chain(std::env::args().skip(1).filter(|a| a != "--replot"))
+        .map(|a| {
+            let was = std::mem::replace(&mut after_out, a == "--out");
+            if was {
+                "DIR".to_string()
+            } else if a.starts_with("--out=") {
+                "--out=DIR".to_string()
+            } else {
+                a
+            }
+        })
         .map(|a| {
             if a.contains([' ', ';', '"', '\'']) {
                 format!("'{a}'")

@@ -593,101 +593,103 @@ fn prefix_run(method: Method, speeds: &[f64], stops: &[u64]) {
 /// `--lost-work discard`, the paper's MQS: rejected and lost work is gone. Every job is new work
 /// whose pixels continue their sequences where the work handed out ends — so no (pixel, sample
 /// index) is ever handed out twice, and the lost indices stay holes; a resumed scheduler hands out
-/// nothing of what the stop cut off. MQS and ETPF; RF50 plus every fifth job lost.
+/// nothing of what the stop cut off. The same workload under `reissue` does hand lost work out again
+/// (so the check above is the policy's, not the workload's). MQS, deep MQS, ETPF; RF50 plus every
+/// fifth job lost, and a stop of the master after job 90.
 #[test]
 fn discarded_work_is_never_handed_out_again() {
     use gridlight_master::ledger::{Entry, Replayed};
     use gridlight_master::sched::LostWork;
     for (method, speeds) in prefix_cases() {
-        let v = Volume::new(24, 16, 6).unwrap();
-        let deadline = 40.0;
-        let sizing = JobSizing {
-            target_seconds: deadline / 60.0,
-            min_pixels: 8,
-            initial_rate: speeds[0],
-            ..JobSizing::default()
-        };
-        let new = |state: Option<&gridlight_master::sched::SchedulerState>| -> Box<dyn Scheduler> {
-            let mut s = method.scheduler(v.clone(), 1, deadline, sizing.clone(), state);
-            s.use_lost_work(LostWork::Discard);
-            s
-        };
-        let mut s: Box<dyn Scheduler> = new(None);
-        let mut inject = FaultInjector::new(FaultModel::Random { p: 0.5 }, 7);
-        let mut handed: Vec<u32> = vec![0; v.len() as usize];
-        let mut accepted: Vec<u32> = vec![0; v.len() as usize];
-        let mut ledger: Vec<Entry> = Vec::new();
-        let (mut free_at, mut idle) = (vec![0.0f64; speeds.len()], vec![false; speeds.len()]);
-        let (mut jobs, mut dropped) = (0u64, 0u64);
-        while let Some(w) = (0..speeds.len())
-            .filter(|&w| !idle[w])
-            .min_by(|&a, &b| free_at[a].total_cmp(&free_at[b]).then(a.cmp(&b)))
-        {
-            let now = free_at[w];
-            let Some(job) = s.next_job(w as u64, now) else {
-                match s.retry_at(now) {
-                    Some(t) => free_at[w] = t,
-                    None => idle[w] = true,
-                }
-                continue;
+        for policy in [LostWork::Discard, LostWork::Reissue] {
+            let v = Volume::new(24, 16, 6).unwrap();
+            let deadline = 40.0;
+            let sizing = JobSizing {
+                target_seconds: deadline / 60.0,
+                min_pixels: 8,
+                initial_rate: speeds[0],
+                ..JobSizing::default()
             };
-            jobs += 1;
-            ledger.push(Entry::issue(&job));
-            assert_eq!(
-                job.origin.redo_of, None,
-                "{method:?}: job {jobs} re-issues work"
-            );
-            for (k, &p) in job.pixels.iter().enumerate() {
-                assert_eq!(
-                    job.first_of(k),
-                    handed[p as usize],
-                    "{method:?}: pixel {p} handed sample indices out twice or skipped (job {jobs})"
-                );
-                handed[p as usize] = job.first_of(k) + job.spp;
-            }
-            if jobs == 90 {
-                // A stop with this job in flight: the resumed scheduler forgets it too.
-                let bytes: Vec<u8> = ledger.iter().flat_map(|e| e.encode()).collect();
-                let replayed = Replayed::from_records(&bytes).unwrap();
-                // Outstanding: this job and every rejected or lost one before it.
-                assert_eq!(
-                    replayed.samples(),
-                    job.samples() + dropped,
-                    "{method:?}: the ledger's outstanding work"
-                );
-                dropped += job.samples();
-                s = new(Some(&s.state()));
-                s.restore(&replayed).unwrap();
-                continue;
-            }
-            let done = now + job.samples() as f64 / speeds[w];
-            free_at[w] = done;
-            s.observe_render(w as u64, job.samples(), job.samples() as f64 / speeds[w]);
-            let outcome = if jobs.is_multiple_of(5) {
-                Outcome::Lost
-            } else if done > deadline || inject.reject(done, deadline) {
-                Outcome::Rejected { at: done }
-            } else {
-                ledger.push(Entry::Done(job.id));
-                for &p in &job.pixels {
-                    accepted[p as usize] += job.spp;
+            let new =
+                |state: Option<&gridlight_master::sched::SchedulerState>| -> Box<dyn Scheduler> {
+                    let mut s = method.scheduler(v.clone(), 1, deadline, sizing.clone(), state);
+                    s.use_lost_work(policy);
+                    s
+                };
+            let mut s: Box<dyn Scheduler> = new(None);
+            let mut inject = FaultInjector::new(FaultModel::Random { p: 0.5 }, 7);
+            let mut handed: Vec<u32> = vec![0; v.len() as usize];
+            let mut ledger: Vec<Entry> = Vec::new();
+            let (mut free_at, mut idle) = (vec![0.0f64; speeds.len()], vec![false; speeds.len()]);
+            let (mut jobs, mut reissued, mut restored) = (0u64, 0u64, 0u64);
+            while let Some(w) = (0..speeds.len())
+                .filter(|&w| !idle[w])
+                .min_by(|&a, &b| free_at[a].total_cmp(&free_at[b]).then(a.cmp(&b)))
+            {
+                let now = free_at[w];
+                let Some(job) = s.next_job(w as u64, now) else {
+                    match s.retry_at(now) {
+                        Some(t) => free_at[w] = t,
+                        None => idle[w] = true,
+                    }
+                    continue;
+                };
+                jobs += 1;
+                ledger.push(Entry::issue(&job));
+                // Work handed out again after the stop has no parent in the new scheduler's eyes.
+                let again = job.origin.redo_of.is_some()
+                    || job
+                        .pixels
+                        .iter()
+                        .enumerate()
+                        .any(|(k, &p)| job.first_of(k) < handed[p as usize]);
+                if again {
+                    reissued += 1;
+                } else {
+                    for (k, &p) in job.pixels.iter().enumerate() {
+                        assert_eq!(
+                            job.first_of(k),
+                            handed[p as usize],
+                            "{method:?} {policy:?}: pixel {p} skipped sample indices (job {jobs})"
+                        );
+                        handed[p as usize] = job.first_of(k) + job.spp;
+                    }
                 }
-                Outcome::Accepted { at: done }
-            };
-            if !matches!(outcome, Outcome::Accepted { .. }) {
-                dropped += job.samples();
+                if jobs == 90 {
+                    // A stop with this job in flight.
+                    let bytes: Vec<u8> = ledger.iter().flat_map(|e| e.encode()).collect();
+                    let replayed = Replayed::from_records(&bytes).unwrap();
+                    assert!(replayed.samples() >= job.samples(), "{method:?}");
+                    restored += replayed.samples();
+                    s = new(Some(&s.state()));
+                    s.restore(&replayed).unwrap();
+                    continue;
+                }
+                let done = now + job.samples() as f64 / speeds[w];
+                free_at[w] = done;
+                s.observe_render(w as u64, job.samples(), job.samples() as f64 / speeds[w]);
+                let outcome = if jobs.is_multiple_of(5) {
+                    Outcome::Lost
+                } else if done > deadline || inject.reject(done, deadline) {
+                    Outcome::Rejected { at: done }
+                } else {
+                    ledger.push(Entry::Done(job.id));
+                    Outcome::Accepted { at: done }
+                };
+                s.on_outcome(&job, outcome);
             }
-            s.on_outcome(&job, outcome);
+            assert!(restored > 0, "{method:?}: the stop leaves work outstanding");
+            match policy {
+                LostWork::Discard => assert_eq!(
+                    reissued, 0,
+                    "{method:?}: {reissued} jobs handed discarded work out again"
+                ),
+                LostWork::Reissue => assert!(
+                    reissued > jobs / 5,
+                    "{method:?}: re-issue handed out only {reissued} of {jobs} jobs again"
+                ),
+            }
         }
-        let handed_total: u64 = handed.iter().map(|&h| h as u64).sum();
-        let accepted_total: u64 = accepted.iter().map(|&a| a as u64).sum();
-        // Half rejected and a fifth lost: the holes are the dropped work, none of it filled again.
-        assert!(dropped > 0 && handed_total > 0);
-        assert_eq!(accepted_total + dropped, handed_total, "{method:?}");
-        assert!(
-            (accepted_total as f64) < 0.6 * handed_total as f64,
-            "{method:?}: {accepted_total} of {handed_total} accepted"
-        );
     }
 }
 

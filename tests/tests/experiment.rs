@@ -61,6 +61,15 @@ fn experiment(out: &Path, cache: &Path, set: &[(&str, &str)]) -> String {
     stderr
 }
 
+/// The 95 % interval of the mean of three values (Student's t, 2 degrees of freedom: 4.303).
+fn t_interval(v: &[f64]) -> (f64, f64) {
+    assert_eq!(v.len(), 3);
+    let m = v.iter().sum::<f64>() / 3.0;
+    let s = (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / 2.0).sqrt();
+    let h = 4.303 * s / 3f64.sqrt();
+    (m - h, m + h)
+}
+
 fn json(p: &Path) -> Value {
     serde_json::from_slice(&std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())))
         .unwrap()
@@ -278,6 +287,9 @@ fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
     }
     let report = std::fs::read_to_string(a.join("report.md")).unwrap();
     assert!(report.contains("gridlight-master experiment --frames 0..6"));
+    // The command regenerates the run into whatever folder it is given.
+    assert!(report.contains(" --out DIR\n"), "{report}");
+    assert!(!report.contains(&a.display().to_string()), "{report}");
     assert!(report.contains("## Findings"));
     check_chart(&a, "rmse_per_frame", "MQS-NF");
     check_chart(&a, "count_vs_spp", "ETPF-TF50");
@@ -447,7 +459,12 @@ fn seeds_lost_work_and_reconstructions_pool_into_intervals() {
             .iter()
             .map(|x| x.as_f64().unwrap())
             .collect();
-        assert!(ci[0] < mean && mean < ci[1], "{r}");
+        // Recomputed here from the per-seed values: mean ± t(0.975, 2 df) · s/√3.
+        let (lo, hi) = t_interval(&v);
+        assert!(
+            (ci[0] - lo).abs() < 1e-12 && (ci[1] - hi).abs() < 1e-12,
+            "{r}: {lo}..{hi}"
+        );
     }
     let spp = |r: &Value, k: &str| r[k].as_f64().unwrap();
     let (keep, gone) = (
@@ -505,10 +522,6 @@ fn seeds_lost_work_and_reconstructions_pool_into_intervals() {
         })
         .expect("a re-issue finding");
     let (q, ci) = (lw["ratio"].as_f64().unwrap(), &lw["ci95"]);
-    assert!(
-        ci[0].as_f64().unwrap() <= q && q <= ci[1].as_f64().unwrap(),
-        "{lw}"
-    );
     let per: Vec<f64> = lw["values"]
         .as_array()
         .unwrap()
@@ -522,11 +535,22 @@ fn seeds_lost_work_and_reconstructions_pool_into_intervals() {
             "{lw}"
         );
     }
+    // Pooled on the log scale: the geometric mean, and the interval of the logs, recomputed here.
+    let logs: Vec<f64> = per.iter().map(|v| v.ln()).collect();
+    let (lo, hi) = t_interval(&logs);
+    let g = (logs.iter().sum::<f64>() / 3.0).exp();
+    assert!((q - g).abs() < 1e-12, "{lw}");
+    assert!(
+        (ci[0].as_f64().unwrap() - lo.exp()).abs() < 1e-12
+            && (ci[1].as_f64().unwrap() - hi.exp()).abs() < 1e-12,
+        "{lw}"
+    );
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(report.contains("## Table 1"), "{report}");
     assert!(report.contains("[owen-sobol, discard] "), "{report}");
+    // No run left a pixel without a sample: the reconstructions are not compared (they cannot differ).
     assert!(
-        report.contains("What spatio-temporal reconstruction buys over nearest"),
+        !report.contains("What spatio-temporal reconstruction buys"),
         "{report}"
     );
 }
@@ -677,6 +701,11 @@ fn bad_experiment_arguments_are_refused_clearly() {
             "unknown lost-work policy 'keep'",
         ),
         (vec!["--reference-spp", "1"], "at least 2"),
+        (vec!["--tape-depth", "0"], "--tape-depth must be at least 1"),
+        (
+            vec!["--tape-depth", "8", "--no-tape"],
+            "nothing is replayed",
+        ),
     ] {
         let o = Command::new(bin("gridlight-master"))
             .arg("experiment")
