@@ -217,15 +217,13 @@ fn the_virtual_grid_reproduces_its_tables_and_accounts_for_every_sample() {
     }
     // AMQS: the same walks, samples where the error is — every pixel has the floor of 4 visits, some
     // far more — and a lower avg RMSE than MQS's under the same faults, by the table. Measured here
-    // with two builds a few minutes apart (one build gives the same table on every run, the virtual
-    // clock; the binaries were rebuilt between them): AMQS / MQS = 0.892, 0.889 (NF); 0.672, 0.668
-    // (RF50); 0.664, 0.578 (TF50); worst frames 0.878, 0.923 (NF); 0.606, 0.601; 0.653, 0.574. NF
-    // gains least because the 64-spp reference is about as noisy as a 64-spp run: its noise adds the
-    // same to both RMSEs and pulls the ratio towards 1; under faults the runs have about half the
-    // samples and the reference's share is smaller. Bounds: NF ≤ 0.95, the faults ≤ 0.8 (the
-    // report's own goal), no worst frame above MQS's. An AMQS that picked like MQS gives about 1.
+    // against the 640-spp reference (2026-12-22): AMQS / MQS = 0.696 (NF), 0.505 (RF50), 0.454
+    // (TF50); worst frames 0.629, 0.490, 0.456. Against the 64-spp reference of before, as noisy as a
+    // run, the same comparison measured 0.892, 0.672, 0.664: its noise added the same to both RMSEs
+    // and pulled every ratio towards 1. Bounds: 0.8 for each (the report's own goal), no worst frame
+    // above MQS's. An AMQS that picked like MQS gives about 1.
     let mut amqs_over_mqs = Vec::new();
-    for (f, bound) in [("nf", 0.95), ("rf50", 0.8), ("tf50", 0.8)] {
+    for (f, bound) in [("nf", 0.8), ("rf50", 0.8), ("tf50", 0.8)] {
         let a = row(&rows, "amqs", f);
         let m = row(&rows, "mqs", f);
         let (lo, hi) = (
