@@ -25,16 +25,20 @@ use std::time::{Duration, Instant};
 use gridlight_proto::auth::Token;
 use serde::Serialize;
 
+use gridlight_frames::Summary;
 use gridlight_frames::tape::Tape;
 use gridlight_master::control::coord::Timing;
 use gridlight_master::control::local::LocalWorkers;
 use gridlight_master::control::serve::{ServeConfig, Server};
 use gridlight_master::control::spec::{RunArgs, RunSpec};
-use gridlight_master::control::virtual_grid::{Probe, ReplayTally, VirtualGridConfig};
+use gridlight_master::control::transport::RealGrid;
+use gridlight_master::control::virtual_grid::{
+    Probe, ReplayTally, SimulatedGrid, VirtualGridConfig,
+};
 use gridlight_master::fault::FaultModel;
-use gridlight_master::output::Summary;
-use gridlight_master::recon::Reconstruction;
-use gridlight_master::sched::{JobSizing, LostWork, Method};
+use gridlight_master::keys::Reconstruction;
+use gridlight_master::keys::{LostWork, Method};
+use gridlight_master::sched::JobSizing;
 use gridlight_proto::settings::{Sampler, SceneFlags, SceneSettings};
 use reference::Reference;
 
@@ -936,7 +940,10 @@ async fn run_one(
         timing,
         sizing,
         linger: Duration::from_millis(if virt { 200 } else { 1500 }),
-        grid,
+        grid: match grid {
+            Some(g) => Box::new(SimulatedGrid::new(g)),
+            None => Box::new(RealGrid),
+        },
     };
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
         .await

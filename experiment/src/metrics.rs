@@ -6,7 +6,8 @@ pub use gridlight_frames::rmse;
 use gridlight_frames::squared_error;
 
 use super::ExperimentError;
-use gridlight_master::recon::{Reconstruction, each_frame};
+use gridlight_master::keys::Reconstruction;
+use gridlight_master::recon::each_frame;
 use gridlight_master::store::{FrameSnapshot, IngestHandle};
 
 /// RMSE of the whole animation as the store holds it now, reconstructed as the outputs would be, and

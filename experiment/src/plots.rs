@@ -10,7 +10,7 @@ use plotters::prelude::*;
 use super::reference::Reference;
 use super::{ExperimentError, Plan, RunResult};
 use gridlight_master::fault::FaultModel;
-use gridlight_master::sched::Method;
+use gridlight_master::keys::Method;
 
 /// DejaVu Sans (Bitstream Vera licence, `assets/fonts/DejaVu-LICENSE.txt`).
 static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");

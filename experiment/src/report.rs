@@ -1139,9 +1139,9 @@ pub fn write_all(
         plan.lost_works
             .iter()
             .map(|l| match l {
-                gridlight_master::sched::LostWork::Reissue =>
+                gridlight_master::keys::LostWork::Reissue =>
                     "reissue (a rejected or lost job's pixels and sample indices handed out again before new work)",
-                gridlight_master::sched::LostWork::Discard =>
+                gridlight_master::keys::LostWork::Discard =>
                     "discard (the paper's MQS: later passes cover its pixels; their sample indices keep the hole)",
             })
             .collect::<Vec<_>>()
@@ -1153,9 +1153,9 @@ pub fn write_all(
         plan.reconstructions
             .iter()
             .map(|h| match h {
-                gridlight_master::recon::Reconstruction::Nearest =>
+                gridlight_master::keys::Reconstruction::Nearest =>
                     "nearest (the paper's: the nearest sampled pixel of the same frame)",
-                gridlight_master::recon::Reconstruction::SpatioTemporal =>
+                gridlight_master::keys::Reconstruction::SpatioTemporal =>
                     "spatio-temporal (the same pixel in the previous or next frame where sampled there, else the nearest in the frame)",
             })
             .collect::<Vec<_>>()

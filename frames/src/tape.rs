@@ -262,8 +262,8 @@ impl Tape {
             let s = self.sample(pixel, i)?;
             rays += s.rays as u64;
             if s.finite {
-                for c in 0..3 {
-                    sum[c] += s.rgb[c];
+                for (acc, v) in sum.iter_mut().zip(s.rgb) {
+                    *acc += v;
                 }
                 count += 1;
             }

@@ -7,9 +7,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
+use gridlight_frames::Summary;
 use gridlight_master::fault::FaultModel;
-use gridlight_master::output::Summary;
-use gridlight_master::sched::{Method, SchedulerState};
+use gridlight_master::keys::{Method, SchedulerState};
 use gridlight_master::store::{Ingestor, RunKeys, RunState, Store};
 use gridlight_master::volume::Volume;
 use gridlight_proto::auth::{TOKEN_ENV, Token};

@@ -16,11 +16,11 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use bench::Bench;
 use clap::{Args, Parser, Subcommand};
+use gridlight_frames::Summary;
 use gridlight_master::control::coord::Timing;
 use gridlight_master::control::local::{self, LocalWorkers};
 use gridlight_master::control::serve::{STORE_FILE, ServeConfig, Server, Shared, TlsFiles};
 use gridlight_master::control::spec::RunArgs;
-use gridlight_master::output::Summary;
 use gridlight_master::sched::JobSizing;
 use gridlight_proto::auth::Token;
 
@@ -217,7 +217,7 @@ fn config(
             ..JobSizing::default()
         },
         linger: Duration::from_secs(3),
-        grid: None,
+        grid: Box::new(gridlight_master::control::transport::RealGrid),
     }
 }
 

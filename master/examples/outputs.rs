@@ -12,9 +12,11 @@
 use std::collections::VecDeque;
 use std::time::Instant;
 
+use gridlight_frames::tonemap;
 use gridlight_frames::write_png;
-use gridlight_master::output::{tonemap, write_frame};
-use gridlight_master::recon::{Reconstruction, reconstruct};
+use gridlight_master::keys::Reconstruction;
+use gridlight_master::recon::reconstruct;
+use gridlight_master::run::write_frame;
 use gridlight_master::store::FrameSnapshot;
 use image::ImageEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};

@@ -22,16 +22,16 @@
 //! done never reached the records (a hole, and the counters are recounted from the records). A record
 //! torn by a crash can only be the last one: it is dropped.
 //!
-//! [`Replayed`] is what a resume needs: the outstanding work as [`Piece`]s (a re-issued job covers part
+//! [`replay`] gives what a resume needs ([`Replayed`]): the outstanding work as [`Piece`]s (a re-issued job covers part
 //! of the job it came from, so each job's share is its rectangle of cells × samples less its
 //! re-issued parts), each walk's last position, the later passes' claims, and the highest job id.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::HashMap;
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
-use crate::sched::{Cursor, Job, Origin};
+use crate::job::{Cursor, Job, Origin, Piece, Replayed};
 
 const MAGIC: &[u8; 8] = b"GRIDLLDG";
 const VERSION: u32 = 1;
@@ -181,25 +181,6 @@ pub enum LedgerError {
     Damaged { path: PathBuf, problem: String },
 }
 
-/// Outstanding work: cells `skip .. skip + count` of the walk run from `start` (frame `frame`'s walk
-/// for ETPF), samples `first_sample .. first_sample + spp`, left by job `job`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Piece {
-    pub job: u64,
-    pub frame: Option<u32>,
-    pub start: u64,
-    pub skip: u64,
-    pub count: u64,
-    pub first_sample: u32,
-    pub spp: u32,
-}
-
-impl Piece {
-    pub fn samples(&self) -> u64 {
-        self.count * self.spp as u64
-    }
-}
-
 /// Cells × samples.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct Rect {
@@ -245,133 +226,108 @@ impl Rect {
     }
 }
 
-/// What a resumed run takes from the ledger.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct Replayed {
-    /// Work handed out and never applied, in the order its jobs were issued.
-    pub pieces: Vec<Piece>,
-    /// Each walk's position after the last new work from it (`None`: the volume's walk).
-    pub cursors: BTreeMap<Option<u32>, Cursor>,
-    /// Deep jobs' claims: (pass, steps of that pass's walk, the later passes they hold).
-    pub claims: Vec<(u64, std::ops::Range<u64>, std::ops::Range<u64>)>,
-    /// The highest job id the ledger names (`None`: no job yet).
-    pub max_id: Option<u64>,
-    /// Whole records read (a torn last one is not counted).
-    pub records: u64,
-}
-
-impl Replayed {
-    /// Replays `bytes` (records only, no file header). A torn or damaged last record is dropped (a
-    /// crash mid-append); damage anywhere else, or a record that contradicts the ones before it, is an
-    /// error: the ledger cannot be trusted, and a run resumed from it could count work twice.
-    pub fn from_records(bytes: &[u8]) -> Result<Replayed, String> {
-        struct Open {
-            issued: Issued,
-            order: u64,
-            children: Vec<Rect>,
-        }
-        let mut open: HashMap<u64, Open> = HashMap::new();
-        let mut r = Replayed::default();
-        let n = bytes.len() / RECORD;
-        let whole = bytes.len().is_multiple_of(RECORD);
-        for (k, rec) in bytes.chunks(RECORD).enumerate() {
-            let Some(e) = Entry::decode(rec) else {
-                if k + 1 == n + usize::from(!whole) {
-                    break; // the last record, torn by a crash
+/// Replays `bytes` (records only, no file header). A torn or damaged last record is dropped (a
+/// crash mid-append); damage anywhere else, or a record that contradicts the ones before it, is an
+/// error: the ledger cannot be trusted, and a run resumed from it could count work twice.
+pub fn replay(bytes: &[u8]) -> Result<Replayed, String> {
+    struct Open {
+        issued: Issued,
+        order: u64,
+        children: Vec<Rect>,
+    }
+    let mut open: HashMap<u64, Open> = HashMap::new();
+    let mut r = Replayed::default();
+    let n = bytes.len() / RECORD;
+    let whole = bytes.len().is_multiple_of(RECORD);
+    for (k, rec) in bytes.chunks(RECORD).enumerate() {
+        let Some(e) = Entry::decode(rec) else {
+            if k + 1 == n + usize::from(!whole) {
+                break; // the last record, torn by a crash
+            }
+            return Err(format!("record {k} of {n} is damaged"));
+        };
+        r.records += 1;
+        match e {
+            Entry::Issue(i) => {
+                if open.contains_key(&i.id) {
+                    return Err(format!("record {k}: job {} issued twice", i.id));
                 }
-                return Err(format!("record {k} of {n} is damaged"));
-            };
-            r.records += 1;
-            match e {
-                Entry::Issue(i) => {
-                    if open.contains_key(&i.id) {
-                        return Err(format!("record {k}: job {} issued twice", i.id));
-                    }
-                    r.max_id = Some(r.max_id.map_or(i.id, |m| m.max(i.id)));
-                    if let Some(parent) = i.origin.redo_of {
-                        let Some(p) = open.get_mut(&parent) else {
-                            return Err(format!(
-                                "record {k}: job {} re-issues job {parent}, which is not outstanding",
-                                i.id
-                            ));
-                        };
-                        let child = Rect::of(&i);
-                        if !Rect::of(&p.issued).contains(&child)
-                            || p.issued.origin.start != i.origin.start
-                            || p.issued.origin.frame != i.origin.frame
-                        {
-                            return Err(format!(
-                                "record {k}: job {} is not a part of job {parent}",
-                                i.id
-                            ));
-                        }
-                        p.children.push(child);
-                    }
-                    if let Some(c) = i.origin.cursor {
-                        r.cursors.insert(i.origin.frame, c);
-                        if c.claim_until > c.pass + 1 {
-                            r.claims.push((
-                                c.pass,
-                                c.claim_from..c.steps,
-                                c.pass + 1..c.claim_until,
-                            ));
-                        }
-                    }
-                    open.insert(
-                        i.id,
-                        Open {
-                            issued: i,
-                            order: k as u64,
-                            children: Vec::new(),
-                        },
-                    );
-                }
-                Entry::Done(id) => match open.remove(&id) {
-                    Some(o) if o.children.is_empty() => {}
-                    Some(_) => {
+                r.max_id = Some(r.max_id.map_or(i.id, |m| m.max(i.id)));
+                if let Some(parent) = i.origin.redo_of {
+                    let Some(p) = open.get_mut(&parent) else {
                         return Err(format!(
-                            "record {k}: job {id} was applied after its work was handed out again"
+                            "record {k}: job {} re-issues job {parent}, which is not outstanding",
+                            i.id
+                        ));
+                    };
+                    let child = Rect::of(&i);
+                    if !Rect::of(&p.issued).contains(&child)
+                        || p.issued.origin.start != i.origin.start
+                        || p.issued.origin.frame != i.origin.frame
+                    {
+                        return Err(format!(
+                            "record {k}: job {} is not a part of job {parent}",
+                            i.id
                         ));
                     }
-                    None => {
-                        return Err(format!(
-                            "record {k}: job {id} applied twice, or never issued"
-                        ));
-                    }
-                },
-            }
-        }
-        let mut jobs: Vec<Open> = open.into_values().collect();
-        jobs.sort_by_key(|o| o.order);
-        for o in jobs {
-            let mut left = vec![Rect::of(&o.issued)];
-            for c in &o.children {
-                let mut next = Vec::with_capacity(left.len() + 3);
-                for l in &left {
-                    l.minus(c, &mut next);
+                    p.children.push(child);
                 }
-                left = next;
+                if let Some(c) = i.origin.cursor {
+                    r.cursors.insert(i.origin.frame, c);
+                    if c.claim_until > c.pass + 1 {
+                        r.claims
+                            .push((c.pass, c.claim_from..c.steps, c.pass + 1..c.claim_until));
+                    }
+                }
+                open.insert(
+                    i.id,
+                    Open {
+                        issued: i,
+                        order: k as u64,
+                        children: Vec::new(),
+                    },
+                );
             }
-            left.sort_by_key(|l| (l.samples.0, l.cells.0));
-            for l in left {
-                r.pieces.push(Piece {
-                    job: o.issued.id,
-                    frame: o.issued.origin.frame,
-                    start: o.issued.origin.start,
-                    skip: l.cells.0,
-                    count: l.cells.1 - l.cells.0,
-                    first_sample: l.samples.0 as u32,
-                    spp: (l.samples.1 - l.samples.0) as u32,
-                });
-            }
+            Entry::Done(id) => match open.remove(&id) {
+                Some(o) if o.children.is_empty() => {}
+                Some(_) => {
+                    return Err(format!(
+                        "record {k}: job {id} was applied after its work was handed out again"
+                    ));
+                }
+                None => {
+                    return Err(format!(
+                        "record {k}: job {id} applied twice, or never issued"
+                    ));
+                }
+            },
         }
-        Ok(r)
     }
-
-    /// Samples outstanding.
-    pub fn samples(&self) -> u64 {
-        self.pieces.iter().map(Piece::samples).sum()
+    let mut jobs: Vec<Open> = open.into_values().collect();
+    jobs.sort_by_key(|o| o.order);
+    for o in jobs {
+        let mut left = vec![Rect::of(&o.issued)];
+        for c in &o.children {
+            let mut next = Vec::with_capacity(left.len() + 3);
+            for l in &left {
+                l.minus(c, &mut next);
+            }
+            left = next;
+        }
+        left.sort_by_key(|l| (l.samples.0, l.cells.0));
+        for l in left {
+            r.pieces.push(Piece {
+                job: o.issued.id,
+                frame: o.issued.origin.frame,
+                start: o.issued.origin.start,
+                skip: l.cells.0,
+                count: l.cells.1 - l.cells.0,
+                first_sample: l.samples.0 as u32,
+                spp: (l.samples.1 - l.samples.0) as u32,
+            });
+        }
     }
+    Ok(r)
 }
 
 /// The ledger file, open for appending.
@@ -424,11 +380,10 @@ impl Ledger {
                 path: path.to_path_buf(),
             });
         }
-        let replayed =
-            Replayed::from_records(&bytes[HEADER..]).map_err(|problem| LedgerError::Damaged {
-                path: path.to_path_buf(),
-                problem,
-            })?;
+        let replayed = replay(&bytes[HEADER..]).map_err(|problem| LedgerError::Damaged {
+            path: path.to_path_buf(),
+            problem,
+        })?;
         let end = HEADER as u64 + replayed.records * RECORD as u64;
         if end != bytes.len() as u64 {
             file.set_len(end).map_err(Self::io(path))?;
@@ -530,7 +485,7 @@ mod tests {
             Entry::Done(3),
             issued(5, 150, 10, 0, 8, None), // in flight
         ];
-        let r = Replayed::from_records(&records(&log)).unwrap();
+        let r = replay(&records(&log)).unwrap();
         let got: Vec<(u64, u64, u64, u32, u32)> = r
             .pieces
             .iter()
@@ -557,15 +512,15 @@ mod tests {
         let log = [issued(1, 0, 10, 0, 1, None), issued(2, 10, 10, 0, 1, None)];
         let b = records(&log);
         for cut in [1, RECORD / 2, RECORD - 1] {
-            let r = Replayed::from_records(&b[..b.len() - cut]).unwrap();
+            let r = replay(&b[..b.len() - cut]).unwrap();
             assert_eq!((r.records, r.pieces.len()), (1, 1), "cut {cut}");
         }
         let mut d = b.clone();
         d[2 * RECORD - 1] ^= 1; // the last record's checksum: torn
-        assert_eq!(Replayed::from_records(&d).unwrap().records, 1);
+        assert_eq!(replay(&d).unwrap().records, 1);
         let mut d = b.clone();
         d[3] ^= 1; // the first: damage
-        assert!(Replayed::from_records(&d).unwrap_err().contains("damaged"));
+        assert!(replay(&d).unwrap_err().contains("damaged"));
     }
 
     #[test]
@@ -593,7 +548,7 @@ mod tests {
                 "handed out again",
             ),
         ] {
-            let e = Replayed::from_records(&records(&log)).unwrap_err();
+            let e = replay(&records(&log)).unwrap_err();
             assert!(e.contains(says), "{e}");
         }
     }

@@ -22,9 +22,11 @@
 
 pub mod clock;
 pub mod control;
+pub mod estimates;
 pub mod fault;
+pub mod job;
+pub mod keys;
 pub mod ledger;
-pub mod output;
 pub mod peek;
 pub mod recon;
 pub mod run;

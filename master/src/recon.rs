@@ -3,46 +3,8 @@
 
 use std::sync::Arc;
 
+use crate::keys::Reconstruction;
 use crate::store::FrameSnapshot;
-
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    serde::Serialize,
-    serde::Deserialize,
-    clap::ValueEnum,
-)]
-pub enum Reconstruction {
-    /// Nearest sampled pixel of the same frame (8-connected distance): the paper's.
-    Nearest,
-    /// The same pixel in the previous/next frame when sampled there, else the nearest in the frame.
-    #[default]
-    SpatioTemporal,
-}
-
-impl Reconstruction {
-    /// The name `--reconstruction` takes and `summary.json` reports.
-    pub fn label(&self) -> &'static str {
-        match self {
-            Reconstruction::Nearest => "nearest",
-            Reconstruction::SpatioTemporal => "spatio-temporal",
-        }
-    }
-
-    pub fn parse(s: &str) -> Result<Reconstruction, String> {
-        match s {
-            "nearest" => Ok(Reconstruction::Nearest),
-            "spatio-temporal" => Ok(Reconstruction::SpatioTemporal),
-            _ => Err(format!(
-                "unknown reconstruction '{s}' (nearest or spatio-temporal)"
-            )),
-        }
-    }
-}
 
 /// A frame's final colours and which of them were reconstructed.
 #[derive(Clone, Debug, PartialEq)]

@@ -1,9 +1,13 @@
-//! Finishing a run: reconstruct every frame from the store and write the outputs and the summary.
+//! Finishing a run: reconstruct every frame from the store and write the outputs — per frame
+//! `frame_NNNN.exr` (R, G, B mean radiance, spp, reconstructed) and a tonemapped `frame_NNNN.png` —
+//! and `summary.json`, the files of the frame-file contract ([`gridlight_frames`]).
 
 use std::path::Path;
 
-use crate::output::{self, OutputError, Summary};
-use crate::recon::{FrameWindow, Reconstructed, Reconstruction, each_frame, each_window};
+use gridlight_frames::Summary;
+
+use crate::keys::Reconstruction;
+use crate::recon::{FrameWindow, Reconstructed, each_frame, each_window};
 use crate::store::{FrameSnapshot, Store};
 
 /// Facts about the run that the store does not hold.
@@ -14,6 +18,44 @@ pub struct RunFacts {
     pub passes: u64,
     /// The animation's frame rate (for players and the viewer's timeline).
     pub fps: f32,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum OutputError {
+    #[error("{path}: {message}")]
+    Write { path: String, message: String },
+    #[error(transparent)]
+    File(#[from] gridlight_frames::FramesError),
+    #[error("reading the frames back from the store: {0}")]
+    Store(#[from] crate::store::StoreError),
+}
+
+/// Writes `frame_NNNN.exr` and `frame_NNNN.png` for absolute frame number `frame`: `spp` is the
+/// frame's sample counts as the store holds them, `rec` its reconstruction.
+pub fn write_frame(
+    dir: &Path,
+    frame: u32,
+    size: (u32, u32),
+    spp: &[u32],
+    rec: &Reconstructed,
+) -> Result<(), OutputError> {
+    assert_eq!(
+        spp.len(),
+        size.0 as usize * size.1 as usize,
+        "one count per pixel"
+    );
+    Ok(gridlight_frames::write_frame(
+        dir,
+        frame,
+        size,
+        &rec.rgb,
+        spp,
+        &rec.filled,
+    )?)
+}
+
+pub fn write_summary(dir: &Path, s: &Summary) -> Result<(), OutputError> {
+    Ok(gridlight_frames::write_summary(dir, s)?)
 }
 
 /// Writes every frame (EXR + PNG) and `summary.json` into `dir`; returns the summary.
@@ -72,7 +114,7 @@ pub fn write_outputs(
             how,
             |f| frames.take(f).map_err(OutputError::from),
             |f, cur, rec| {
-                output::write_frame(dir, k.first_frame + f, size, &cur.spp, rec)?;
+                write_frame(dir, k.first_frame + f, size, &cur.spp, rec)?;
                 tally(cur);
                 count_filled(rec);
                 Ok(())
@@ -105,7 +147,7 @@ pub fn write_outputs(
                                 let rec = window.reconstruct(how);
                                 count_filled(&rec);
                                 let spp = &window.cur.spp;
-                                if let Err(e) = output::write_frame(dir, f, size, spp, &rec) {
+                                if let Err(e) = write_frame(dir, f, size, spp, &rec) {
                                     failed.store(true, std::sync::atomic::Ordering::Relaxed);
                                     return Err(e);
                                 }
@@ -147,7 +189,7 @@ pub fn write_outputs(
     }
     s.reconstructed_pixels = reconstructed.into_inner();
     s.mean_spp = total as f64 / store.pixels() as f64;
-    output::write_summary(dir, &s)?;
+    write_summary(dir, &s)?;
     Ok(s)
 }
 

@@ -6,11 +6,12 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
+use gridlight_master::estimates::Estimates;
 use gridlight_master::fault::{FaultInjector, FaultModel};
-use gridlight_master::sched::{
-    Amqs, DEFAULT_FLOOR, Job, JobSizing, Method, Outcome, Scheduler, SchedulerState,
-};
-use gridlight_master::store::{Estimates, Record};
+use gridlight_master::job::{Job, Outcome};
+use gridlight_master::keys::{Method, SchedulerState};
+use gridlight_master::sched::{Amqs, DEFAULT_FLOOR, JobSizing, Scheduler};
+use gridlight_master::store::Record;
 use gridlight_master::volume::Volume;
 
 /// A sample's luminance: a pure function of (pixel, sample index), mean 1, standard deviation
@@ -196,7 +197,8 @@ fn run_on(
     spp_per_pass: u32,
 ) -> Run {
     let speeds = [4000.0, 2500.0];
-    let sched = method.scheduler(
+    let sched = gridlight_master::sched::scheduler(
+        method,
         v.clone(),
         spp_per_pass,
         deadline,

@@ -26,7 +26,7 @@ struct Running {
     url: String,
     out: tempfile::TempDir,
     task: tokio::task::JoinHandle<
-        Result<gridlight_master::output::Summary, gridlight_master::control::serve::ServeError>,
+        Result<gridlight_frames::Summary, gridlight_master::control::serve::ServeError>,
     >,
 }
 
@@ -58,7 +58,7 @@ async fn start(
             ..JobSizing::default()
         },
         linger: Duration::from_millis(100),
-        grid: None,
+        grid: Box::new(gridlight_master::control::transport::RealGrid),
     };
     let server = Server::prepare(cfg, listener).unwrap();
     let url = format!("http://{}", server.local_addr().unwrap());
@@ -673,7 +673,7 @@ async fn tls_end_to_end() {
         timing: Timing::default(),
         sizing: JobSizing::default(),
         linger: Duration::from_millis(100),
-        grid: None,
+        grid: Box::new(gridlight_master::control::transport::RealGrid),
     };
     let task = tokio::spawn(Server::prepare(cfg, listener).unwrap().run());
     let tls = tonic::transport::ClientTlsConfig::new()
@@ -721,7 +721,7 @@ async fn virtual_run(
     args: RunArgs,
     grid: gridlight_master::control::virtual_grid::VirtualGridConfig,
     rays_per_sample: u64,
-) -> gridlight_master::output::Summary {
+) -> gridlight_frames::Summary {
     let out = tempfile::tempdir().unwrap();
     let deadline = 2.0;
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
@@ -745,7 +745,9 @@ async fn virtual_run(
             ..JobSizing::default()
         },
         linger: Duration::from_millis(100),
-        grid: Some(grid),
+        grid: Box::new(gridlight_master::control::virtual_grid::SimulatedGrid::new(
+            grid,
+        )),
     };
     let server = Server::prepare(cfg, listener).unwrap();
     let url = format!("http://{}", server.local_addr().unwrap());

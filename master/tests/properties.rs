@@ -13,7 +13,8 @@ use gridlight_master::control::coord::{
     Coordinator, Counters, Decision, Refusal, Timing, Verdict, check_payload,
 };
 use gridlight_master::fault::{FaultInjector, FaultModel};
-use gridlight_master::sched::{JobSizing, Method};
+use gridlight_master::keys::Method;
+use gridlight_master::sched::JobSizing;
 use gridlight_master::store::{Counts, RunKeys, RunState, Store};
 use gridlight_master::volume::Volume;
 use proptest::prelude::*;
@@ -146,7 +147,7 @@ fn coordinator(clock: &VirtualClock, method: Method, faults: FaultModel) -> Coor
         max_pixels: 64,
         ..JobSizing::default()
     };
-    let sched = method.scheduler(volume, 1, 20.0, sizing, None);
+    let sched = gridlight_master::sched::scheduler(method, volume, 1, 20.0, sizing, None);
     Coordinator::new(
         SESSION,
         sched,

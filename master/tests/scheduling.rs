@@ -3,7 +3,9 @@
 //! outlives the deadline; faults thin the results as modelled.
 
 use gridlight_master::fault::{FaultInjector, FaultModel};
-use gridlight_master::sched::{JobSizing, Method, Outcome, Scheduler};
+use gridlight_master::job::Outcome;
+use gridlight_master::keys::Method;
+use gridlight_master::sched::{JobSizing, Scheduler, scheduler};
 use gridlight_master::volume::Volume;
 
 struct Run {
@@ -42,9 +44,9 @@ fn simulate_with(
     speeds: &[f64],
     faults: FaultModel,
     sizing: JobSizing,
-    mut job_seen: impl FnMut(usize, &gridlight_master::sched::Job),
+    mut job_seen: impl FnMut(usize, &gridlight_master::job::Job),
 ) -> Run {
-    let mut s: Box<dyn Scheduler> = method.scheduler(volume.clone(), 1, deadline, sizing, None);
+    let mut s: Box<dyn Scheduler> = scheduler(method, volume.clone(), 1, deadline, sizing, None);
     let mut inject = FaultInjector::new(faults, 99);
     let mut free_at: Vec<f64> = vec![0.0; speeds.len()];
     let mut run = Run {
@@ -244,7 +246,7 @@ fn volumes_smaller_than_a_job_are_taken_several_passes_at_once() {
         ..JobSizing::default()
     };
     for method in [Method::Mqs, Method::Etpf] {
-        let mut s = method.scheduler(v.clone(), 2, 1000.0, sizing.clone(), None);
+        let mut s = scheduler(method, v.clone(), 2, 1000.0, sizing.clone(), None);
         let mut next_sample = vec![0u32; v.len() as usize];
         let mut multi = 0;
         let mut now = 0.0;
@@ -429,8 +431,8 @@ fn prefix_cases() -> [(Method, Vec<f64>); 3] {
 /// One run of [`lost_and_rejected_work_is_reissued_so_every_pixels_samples_stay_a_prefix`], the
 /// master stopping right after handing out the jobs numbered in `stops`.
 fn prefix_run(method: Method, speeds: &[f64], stops: &[u64]) {
-    use gridlight_master::ledger::{Entry, RECORD, Replayed};
-    use gridlight_master::sched::SchedulerState;
+    use gridlight_master::keys::SchedulerState;
+    use gridlight_master::ledger::{Entry, RECORD, replay};
     use std::collections::HashMap;
     let v = Volume::new(24, 16, 6).unwrap();
     let deadline = 40.0;
@@ -440,7 +442,7 @@ fn prefix_run(method: Method, speeds: &[f64], stops: &[u64]) {
         initial_rate: speeds[0],
         ..JobSizing::default()
     };
-    let mut s: Box<dyn Scheduler> = method.scheduler(v.clone(), 1, deadline, sizing.clone(), None);
+    let mut s: Box<dyn Scheduler> = scheduler(method, v.clone(), 1, deadline, sizing.clone(), None);
     let mut ledger: Vec<Entry> = Vec::new();
     let mut inject = FaultInjector::new(FaultModel::Random { p: 0.5 }, 7);
     // Per pixel: accepted indices, and how far the work handed out reaches.
@@ -504,7 +506,7 @@ fn prefix_run(method: Method, speeds: &[f64], stops: &[u64]) {
             }
             let bytes: Vec<u8> = ledger.iter().flat_map(|e| e.encode()).collect();
             assert_eq!(bytes.len(), ledger.len() * RECORD);
-            let replayed = Replayed::from_records(&bytes).unwrap();
+            let replayed = replay(&bytes).unwrap();
             assert_eq!(
                 replayed.samples(),
                 waiting.values().map(|&n| n as u64).sum::<u64>(),
@@ -514,7 +516,14 @@ fn prefix_run(method: Method, speeds: &[f64], stops: &[u64]) {
                 next_job_id: 0,
                 ..s.state()
             };
-            s = method.scheduler(v.clone(), 1, deadline, sizing.clone(), Some(&header));
+            s = scheduler(
+                method,
+                v.clone(),
+                1,
+                deadline,
+                sizing.clone(),
+                Some(&header),
+            );
             s.restore(&replayed).unwrap();
             restored += replayed.samples();
             continue;
@@ -598,8 +607,8 @@ fn prefix_run(method: Method, speeds: &[f64], stops: &[u64]) {
 /// fifth job lost, and a stop of the master after job 90.
 #[test]
 fn discarded_work_is_never_handed_out_again() {
-    use gridlight_master::ledger::{Entry, Replayed};
-    use gridlight_master::sched::LostWork;
+    use gridlight_master::keys::LostWork;
+    use gridlight_master::ledger::{Entry, replay};
     for (method, speeds) in prefix_cases() {
         for policy in [LostWork::Discard, LostWork::Reissue] {
             let v = Volume::new(24, 16, 6).unwrap();
@@ -611,8 +620,8 @@ fn discarded_work_is_never_handed_out_again() {
                 ..JobSizing::default()
             };
             let new =
-                |state: Option<&gridlight_master::sched::SchedulerState>| -> Box<dyn Scheduler> {
-                    let mut s = method.scheduler(v.clone(), 1, deadline, sizing.clone(), state);
+                |state: Option<&gridlight_master::keys::SchedulerState>| -> Box<dyn Scheduler> {
+                    let mut s = scheduler(method, v.clone(), 1, deadline, sizing.clone(), state);
                     s.use_lost_work(policy);
                     s
                 };
@@ -658,7 +667,7 @@ fn discarded_work_is_never_handed_out_again() {
                 if jobs == 90 {
                     // A stop with this job in flight.
                     let bytes: Vec<u8> = ledger.iter().flat_map(|e| e.encode()).collect();
-                    let replayed = Replayed::from_records(&bytes).unwrap();
+                    let replayed = replay(&bytes).unwrap();
                     assert!(replayed.samples() >= job.samples(), "{method:?}");
                     restored += replayed.samples();
                     s = new(Some(&s.state()));

@@ -4,7 +4,8 @@
 use std::time::Duration;
 
 use gridlight_master::fault::FaultModel;
-use gridlight_master::sched::{JobSizing, Method, Mqs, Scheduler, SchedulerState};
+use gridlight_master::keys::{Method, SchedulerState};
+use gridlight_master::sched::{JobSizing, Mqs, Scheduler};
 use gridlight_master::store::{Ingestor, ResultBatch, RunKeys, RunState, Store, StoreError};
 use gridlight_master::volume::Volume;
 
@@ -146,7 +147,7 @@ fn resume_never_counts_a_sample_twice() {
     };
     // Which sample indices each pixel has received.
     let mut seen: Vec<Vec<u32>> = vec![Vec::new(); v.len() as usize];
-    let apply = |seen: &mut Vec<Vec<u32>>, s: &mut Store, job: &gridlight_master::sched::Job| {
+    let apply = |seen: &mut Vec<Vec<u32>>, s: &mut Store, job: &gridlight_master::job::Job| {
         for &px in &job.pixels {
             for j in job.first_sample..job.first_sample + job.spp {
                 assert!(
@@ -279,7 +280,7 @@ fn resident_memory_stays_bounded_on_a_large_store() {
 /// with the store.
 #[test]
 fn outputs_reconstruct_and_summarise() {
-    use gridlight_master::recon::Reconstruction;
+    use gridlight_master::keys::Reconstruction;
     use gridlight_master::run::{RunFacts, write_outputs};
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("run.store");
@@ -354,7 +355,8 @@ fn outputs_reconstruct_and_summarise() {
 /// bit (a frame given the wrong neighbours borrows other pixels and differs).
 #[test]
 fn written_frames_equal_the_reconstruction_of_their_neighbourhood() {
-    use gridlight_master::recon::{Reconstruction, reconstruct};
+    use gridlight_master::keys::Reconstruction;
+    use gridlight_master::recon::reconstruct;
     use gridlight_master::run::{RunFacts, write_outputs};
     let dir = tempfile::tempdir().unwrap();
     let (w, h, frames) = (9u32, 7u32, 11u32);
@@ -385,7 +387,7 @@ fn written_frames_equal_the_reconstruction_of_their_neighbourhood() {
         let out = dir.path().join(how.label());
         let sum = write_outputs(&s, &out, how, &facts).unwrap();
         assert_eq!(sum.reconstruction, how.label());
-        let written: gridlight_master::output::Summary =
+        let written: gridlight_frames::Summary =
             serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
         assert_eq!(written.reconstruction, how.label());
         // Each frame from the store's own snapshots of it and its neighbours, not through the windows.
@@ -423,7 +425,7 @@ fn written_frames_equal_the_reconstruction_of_their_neighbourhood() {
 /// writer thread met it, and no summary claims a complete run.
 #[test]
 fn a_frame_that_cannot_be_written_is_an_error_naming_it() {
-    use gridlight_master::recon::Reconstruction;
+    use gridlight_master::keys::Reconstruction;
     use gridlight_master::run::{RunFacts, write_outputs};
     let dir = tempfile::tempdir().unwrap();
     let mut s = Store::create(
@@ -468,7 +470,7 @@ fn a_frame_that_cannot_be_written_is_an_error_naming_it() {
 /// `tests/tests/disk.rs`'s full-disk run met it every time.)
 #[test]
 fn outputs_end_when_every_writer_has_failed() {
-    use gridlight_master::recon::Reconstruction;
+    use gridlight_master::keys::Reconstruction;
     use gridlight_master::run::{RunFacts, write_outputs};
     let dir = tempfile::tempdir().unwrap();
     let s = Store::create(

@@ -6,7 +6,8 @@
 use std::time::Duration;
 
 use gridlight_master::fault::FaultModel;
-use gridlight_master::sched::{Etpf, JobSizing, Method, Mqs, Scheduler};
+use gridlight_master::keys::Method;
+use gridlight_master::sched::{Etpf, JobSizing, Mqs, Scheduler};
 use gridlight_master::store::{
     FrameSnapshot, Ingestor, Layout, ResultBatch, RunKeys, RunState, Store, StoreError,
 };

@@ -199,7 +199,7 @@ impl LedgerAccounting {
 }
 
 pub fn ledger_accounting(out: &Path) -> LedgerAccounting {
-    use gridlight_master::ledger::{Entry, RECORD, Replayed};
+    use gridlight_master::ledger::{Entry, RECORD, replay};
     use gridlight_master::volume::{Volume, Walker};
     let s = summary(out);
     let (w, h) = (
@@ -212,7 +212,7 @@ pub fn ledger_accounting(out: &Path) -> LedgerAccounting {
     );
     let bytes = std::fs::read(out.join("run.ledger")).expect("the run's work ledger");
     let records = &bytes[16..];
-    let replayed = Replayed::from_records(records).expect("the ledger replays");
+    let replayed = replay(records).expect("the ledger replays");
     let v = Volume::new(w, h, frames).unwrap();
     let fv = Volume::new(w, h, 1).unwrap();
     // A walk run's pixels: the volume's walk (MQS) or frame f's 2-D walk (ETPF).

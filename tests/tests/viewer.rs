@@ -536,8 +536,8 @@ fn a_live_adaptive_run_shows_where_the_error_is() {
             continue;
         }
         let r = &recs[store.record_of(i as u64) as usize];
-        let mean = gridlight_master::store::luminance(r.sum) as f64 / r.count as f64;
-        let truth = gridlight_master::store::luminance(refl[p]) as f64;
+        let mean = gridlight_master::estimates::luminance(r.sum) as f64 / r.count as f64;
+        let truth = gridlight_master::estimates::luminance(refl[p]) as f64;
         est_sq += (std_error[p] as f64).powi(2);
         true_sq += (mean - truth).powi(2);
         k += 1;

@@ -217,7 +217,7 @@ async fn a_worker_refuses_bad_jobs_and_goes_on_with_the_next() {
                 ..JobSizing::default()
             },
             linger: Duration::from_millis(500),
-            grid: None,
+            grid: Box::new(gridlight_master::control::transport::RealGrid),
         },
         listener,
     )

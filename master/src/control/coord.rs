@@ -9,7 +9,9 @@ use gridlight_proto::v1;
 
 use crate::clock::Clock;
 use crate::fault::FaultInjector;
-use crate::sched::{Job, Outcome, Scheduler, SchedulerState, WorkerId};
+use crate::job::{Job, Outcome, WorkerId};
+use crate::keys::SchedulerState;
+use crate::sched::Scheduler;
 use crate::store::{Counts, PackedBatch};
 
 /// Timing rules of the control plane.

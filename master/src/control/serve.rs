@@ -17,17 +17,16 @@ use tonic::{Request, Response, Status};
 use super::coord::{Coordinator, Counters, Timing, counted_into};
 use super::frame::frame_image;
 pub use super::shared::Shared;
-use super::spec::RunSpec;
-use super::transport::{Grid, RealGrid};
-use super::virtual_grid::{SimulatedGrid, VirtualGridConfig};
+use super::spec::{RunSpec, ScenePackage};
+use super::transport::{Grid, Transport};
 use crate::fault::FaultInjector;
+use crate::keys::Reconstruction;
 use crate::ledger::Ledger;
-use crate::output::Summary;
-use crate::recon::Reconstruction;
 use crate::run::{RunFacts, write_outputs};
-use crate::sched::JobSizing;
+use crate::sched::{JobSizing, Scheduler};
 use crate::store::{Ingestor, RunState, Store};
 use crate::volume::Volume;
+use gridlight_frames::Summary;
 
 /// The store's file name inside the output folder.
 pub const STORE_FILE: &str = "run.store";
@@ -41,7 +40,7 @@ pub enum ServeError {
     #[error(transparent)]
     Store(#[from] crate::store::StoreError),
     #[error(transparent)]
-    Output(#[from] crate::output::OutputError),
+    Output(#[from] crate::run::OutputError),
     /// The outputs could not be written; the results are safe in the closed store.
     #[error(
         "{source}\nthe results are kept in {}: once the problem is fixed, `gridlight-master serve --resume --out {}` writes the outputs from them",
@@ -49,7 +48,7 @@ pub enum ServeError {
         out.display()
     )]
     OutputsFailed {
-        source: crate::output::OutputError,
+        source: crate::run::OutputError,
         out: PathBuf,
     },
     #[error("{0}")]
@@ -64,7 +63,7 @@ pub struct TlsFiles {
 }
 
 /// How to serve a run.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct ServeConfig {
     /// For a new run; on resume only the deadline (extension) is used from it.
     pub spec: RunSpec,
@@ -76,9 +75,10 @@ pub struct ServeConfig {
     pub sizing: JobSizing,
     /// How long after the outputs are written the master keeps telling workers to stop.
     pub linger: Duration,
-    /// `Some`: the run is a simulated grid in virtual time, served to one real worker process
-    /// (see [`super::virtual_grid`]); `None`: real workers in wall-clock time.
-    pub grid: Option<VirtualGridConfig>,
+    /// The grid the run is served to: real workers in wall-clock time
+    /// ([`super::transport::RealGrid`]), or the experiments' simulated grid in virtual time, served
+    /// to one real worker process (built by the caller: this file knows only [`Grid`]).
+    pub grid: Box<dyn Grid>,
 }
 
 fn unix_ms() -> u64 {
@@ -87,8 +87,12 @@ fn unix_ms() -> u64 {
         .map_or(0, |d| d.as_millis() as u64)
 }
 
-#[derive(Clone, Debug)]
-struct WorkerSvc(Arc<Shared>);
+/// The worker service: each request, after the protocol checks, goes through the run's transport.
+#[derive(Clone)]
+struct WorkerSvc {
+    shared: Arc<Shared>,
+    transport: Arc<dyn Transport>,
+}
 
 type Res<T> = Result<Response<T>, Status>;
 
@@ -105,18 +109,20 @@ impl worker_server::Worker for WorkerSvc {
             )));
         }
         let clip = |s: String| s.chars().take(200).collect::<String>();
-        let shared = &self.0;
         let reply = tokio::task::block_in_place(|| {
-            shared
-                .transport
-                .register(shared, clip(r.name), clip(r.adapter), clip(r.traversal))
+            self.transport.register(
+                &self.shared,
+                clip(r.name),
+                clip(r.adapter),
+                clip(r.traversal),
+            )
         })?;
         Ok(Response::new(reply))
     }
 
     async fn fetch_scene(&self, req: Request<v1::FetchSceneRequest>) -> Res<v1::SceneChunk> {
         let r = req.into_inner();
-        let pkg = &self.0.scene;
+        let pkg = &self.shared.scene;
         if r.bundle_sha256 != pkg.sha256 {
             return Err(Status::not_found(format!(
                 "this master serves scene {}, not {}",
@@ -138,8 +144,7 @@ impl worker_server::Worker for WorkerSvc {
 
     async fn get_job(&self, req: Request<v1::GetJobRequest>) -> Res<v1::GetJobReply> {
         let r = req.into_inner();
-        let shared = &self.0;
-        let reply = tokio::task::block_in_place(|| shared.transport.get_job(shared, r))?;
+        let reply = tokio::task::block_in_place(|| self.transport.get_job(&self.shared, r))?;
         Ok(Response::new(v1::GetJobReply { reply: Some(reply) }))
     }
 
@@ -148,19 +153,18 @@ impl worker_server::Worker for WorkerSvc {
         req: Request<v1::SubmitResultRequest>,
     ) -> Res<v1::SubmitResultReply> {
         let r = req.into_inner();
-        let shared = &self.0;
-        let accepted = tokio::task::block_in_place(|| shared.transport.submit(shared, r))?;
+        let accepted = tokio::task::block_in_place(|| self.transport.submit(&self.shared, r))?;
         Ok(Response::new(v1::SubmitResultReply { accepted }))
     }
 
     async fn heartbeat(&self, req: Request<v1::HeartbeatRequest>) -> Res<v1::HeartbeatReply> {
         let r = req.into_inner();
-        Ok(Response::new(self.0.transport.heartbeat(&self.0, r)))
+        Ok(Response::new(self.transport.heartbeat(&self.shared, r)))
     }
 
     async fn leave(&self, req: Request<v1::LeaveRequest>) -> Res<v1::LeaveReply> {
         let r = req.into_inner();
-        self.0.transport.leave(&self.0, r)?;
+        self.transport.leave(&self.shared, r)?;
         Ok(Response::new(v1::LeaveReply {}))
     }
 
@@ -173,7 +177,7 @@ impl worker_server::Worker for WorkerSvc {
             .take(1024)
             .map(|c| if c.is_control() { ' ' } else { c })
             .collect();
-        self.0.transport.refuse(&self.0, &r)?;
+        self.transport.refuse(&self.shared, &r)?;
         eprintln!(
             "worker {} could not render job {} (its samples are lost): {reason}",
             r.worker_id, r.job_id
@@ -324,13 +328,33 @@ const PREVIEW_PIXELS: u64 = 1 << 16;
 /// A run being served; [`Server::run`] drives it to its end.
 pub struct Server {
     shared: Arc<Shared>,
+    transport: Arc<dyn Transport>,
     ingestor: Ingestor,
     listener: TcpListener,
-    cfg: ServeConfig,
-    /// Seconds since the start at which the deadline falls.
-    deadline_s: f64,
+    serving: Serving,
+    when: RunTimes,
+}
+
+/// What [`Server::run`] needs of the configuration once the run is prepared.
+struct Serving {
+    out: PathBuf,
+    token: Token,
+    tls: Option<TlsFiles>,
+    linger: Duration,
+}
+
+/// The run's times.
+#[derive(Clone, Copy, Debug)]
+struct RunTimes {
     /// The run's start (Unix ms), for the summary.
     start_unix_ms: u64,
+    /// Seconds since the start at which the deadline falls: the promise, by which the outputs are
+    /// written.
+    deadline_s: f64,
+    /// Seconds since the start after which no result is accepted: the deadline less the time the
+    /// outputs take ([`finish_reserve`]; the deadline itself in virtual time, where they take none).
+    /// What the schedulers plan for and ETPF divides into slices.
+    accept_until: f64,
     /// Whether the grid's time is the wall's (a simulation's is virtual: see [`Grid::wall_time`]).
     wall_time: bool,
 }
@@ -434,7 +458,7 @@ fn probe_frame_seconds(out: &std::path::Path, width: u32, height: u32) -> f64 {
                             Some(next),
                             Reconstruction::SpatioTemporal,
                         );
-                        crate::output::write_frame(dir, i, (width, height), &cur.spp, &rec).is_ok()
+                        crate::run::write_frame(dir, i, (width, height), &cur.spp, &rec).is_ok()
                     })
             })
             .collect();
@@ -450,161 +474,62 @@ fn probe_frame_seconds(out: &std::path::Path, width: u32, height: u32) -> f64 {
 impl Server {
     /// Opens (or creates) the run's store and prepares the services; binds nothing new.
     pub fn prepare(cfg: ServeConfig, listener: TcpListener) -> Result<Server, ServeError> {
-        std::fs::create_dir_all(&cfg.out)
-            .map_err(|e| ServeError::Other(format!("cannot create {}: {e}", cfg.out.display())))?;
-        let path = cfg.out.join(STORE_FILE);
-        let now_ms = unix_ms();
-        let grid: Box<dyn Grid> = match cfg.grid.clone() {
-            Some(g) => Box::new(SimulatedGrid::new(g)),
-            None => Box::new(RealGrid),
-        };
-        if cfg.resume && !grid.wall_time() {
+        let ServeConfig {
+            spec,
+            resume,
+            out,
+            token,
+            tls,
+            timing,
+            sizing,
+            linger,
+            grid,
+        } = cfg;
+        if resume && !grid.wall_time() {
             return Err(ServeError::Other(
                 "a simulated grid (virtual clock) cannot be resumed".into(),
             ));
         }
-        let (store, spec, pkg) = if cfg.resume {
-            if !path.exists() {
-                return Err(ServeError::Other(format!(
-                    "--resume: no run in {} (no {STORE_FILE})",
-                    cfg.out.display()
-                )));
+        let now_ms = unix_ms();
+        let (mut store, spec, pkg) = open_store(&out, spec, resume, now_ms)?;
+        let when = match run_times(&store, &out, grid.wall_time(), resume, now_ms) {
+            Ok(when) => when,
+            Err(e) => {
+                let path = store.path().to_path_buf();
+                drop(store);
+                // Nothing was rendered yet: leave no store behind to trip a later run.
+                let _ = std::fs::remove_file(path);
+                return Err(e);
             }
-            let mut store = Store::open(&path)?;
-            let spec = cfg.spec.clone();
-            let pkg = spec.package()?;
-            if pkg.sha256 != store.keys().scene.bundle_sha256 {
-                return Err(ServeError::Other(format!(
-                    "the scene files of {} changed since the run began (bundle {} ≠ {})",
-                    spec.settings.scene,
-                    pkg.sha256,
-                    store.keys().scene.bundle_sha256
-                )));
-            }
-            if spec.deadline > 0.0 {
-                let st = store.state_mut();
-                st.deadline_unix_ms = st
-                    .deadline_unix_ms
-                    .max(now_ms + (spec.deadline * 1000.0) as u64);
-            }
-            (store, spec, pkg)
-        } else {
-            let spec = cfg.spec.clone();
-            let pkg = spec.package()?;
-            let state = RunState {
-                deadline_unix_ms: now_ms + (spec.deadline * 1000.0) as u64,
-                started_unix_ms: now_ms,
-                ..RunState::default()
-            };
-            let store = Store::create(&path, spec.run_keys(&pkg), state)?;
-            (store, spec, pkg)
         };
-        let mut store = store;
-        let st = store.state().clone();
-        let deadline_s = (st.deadline_unix_ms as f64 - st.started_unix_ms as f64) / 1000.0;
         let spec = RunSpec {
-            deadline: deadline_s,
+            deadline: when.deadline_s,
             ..spec
         };
-        let k = store.keys().clone();
-        let volume = Volume::new(k.width, k.height, k.frames)
-            .map_err(|e| ServeError::Other(e.to_string()))?;
-        let frame_pixels = k.width as u64 * k.height as u64;
-        // A new store is empty: scanning it (gigabytes for a long animation) would only find zeros.
-        let frame_samples: Vec<u64> = if cfg.resume {
-            store.frame_samples()?
-        } else {
-            vec![0; k.frames as usize]
-        };
-        // In virtual time the outputs take no time: results are taken up to the deadline itself.
-        let accept_until = if !grid.wall_time() {
-            deadline_s
-        } else {
-            let round_s = probe_frame_seconds(&cfg.out, k.width, k.height);
-            // On resume the time that is left must hold the outputs too (a resumed run's
-            // --deadline D lets it end D from now).
-            let left = deadline_s - now_ms.saturating_sub(st.started_unix_ms) as f64 / 1000.0;
-            let reserve = finish_reserve(
-                volume.len(),
-                k.frames,
-                round_s,
-                store.read_back_seconds(),
-                left,
-            );
-            match reserve {
-                Ok(r) => deadline_s - r,
-                // A resumed run holds results already: its outputs are written, late and said so,
-                // rather than not at all.
-                Err(e) if cfg.resume => {
-                    eprintln!(
-                        "gridlight-master: {e}; this resumed run writes them at once and ends late"
-                    );
-                    deadline_s - left.max(0.0)
-                }
-                Err(e) => {
-                    drop(store);
-                    // Nothing was rendered yet: leave no store behind to trip a later run.
-                    let _ = std::fs::remove_file(&path);
-                    return Err(e);
-                }
-            }
-        };
-        let sizing = JobSizing {
-            max_pixels: cfg.sizing.max_pixels.min(MAX_JOB_PIXELS),
-            ..cfg.sizing.clone()
-        };
-        let mut sched = k.method.scheduler(
-            volume,
-            k.spp_per_pass,
-            accept_until,
-            sizing,
-            Some(&st.scheduler),
-        );
-        sched.use_lost_work(k.lost_work);
-        if let Some(order) = store.walk_order() {
-            sched.use_walk_order(order);
-        }
+        let mut sched = build_scheduler(&store, when.accept_until, &sizing)?;
         // A simulated run is never resumed: it keeps no ledger (nor durable pass headers).
-        let ledger = if grid.wall_time() {
-            Some(open_ledger(&cfg.out, cfg.resume, sched.as_mut())?)
+        let ledger = if when.wall_time {
+            Some(open_ledger(&out, resume, sched.as_mut())?)
         } else {
             None
         };
-        let clock = grid.clock((now_ms.saturating_sub(st.started_unix_ms)) as f64 / 1000.0);
-        let wall_time = grid.wall_time();
-        let counters: Counters = st.accounting;
-        let mut session_bytes = [0u8; 8];
-        getrandom::fill(&mut session_bytes)
-            .map_err(|e| ServeError::Other(format!("no randomness for the session id: {e}")))?;
-        let coord = Coordinator::new(
-            u64::from_le_bytes(session_bytes),
+        let started_ago = now_ms.saturating_sub(when.start_unix_ms) as f64 / 1000.0;
+        let coord = build_coordinator(
+            &store,
             sched,
-            clock,
-            accept_until,
-            deadline_s,
-            // A resumed run draws its faults afresh: the stream is seeded by the session too.
-            FaultInjector::new(
-                k.faults,
-                k.seed
-                    ^ if cfg.resume {
-                        u64::from_le_bytes(session_bytes)
-                    } else {
-                        0
-                    },
-            ),
-            cfg.timing.clone(),
-            frame_pixels,
-            frame_samples,
-            counters,
-        );
+            grid.clock(started_ago),
+            &when,
+            timing,
+            resume,
+        )?;
         store.write_state()?;
         let reader = crate::peek::FrameReader::new(&store).map_err(ServeError::from)?;
         let reader = reader.frames_are_scattered().then_some(reader);
+        let per_result = store.keys().spp_per_pass;
         let ingestor = Ingestor::start_with_ledger(store, ledger, 64, Duration::from_secs(2));
         let mut coord = coord;
         if coord.wants_estimates() {
             let handle = ingestor.handle();
-            let per_result = k.spp_per_pass;
             coord.use_estimates(Box::new(move || {
                 super::shared::blocking(|| handle.estimates(per_result)).map_err(|e| e.to_string())
             }));
@@ -618,16 +543,19 @@ impl Server {
             in_flight: AtomicUsize::new(0),
             reader,
             quality: Mutex::new(None),
-            transport: grid.transport(accept_until),
         });
         Ok(Server {
             shared,
+            transport: grid.transport(when.accept_until),
             ingestor,
             listener,
-            cfg,
-            deadline_s,
-            start_unix_ms: st.started_unix_ms,
-            wall_time,
+            serving: Serving {
+                out,
+                token,
+                tls,
+                linger,
+            },
+            when,
         })
     }
 
@@ -643,156 +571,370 @@ impl Server {
     pub async fn run(self) -> Result<Summary, ServeError> {
         let Server {
             shared,
+            transport,
             ingestor,
             listener,
-            cfg,
-            deadline_s,
-            start_unix_ms,
-            wall_time,
+            serving,
+            when,
         } = self;
-        let interceptor = cfg.token.server_interceptor();
-        let worker = worker_server::WorkerServer::new(WorkerSvc(shared.clone()))
-            .max_decoding_message_size(MAX_MESSAGE_BYTES)
-            .max_encoding_message_size(MAX_MESSAGE_BYTES);
-        let monitor = monitor_server::MonitorServer::new(MonitorSvc(shared.clone()))
-            .max_decoding_message_size(1 << 20)
-            .max_encoding_message_size(MAX_MESSAGE_BYTES);
-        let mut builder = tonic::transport::Server::builder()
-            .tcp_nodelay(true)
-            .http2_keepalive_interval(Some(Duration::from_secs(10)))
-            .initial_stream_window_size(super::gate::STREAM_WINDOW)
-            .initial_connection_window_size(super::gate::CONNECTION_WINDOW);
-        if let Some(tls) = &cfg.tls {
-            let read = |p: &PathBuf| {
-                std::fs::read(p).map_err(|e| ServeError::Other(format!("{}: {e}", p.display())))
-            };
-            let identity = tonic::transport::Identity::from_pem(read(&tls.cert)?, read(&tls.key)?);
-            builder = builder
-                .tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))
-                .map_err(|e| ServeError::Other(format!("TLS: {e}")))?;
-        }
-        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-        let router = builder
-            .add_service(super::gate::Gate::new(
-                tonic::service::interceptor::InterceptedService::new(worker, interceptor.clone()),
-                Arc::new(tokio::sync::Semaphore::new(super::gate::RESULT_PERMITS)),
-            ))
-            .add_service(tonic::service::interceptor::InterceptedService::new(
-                monitor,
-                interceptor,
-            ));
-        // The builder's tcp_nodelay applies only to sockets tonic accepts itself: without it here,
-        // Nagle's algorithm holds each small reply until the client's delayed ACK (~40 ms a round trip).
-        use tokio_stream::StreamExt as _;
-        let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener).map(|s| {
-            if let Ok(s) = &s {
-                let _ = s.set_nodelay(true);
-            }
-            s
-        });
-        let server = tokio::spawn(async move {
-            router
-                .serve_with_incoming_shutdown(incoming, async {
-                    let _ = stop_rx.await;
-                })
-                .await
-        });
-
-        // The reaper: overdue leases and silent workers become lost jobs; the deadline ends the run.
-        let mut last_counters = Counters::default();
-        loop {
-            tokio::time::sleep(Duration::from_millis(50)).await;
-            let (finished, counters) = {
-                let mut c = shared.coord();
-                c.reap();
-                (c.finished(), c.counters())
-            };
-            if counters != last_counters {
-                last_counters = counters;
-                let _ = shared
-                    .ingest
-                    .update_state(move |s| counted_into(&counters, s));
-            }
-            // (On a virtual grid the simulation may be the one that reached the deadline.)
-            if finished {
-                break;
-            }
-            if server.is_finished() {
-                return Err(ServeError::Other(
-                    "the gRPC server stopped unexpectedly".into(),
-                ));
-            }
-        }
+        let (server, stop) = serve_grpc(&shared, transport, listener, &serving)?;
+        reap_until_finished(&shared, &server).await?;
         let stopped_at = unix_ms();
-        // Results the coordinator accepted just before the deadline are queued before the store closes.
-        for _ in 0..200 {
-            if shared.in_flight.load(Ordering::SeqCst) == 0 {
-                break;
-            }
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-        let (counters, passes, scheduler, workers_seen) = {
-            let c = shared.coord();
-            (
-                c.counters(),
-                c.passes(),
-                c.scheduler_state(),
-                c.registrations(),
-            )
-        };
-        let _ = shared.ingest.update_state(move |s| {
-            counted_into(&counters, s);
-            s.scheduler = scheduler;
-        });
-        let out = cfg.out.clone();
-        let virtual_time = (!wall_time).then(|| shared.coord().now());
-        let spec_fps = shared.spec.settings.fps;
-        let reconstruction = shared.spec.reconstruction;
-        let summary = tokio::task::spawn_blocking(move || -> Result<Summary, ServeError> {
-            let store = ingestor.finish()?;
-            let written = write_outputs(
-                &store,
-                &out,
-                reconstruction,
-                &RunFacts {
-                    deadline_s,
-                    elapsed_s: virtual_time
-                        .unwrap_or((stopped_at.saturating_sub(start_unix_ms)) as f64 / 1000.0),
-                    passes,
-                    fps: spec_fps,
-                },
-            );
-            // Closed (flushed, marked clean) whether or not the outputs could be written: after a full
-            // disk, `--resume` writes them from the same results.
-            let closed = store.close();
-            let mut summary = written.map_err(|source| ServeError::OutputsFailed {
-                source,
-                out: out.clone(),
-            })?;
-            closed?;
-            let done = unix_ms();
-            summary.finish_s = (done.saturating_sub(stopped_at)) as f64 / 1000.0;
-            summary.workers_seen = workers_seen;
-            // In virtual time no result is taken after the deadline and the outputs take none.
-            summary.overshoot_s = match virtual_time {
-                Some(t) => t - deadline_s,
-                None => (done as f64 - start_unix_ms as f64) / 1000.0 - deadline_s,
-            };
-            summary.clock = if virtual_time.is_some() {
-                "virtual"
-            } else {
-                "wall"
-            }
-            .into();
-            crate::output::write_summary(&out, &summary)?;
-            Ok(summary)
+        let ended = settle(&shared, &when).await;
+        let summary = tokio::task::spawn_blocking({
+            let (shared, out) = (shared.clone(), serving.out.clone());
+            move || write_run_outputs(&shared, ingestor, &out, &when, stopped_at, ended)
         })
         .await
         .map_err(|e| ServeError::Other(format!("writing outputs: {e}")))??;
         // Keep answering "stop" for a moment so every live worker hears it and exits cleanly.
-        tokio::time::sleep(cfg.linger).await;
-        let _ = stop_tx.send(());
+        tokio::time::sleep(serving.linger).await;
+        let _ = stop.send(());
         let _ = tokio::time::timeout(Duration::from_secs(5), server).await;
         Ok(summary)
     }
+}
+
+/// The run's store: a new one for a new run (its deadline from now), or the one in `out` for a
+/// resumed run, whose scene files must not have changed and whose deadline a later `--deadline` may
+/// extend. Also the spec and the scene package the workers fetch.
+fn open_store(
+    out: &Path,
+    spec: RunSpec,
+    resume: bool,
+    now_ms: u64,
+) -> Result<(Store, RunSpec, ScenePackage), ServeError> {
+    std::fs::create_dir_all(out)
+        .map_err(|e| ServeError::Other(format!("cannot create {}: {e}", out.display())))?;
+    let path = out.join(STORE_FILE);
+    if !resume {
+        let pkg = spec.package()?;
+        let state = RunState {
+            deadline_unix_ms: now_ms + (spec.deadline * 1000.0) as u64,
+            started_unix_ms: now_ms,
+            ..RunState::default()
+        };
+        let store = Store::create(&path, spec.run_keys(&pkg), state)?;
+        return Ok((store, spec, pkg));
+    }
+    if !path.exists() {
+        return Err(ServeError::Other(format!(
+            "--resume: no run in {} (no {STORE_FILE})",
+            out.display()
+        )));
+    }
+    let mut store = Store::open(&path)?;
+    let pkg = spec.package()?;
+    if pkg.sha256 != store.keys().scene.bundle_sha256 {
+        return Err(ServeError::Other(format!(
+            "the scene files of {} changed since the run began (bundle {} ≠ {})",
+            spec.settings.scene,
+            pkg.sha256,
+            store.keys().scene.bundle_sha256
+        )));
+    }
+    if spec.deadline > 0.0 {
+        let st = store.state_mut();
+        st.deadline_unix_ms = st
+            .deadline_unix_ms
+            .max(now_ms + (spec.deadline * 1000.0) as u64);
+    }
+    Ok((store, spec, pkg))
+}
+
+/// The deadline and the time results are accepted until. In virtual time the outputs take no time,
+/// so results are taken up to the deadline itself; on the wall clock the outputs' reserve
+/// ([`finish_reserve`]) comes off the time that is left (on resume too: a resumed run's `--deadline
+/// D` lets it end D from now). A new run whose reserve the deadline cannot hold is refused; a resumed
+/// one holds results already, so its outputs are written at once, late and said so, rather than not
+/// at all.
+fn run_times(
+    store: &Store,
+    out: &Path,
+    wall_time: bool,
+    resume: bool,
+    now_ms: u64,
+) -> Result<RunTimes, ServeError> {
+    let st = store.state();
+    let deadline_s = (st.deadline_unix_ms as f64 - st.started_unix_ms as f64) / 1000.0;
+    let accept_until = if !wall_time {
+        deadline_s
+    } else {
+        let k = store.keys();
+        let round_s = probe_frame_seconds(out, k.width, k.height);
+        let left = deadline_s - now_ms.saturating_sub(st.started_unix_ms) as f64 / 1000.0;
+        let pixels = k.width as u64 * k.height as u64 * k.frames as u64;
+        match finish_reserve(pixels, k.frames, round_s, store.read_back_seconds(), left) {
+            Ok(r) => deadline_s - r,
+            Err(e) if resume => {
+                eprintln!(
+                    "gridlight-master: {e}; this resumed run writes them at once and ends late"
+                );
+                deadline_s - left.max(0.0)
+            }
+            Err(e) => return Err(e),
+        }
+    };
+    Ok(RunTimes {
+        start_unix_ms: st.started_unix_ms,
+        deadline_s,
+        accept_until,
+        wall_time,
+    })
+}
+
+/// The run's scheduler, from the store's keys and the persisted progress, planning for results
+/// accepted until `accept_until`.
+fn build_scheduler(
+    store: &Store,
+    accept_until: f64,
+    sizing: &JobSizing,
+) -> Result<Box<dyn Scheduler>, ServeError> {
+    let k = store.keys();
+    let volume =
+        Volume::new(k.width, k.height, k.frames).map_err(|e| ServeError::Other(e.to_string()))?;
+    let sizing = JobSizing {
+        max_pixels: sizing.max_pixels.min(MAX_JOB_PIXELS),
+        ..sizing.clone()
+    };
+    let mut sched = crate::sched::scheduler(
+        k.method,
+        volume,
+        k.spp_per_pass,
+        accept_until,
+        sizing,
+        Some(&store.state().scheduler),
+    );
+    sched.use_lost_work(k.lost_work);
+    if let Some(order) = store.walk_order() {
+        sched.use_walk_order(order);
+    }
+    Ok(sched)
+}
+
+/// The coordinator: leases, validation and faults around the scheduler, on the grid's clock, with
+/// the counters and per-frame samples a resumed run already has.
+fn build_coordinator(
+    store: &Store,
+    sched: Box<dyn Scheduler>,
+    clock: Box<dyn crate::clock::Clock>,
+    when: &RunTimes,
+    timing: Timing,
+    resume: bool,
+) -> Result<Coordinator, ServeError> {
+    let k = store.keys();
+    // A new store is empty: scanning it (gigabytes for a long animation) would only find zeros.
+    let frame_samples: Vec<u64> = if resume {
+        store.frame_samples()?
+    } else {
+        vec![0; k.frames as usize]
+    };
+    let mut session_bytes = [0u8; 8];
+    getrandom::fill(&mut session_bytes)
+        .map_err(|e| ServeError::Other(format!("no randomness for the session id: {e}")))?;
+    let session = u64::from_le_bytes(session_bytes);
+    // A resumed run draws its faults afresh: the stream is seeded by the session too.
+    let fault_seed = k.seed ^ if resume { session } else { 0 };
+    Ok(Coordinator::new(
+        session,
+        sched,
+        clock,
+        when.accept_until,
+        when.deadline_s,
+        FaultInjector::new(k.faults, fault_seed),
+        timing,
+        k.width as u64 * k.height as u64,
+        frame_samples,
+        store.state().accounting,
+    ))
+}
+
+/// Starts the gRPC services on `listener`: the worker service behind the admission gate, the
+/// monitor service beside it. Returns the server's task and the sender that stops it.
+fn serve_grpc(
+    shared: &Arc<Shared>,
+    transport: Arc<dyn Transport>,
+    listener: TcpListener,
+    serving: &Serving,
+) -> Result<GrpcTask, ServeError> {
+    let interceptor = serving.token.server_interceptor();
+    let worker = worker_server::WorkerServer::new(WorkerSvc {
+        shared: shared.clone(),
+        transport,
+    })
+    .max_decoding_message_size(MAX_MESSAGE_BYTES)
+    .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    let monitor = monitor_server::MonitorServer::new(MonitorSvc(shared.clone()))
+        .max_decoding_message_size(1 << 20)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    let mut builder = tonic::transport::Server::builder()
+        .tcp_nodelay(true)
+        .http2_keepalive_interval(Some(Duration::from_secs(10)))
+        .initial_stream_window_size(super::gate::STREAM_WINDOW)
+        .initial_connection_window_size(super::gate::CONNECTION_WINDOW);
+    if let Some(tls) = &serving.tls {
+        let read = |p: &PathBuf| {
+            std::fs::read(p).map_err(|e| ServeError::Other(format!("{}: {e}", p.display())))
+        };
+        let identity = tonic::transport::Identity::from_pem(read(&tls.cert)?, read(&tls.key)?);
+        builder = builder
+            .tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))
+            .map_err(|e| ServeError::Other(format!("TLS: {e}")))?;
+    }
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let router = builder
+        .add_service(super::gate::Gate::new(
+            tonic::service::interceptor::InterceptedService::new(worker, interceptor.clone()),
+            Arc::new(tokio::sync::Semaphore::new(super::gate::RESULT_PERMITS)),
+        ))
+        .add_service(tonic::service::interceptor::InterceptedService::new(
+            monitor,
+            interceptor,
+        ));
+    // The builder's tcp_nodelay applies only to sockets tonic accepts itself: without it here,
+    // Nagle's algorithm holds each small reply until the client's delayed ACK (~40 ms a round trip).
+    use tokio_stream::StreamExt as _;
+    let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener).map(|s| {
+        if let Ok(s) = &s {
+            let _ = s.set_nodelay(true);
+        }
+        s
+    });
+    let server = tokio::spawn(async move {
+        router
+            .serve_with_incoming_shutdown(incoming, async {
+                let _ = stop_rx.await;
+            })
+            .await
+    });
+    Ok((server, stop_tx))
+}
+
+/// The gRPC server's task and what stops it.
+type GrpcTask = (
+    tokio::task::JoinHandle<Result<(), tonic::transport::Error>>,
+    tokio::sync::oneshot::Sender<()>,
+);
+
+/// The reaper, until the run is over: overdue leases and silent workers become lost jobs, the
+/// counters go to the store's header as they change, and the deadline (or, on a virtual grid, the
+/// simulation reaching it) ends the run.
+async fn reap_until_finished(
+    shared: &Shared,
+    server: &tokio::task::JoinHandle<Result<(), tonic::transport::Error>>,
+) -> Result<(), ServeError> {
+    let mut last_counters = Counters::default();
+    loop {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        let (finished, counters) = {
+            let mut c = shared.coord();
+            c.reap();
+            (c.finished(), c.counters())
+        };
+        if counters != last_counters {
+            last_counters = counters;
+            let _ = shared
+                .ingest
+                .update_state(move |s| counted_into(&counters, s));
+        }
+        if finished {
+            return Ok(());
+        }
+        if server.is_finished() {
+            return Err(ServeError::Other(
+                "the gRPC server stopped unexpectedly".into(),
+            ));
+        }
+    }
+}
+
+/// What the summary says of how the run ended, taken when it settled.
+#[derive(Clone, Copy, Debug)]
+struct Ended {
+    passes: u64,
+    workers_seen: u64,
+    /// The virtual clock at the end (`None` on the wall clock).
+    virtual_time: Option<f64>,
+}
+
+/// Once the run is over: results the coordinator accepted just before the end are queued before the
+/// store closes, and the final counters and scheduler state go to its header.
+async fn settle(shared: &Shared, when: &RunTimes) -> Ended {
+    for _ in 0..200 {
+        if shared.in_flight.load(Ordering::SeqCst) == 0 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let (counters, passes, scheduler, workers_seen) = {
+        let c = shared.coord();
+        (
+            c.counters(),
+            c.passes(),
+            c.scheduler_state(),
+            c.registrations(),
+        )
+    };
+    let _ = shared.ingest.update_state(move |s| {
+        counted_into(&counters, s);
+        s.scheduler = scheduler;
+    });
+    Ended {
+        passes,
+        workers_seen,
+        virtual_time: (!when.wall_time).then(|| shared.coord().now()),
+    }
+}
+
+/// Closes the store and writes the outputs and `summary.json` (blocking). The store is closed —
+/// flushed, marked clean — whether or not the outputs could be written: after a full disk,
+/// `--resume` writes them from the same results.
+fn write_run_outputs(
+    shared: &Shared,
+    ingestor: Ingestor,
+    out: &Path,
+    when: &RunTimes,
+    stopped_at: u64,
+    ended: Ended,
+) -> Result<Summary, ServeError> {
+    let Ended {
+        passes,
+        workers_seen,
+        virtual_time,
+    } = ended;
+    let store = ingestor.finish()?;
+    let written = write_outputs(
+        &store,
+        out,
+        shared.spec.reconstruction,
+        &RunFacts {
+            deadline_s: when.deadline_s,
+            elapsed_s: virtual_time
+                .unwrap_or((stopped_at.saturating_sub(when.start_unix_ms)) as f64 / 1000.0),
+            passes,
+            fps: shared.spec.settings.fps,
+        },
+    );
+    let closed = store.close();
+    let mut summary = written.map_err(|source| ServeError::OutputsFailed {
+        source,
+        out: out.to_path_buf(),
+    })?;
+    closed?;
+    let done = unix_ms();
+    summary.finish_s = (done.saturating_sub(stopped_at)) as f64 / 1000.0;
+    summary.workers_seen = workers_seen;
+    // In virtual time no result is taken after the deadline and the outputs take none.
+    summary.overshoot_s = match virtual_time {
+        Some(t) => t - when.deadline_s,
+        None => (done as f64 - when.start_unix_ms as f64) / 1000.0 - when.deadline_s,
+    };
+    summary.clock = if virtual_time.is_some() {
+        "virtual"
+    } else {
+        "wall"
+    }
+    .into();
+    crate::run::write_summary(out, &summary)?;
+    Ok(summary)
 }

@@ -9,8 +9,8 @@ use tonic::Status;
 
 use super::coord::Coordinator;
 use super::spec::{RunSpec, ScenePackage};
-use super::transport::Transport;
-use crate::sched::SchedulerState;
+use crate::job::Job;
+use crate::keys::SchedulerState;
 use crate::store::IngestHandle;
 
 /// Shared by the services, the reaper and the progress reporters.
@@ -22,8 +22,6 @@ pub struct Shared {
     pub(crate) spec: RunSpec,
     /// Results accepted by the coordinator but not yet queued to the store.
     pub(crate) in_flight: AtomicUsize,
-    /// How worker requests reach the coordinator: straight (real workers) or through a simulation.
-    pub(crate) transport: Box<dyn Transport>,
     /// Monitors' frames of a store too large to snapshot on the ingestion thread (see
     /// [`crate::peek`]); `None` where snapshots are cheap.
     pub(crate) reader: Option<crate::peek::FrameReader>,
@@ -146,7 +144,7 @@ pub(crate) fn blocking<T>(f: impl FnOnce() -> T) -> T {
 }
 
 /// A job as it goes on the wire.
-pub(crate) fn wire_job(job: &crate::sched::Job, lease_ms: u32) -> v1::Job {
+pub(crate) fn wire_job(job: &Job, lease_ms: u32) -> v1::Job {
     v1::Job {
         job_id: job.id,
         lease_ms,

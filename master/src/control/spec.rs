@@ -10,8 +10,7 @@ use gridlight_proto::settings::{SceneFlags, SceneSettings, SettingsError};
 use serde::Deserialize;
 
 use crate::fault::FaultModel;
-use crate::recon::Reconstruction;
-use crate::sched::{LostWork, Method};
+use crate::keys::{LostWork, Method, Reconstruction};
 use crate::store::RunKeys;
 
 pub use gridlight_proto::settings::BUILTIN_SCENES;

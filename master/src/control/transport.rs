@@ -4,6 +4,7 @@
 //! of the experiments ([`super::virtual_grid`]) is the other pair. The services in
 //! [`super::serve`] know neither.
 
+use std::sync::Arc;
 use std::sync::atomic::Ordering;
 
 use gridlight_proto::v1;
@@ -33,7 +34,7 @@ pub trait Transport: Send + Sync {
 }
 
 /// The grid a run is served to.
-pub trait Grid {
+pub trait Grid: Send + std::fmt::Debug {
     /// The coordinator's clock; `started_ago` is how long ago the run began (a resumed one).
     fn clock(&self, started_ago: f64) -> Box<dyn Clock>;
     /// Whether this grid's time is the wall's: the outputs then take time before the deadline, and
@@ -41,7 +42,7 @@ pub trait Grid {
     /// outputs take no virtual time, and it is never resumed.
     fn wall_time(&self) -> bool;
     /// How requests reach the coordinator; results are taken until `accept_until`.
-    fn transport(self: Box<Self>, accept_until: f64) -> Box<dyn Transport>;
+    fn transport(self: Box<Self>, accept_until: f64) -> Arc<dyn Transport>;
 }
 
 /// Real workers, each its own process, on the wall clock.
@@ -57,8 +58,8 @@ impl Grid for RealGrid {
         true
     }
 
-    fn transport(self: Box<Self>, _accept_until: f64) -> Box<dyn Transport> {
-        Box::new(Direct)
+    fn transport(self: Box<Self>, _accept_until: f64) -> Arc<dyn Transport> {
+        Arc::new(Direct)
     }
 }
 

@@ -113,7 +113,7 @@ const REPLAY_SLICE: Duration = Duration::from_millis(50);
 
 /// A job's result from the tape, as the worker would send it (packed sums, counts as the wire's
 /// check makes them, rays of every sample), or `None` where a pixel's samples reach past it.
-fn replay(tape: &Tape, job: &crate::sched::Job) -> Option<(bytes::Bytes, Counts, u64)> {
+fn replay(tape: &Tape, job: &crate::job::Job) -> Option<(bytes::Bytes, Counts, u64)> {
     let mut sums = Vec::with_capacity(job.pixels.len() * 12);
     let mut counts = Vec::with_capacity(job.pixels.len());
     let mut rays = 0u64;
@@ -485,8 +485,8 @@ impl Grid for SimulatedGrid {
         false
     }
 
-    fn transport(self: Box<Self>, accept_until: f64) -> Box<dyn Transport> {
-        Box::new(Simulated(Mutex::new(VirtualGrid::new(
+    fn transport(self: Box<Self>, accept_until: f64) -> Arc<dyn Transport> {
+        Arc::new(Simulated(Mutex::new(VirtualGrid::new(
             self.cfg,
             self.clock,
             accept_until,

@@ -10,7 +10,7 @@
 //!   it (the first `floor` rounds are MQS passes). No pixel gets more before every pixel has the floor.
 //! - Then each round picks by the gain of one more visit of pixel p, g = σ̃²/(N·(N + s)) (the drop in
 //!   its mean's variance; N its samples handed out, s a visit's), with σ̃² its per-sample variance from
-//!   the store ([`crate::store::Estimates`]) shrunk towards the median of the volume's non-zero
+//!   the store ([`crate::estimates::Estimates`]) shrunk towards the median of the volume's non-zero
 //!   variances by two results' weight,
 //!   so a pixel whose few results happened to agree is not taken for converged. The variances are read
 //!   again when the visits handed out have grown by a quarter (kept as one byte a pixel between reads;
@@ -34,12 +34,11 @@
 
 use std::sync::Arc;
 
-use super::*;
-use crate::store::Estimates;
-
-/// Where AMQS reads the store's estimates from (the ingestion thread, in order with the results queued
-/// before the call).
-pub type EstimateSource = Box<dyn FnMut() -> Result<Estimates, String> + Send>;
+use super::{Book, EstimateSource, JobSizing, Scheduler};
+use crate::estimates::Estimates;
+use crate::job::{Cursor, Job, Origin, Outcome, Replayed, WorkerId};
+use crate::keys::SchedulerState;
+use crate::volume::{Volume, Walker};
 
 /// Visits (of `spp_per_pass` samples) every pixel gets before any pixel gets more.
 pub const DEFAULT_FLOOR: u16 = 4;
@@ -91,11 +90,11 @@ struct RoundPlan {
 pub struct Amqs {
     volume: Volume,
     spp_per_pass: u32,
-    deadline: f64,
-    sizer: JobSizer,
+    /// Seconds since the start after which no result is accepted.
+    accept_until: f64,
+    book: Book,
     round: u64,
     walker: Walker,
-    next_job_id: u64,
     /// The first round no job has come from yet.
     next_pass: u64,
     /// Per pixel: visits handed out (accepted, in flight or waiting to be handed out again).
@@ -117,7 +116,6 @@ pub struct Amqs {
     /// Whether `visits` must still be read from the store (a resumed run).
     load: bool,
     order: Option<Arc<crate::walk::WalkOrder>>,
-    redo: Redo,
 }
 
 impl std::fmt::Debug for Amqs {
@@ -134,7 +132,7 @@ impl Amqs {
     pub fn new(
         volume: Volume,
         spp_per_pass: u32,
-        deadline: f64,
+        accept_until: f64,
         sizing: JobSizing,
         state: Option<&SchedulerState>,
     ) -> Self {
@@ -146,10 +144,9 @@ impl Amqs {
         Amqs {
             walker: volume.walker(round),
             spp_per_pass,
-            deadline,
-            sizer: JobSizer::new(sizing),
+            accept_until,
+            book: Book::new(sizing, next_job_id),
             round,
-            next_job_id,
             next_pass: round,
             visits: vec![0; n],
             busy: vec![0; n.div_ceil(64)],
@@ -169,7 +166,6 @@ impl Amqs {
             // A run that issued nothing has nothing in its store.
             load: round > 0,
             order: None,
-            redo: Redo::default(),
             volume,
         }
     }
@@ -257,7 +253,7 @@ impl Amqs {
             hist[k] += 1;
             eligible += 1;
         }
-        let rate = self.sizer.total_rate();
+        let rate = self.book.sizer.total_rate();
         let len = self.volume.len();
         let plan_seconds = len as f64 * PLAN_SECONDS_PER_PIXEL;
         let plan_bound = rate * plan_seconds / PLAN_SHARE / self.spp_per_pass.max(1) as f64;
@@ -409,25 +405,23 @@ impl Amqs {
 
 impl Scheduler for Amqs {
     fn next_job(&mut self, worker: WorkerId, now: f64) -> Option<Job> {
-        if now >= self.deadline {
+        if now >= self.accept_until {
             return None;
         }
         if self.load {
             self.load_visits();
         }
-        let (sizer, deadline) = (&self.sizer, self.deadline);
-        if let Some(job) = self.redo.take(
-            |spp| sizer.pixels_for(worker, spp, now, deadline),
-            self.volume.len(),
-            &self.sizer,
-            &mut self.next_job_id,
-            worker,
-            now,
-        ) {
+        if let Some(job) = self
+            .book
+            .redo_job(worker, now, self.accept_until, self.volume.len())
+        {
             return Some(job);
         }
         let s = self.spp_per_pass;
-        let n = self.sizer.pixels_for(worker, s, now, self.deadline);
+        let n = self
+            .book
+            .sizer
+            .pixels_for(worker, s, now, self.accept_until);
         if n == 0 {
             return None;
         }
@@ -465,15 +459,9 @@ impl Scheduler for Amqs {
         };
         let min_first = *firsts.iter().min().expect("a job has pixels");
         let uniform = firsts.iter().all(|&f| f == min_first);
-        let mut job = self.sizer.issue(
-            &mut self.next_job_id,
-            worker,
-            pixels,
-            (min_first, s),
-            now,
-            first_record,
-            origin,
-        );
+        let mut job = self
+            .book
+            .issue(worker, pixels, (min_first, s), now, first_record, origin);
         if !uniform {
             job.first_samples = firsts;
         }
@@ -487,7 +475,7 @@ impl Scheduler for Amqs {
                 self.set_busy(p as usize, false);
             }
         }
-        finish_job(&mut self.sizer, &mut self.redo, job, outcome);
+        self.book.finish(job, outcome);
     }
 
     fn retry_at(&self, _now: f64) -> Option<f64> {
@@ -501,16 +489,16 @@ impl Scheduler for Amqs {
     fn state(&self) -> SchedulerState {
         SchedulerState {
             next_pass: vec![self.next_pass],
-            next_job_id: self.next_job_id,
+            next_job_id: self.book.next_job_id(),
         }
     }
 
-    fn worker_rate(&self, worker: WorkerId) -> f64 {
-        self.sizer.rate(worker)
+    fn book(&self) -> &Book {
+        &self.book
     }
 
-    fn forget(&mut self, worker: WorkerId) {
-        self.sizer.forget(worker);
+    fn book_mut(&mut self) -> &mut Book {
+        &mut self.book
     }
 
     fn use_walk_order(&mut self, order: Arc<crate::walk::WalkOrder>) {
@@ -525,15 +513,7 @@ impl Scheduler for Amqs {
         true
     }
 
-    fn observe_render(&mut self, worker: WorkerId, samples: u64, seconds: f64) {
-        self.sizer.observe_render(worker, samples, seconds);
-    }
-
-    fn use_lost_work(&mut self, policy: LostWork) {
-        self.redo.set_policy(policy);
-    }
-
-    fn restore(&mut self, r: &crate::ledger::Replayed) -> Result<(), String> {
+    fn restore(&mut self, r: &Replayed) -> Result<(), String> {
         if let Some(p) = r.pieces.iter().find(|p| p.frame.is_some()) {
             return Err(format!(
                 "job {} came from a frame's walk (ETPF), not AMQS's",
@@ -541,9 +521,7 @@ impl Scheduler for Amqs {
             ));
         }
         // Outstanding work is planned again from the store's counts (see the module's doc).
-        if let Some(m) = r.max_id {
-            self.next_job_id = self.next_job_id.max(m + 1);
-        }
+        self.book.ids_after(r.max_id);
         self.load = true;
         Ok(())
     }

@@ -1,5 +1,5 @@
 //! What the records say about each pixel's error: the per-sample variance of its luminance, for the
-//! adaptive scheduler ([`crate::amqs`]) and the viewer's error view.
+//! adaptive scheduler ([`crate::sched::Amqs`]) and the viewer's error view.
 //!
 //! A record keeps, besides the colour sum and count, `lum_sq` = Σ over its results of n_i·m_i², with
 //! n_i a result's samples and m_i their mean luminance. Whatever the n_i, E[lum_sq − S²/N] = (k − 1)·σ²
@@ -9,11 +9,7 @@
 //! (AMQS: `spp_per_pass`, always one pass deep). Under deep MQS jobs the estimate is biased low.
 
 use super::*;
-
-/// Luminance of a linear RGB value (Rec. 709), as the store's second moment uses.
-pub fn luminance(c: [f32; 3]) -> f32 {
-    0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]
-}
+use crate::estimates::{Estimates, luminance};
 
 impl Record {
     /// The per-sample variance of this pixel's luminance, from results of `per_result` samples each;
@@ -31,24 +27,6 @@ impl Record {
     /// The estimated standard error of this pixel's mean luminance: √(σ̂²/N).
     pub fn std_error(&self, per_result: u32) -> Option<f32> {
         Some((self.variance(per_result)? / self.count as f32).sqrt())
-    }
-}
-
-/// Per pixel in volume index order ((frame·H + y)·W + x): samples accepted and the variance estimate
-/// ([`Record::variance`]; NaN with fewer than two results).
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct Estimates {
-    pub count: Vec<u32>,
-    pub variance: Vec<f32>,
-}
-
-impl Estimates {
-    pub fn len(&self) -> usize {
-        self.count.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.count.is_empty()
     }
 }
 

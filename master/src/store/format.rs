@@ -123,15 +123,15 @@ pub struct RunKeys {
     pub scene: SceneKeys,
     /// How the outputs fill pixels without samples (stores from before the key: the default).
     #[serde(default)]
-    pub reconstruction: crate::recon::Reconstruction,
+    pub reconstruction: crate::keys::Reconstruction,
     /// What the schedulers did with lost work (stores from before the key, and every reissuing run,
     /// whose header it leaves as it was: reissue).
     #[serde(default, skip_serializing_if = "is_reissue")]
-    pub lost_work: crate::sched::LostWork,
+    pub lost_work: crate::keys::LostWork,
 }
 
-fn is_reissue(l: &crate::sched::LostWork) -> bool {
-    *l == crate::sched::LostWork::Reissue
+fn is_reissue(l: &crate::keys::LostWork) -> bool {
+    *l == crate::keys::LostWork::Reissue
 }
 
 /// The scene settings in the store header: [`SceneSettings`] less what [`RunKeys`] holds itself
@@ -211,7 +211,7 @@ impl RunKeys {
         method: Method,
         faults: FaultModel,
         spp_per_pass: u32,
-        reconstruction: crate::recon::Reconstruction,
+        reconstruction: crate::keys::Reconstruction,
     ) -> RunKeys {
         let SceneSettings {
             scene,
@@ -256,7 +256,7 @@ impl RunKeys {
             spp_per_pass,
             scene,
             reconstruction,
-            lost_work: crate::sched::LostWork::default(),
+            lost_work: crate::keys::LostWork::default(),
         }
     }
 

@@ -2,6 +2,7 @@
 //! them (writing the work ledger's `Done`s first, in group commits).
 
 use super::*;
+use crate::estimates::Estimates;
 
 pub(super) enum Command {
     Apply(ResultBatch),

@@ -32,7 +32,6 @@ mod format;
 mod frames;
 mod ingest;
 
-pub use estimate::{Estimates, luminance};
 pub use format::*;
 pub use frames::Frames;
 use frames::*;
@@ -55,8 +54,9 @@ use gridlight_proto::settings::{CameraKey, Materials, Sampler, SceneSettings};
 use memmap2::MmapMut;
 use serde::{Deserialize, Serialize};
 
+use crate::estimates::luminance;
 use crate::fault::FaultModel;
-use crate::sched::{Method, SchedulerState};
+use crate::keys::{Method, SchedulerState};
 
 /// Frame-major results land all over the file: without this hint every fault maps (and keeps
 /// resident) its neighbouring pages too, and readahead reads pages nobody asked for. A walk-order store
@@ -188,7 +188,7 @@ pub struct PackedBatch {
     pub sums: bytes::Bytes,
     pub counts: Counts,
     /// The scheduler's word that pixel k has record (first_record + k) mod len (see
-    /// [`crate::sched::Job::first_record`]); the store checks both ends and maps the batch itself
+    /// [`crate::job::Job::first_record`]); the store checks both ends and maps the batch itself
     /// when they do not match.
     pub first_record: Option<u64>,
     /// The job it answers: written to the work ledger as done, and synced, before it is applied.
