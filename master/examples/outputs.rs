@@ -9,10 +9,12 @@
 //! the search as it was written before (a queue of indices, a division and bounds checks per
 //! neighbour) as the peer.
 
-use std::collections::VecDeque;
 use std::time::Instant;
 
 use gridlight_frames::tonemap;
+#[path = "../tests/common/queue_search.rs"]
+mod queue_search;
+
 use gridlight_frames::write_png;
 use gridlight_master::keys::Reconstruction;
 use gridlight_master::recon::reconstruct;
@@ -20,6 +22,7 @@ use gridlight_master::run::write_frame;
 use gridlight_master::store::FrameSnapshot;
 use image::ImageEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+use queue_search::{Seeds, nearest_by_queue};
 
 /// Milliseconds per call, best of `n` (the least disturbed run).
 fn best_ms(n: usize, mut f: impl FnMut()) -> f64 {
@@ -30,43 +33,6 @@ fn best_ms(n: usize, mut f: impl FnMut()) -> f64 {
             t.elapsed().as_secs_f64() * 1e3
         })
         .fold(f64::INFINITY, f64::min)
-}
-
-/// The in-frame search before it ran on a padded copy (the peer; same seeds, same order, same
-/// result).
-fn nearest_before(cur: &FrameSnapshot) -> Vec<[f32; 3]> {
-    let (w, h) = (cur.width as usize, cur.height as usize);
-    let mut rgb = cur.mean.clone();
-    let mut known: Vec<bool> = cur.spp.iter().map(|&s| s > 0).collect();
-    let mut seed = vec![false; w * h];
-    for i in (0..w * h).filter(|&i| !known[i]) {
-        let (x, y) = (i % w, i / w);
-        for ny in y.saturating_sub(1)..(y + 2).min(h) {
-            for nx in x.saturating_sub(1)..(x + 2).min(w) {
-                let j = ny * w + nx;
-                seed[j] |= known[j];
-            }
-        }
-    }
-    let mut queue: VecDeque<usize> = (0..w * h).filter(|&i| seed[i]).collect();
-    while let Some(i) = queue.pop_front() {
-        let (x, y) = ((i % w) as i64, (i / w) as i64);
-        for dy in -1..=1i64 {
-            for dx in -1..=1i64 {
-                let (nx, ny) = (x + dx, y + dy);
-                if (dx, dy) == (0, 0) || nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
-                    continue;
-                }
-                let j = ny as usize * w + nx as usize;
-                if !known[j] {
-                    known[j] = true;
-                    rgb[j] = rgb[i];
-                    queue.push_back(j);
-                }
-            }
-        }
-    }
-    rgb
 }
 
 fn main() {
@@ -127,7 +93,9 @@ fn main() {
         got = Some(reconstruct(&sparse, None, None, Reconstruction::Nearest))
     });
     let mut before = Vec::new();
-    let sparse_before_ms = best_ms(reps, || before = nearest_before(&sparse));
+    let sparse_before_ms = best_ms(reps, || {
+        before = nearest_by_queue(&sparse, Seeds::BesideHoles)
+    });
     assert_eq!(
         got.unwrap().rgb,
         before,

@@ -169,7 +169,6 @@ pub fn reconstruct(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::collections::VecDeque;
 
     fn frame(w: u32, h: u32, samples: &[(usize, [f32; 3])]) -> FrameSnapshot {
         let mut f = FrameSnapshot {
@@ -184,67 +183,6 @@ mod tests {
             f.spp[i] = 4;
         }
         f
-    }
-
-    /// The search as it was first written (every known pixel a seed): the oracle for the one that
-    /// seeds only beside holes.
-    fn search_from_every_sample(cur: &FrameSnapshot) -> Vec<[f32; 3]> {
-        let (w, h) = (cur.width as usize, cur.height as usize);
-        let mut rgb = cur.mean.clone();
-        let mut known: Vec<bool> = cur.spp.iter().map(|&s| s > 0).collect();
-        let mut queue: VecDeque<usize> = (0..w * h).filter(|&i| known[i]).collect();
-        while let Some(i) = queue.pop_front() {
-            let (x, y) = ((i % w) as i64, (i / w) as i64);
-            for dy in -1..=1i64 {
-                for dx in -1..=1i64 {
-                    let (nx, ny) = (x + dx, y + dy);
-                    if (dx, dy) == (0, 0) || nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
-                        continue;
-                    }
-                    let j = ny as usize * w + nx as usize;
-                    if !known[j] {
-                        known[j] = true;
-                        rgb[j] = rgb[i];
-                        queue.push_back(j);
-                    }
-                }
-            }
-        }
-        rgb
-    }
-
-    #[test]
-    fn seeding_only_beside_holes_changes_nothing() {
-        // Frames from nearly empty to nearly full, each pixel's value its own index (ties visible),
-        // on shapes with edges everywhere.
-        let mut state = 0x2545_f491_u32;
-        for (w, h, density) in [37u32, 1, 64]
-            .into_iter()
-            .zip([23u32, 50, 1])
-            .flat_map(|(w, h)| [0u32, 1, 5, 30, 70, 97, 100].map(|d| (w, h, d)))
-        {
-            let mut f = frame(w, h, &[]);
-            for i in 0..(w * h) as usize {
-                state ^= state << 13;
-                state ^= state >> 17;
-                state ^= state << 5;
-                if state % 100 < density {
-                    f.mean[i] = [i as f32, 0.0, 1.0];
-                    f.spp[i] = 1;
-                }
-            }
-            let r = reconstruct(&f, None, None, Reconstruction::Nearest);
-            assert_eq!(
-                r.rgb,
-                search_from_every_sample(&f),
-                "{w}x{h}, {density} % sampled"
-            );
-            let holes: Vec<bool> = f.spp.iter().map(|&s| s == 0).collect();
-            assert_eq!(
-                r.filled, holes,
-                "{w}x{h}, {density} %: exactly the holes are filled"
-            );
-        }
     }
 
     #[test]
