@@ -282,30 +282,6 @@ impl Walker {
 mod tests {
     use super::*;
 
-    #[test]
-    fn first_points_match_scipy() {
-        // The repository's copy of `../shared/vectors` (fixtures/PROVENANCE.md): all 1024 points, always.
-        let text = include_str!("../../fixtures/sobol3d_unscrambled_first1024.csv");
-        let mut n = 0;
-        for line in text
-            .lines()
-            .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
-        {
-            let v: Vec<f64> = line.split(',').map(|x| x.trim().parse().unwrap()).collect();
-            let p = sobol_point(v[0] as u32);
-            for d in 0..3 {
-                assert_eq!(
-                    p[d] as f64 / 2f64.powi(32),
-                    v[d + 1],
-                    "point {} dim {d}",
-                    v[0]
-                );
-            }
-            n += 1;
-        }
-        assert_eq!(n, 1024);
-    }
-
     /// Where plain Sobol is already a bijection of the padded grid, the walk is exactly scipy's sequence.
     #[test]
     fn walk_is_plain_sobol_when_that_is_a_bijection() {

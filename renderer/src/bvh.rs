@@ -244,7 +244,8 @@ fn find_split(
         let mut bin_bounds = [Aabb::EMPTY; BINS];
         let mut bin_count = [0u32; BINS];
         for &i in idx {
-            let b = (((centres[i as usize][axis] - lo) * scale) as usize).min(BINS - 1);
+            let c = centres[i as usize];
+            let b = (((c[axis] - lo) * scale) as usize).min(BINS - 1);
             bin_count[b] += 1;
             bin_bounds[b].grow(&prims[i as usize]);
         }

@@ -92,6 +92,23 @@ pub fn module_source_with(file: &str, traversal: Traversal) -> String {
 /// The stages that call `trace`.
 pub const TRACING_STAGES: &[&str] = &["intersect.wgsl", "shadow.wgsl"];
 
+/// The renderer's build, as far as pictures go: the crate version and a hash of every WGSL source.
+/// Caches of rendered images (the experiments' references) are keyed by it, so a renderer change never
+/// serves a stale picture. `gridlight-worker build-id` prints it.
+pub fn build_id() -> String {
+    let mut all = String::from(COMMON);
+    for (_, name, src) in TRAVERSALS {
+        all.push_str(name);
+        all.push_str(src);
+    }
+    for (name, src, _) in STAGES {
+        all.push_str(name);
+        all.push_str(src);
+    }
+    let hash = gridlight_proto::bundle::sha256_hex(all.as_bytes());
+    format!("{}+shaders.{}", env!("CARGO_PKG_VERSION"), &hash[..16])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -183,21 +200,4 @@ mod tests {
             }
         }
     }
-}
-
-/// The renderer's build, as far as pictures go: the crate version and a hash of every WGSL source.
-/// Caches of rendered images (the experiments' references) are keyed by it, so a renderer change never
-/// serves a stale picture. `gridlight-worker build-id` prints it.
-pub fn build_id() -> String {
-    let mut all = String::from(COMMON);
-    for (_, name, src) in TRAVERSALS {
-        all.push_str(name);
-        all.push_str(src);
-    }
-    for (name, src, _) in STAGES {
-        all.push_str(name);
-        all.push_str(src);
-    }
-    let hash = gridlight_proto::bundle::sha256_hex(all.as_bytes());
-    format!("{}+shaders.{}", env!("CARGO_PKG_VERSION"), &hash[..16])
 }

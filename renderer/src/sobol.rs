@@ -2,7 +2,7 @@
 //! dimensions, which the kernels use as the base of their Owen-scrambled per-pixel sequences.
 //!
 //! The table is `gridlight-sobol`'s, shared with the master's 3-D volume walk (the two crates never
-//! depend on each other); both sides check it against the same scipy vectors.
+//! depend on each other), and checked against scipy's vectors there.
 
 /// `matrices()[d][k]`: the 32-bit column XORed in when bit k of the index is set, for dimension d.
 pub fn matrices() -> [[u32; 32]; 4] {
@@ -51,32 +51,6 @@ pub fn pixel_seed(seed: u32, frame: u32, x: u32, y: u32) -> u32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// The first 1024 points of scipy's unscrambled 3-D Sobol sequence (Joe–Kuo), from the repository's
-    /// fixture (a copy of `../shared/vectors`, see `fixtures/PROVENANCE.md`).
-    /// scipy enumerates points in Gray-code order, so its point i is our point gray(i).
-    #[test]
-    fn matches_scipy_vectors() {
-        let text = include_str!("../../fixtures/sobol3d_unscrambled_first1024.csv");
-        let mut n = 0;
-        for line in text
-            .lines()
-            .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
-        {
-            let v: Vec<f64> = line.split(',').map(|x| x.trim().parse().unwrap()).collect();
-            let i = v[0] as u32;
-            for d in 0..3 {
-                let got = sample(i ^ (i >> 1), d) as f64 / 2f64.powi(32);
-                assert!(
-                    (got - v[d + 1]).abs() < 1e-9,
-                    "point {i} dim {d}: {got} vs {}",
-                    v[d + 1]
-                );
-            }
-            n += 1;
-        }
-        assert_eq!(n, 1024);
-    }
 
     /// Every aligned run of 2^k points has one point in each of the 2^k elementary intervals of each
     /// dimension, and dims (0, 1) form a (0, m, 2)-net.

@@ -1,12 +1,14 @@
 //! Flattening a [`Scene`] into the arrays the kernels read: bottom-level trees per mesh with triangles
-//! permuted into leaf order, per-frame instances and top-level trees, materials, packed texels, lights
-//! with their alias table. Pure CPU work, so it is tested without a device.
+//! permuted into leaf order, materials, packed texels, per-frame cameras, instances, punctual lights
+//! and top-level trees, lights with their alias table. Pure CPU work, so it is tested without a device.
 
 use glam::{Mat4, Vec3};
 
 use crate::bvh::{self, Aabb};
 use crate::layout::*;
-use crate::scene::{AlphaMode, Image, Projection, PunctualLight, Scene, TexRef};
+use crate::scene::{
+    AlphaMode, Camera, FrameState, Image, Projection, PunctualLight, Scene, TexRef,
+};
 
 /// Everything uploaded once per scene.
 #[derive(Debug, Default)]
@@ -153,12 +155,71 @@ pub fn build_with_depths(
         scene: scene.label.clone(),
         problem,
     };
-    let mut a = SceneArrays::default();
+    let blas = bottom_level(scene, blas_depth);
+    let emissive = rank_emissive(scene, &blas.order);
+    let (tris, tri_info) = triangles(scene, &blas.order);
+    let materials = materials(scene);
+    let (images, texels) = textures(scene).map_err(err)?;
+    let (lo, hi) = scene.world_bounds();
+    let diagonal = (hi - lo).length().max(1e-6);
+    let mut a = SceneArrays {
+        wide: blas.wide,
+        tris,
+        tri_info,
+        tri_light: emissive.rank,
+        vertices: vertices(scene),
+        materials,
+        images,
+        texels,
+        n_instances: scene.instances.len() as u32,
+        n_punctual: scene.frames.first().map_or(0, |f| f.lights.len() as u32),
+        near: 1e-6 * diagonal,
+        diagonal,
+        ..SceneArrays::default()
+    };
 
-    // Bottom level: one tree per mesh; triangles are permuted into leaf order, mesh by mesh.
-    let mut new_order: Vec<u32> = Vec::with_capacity(scene.triangles.len());
-    let mut blas_root = Vec::with_capacity(scene.meshes.len());
-    let mut mesh_bounds = Vec::with_capacity(scene.meshes.len());
+    // Only cameras, placements and punctual lights vary per frame. Every frame's top-level tree has
+    // one shape, so the kernels find frame f's at f × `tlas_nodes_per_frame`.
+    let aspect = scene.settings.width as f32 / scene.settings.height as f32;
+    let live = live_instances(scene);
+    let light_base = instance_light_base(scene, &emissive.by_mesh);
+    for f in &scene.frames {
+        a.cameras.push(camera(&f.camera, aspect));
+        push_instances(scene, f, &blas.roots, &light_base, &mut a.instances).map_err(err)?;
+        a.punctual.extend(f.lights.iter().map(punctual));
+        let nodes = top_level(scene, f, &live, &blas.bounds, tlas_depth);
+        if a.tlas_nodes_per_frame == 0 {
+            a.tlas_nodes_per_frame = nodes.len() as u32;
+        }
+        if nodes.len() as u32 != a.tlas_nodes_per_frame {
+            return Err(err("top-level tree shape changed between frames".into()));
+        }
+        a.tlas.extend(nodes);
+    }
+
+    (a.lights, a.alias) = lights(scene, &a.tris, &a.tri_info, &emissive.by_mesh, a.diagonal);
+    Ok(a)
+}
+
+/// The bottom level of [`bottom_level`]: the trees of every mesh in one array.
+struct BottomLevel {
+    wide: Vec<crate::wide::GpuWideNode>,
+    /// Per mesh: its tree's root in `wide`.
+    roots: Vec<u32>,
+    /// Per mesh: its object-space bounds (empty for a mesh without triangles).
+    bounds: Vec<Aabb>,
+    /// The scene's triangle indices in leaf order, mesh by mesh.
+    order: Vec<u32>,
+}
+
+/// One tree per mesh; triangles are permuted into leaf order, mesh by mesh.
+fn bottom_level(scene: &Scene, max_depth: usize) -> BottomLevel {
+    let mut out = BottomLevel {
+        wide: Vec::new(),
+        roots: Vec::with_capacity(scene.meshes.len()),
+        bounds: Vec::with_capacity(scene.meshes.len()),
+        order: Vec::with_capacity(scene.triangles.len()),
+    };
     for mesh in &scene.meshes {
         let range = mesh.triangles.start as usize..mesh.triangles.end as usize;
         let boxes: Vec<Aabb> = scene.triangles[range.clone()]
@@ -173,12 +234,12 @@ pub fn build_with_depths(
             .collect();
         let mut bounds = Aabb::EMPTY;
         boxes.iter().for_each(|b| bounds.grow(b));
-        mesh_bounds.push(bounds);
-        blas_root.push(a.wide.len() as u32);
+        out.bounds.push(bounds);
+        out.roots.push(out.wide.len() as u32);
         if boxes.is_empty() {
             continue;
         }
-        let tree = bvh::build(&boxes, 4, blas_depth);
+        let tree = bvh::build(&boxes, 4, max_depth);
         let offset = range.start as u32;
         // Leaves index the triangle array (mesh by mesh); inner children stay tree-local.
         for mut n in crate::wide::collapse(&tree.nodes) {
@@ -188,208 +249,271 @@ pub fn build_with_depths(
                     n.d[k] += offset;
                 }
             }
-            a.wide.push(n);
+            out.wide.push(n);
         }
-        new_order.extend(tree.order.iter().map(|&k| offset + k));
+        out.order.extend(tree.order.iter().map(|&k| offset + k));
     }
+    out
+}
 
-    // Triangles in leaf order; emissive ones are ranked within their mesh for light lookups.
-    let mut tri_emissive_rank = vec![NONE; scene.triangles.len()];
-    let mut mesh_emissive: Vec<Vec<u32>> = vec![Vec::new(); scene.meshes.len()];
+/// The emissive triangles of [`rank_emissive`], by leaf-order index.
+struct EmissiveRanks {
+    /// Per triangle: its rank among its mesh's emissive triangles, or `NONE`.
+    rank: Vec<u32>,
+    /// Per mesh: its emissive triangles in rank order.
+    by_mesh: Vec<Vec<u32>>,
+}
+
+/// Ranks the emissive triangles within their mesh, in leaf order, for light lookups.
+fn rank_emissive(scene: &Scene, order: &[u32]) -> EmissiveRanks {
+    let mut rank = vec![NONE; scene.triangles.len()];
+    let mut by_mesh: Vec<Vec<u32>> = vec![Vec::new(); scene.meshes.len()];
     for (mi, mesh) in scene.meshes.iter().enumerate() {
         for k in mesh.triangles.clone() {
-            let t = scene.triangles[new_order[k as usize] as usize];
+            let t = scene.triangles[order[k as usize] as usize];
             if scene.materials[t.material as usize].is_emissive() {
-                tri_emissive_rank[k as usize] = mesh_emissive[mi].len() as u32;
-                mesh_emissive[mi].push(k);
+                rank[k as usize] = by_mesh[mi].len() as u32;
+                by_mesh[mi].push(k);
             }
         }
     }
-    for &old in &new_order {
-        let t = scene.triangles[old as usize];
-        let [p0, p1, p2] = t.v.map(|v| scene.positions[v as usize]);
-        let alpha = !matches!(
-            scene.materials[t.material as usize].alpha,
-            AlphaMode::Opaque
-        );
-        a.tris.push(GpuTri {
-            v0: p0.into(),
-            flags: if alpha { TRI_ALPHA } else { 0 },
-            e1: (p1 - p0).into(),
-            pad0: 0,
-            e2: (p2 - p0).into(),
-            pad1: 0,
-        });
-        a.tri_info.push(GpuTriInfo {
-            v: t.v,
-            material: t.material,
-        });
-    }
-    a.tri_light = tri_emissive_rank;
-    a.vertices = (0..scene.positions.len())
+    EmissiveRanks { rank, by_mesh }
+}
+
+/// The triangles in leaf order: positions as a vertex and two edges for intersection, and vertex
+/// indices with the material for shading.
+fn triangles(scene: &Scene, order: &[u32]) -> (Vec<GpuTri>, Vec<GpuTriInfo>) {
+    order
+        .iter()
+        .map(|&old| {
+            let t = scene.triangles[old as usize];
+            let [p0, p1, p2] = t.v.map(|v| scene.positions[v as usize]);
+            let alpha = !matches!(
+                scene.materials[t.material as usize].alpha,
+                AlphaMode::Opaque
+            );
+            let tri = GpuTri {
+                v0: p0.into(),
+                flags: if alpha { TRI_ALPHA } else { 0 },
+                e1: (p1 - p0).into(),
+                pad0: 0,
+                e2: (p2 - p0).into(),
+                pad1: 0,
+            };
+            let info = GpuTriInfo {
+                v: t.v,
+                material: t.material,
+            };
+            (tri, info)
+        })
+        .unzip()
+}
+
+fn vertices(scene: &Scene) -> Vec<GpuVertex> {
+    (0..scene.positions.len())
         .map(|i| GpuVertex {
             p: scene.positions[i].into(),
             u: scene.uvs[i].x,
             n: scene.normals[i].into(),
             v: scene.uvs[i].y,
         })
-        .collect();
+        .collect()
+}
 
-    // Materials and textures.
-    for m in &scene.materials {
-        let (flags, cutoff) = match m.alpha {
-            AlphaMode::Opaque => (0, 0.0),
-            AlphaMode::Mask(c) => (MAT_MASK, c),
-            AlphaMode::Blend => (MAT_BLEND, 0.0),
-        };
-        a.materials.push(GpuMaterial {
-            base_color: m.base_color,
-            emissive: m.emissive,
-            alpha_cutoff: cutoff,
-            metallic: m.metallic,
-            roughness: m.roughness,
-            flags,
-            pad: 0,
-            base_tex: tex_slot(&m.base_color_tex),
-            mr_tex: tex_slot(&m.metallic_roughness_tex),
-            emissive_tex: tex_slot(&m.emissive_tex),
-        });
-    }
+fn materials(scene: &Scene) -> Vec<GpuMaterial> {
+    scene
+        .materials
+        .iter()
+        .map(|m| {
+            let (flags, cutoff) = match m.alpha {
+                AlphaMode::Opaque => (0, 0.0),
+                AlphaMode::Mask(c) => (MAT_MASK, c),
+                AlphaMode::Blend => (MAT_BLEND, 0.0),
+            };
+            GpuMaterial {
+                base_color: m.base_color,
+                emissive: m.emissive,
+                alpha_cutoff: cutoff,
+                metallic: m.metallic,
+                roughness: m.roughness,
+                flags,
+                pad: 0,
+                base_tex: tex_slot(&m.base_color_tex),
+                mr_tex: tex_slot(&m.metallic_roughness_tex),
+                emissive_tex: tex_slot(&m.emissive_tex),
+            }
+        })
+        .collect()
+}
+
+/// Every image's texels packed into one array, and where each image starts in it; the kernels index
+/// it with `u32`s.
+fn textures(scene: &Scene) -> Result<(Vec<GpuImageInfo>, Vec<u32>), String> {
+    let mut images = Vec::with_capacity(scene.images.len());
+    let mut texels = Vec::new();
     for img in &scene.images {
-        a.images.push(GpuImageInfo {
-            offset: a.texels.len() as u32,
+        images.push(GpuImageInfo {
+            offset: texels.len() as u32,
             width: img.width,
             height: img.height,
             pad: 0,
         });
-        a.texels.extend_from_slice(&img.texels);
-        if a.texels.len() > u32::MAX as usize {
-            return Err(err("more than 2^32 texels in all".into()));
+        texels.extend_from_slice(&img.texels);
+        if texels.len() > u32::MAX as usize {
+            return Err("more than 2^32 texels in all".into());
         }
     }
+    Ok((images, texels))
+}
 
-    // Per frame: cameras, instances, punctual lights; a top-level tree over the instances with geometry.
-    let (lo, hi) = scene.world_bounds();
-    a.diagonal = (hi - lo).length().max(1e-6);
-    a.near = 1e-6 * a.diagonal;
-    let aspect = scene.settings.width as f32 / scene.settings.height as f32;
-    a.n_instances = scene.instances.len() as u32;
-    a.n_punctual = scene.frames.first().map_or(0, |f| f.lights.len() as u32);
-    let live: Vec<u32> = (0..scene.instances.len() as u32)
+/// The instances whose mesh has triangles: the only ones the top-level trees hold.
+fn live_instances(scene: &Scene) -> Vec<u32> {
+    (0..scene.instances.len() as u32)
         .filter(|&i| {
             !scene.meshes[scene.instances[i as usize].mesh as usize]
                 .triangles
                 .is_empty()
         })
-        .collect();
-    let mut instance_light_base = Vec::new();
+        .collect()
+}
+
+/// Per instance: the index of its first emissive triangle in the light list, which holds every
+/// instance's emissive triangles instance by instance.
+fn instance_light_base(scene: &Scene, emissive_by_mesh: &[Vec<u32>]) -> Vec<u32> {
+    let mut base = Vec::with_capacity(scene.instances.len());
     let mut n_tri_lights = 0u32;
     for inst in &scene.instances {
-        instance_light_base.push(n_tri_lights);
-        n_tri_lights += mesh_emissive[inst.mesh as usize].len() as u32;
+        base.push(n_tri_lights);
+        n_tri_lights += emissive_by_mesh[inst.mesh as usize].len() as u32;
     }
-    for f in &scene.frames {
-        let c = &f.camera;
-        let (x, y, z, o) = (
-            c.world.x_axis.truncate(),
-            c.world.y_axis.truncate(),
-            c.world.z_axis.truncate(),
-            c.world.w_axis.truncate(),
-        );
-        a.cameras.push(match c.projection {
-            Projection::Perspective { yfov } => {
-                let t = (yfov * 0.5).tan();
-                GpuCamera {
-                    origin: o.extend(0.0).into(),
-                    right: (x * t * aspect).extend(0.0).into(),
-                    up: (y * t).extend(0.0).into(),
-                    forward: (-z).extend(0.0).into(),
-                }
-            }
-            Projection::Orthographic { ymag } => GpuCamera {
-                origin: o.extend(1.0).into(),
-                right: (x * ymag * aspect).extend(0.0).into(),
-                up: (y * ymag).extend(0.0).into(),
-                forward: (-z).extend(0.0).into(),
-            },
-        });
-        for (i, (inst, &world)) in scene.instances.iter().zip(&f.instance_world).enumerate() {
-            let inverse = world.inverse();
-            if !inverse.is_finite() {
-                return Err(err(format!("instance {i} has a singular transform")));
-            }
-            a.instances.push(GpuInstance {
-                world_from_object: rows(world),
-                object_from_world: rows(inverse),
-                blas_root: blas_root[inst.mesh as usize],
-                identity: (world == Mat4::IDENTITY) as u32,
-                light_base: instance_light_base[i],
-                pad: 0,
-            });
-        }
-        for l in &f.lights {
-            a.punctual.push(match *l {
-                PunctualLight::Point {
-                    position,
-                    intensity,
-                } => GpuPunctual {
-                    pos_or_dir: position.extend(0.0).into(),
-                    value: intensity.extend(0.0).into(),
-                },
-                PunctualLight::Directional {
-                    direction,
-                    irradiance,
-                } => GpuPunctual {
-                    pos_or_dir: direction.normalize().extend(0.0).into(),
-                    value: irradiance.extend(0.0).into(),
-                },
-            });
-        }
-        let boxes: Vec<Aabb> = live
-            .iter()
-            .map(|&i| {
-                let b = mesh_bounds[scene.instances[i as usize].mesh as usize];
-                let mut w = Aabb::EMPTY;
-                for corner in 0..8 {
-                    let p = Vec3::new(
-                        if corner & 1 == 0 { b.lo.x } else { b.hi.x },
-                        if corner & 2 == 0 { b.lo.y } else { b.hi.y },
-                        if corner & 4 == 0 { b.lo.z } else { b.hi.z },
-                    );
-                    w.grow_point(f.instance_world[i as usize].transform_point3(p));
-                }
-                w
-            })
-            .collect();
-        let tree = bvh::build(&boxes, 1, tlas_depth);
-        let nodes: Vec<GpuBvhNode> = tree
-            .nodes
-            .iter()
-            .map(|n| {
-                let mut n = *n;
-                if n.a_count > 0 {
-                    n.a_child = live[tree.order[n.a_child as usize] as usize];
-                }
-                if n.b_count > 0 {
-                    n.b_child = live[tree.order[n.b_child as usize] as usize];
-                }
-                n
-            })
-            .collect();
-        if a.tlas_nodes_per_frame == 0 {
-            a.tlas_nodes_per_frame = nodes.len() as u32;
-        }
-        if nodes.len() as u32 != a.tlas_nodes_per_frame {
-            return Err(err("top-level tree shape changed between frames".into()));
-        }
-        a.tlas.extend(nodes);
-    }
+    base
+}
 
-    // Lights: every emissive triangle of every instance, then the punctual lights, sampled by power.
-    // The weights come from the scene's reference placements, never from the range's frames, so one
-    // table serves every frame and a light's pick probability is the same whichever range was built.
-    // An emitter's area is its largest over those placements: one that is tiny at t = 0 and grows
-    // later is still sampled. (Any positive weights keep NEE unbiased; these only steer its variance.)
+fn camera(c: &Camera, aspect: f32) -> GpuCamera {
+    let (x, y, z, o) = (
+        c.world.x_axis.truncate(),
+        c.world.y_axis.truncate(),
+        c.world.z_axis.truncate(),
+        c.world.w_axis.truncate(),
+    );
+    match c.projection {
+        Projection::Perspective { yfov } => {
+            let t = (yfov * 0.5).tan();
+            GpuCamera {
+                origin: o.extend(0.0).into(),
+                right: (x * t * aspect).extend(0.0).into(),
+                up: (y * t).extend(0.0).into(),
+                forward: (-z).extend(0.0).into(),
+            }
+        }
+        Projection::Orthographic { ymag } => GpuCamera {
+            origin: o.extend(1.0).into(),
+            right: (x * ymag * aspect).extend(0.0).into(),
+            up: (y * ymag).extend(0.0).into(),
+            forward: (-z).extend(0.0).into(),
+        },
+    }
+}
+
+/// Appends frame `f`'s instances (every instance, in scene order) to `out`.
+fn push_instances(
+    scene: &Scene,
+    f: &FrameState,
+    blas_roots: &[u32],
+    light_base: &[u32],
+    out: &mut Vec<GpuInstance>,
+) -> Result<(), String> {
+    for (i, (inst, &world)) in scene.instances.iter().zip(&f.instance_world).enumerate() {
+        let inverse = world.inverse();
+        if !inverse.is_finite() {
+            return Err(format!("instance {i} has a singular transform"));
+        }
+        out.push(GpuInstance {
+            world_from_object: rows(world),
+            object_from_world: rows(inverse),
+            blas_root: blas_roots[inst.mesh as usize],
+            identity: (world == Mat4::IDENTITY) as u32,
+            light_base: light_base[i],
+            pad: 0,
+        });
+    }
+    Ok(())
+}
+
+fn punctual(l: &PunctualLight) -> GpuPunctual {
+    match *l {
+        PunctualLight::Point {
+            position,
+            intensity,
+        } => GpuPunctual {
+            pos_or_dir: position.extend(0.0).into(),
+            value: intensity.extend(0.0).into(),
+        },
+        PunctualLight::Directional {
+            direction,
+            irradiance,
+        } => GpuPunctual {
+            pos_or_dir: direction.normalize().extend(0.0).into(),
+            value: irradiance.extend(0.0).into(),
+        },
+    }
+}
+
+/// Frame `f`'s top-level tree over the `live` instances' world boxes; its leaves name instances.
+fn top_level(
+    scene: &Scene,
+    f: &FrameState,
+    live: &[u32],
+    mesh_bounds: &[Aabb],
+    max_depth: usize,
+) -> Vec<GpuBvhNode> {
+    let boxes: Vec<Aabb> = live
+        .iter()
+        .map(|&i| {
+            let b = mesh_bounds[scene.instances[i as usize].mesh as usize];
+            let mut w = Aabb::EMPTY;
+            for corner in 0..8 {
+                let p = Vec3::new(
+                    if corner & 1 == 0 { b.lo.x } else { b.hi.x },
+                    if corner & 2 == 0 { b.lo.y } else { b.hi.y },
+                    if corner & 4 == 0 { b.lo.z } else { b.hi.z },
+                );
+                w.grow_point(f.instance_world[i as usize].transform_point3(p));
+            }
+            w
+        })
+        .collect();
+    let tree = bvh::build(&boxes, 1, max_depth);
+    tree.nodes
+        .iter()
+        .map(|n| {
+            let mut n = *n;
+            if n.a_count > 0 {
+                n.a_child = live[tree.order[n.a_child as usize] as usize];
+            }
+            if n.b_count > 0 {
+                n.b_child = live[tree.order[n.b_child as usize] as usize];
+            }
+            n
+        })
+        .collect()
+}
+
+/// Lights: every emissive triangle of every instance, then the punctual lights, sampled by power
+/// through an alias table (no lights at all when every weight is 0).
+///
+/// The weights come from the scene's reference placements, never from the range's frames, so one
+/// table serves every frame and a light's pick probability is the same whichever range was built.
+/// An emitter's area is its largest over those placements: one that is tiny at t = 0 and grows
+/// later is still sampled. (Any positive weights keep NEE unbiased; these only steer its variance.)
+fn lights(
+    scene: &Scene,
+    tris: &[GpuTri],
+    tri_info: &[GpuTriInfo],
+    emissive_by_mesh: &[Vec<u32>],
+    diagonal: f32,
+) -> (Vec<GpuLight>, Vec<GpuAliasEntry>) {
+    let mut lights = Vec::new();
     let mut weights = Vec::new();
     let f0 = &scene.frames[0];
     for (i, inst) in scene.instances.iter().enumerate() {
@@ -399,8 +523,8 @@ pub fn build_with_depths(
                 worlds.push(p[i]);
             }
         }
-        for &k in &mesh_emissive[inst.mesh as usize] {
-            let t = &a.tris[k as usize];
+        for &k in &emissive_by_mesh[inst.mesh as usize] {
+            let t = &tris[k as usize];
             let area = worlds
                 .iter()
                 .map(|w| {
@@ -409,7 +533,7 @@ pub fn build_with_depths(
                     0.5 * e1.cross(e2).length()
                 })
                 .fold(0.0f32, f32::max);
-            let info = &a.tri_info[k as usize];
+            let info = &tri_info[k as usize];
             let m = &scene.materials[info.material as usize];
             let mut e = Vec3::from(m.emissive);
             if let Some(tex) = &m.emissive_tex {
@@ -423,7 +547,7 @@ pub fn build_with_depths(
                     + texel_linear(img, tex, centre))
                     / 4.0;
             }
-            a.lights.push(GpuLight {
+            lights.push(GpuLight {
                 kind: LIGHT_TRIANGLE,
                 instance: i as u32,
                 index: k,
@@ -432,7 +556,7 @@ pub fn build_with_depths(
             weights.push(luminance(e) * area * std::f32::consts::PI);
         }
     }
-    let radius = a.diagonal * 0.5;
+    let radius = diagonal * 0.5;
     // Punctual lights keep their kind and intensity in every frame (only their placement moves).
     for (k, l) in f0.lights.iter().enumerate() {
         let (kind, w) = match *l {
@@ -445,7 +569,7 @@ pub fn build_with_depths(
                 std::f32::consts::PI * radius * radius * luminance(irradiance),
             ),
         };
-        a.lights.push(GpuLight {
+        lights.push(GpuLight {
             kind,
             instance: 0,
             index: k as u32,
@@ -454,11 +578,10 @@ pub fn build_with_depths(
         weights.push(w.max(0.0));
     }
     if weights.iter().any(|&w| w > 0.0) {
-        a.alias = alias_table(&weights);
+        (lights, alias_table(&weights))
     } else {
-        a.lights.clear();
+        (Vec::new(), Vec::new())
     }
-    Ok(a)
 }
 
 #[cfg(test)]

@@ -280,8 +280,8 @@ fn batch_invariance_is_bit_exact() {
             let (mut sum, mut count, mut rays) = ([0f32; 3], 0u32, 0u32);
             for k in j * spp as usize..(j + 1) * spp as usize {
                 assert!(singles.counts[k] <= 1);
-                for c in 0..3 {
-                    sum[c] += singles.sums[k][c];
+                for (s, x) in sum.iter_mut().zip(singles.sums[k]) {
+                    *s += x;
                 }
                 count += singles.counts[k];
                 rays += singles.rays[k];

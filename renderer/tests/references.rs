@@ -95,8 +95,7 @@ fn matches_mitsuba_references() {
     let noise_md = std::fs::read_to_string(shared.join("reference/noise.md")).unwrap();
     let mut failures = Vec::new();
     for r in REFERENCES {
-        let reference =
-            gridlight_renderer::exr_out::read_exr(&shared.join("reference").join(r.file)).unwrap();
+        let reference = gridlight_frames::read_exr(&shared.join("reference").join(r.file)).unwrap();
         let expected = reference.rgb().unwrap();
         assert_eq!((reference.width, reference.height), r.size, "{}", r.file);
         let mut spec = SceneSpec::new(

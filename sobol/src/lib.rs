@@ -1,7 +1,7 @@
 //! Sobol generator matrices from Joe & Kuo's `new-joe-kuo-6.21201` direction numbers, for the first
 //! four dimensions: the one copy of the table behind the master's 3-D volume walk
 //! (`gridlight_master::volume`) and the renderer's per-pixel sample sequences (`gridlight_renderer::sobol`),
-//! which are checked against scipy's vectors on both sides. No dependencies: it sits below both.
+//! checked here against scipy's vectors. No dependencies: it sits below both.
 
 #![no_std]
 
@@ -66,5 +66,35 @@ mod tests {
                 assert_eq!(c >> (31 - k) & 1, 1);
             }
         }
+    }
+
+    /// The first 1024 points of scipy's unscrambled 3-D Sobol sequence, from the repository's copy of
+    /// `../shared/vectors` (`fixtures/PROVENANCE.md`), so all of them are checked with or without
+    /// `../shared`. scipy enumerates points in Gray-code order: its point i is our point gray(i).
+    #[test]
+    fn first_points_match_scipy() {
+        let m = matrices::<3>();
+        let text = include_str!("../../fixtures/sobol3d_unscrambled_first1024.csv");
+        let mut n = 0;
+        for line in text
+            .lines()
+            .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        {
+            let mut v = line.split(',').map(|x| x.trim().parse::<f64>().unwrap());
+            let i = v.next().unwrap() as u32;
+            let g = i ^ (i >> 1);
+            let mut dims = 0;
+            for (d, want) in v.enumerate() {
+                let got = (0..32)
+                    .filter(|k| g >> k & 1 == 1)
+                    .fold(0, |acc, k| acc ^ m[d][k]);
+                // The fixture's values are exact dyadic fractions, so equality is exact.
+                assert_eq!(f64::from(got) / 4_294_967_296.0, want, "point {i} dim {d}");
+                dims += 1;
+            }
+            assert_eq!(dims, 3, "point {i}");
+            n += 1;
+        }
+        assert_eq!(n, 1024);
     }
 }

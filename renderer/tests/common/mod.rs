@@ -154,10 +154,19 @@ pub fn write_failure_images(
         .zip(expected)
         .map(|(a, e)| [0, 1, 2].map(|c| (a[c] - e[c]).abs() * 4.0))
         .collect();
-    let out = gridlight_renderer::exr_out::write_png;
-    out(&d.join("actual.png"), w, h, actual, exposure).unwrap();
-    out(&d.join("expected.png"), w, h, expected, exposure).unwrap();
-    out(&d.join("diff_x4.png"), w, h, &diff, exposure).unwrap();
+    let out = |name: &str, rgb: &[[f32; 3]]| {
+        let bytes: Vec<u8> = rgb
+            .iter()
+            .flat_map(|p| p.map(|c| gridlight_frames::srgb8(c * exposure)))
+            .collect();
+        gridlight_frames::atomically(&d.join(name), |tmp| {
+            gridlight_frames::write_png(tmp, (w, h), &bytes)
+        })
+        .unwrap();
+    };
+    out("actual.png", actual);
+    out("expected.png", expected);
+    out("diff_x4.png", &diff);
     d
 }
 
@@ -178,7 +187,7 @@ pub struct GltfBuilder {
 
 impl GltfBuilder {
     fn view(&mut self, bytes: &[u8]) -> usize {
-        while self.buffer.len() % 4 != 0 {
+        while !self.buffer.len().is_multiple_of(4) {
             self.buffer.push(0);
         }
         self.views

@@ -3,6 +3,10 @@
 //! - `render`: whole frames to `DIR/frame_NNNN.exr` (channels R, G, B = mean radiance, spp).
 //! - `bench`: samples/s and rays/s on `builtin:cornell` and the Sponza stand-in, as JSON lines.
 //! - `connect`: work for a `gridlight-master` until its run is over.
+//! - `tape`: every sample of every pixel up to a depth into a sample tape (`gridlight_frames::tape`),
+//!   which the experiments replay.
+//! - `build-id`: the version and shader hash that key caches of rendered pictures.
+//! - `preview`: an EXR frame as an sRGB PNG at an exposure.
 
 mod connect;
 
@@ -258,8 +262,8 @@ fn render(args: RenderArgs) -> Result<()> {
             batch.spp = spp_step.min(args.spp - batch.first_sample);
             let r = renderer.render(&batch)?;
             for i in 0..n {
-                for c in 0..3 {
-                    sums[i][c] += r.sums[i][c];
+                for (s, x) in sums[i].iter_mut().zip(r.sums[i]) {
+                    *s += x;
                 }
                 counts[i] += r.counts[i];
             }
@@ -294,16 +298,16 @@ fn render(args: RenderArgs) -> Result<()> {
                 .collect()
         };
         let path = gridlight_frames::frame_path(&args.out, frame, "exr");
-        gridlight_renderer::exr_out::write_exr(
+        gridlight_frames::write_exr(
             &path,
-            w,
-            h,
+            (w, h),
             vec![
                 ("R", mean(0)),
                 ("G", mean(1)),
                 ("B", mean(2)),
                 ("spp", counts.iter().map(|&n| n as f32).collect()),
             ],
+            gridlight_frames::Compression::Fast,
         )?;
     }
     bar.finish_and_clear();
@@ -635,17 +639,20 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Preview { input, output, ev } => {
-            let img = gridlight_renderer::exr_out::read_exr(&input)?;
+            let img = gridlight_frames::read_exr(&input)?;
             let rgb = img
                 .rgb()
                 .with_context(|| format!("{} has no R, G, B channels", input.display()))?;
-            gridlight_renderer::exr_out::write_png(
-                &output,
-                img.width,
-                img.height,
-                &rgb,
-                ev.exp2(),
-            )?;
+            // The plain sRGB curve (clamped) at an exposure, not the output frames' Reinhard tonemap:
+            // the PNG shows the render's values as they are.
+            let exposure = ev.exp2();
+            let bytes: Vec<u8> = rgb
+                .iter()
+                .flat_map(|p| p.map(|c| gridlight_frames::srgb8(c * exposure)))
+                .collect();
+            gridlight_frames::atomically(&output, |tmp| {
+                gridlight_frames::write_png(tmp, (img.width, img.height), &bytes)
+            })?;
             Ok(())
         }
     }
