@@ -2,7 +2,8 @@
 //! master's monitor service (`gridlight-proto`) or opens finished outputs, with a frame scrubber, exposure,
 //! tonemapping, spp heatmaps and per-frame error plots.
 //!
-//! It depends only on `gridlight-proto`, never on the renderer or the master.
+//! It talks to the master only through `gridlight-proto` and reads frame files through
+//! `gridlight-frames`; it never depends on the renderer or the master.
 //!
 //! - [`view`]: what is shown, as functions of the data and testable without a window — tonemapping
 //!   ([`view::tonemap`]), the spp heatmap ([`view::SppScale`]), a frame's count-vs-spp histogram
