@@ -3,44 +3,42 @@
 //! contract: flags from `gridlight_proto::settings`, `--stats` as `gridlight_frames::RenderStats`).
 //!
 //! A reference animation is rendered once by the worker binary at `--reference-spp` and timed
-//! ([`reference`]); then every method × fault combination runs through the real scheduler, store and
-//! renderer — on real local workers (`--clock wall`) or on a simulated grid in virtual time
-//! (`--clock virtual`, [`gridlight_master::control::virtual_grid`]) — and is measured against it ([`metrics`]):
-//! per-frame RMSE, spp spread, and RMSE against time from store snapshots during the run. [`report`]
-//! writes the tables and `report.md`, [`plots`] the charts. `--stress` adds the stability table.
+//! ([`reference`](mod@reference)); then every seed × sampler × lost-work policy × method (MQS, AMQS,
+//! ETPF) × fault model runs through the real scheduler, store and renderer ([`runner`]) — on real
+//! local workers (`--clock wall`) or on a simulated grid in virtual time (`--clock virtual`,
+//! [`gridlight_master::control::virtual_grid`]), replaying its samples from a sample tape unless
+//! `--no-tape` — and is measured against it ([`metrics`]), once per `--reconstruction`: per-frame
+//! RMSE, spp spread, and RMSE against time from store snapshots during the run. [`report`] writes
+//! the tables, `findings.json` and `report.md`, [`plots`] the charts; `--stress` adds the stability
+//! table, `--versus-mitsuba` the renderer alone against Mitsuba 3 ([`renderers`]), and `--replot`
+//! redraws everything from `results.json`.
 //!
 //! Core types: [`ExperimentArgs`] (the command line), [`Plan`] (resolved), [`RunResult`] (one
-//! combination's measurements).
+//! configuration's measurements, keyed by the typed method, fault model, sampler and lost-work
+//! policy, written as their flags' words: [`label`]).
 
+pub mod label;
 pub mod metrics;
 pub mod plots;
 pub mod reference;
 pub mod renderers;
 pub mod report;
+pub mod runner;
 
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::sync::Arc;
 
-use gridlight_proto::auth::Token;
 use serde::Serialize;
 
 use gridlight_frames::Summary;
 use gridlight_frames::tape::Tape;
-use gridlight_master::control::coord::Timing;
-use gridlight_master::control::local::LocalWorkers;
-use gridlight_master::control::serve::{ServeConfig, Server};
 use gridlight_master::control::spec::{RunArgs, RunSpec};
-use gridlight_master::control::transport::RealGrid;
-use gridlight_master::control::virtual_grid::{
-    Probe, ReplayTally, SimulatedGrid, VirtualGridConfig,
-};
 use gridlight_master::fault::FaultModel;
 use gridlight_master::keys::Reconstruction;
 use gridlight_master::keys::{LostWork, Method};
-use gridlight_master::sched::JobSizing;
 use gridlight_proto::settings::{Sampler, SceneFlags, SceneSettings};
 use reference::Reference;
+use runner::RunKind;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ExperimentError {
@@ -50,6 +48,8 @@ pub enum ExperimentError {
     Io { path: String, message: String },
     #[error("worker: {0}")]
     Worker(String),
+    #[error(transparent)]
+    Settings(#[from] gridlight_proto::settings::SettingsError),
     #[error(transparent)]
     Spec(#[from] gridlight_master::control::spec::SpecError),
     #[error(transparent)]
@@ -78,36 +78,14 @@ pub enum ClockKind {
 
 /// The command line of `gridlight-master experiment`.
 #[derive(Clone, Debug, clap::Args)]
+#[command(mut_args(experiment_flag))]
 pub struct ExperimentArgs {
-    /// A .gltf/.glb file or builtin:cornell.
-    #[arg(long, default_value = "builtin:cornell")]
-    pub scene: String,
-    /// A..B (half-open) or N (0..N).
-    #[arg(long, default_value = "0..24")]
-    pub frames: String,
-    #[arg(long, default_value_t = 64)]
-    pub width: u32,
-    #[arg(long, default_value_t = 48)]
-    pub height: u32,
-    /// Camera path "ox,oy,oz,tx,ty,tz;ox,…" over the frames.
-    #[arg(long, allow_hyphen_values = true)]
-    pub camera_path: Option<String>,
-    /// Uniform environment radiance R,G,B (a sky).
-    #[arg(long)]
-    pub env: Option<String>,
-    /// pbr or lambert.
-    #[arg(long)]
-    pub materials: Option<String>,
-    /// Up vector for --camera-path [default: 0,1,0].
-    #[arg(long, allow_hyphen_values = true)]
-    pub up: Option<String>,
-    /// Vertical field of view (degrees) for --camera-path.
-    #[arg(long)]
-    pub yfov: Option<f32>,
-    /// Maximum path segments [default: 8].
-    #[arg(long)]
-    pub max_depth: Option<u32>,
-    /// Comma-separated: mqs, etpf.
+    /// The scene settings, by the flags `serve` and `run` take, over the experiment's own defaults
+    /// ([`Plan::scene_base`]). Two of them mean more here: `sampler` is a comma-separated list of
+    /// samplers, `seed` is the one seed of a run without `--seeds`; `fps` is refused.
+    #[command(flatten)]
+    pub scene: SceneFlags,
+    /// Comma-separated: mqs, etpf, amqs (adaptive MQS: samples where the estimated error is).
     #[arg(long, default_value = "mqs,etpf")]
     pub methods: String,
     /// Comma-separated fault models: nf, rf25, rf50, tf50 (or rfNN, tfAA-BB).
@@ -126,9 +104,6 @@ pub struct ExperimentArgs {
     pub deadline: String,
     #[arg(long, default_value_t = 1024)]
     pub reference_spp: u32,
-    /// Seed of the runs' samples and faults (the reference uses independent ones).
-    #[arg(long, default_value_t = 0, conflicts_with = "seeds")]
-    pub seed: u32,
     /// Seeds: every configuration runs once per seed (sample seed and fault draws both change), and
     /// Table 2 and the findings give means with 95 % confidence intervals over them. A list (1,2,7) or
     /// an inclusive range (1..5 = 1, 2, 3, 4, 5) [default: --seed].
@@ -138,10 +113,6 @@ pub struct ExperimentArgs {
     /// both, every Table 2 run is made with each.
     #[arg(long, default_value = "reissue")]
     pub lost_work: String,
-    /// Comma-separated samplers: owen-sobol, independent (the paper's). With both, every Table 2 run
-    /// is made with each and they are charted side by side; the stress scenarios use the first.
-    #[arg(long, default_value = "owen-sobol")]
-    pub sampler: String,
     /// How the outputs fill pixels without samples, comma-separated: nearest (the paper's),
     /// spatio-temporal. The first shapes each run's outputs; the others are measured from the same
     /// run (a reconstruction changes no sample), each as its own Table 2 rows.
@@ -181,6 +152,122 @@ pub struct ExperimentArgs {
     pub out: PathBuf,
 }
 
+/// The order of `--help`: the scene flags sit where the experiment has always shown them, not in
+/// [`SceneFlags`]' own order, and `--seed` and `--sampler` beside the lists they go with.
+const HELP_ORDER: &[&str] = &[
+    "scene",
+    "frames",
+    "width",
+    "height",
+    "camera_path",
+    "env",
+    "materials",
+    "up",
+    "yfov",
+    "max_depth",
+    "methods",
+    "faults",
+    "clock",
+    "workers",
+    "worker_speeds",
+    "deadline",
+    "reference_spp",
+    "seed",
+    "seeds",
+    "lost_work",
+    "sampler",
+    "reconstruction",
+    "stress",
+    "no_tape",
+    "tape_depth",
+    "reference_cache",
+    "snapshots",
+    "versus_mitsuba",
+    "shared",
+    "versus_spp",
+    "replot",
+    "out",
+];
+
+/// How the experiment shows the scene flags it shares with `serve` and `run`. Their own help states a
+/// run's defaults (320×240, frames 0..48); here each states the experiment's, taken from
+/// [`Plan::scene_base`], in the words and the place in `--help` the experiment has always used.
+/// `--sampler` takes a list and `--seed` gives way to `--seeds`. `--fps`, which the experiment never
+/// took, stays out of `--help`, and [`Plan::new`] refuses it rather than take it unannounced.
+fn experiment_flag(a: clap::Arg) -> clap::Arg {
+    let base = Plan::scene_base();
+    let id = a.get_id().as_str().to_owned();
+    let a = match id.as_str() {
+        "scene" => help(a, "A .gltf/.glb file or builtin:cornell", Some(&base.scene)),
+        "frames" => help(
+            a,
+            "A..B (half-open) or N (0..N)",
+            Some(&format!("{}..{}", base.frames.start, base.frames.end)),
+        ),
+        "width" => help(a, "", Some(&base.width.to_string())),
+        "height" => help(a, "", Some(&base.height.to_string())),
+        "camera_path" => help(
+            a,
+            "Camera path \"ox,oy,oz,tx,ty,tz;ox,…\" over the frames",
+            None,
+        ),
+        "env" => help(a, "Uniform environment radiance R,G,B (a sky)", None),
+        "materials" => help(a, "pbr or lambert", None),
+        "up" => help(
+            a,
+            &format!(
+                "Up vector for --camera-path [default: {},{},{}]",
+                base.up[0], base.up[1], base.up[2]
+            ),
+            None,
+        ),
+        "yfov" => help(
+            a,
+            "Vertical field of view (degrees) for --camera-path",
+            None,
+        ),
+        "max_depth" => help(
+            a,
+            &format!("Maximum path segments [default: {}]", base.max_depth),
+            None,
+        ),
+        "seed" => help(
+            a.conflicts_with("seeds"),
+            "Seed of the runs' samples and faults (the reference uses independent ones)",
+            Some(&base.seed.to_string()),
+        ),
+        "sampler" => help(
+            a,
+            "Comma-separated samplers: owen-sobol, independent (the paper's). With both, every Table 2 run \
+             is made with each and they are charted side by side; the stress scenarios use the first",
+            Some(base.sampler.label()),
+        ),
+        "fps" => a.hide(true),
+        _ => a,
+    };
+    match HELP_ORDER.iter().position(|&n| n == id) {
+        Some(i) => a.display_order(i),
+        None => a,
+    }
+}
+
+/// `text`, with the default written as clap writes its own (beside the text in `-h`, a paragraph of
+/// its own in `--help`): the default is the experiment's base, which clap does not know.
+fn help(a: clap::Arg, text: &str, default: Option<&str>) -> clap::Arg {
+    match default {
+        None => a.help(text.to_owned()).long_help(None::<&'static str>),
+        Some(d) if text.is_empty() => a
+            .help(format!("[default: {d}]"))
+            .long_help(None::<&'static str>),
+        Some(d) => a
+            .help(format!("{text} [default: {d}]"))
+            .long_help(format!("{text}\n\n[default: {d}]")),
+    }
+}
+
+/// The scenario name of Table 2's runs (the stability scenarios have their own).
+pub const TABLE2: &str = "table2";
+
 /// What varies between the stability scenarios.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct Scenario {
@@ -206,8 +293,8 @@ pub struct Plan {
     pub base: RunSpec,
     pub methods: Vec<Method>,
     pub faults: Vec<FaultModel>,
-    /// `owen-sobol` / `independent`, in the order given.
-    pub samplers: Vec<String>,
+    /// In the order given.
+    pub samplers: Vec<Sampler>,
     /// The run seeds, in the order given.
     pub seeds: Vec<u32>,
     pub lost_works: Vec<LostWork>,
@@ -218,21 +305,24 @@ pub struct Plan {
     pub cache: PathBuf,
 }
 
-/// One run's measurements.
-#[derive(Clone, Debug, Default, Serialize, serde::Deserialize)]
+/// One run's measurements. The keys are typed; `results.json` holds them as their flags' words
+/// ([`label::as_label`]), as it always has.
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct RunResult {
-    pub method: String,
-    pub faults: String,
-    /// `owen-sobol` or `independent` (results from before the key: Owen-Sobol).
-    #[serde(default = "default_sampler")]
-    pub sampler: String,
+    #[serde(with = "label::as_label")]
+    pub method: Method,
+    #[serde(with = "label::as_label")]
+    pub faults: FaultModel,
+    /// Results from before the key: Owen-Sobol.
+    #[serde(default, with = "label::as_label")]
+    pub sampler: Sampler,
     pub scenario: String,
     /// The run's seed (samples and fault draws).
     #[serde(default)]
     pub seed: u32,
-    /// `reissue` or `discard` (results from before the key: reissue).
-    #[serde(default = "default_lost_work")]
-    pub lost_work: String,
+    /// Results from before the key: reissue.
+    #[serde(default, with = "label::as_label")]
+    pub lost_work: LostWork,
     /// Mean over frames of the reference's own variance over the run's MSE against it: the share of
     /// the measured error that is the reference's, not the run's.
     #[serde(default)]
@@ -258,6 +348,7 @@ pub struct RunResult {
     pub curve_spp: Vec<f64>,
     /// Per frame, pixels per spp (index = spp).
     pub spp_hist: Vec<Vec<u64>>,
+    /// As measured: its `reconstruction` is the one this row measures.
     pub summary: Summary,
     /// The spp of every pixel summed equals samples_accepted.
     pub samples_conserved: bool,
@@ -271,12 +362,59 @@ pub struct RunResult {
     pub rendered_samples: u64,
 }
 
-fn default_sampler() -> String {
-    Sampler::default().label().into()
+/// MQS without faults, a run's defaults, with nothing measured yet.
+impl Default for RunResult {
+    fn default() -> Self {
+        RunResult {
+            method: Method::Mqs,
+            faults: FaultModel::None,
+            sampler: Sampler::default(),
+            scenario: String::new(),
+            seed: 0,
+            lost_work: LostWork::default(),
+            reference_share: 0.0,
+            dir: PathBuf::new(),
+            deadline_s: 0.0,
+            avg_rmse: 0.0,
+            rmse_all: 0.0,
+            frame_rmse: Vec::new(),
+            rel_mse: 0.0,
+            min_spp: 0,
+            mean_spp: 0.0,
+            max_spp: 0,
+            frame_mean_spp: Vec::new(),
+            curve: Vec::new(),
+            curve_spp: Vec::new(),
+            spp_hist: Vec::new(),
+            summary: Summary::default(),
+            samples_conserved: false,
+            within_passes: false,
+            wall_seconds: 0.0,
+            replayed_samples: 0,
+            rendered_samples: 0,
+        }
+    }
 }
 
-fn default_lost_work() -> String {
-    LostWork::default().label().into()
+impl RunResult {
+    /// The reconstruction this row measures (its summary's; none where an older summary names none).
+    pub fn reconstruction(&self) -> Option<Reconstruction> {
+        Reconstruction::parse(&self.summary.reconstruction).ok()
+    }
+}
+
+/// The paper's fault models (NF, RF25, RF50, TF50), which its findings name.
+pub mod paper_faults {
+    use gridlight_master::fault::FaultModel;
+
+    pub const NF: FaultModel = FaultModel::None;
+    pub const RF25: FaultModel = FaultModel::Random { p: 0.25 };
+    pub const RF50: FaultModel = FaultModel::Random { p: 0.5 };
+    pub const TF50: FaultModel = FaultModel::TimeVarying {
+        first: 0.25,
+        second: 0.75,
+    };
+    pub const ALL: [FaultModel; 4] = [NF, RF25, RF50, TF50];
 }
 
 /// `1..5` (inclusive) or `1,2,7`.
@@ -357,43 +495,61 @@ pub fn parse_deadline(s: &str) -> Result<Deadline, ExperimentError> {
     ))
 }
 
+/// `v` without repeats, in the order first given.
+fn unique<T: PartialEq>(v: Vec<T>) -> Vec<T> {
+    let mut out = Vec::with_capacity(v.len());
+    for x in v {
+        if !out.contains(&x) {
+            out.push(x);
+        }
+    }
+    out
+}
+
 impl Plan {
+    /// The scene the experiment runs without scene flags: a run's defaults on a smaller, shorter
+    /// animation (64×48, frames 0..24 against 320×240, 0..48), as the default comparison makes dozens
+    /// of runs and a 1024-spp reference of it.
+    pub fn scene_base() -> SceneSettings {
+        SceneSettings {
+            frames: 0..24,
+            width: 64,
+            height: 48,
+            ..SceneSettings::default()
+        }
+    }
+
     pub fn new(
         args: ExperimentArgs,
         worker_exe: PathBuf,
         command: String,
     ) -> Result<Plan, ExperimentError> {
-        let mut samplers: Vec<String> = Vec::new();
-        for s in parse_list(&args.sampler, "--sampler", |s| match s {
-            "owen-sobol" | "independent" => Ok(s.to_string()),
-            _ => Err(format!("unknown sampler '{s}' (owen-sobol, independent)")),
-        })? {
-            if !samplers.contains(&s) {
-                samplers.push(s);
-            }
+        let scene_base = Plan::scene_base();
+        if args.scene.fps.is_some() {
+            return Err(ExperimentError::Invalid(format!(
+                "--fps is a flag of serve and run, not of the experiment (its animations are at {} fps)",
+                scene_base.fps
+            )));
         }
+        let samplers = unique(match &args.scene.sampler {
+            Some(list) => parse_list(list, "--sampler", |s| {
+                Sampler::parse(s)
+                    .map_err(|_| format!("unknown sampler '{s}' (owen-sobol, independent)"))
+            })?,
+            None => vec![scene_base.sampler],
+        });
         let methods = parse_list(&args.methods, "--methods", Method::parse)?;
         let seeds = match &args.seeds {
             Some(s) => parse_seeds(s)?,
-            None => vec![args.seed],
+            None => vec![args.scene.seed.unwrap_or(scene_base.seed)],
         };
         reference::check_run_seeds(&seeds)?;
-        let mut lost_works = Vec::new();
-        for l in parse_list(&args.lost_work, "--lost-work", LostWork::parse)? {
-            if !lost_works.contains(&l) {
-                lost_works.push(l);
-            }
-        }
-        let mut reconstructions = Vec::new();
-        for r in parse_list(
+        let lost_works = unique(parse_list(&args.lost_work, "--lost-work", LostWork::parse)?);
+        let reconstructions = unique(parse_list(
             &args.reconstruction,
             "--reconstruction",
             Reconstruction::parse,
-        )? {
-            if !reconstructions.contains(&r) {
-                reconstructions.push(r);
-            }
-        }
+        )?);
         let faults = parse_list(&args.faults, "--faults", FaultModel::parse)?;
         if args.workers == 0 || args.workers > 4096 {
             return Err(ExperimentError::Invalid(
@@ -456,25 +612,7 @@ impl Plan {
             ));
         }
         parse_deadline(&args.deadline)?;
-        let base = RunArgs {
-            scene: SceneFlags {
-                scene: Some(args.scene.clone()),
-                frames: Some(args.frames.clone()),
-                width: Some(args.width),
-                height: Some(args.height),
-                materials: args.materials.clone(),
-                env: args.env.clone(),
-                camera_path: args.camera_path.clone(),
-                up: args.up.clone(),
-                yfov: args.yfov,
-                max_depth: args.max_depth,
-                seed: Some(seeds[0]),
-                ..SceneFlags::default()
-            },
-            reconstruction: Some(reconstructions[0].label().into()),
-            ..RunArgs::default()
-        }
-        .resolve()?;
+        let base = Plan::base_spec(&args.scene, &scene_base, seeds[0], reconstructions[0])?;
         if !worker_exe.exists() {
             return Err(ExperimentError::Worker(format!(
                 "{} not found beside the master: build it with `cargo build --release --bins`",
@@ -501,6 +639,34 @@ impl Plan {
             speeds,
             worker_exe,
             cache,
+        })
+    }
+
+    /// What every run starts from: the scene flags over `scene_base` (the sampler and the seed are
+    /// each run's own; the first seed stands for them here), checked as the master checks a run's
+    /// volume, with a run's defaults for the keys each run sets itself.
+    fn base_spec(
+        flags: &SceneFlags,
+        scene_base: &SceneSettings,
+        first_seed: u32,
+        reconstruction: Reconstruction,
+    ) -> Result<RunSpec, ExperimentError> {
+        let settings = SceneFlags {
+            seed: Some(first_seed),
+            sampler: None,
+            ..flags.clone()
+        }
+        .resolve(scene_base)?;
+        gridlight_master::volume::Volume::new(
+            settings.width,
+            settings.height,
+            settings.frames.len() as u32,
+        )
+        .map_err(|e| ExperimentError::Invalid(e.to_string()))?;
+        Ok(RunSpec {
+            settings,
+            reconstruction,
+            ..RunArgs::default().resolve()?
         })
     }
 
@@ -552,15 +718,14 @@ impl Plan {
         &self,
         r: &Reference,
         seed: u32,
-        sampler: &str,
-        current: &mut Option<((u32, String), Arc<Tape>)>,
+        sampler: Sampler,
+        current: &mut Option<((u32, Sampler), Arc<Tape>)>,
     ) -> Result<Option<Arc<Tape>>, ExperimentError> {
         if self.args.clock != ClockKind::Virtual || self.args.no_tape {
             return Ok(None);
         }
         if let Some((k, t)) = current.as_ref()
-            && k.0 == seed
-            && k.1 == sampler
+            && *k == (seed, sampler)
         {
             return Ok(Some(t.clone()));
         }
@@ -568,8 +733,7 @@ impl Plan {
         *current = None;
         let settings = SceneSettings {
             seed,
-            sampler: Sampler::parse(sampler)
-                .map_err(|e| ExperimentError::Invalid(e.to_string()))?,
+            sampler,
             ..self.base.settings.clone()
         };
         let t = Arc::new(reference::tape(
@@ -579,25 +743,44 @@ impl Plan {
             self.tape_depth(r),
             &self.cache,
         )?);
-        *current = Some(((seed, sampler.to_string()), t.clone()));
+        *current = Some(((seed, sampler), t.clone()));
         Ok(Some(t))
     }
 
-    /// Table 2's runs, in order: (seed, sampler, lost work, method, faults).
-    pub fn table2_runs(&self) -> Vec<(u32, String, LostWork, Method, FaultModel)> {
+    /// Table 2's runs, in order: every seed × sampler × lost work × method × fault model.
+    pub fn table2_runs(&self) -> Vec<RunKind> {
         let mut v = Vec::new();
         for &seed in &self.seeds {
-            for sampler in &self.samplers {
-                for &l in &self.lost_works {
-                    for &m in &self.methods {
-                        for &f in &self.faults {
-                            v.push((seed, sampler.clone(), l, m, f));
+            for &sampler in &self.samplers {
+                for &lost_work in &self.lost_works {
+                    for &method in &self.methods {
+                        for &faults in &self.faults {
+                            v.push(RunKind {
+                                method,
+                                faults,
+                                sampler,
+                                seed,
+                                lost_work,
+                                tape: None,
+                            });
                         }
                     }
                 }
             }
         }
         v
+    }
+
+    /// The stability scenarios' run of `method`: the first seed, sampler and lost-work policy.
+    fn stress_run(&self, sc: &Scenario, method: Method) -> RunKind {
+        RunKind {
+            method,
+            faults: sc.faults.unwrap_or(FaultModel::None),
+            sampler: self.samplers[0],
+            seed: self.seeds[0],
+            lost_work: self.lost_works[0],
+            tape: None,
+        }
     }
 
     /// The stability scenarios of `--stress`.
@@ -648,11 +831,69 @@ impl Plan {
 pub fn run(plan: &Plan) -> Result<Vec<RunResult>, ExperimentError> {
     let out = &plan.args.out;
     std::fs::create_dir_all(out).map_err(|e| ExperimentError::io(out, e))?;
-    let pkg = plan.base.package()?;
+    let reference = reference_of(plan)?;
+    if plan.args.replot {
+        return replot(plan, &reference);
+    }
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| ExperimentError::Invalid(format!("tokio: {e}")))?;
+    let table2_runs = plan.table2_runs();
+    // Runs in all, for the progress lines' "run k of n".
+    let n_runs = table2_runs.len()
+        + if plan.args.stress {
+            plan.stress_scenarios().len() * plan.methods.len()
+        } else {
+            0
+        };
+    let mut k = 0;
+    let mut tape = None;
+    let mut run =
+        |kind: RunKind, sc: &Scenario, root: &Path| -> Result<Vec<RunResult>, ExperimentError> {
+            k += 1;
+            let kind = RunKind {
+                tape: plan.tape_for(&reference, kind.seed, kind.sampler, &mut tape)?,
+                ..kind
+            };
+            rt.block_on(runner::run_one(
+                plan,
+                &reference,
+                &kind,
+                sc,
+                root,
+                (k, n_runs),
+            ))
+        };
+    let table2 = Scenario {
+        name: TABLE2.into(),
+        ..Scenario::default()
+    };
+    let mut results = Vec::new();
+    for kind in table2_runs {
+        results.extend(run(kind, &table2, &out.join("runs"))?);
+    }
+    let mut stress = Vec::new();
+    if plan.args.stress {
+        for sc in plan.stress_scenarios() {
+            for &m in &plan.methods {
+                // The stability table is made with the first reconstruction.
+                stress.push(run(plan.stress_run(&sc, m), &sc, &out.join("stress"))?.swap_remove(0));
+            }
+        }
+    }
+    let versus = compare_renderers(plan)?;
+    report::write_all(plan, &reference, &results, &stress, &versus)?;
+    plots::write_all(plan, &reference, &results, &stress)?;
+    Ok(results)
+}
+
+/// The reference of the plan's scene, rendered or found in the cache.
+fn reference_of(plan: &Plan) -> Result<Reference, ExperimentError> {
     let reference = reference::ensure(
         &plan.worker_exe,
         &plan.base,
-        &pkg,
+        &plan.base.package()?,
         plan.args.reference_spp,
         &plan.cache,
     )?;
@@ -664,476 +905,144 @@ pub fn run(plan: &Plan) -> Result<Vec<RunResult>, ExperimentError> {
         reference.stats.rays_per_second() / 1e6,
         if reference.cached { ", cached" } else { "" }
     );
-    if plan.args.replot {
-        let path = out.join("results.json");
-        #[derive(serde::Deserialize)]
-        struct Saved {
-            table2: Vec<RunResult>,
-            stress: Vec<RunResult>,
-        }
-        let saved: Saved = serde_json::from_slice(
-            &std::fs::read(&path).map_err(|e| ExperimentError::io(&path, e))?,
-        )
-        .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", path.display())))?;
-        let rpath = out.join("renderers.json");
-        let versus: Vec<renderers::Comparison> = match std::fs::read(&rpath) {
-            Ok(b) => serde_json::from_slice(&b)
-                .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", rpath.display())))?,
-            Err(_) => Vec::new(),
-        };
-        report::write_all(plan, &reference, &saved.table2, &saved.stress, &versus)?;
-        plots::write_all(plan, &reference, &saved.table2, &saved.stress)?;
-        return Ok(saved.table2);
-    }
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .map_err(|e| ExperimentError::Invalid(format!("tokio: {e}")))?;
-    let mut results = Vec::new();
-    let table2_runs = plan.table2_runs();
-    // Runs in all, for the progress lines' "run k of n".
-    let n_runs = table2_runs.len()
-        + if plan.args.stress {
-            plan.stress_scenarios().len() * plan.methods.len()
-        } else {
-            0
-        };
-    let mut k = 0;
-    let table2 = Scenario {
-        name: "table2".into(),
-        ..Scenario::default()
-    };
-    let mut tape: Option<((u32, String), Arc<Tape>)> = None;
-    for (seed, sampler, lost_work, m, f) in &table2_runs {
-        k += 1;
-        let tape_here = plan.tape_for(&reference, *seed, sampler, &mut tape)?;
-        let run = RunKind {
-            method: *m,
-            faults: *f,
-            sampler,
-            seed: *seed,
-            lost_work: *lost_work,
-            tape: tape_here,
-        };
-        results.extend(rt.block_on(run_one(
-            plan,
-            &reference,
-            &run,
-            &table2,
-            &out.join("runs"),
-            &(k, n_runs),
-        ))?);
-    }
-    let mut stress = Vec::new();
-    if plan.args.stress {
-        for sc in plan.stress_scenarios() {
-            for &m in &plan.methods {
-                k += 1;
-                let run = RunKind {
-                    method: m,
-                    faults: sc.faults.unwrap_or(FaultModel::None),
-                    sampler: &plan.samplers[0],
-                    seed: plan.seeds[0],
-                    lost_work: plan.lost_works[0],
-                    tape: plan.tape_for(&reference, plan.seeds[0], &plan.samplers[0], &mut tape)?,
-                };
-                // The stability table is made with the first reconstruction.
-                stress.push(
-                    rt.block_on(run_one(
-                        plan,
-                        &reference,
-                        &run,
-                        &sc,
-                        &out.join("stress"),
-                        &(k, n_runs),
-                    ))?
-                    .swap_remove(0),
-                );
-            }
-        }
-    }
-    let versus = match &plan.args.versus_mitsuba {
-        Some(python) => {
-            let ladder = parse_list(&plan.args.versus_spp, "--versus-spp", |x| {
-                x.parse::<u32>()
-                    .ok()
-                    .filter(|&v| v > 0)
-                    .ok_or_else(|| format!("'{x}' is not a sample count"))
-            })?;
-            renderers::compare(&plan.worker_exe, python, &plan.args.shared, &ladder, out)?
-        }
-        None => Vec::new(),
-    };
-    report::write_all(plan, &reference, &results, &stress, &versus)?;
-    plots::write_all(plan, &reference, &results, &stress)?;
-    Ok(results)
+    Ok(reference)
 }
 
-/// Probe times: geometric from 1/64 of the deadline to the deadline.
-fn probe_times(deadline: f64, n: usize) -> Vec<f64> {
-    let lo = deadline / 64.0;
-    (0..n)
-        .map(|i| {
-            if i + 1 == n {
-                deadline // exactly: the last snapshot is the run's final state
-            } else {
-                lo * (deadline / lo).powf(i as f64 / (n - 1) as f64)
-            }
-        })
-        .collect()
+/// `--replot`: the tables, charts and report again from `results.json` (and `renderers.json`, where
+/// the renderer comparison was made), without running anything.
+fn replot(plan: &Plan, reference: &Reference) -> Result<Vec<RunResult>, ExperimentError> {
+    #[derive(serde::Deserialize)]
+    struct Saved {
+        table2: Vec<RunResult>,
+        stress: Vec<RunResult>,
+    }
+    let out = &plan.args.out;
+    let path = out.join("results.json");
+    let saved: Saved =
+        serde_json::from_slice(&std::fs::read(&path).map_err(|e| ExperimentError::io(&path, e))?)
+            .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", path.display())))?;
+    let rpath = out.join("renderers.json");
+    let versus: Vec<renderers::Comparison> = match std::fs::read(&rpath) {
+        Ok(b) => serde_json::from_slice(&b)
+            .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", rpath.display())))?,
+        Err(_) => Vec::new(),
+    };
+    report::write_all(plan, reference, &saved.table2, &saved.stress, &versus)?;
+    plots::write_all(plan, reference, &saved.table2, &saved.stress)?;
+    Ok(saved.table2)
 }
 
-/// What one run of the experiment is, beside its scenario.
-#[derive(Clone, Debug)]
-pub struct RunKind<'a> {
-    pub method: Method,
-    pub faults: FaultModel,
-    pub sampler: &'a str,
-    pub seed: u32,
-    pub lost_work: LostWork,
-    /// The samples of this seed and sampler, where the run replays them.
-    pub tape: Option<Arc<Tape>>,
+/// `--versus-mitsuba`: the renderer alone against Mitsuba 3 at each of `--versus-spp`.
+fn compare_renderers(plan: &Plan) -> Result<Vec<renderers::Comparison>, ExperimentError> {
+    let Some(python) = &plan.args.versus_mitsuba else {
+        return Ok(Vec::new());
+    };
+    let ladder = parse_list(&plan.args.versus_spp, "--versus-spp", |x| {
+        x.parse::<u32>()
+            .ok()
+            .filter(|&v| v > 0)
+            .ok_or_else(|| format!("'{x}' is not a sample count"))
+    })?;
+    renderers::compare(
+        &plan.worker_exe,
+        python,
+        &plan.args.shared,
+        &ladder,
+        &plan.args.out,
+    )
 }
 
-/// Runs one configuration and measures it once per reconstruction of `--reconstruction` (the first
-/// is the outputs' own; the others reconstruct the same samples).
-async fn run_one(
-    plan: &Plan,
-    reference: &Reference,
-    run: &RunKind<'_>,
-    sc: &Scenario,
-    root: &Path,
-    progress: &(usize, usize),
-) -> Result<Vec<RunResult>, ExperimentError> {
-    let RunKind {
-        method,
-        faults,
-        sampler,
-        seed,
-        lost_work,
-        ref tape,
-    } = *run;
-    let tally = Arc::new(ReplayTally::default());
-    let wall = Instant::now();
-    let mut label = if sc.name == "table2" {
-        format!("{}-{}", method.label(), faults.label())
-    } else {
-        format!("{}-{}", sc.name, method.label())
-    };
-    if plan.samplers.len() > 1 {
-        label = format!("{label}-{sampler}");
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::{CommandFactory, Parser};
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: ExperimentArgs,
     }
-    if plan.lost_works.len() > 1 {
-        label = format!("{label}-{}", lost_work.label());
+
+    fn plan(flags: &[&str]) -> Result<Plan, ExperimentError> {
+        let argv = ["experiment", "--out", "o"].iter().chain(flags);
+        let args =
+            Cli::try_parse_from(argv).map_err(|e| ExperimentError::Invalid(e.to_string()))?;
+        // Any file stands in for the worker: nothing is started.
+        let worker = std::env::current_exe().unwrap();
+        Plan::new(args.args, worker, "experiment".into())
     }
-    if plan.seeds.len() > 1 {
-        label = format!("{label}-s{seed}");
+
+    #[test]
+    fn without_scene_flags_the_scene_is_the_experiments_base() {
+        let p = plan(&[]).unwrap();
+        assert_eq!(p.base.settings, Plan::scene_base());
+        assert_eq!((p.base.settings.width, p.base.settings.height), (64, 48));
+        assert_eq!(p.base.settings.frames, 0..24);
+        assert_eq!((p.samplers, p.seeds), (vec![Sampler::OwenSobol], vec![0]));
+        assert_eq!(p.base.reconstruction, Reconstruction::SpatioTemporal);
     }
-    let dir = root.join(&label);
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).map_err(|e| ExperimentError::io(&dir, e))?;
-    let virt = plan.args.clock == ClockKind::Virtual;
-    let workers = plan.speeds.len();
-    let mut deadline = plan.deadline_s(reference);
-    if sc.half_pass {
-        // Half of one pass of the whole grid: W·H·F samples at the grid's total rate.
-        let pass = plan.base.settings.width as f64
-            * plan.base.settings.height as f64
-            * plan.base.settings.frames.len() as f64;
-        let rate = reference.stats.samples_per_second() * plan.speeds.iter().sum::<f64>();
-        deadline = 0.5 * pass / rate;
+
+    #[test]
+    fn the_scene_flags_are_serves_with_the_experiments_meanings() {
+        let p = plan(&[
+            "--width=32",
+            "--frames=3..7",
+            "--camera-path=-1,0,3,0,0,0",
+            "--seed=9",
+            "--sampler=independent,owen-sobol,independent",
+        ])
+        .unwrap();
+        let s = &p.base.settings;
+        assert_eq!((s.width, s.height, s.frames.clone()), (32, 48, 3..7));
+        assert_eq!(s.camera_path.len(), 1);
+        // The first seed stands for the runs'; the sampler is each run's own.
+        assert_eq!((s.seed, s.sampler), (9, Sampler::OwenSobol));
+        assert_eq!(p.seeds, vec![9]);
+        assert_eq!(p.samplers, vec![Sampler::Independent, Sampler::OwenSobol]);
+        assert_eq!(plan(&["--seeds=4..6"]).unwrap().seeds, vec![4, 5, 6]);
+        for (flags, says) in [
+            (&["--seed=1", "--seeds=2"][..], "cannot be used with"),
+            (
+                &["--sampler=owen-sobol,sobol"],
+                "unknown sampler 'sobol' (owen-sobol, independent)",
+            ),
+            (&["--fps=12"], "--fps is a flag of serve and run"),
+            (&["--width=0"], "image size 0x48"),
+            (&["--env=1,1"], "--env: "),
+        ] {
+            let e = plan(flags).unwrap_err().to_string();
+            assert!(e.contains(says), "{flags:?}: {e}");
+        }
     }
-    let spec = RunSpec {
-        method,
-        faults,
-        deadline,
-        lost_work,
-        settings: SceneSettings {
-            sampler: Sampler::parse(sampler)
-                .map_err(|e| ExperimentError::Invalid(e.to_string()))?,
-            seed,
-            ..plan.base.settings.clone()
-        },
-        ..plan.base.clone()
-    };
-    // Per reconstruction: (t, RMSE, mean spp the store held then).
-    let curve: Arc<Mutex<Vec<Vec<(f64, f64, f64)>>>> =
-        Arc::new(Mutex::new(vec![Vec::new(); plan.reconstructions.len()]));
-    let frames = Arc::new(reference.frames.clone());
-    let probe: Probe = {
-        let curve = curve.clone();
-        let frames = frames.clone();
-        let hows = plan.reconstructions.clone();
-        Arc::new(move |t, ingest| {
-            for (i, &how) in hows.iter().enumerate() {
-                if let Some((e, spp)) = metrics::store_rmse(ingest, &frames, how) {
-                    curve.lock().unwrap()[i].push((t, e, spp));
-                }
-            }
-        })
-    };
-    let probe_at = probe_times(deadline, plan.args.snapshots);
-    let grid = virt.then(|| {
-        let mut speeds = plan.speeds.clone();
-        if let Some(s) = sc.slow_last {
-            *speeds.last_mut().expect("at least one worker") *= s;
-        }
-        let mut frame_cost = Vec::new();
-        if let Some((f, c)) = sc.costly_frame {
-            frame_cost = vec![1.0; plan.base.settings.frames.len()];
-            frame_cost[f] = c;
-        }
-        VirtualGridConfig {
-            speeds,
-            rays_per_second: reference.stats.rays_per_second(),
-            frame_cost,
-            depart_at: sc.depart_at.map(|f| f * deadline),
-            probe_at: probe_at.clone(),
-            probe: Some(probe.clone()),
-            tape: tape.clone().map(|t| (t, tally.clone())),
-        }
-    });
-    // Jobs small against the deadline (the paper's many small jobs), and the control plane's timeouts
-    // in proportion to it on a virtual grid.
-    // Many jobs per pass, as on the paper's large volumes: a fault then hits a small part of the
-    // animation, not a whole pass of every pixel. ETPF also needs jobs well inside a frame's slice, or
-    // a slice ends with workers idle or over it.
-    let frames = plan.base.settings.frames.len() as f64;
-    let pass_seconds = plan.base.settings.width as f64 * plan.base.settings.height as f64 * frames
-        / reference.stats.samples_per_second();
-    // A fault model's rate is per result: at least ~240 results (where the volume allows) keep the
-    // realised fraction near its nominal one. The ingestion balance (results/s the master absorbs)
-    // would cap a short deadline at a few dozen jobs: it is raised so that it allows them.
-    let min_jobs = 240.0;
-    let sizing = JobSizing {
-        target_seconds: (deadline / 40.0)
-            .min(deadline / frames / 4.0)
-            .min(pass_seconds / 16.0)
-            .min(deadline * workers as f64 / min_jobs)
-            .min(2.0),
-        initial_rate: reference.stats.samples_per_second(),
-        min_pixels: 16,
-        max_results_per_second: JobSizing::default()
-            .max_results_per_second
-            .max(2.0 * min_jobs / deadline.max(1e-9)),
-        ..JobSizing::default()
-    };
-    let timing = if virt {
-        Timing {
-            heartbeat_interval: 1.0,
-            heartbeat_timeout: (deadline / 10.0).max(0.01),
-            lease_factor: 4.0,
-            lease_min: deadline / 4.0,
-            // A waiting worker asks again the moment the scheduler has work (ETPF's next slice).
-            retry_min: 0.0,
-        }
-    } else {
-        Timing::default()
-    };
-    let token = Token::random().map_err(|e| ExperimentError::Invalid(e.to_string()))?;
-    let cfg = ServeConfig {
-        spec,
-        resume: false,
-        out: dir.clone(),
-        token: token.clone(),
-        tls: None,
-        timing,
-        sizing,
-        linger: Duration::from_millis(if virt { 200 } else { 1500 }),
-        grid: match grid {
-            Some(g) => Box::new(SimulatedGrid::new(g)),
-            None => Box::new(RealGrid),
-        },
-    };
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
-        .await
-        .map_err(|e| ExperimentError::Invalid(format!("cannot listen on 127.0.0.1: {e}")))?;
-    let server = Server::prepare(cfg, listener)?;
-    let url = format!(
-        "http://{}",
-        server
-            .local_addr()
-            .map_err(|e| ExperimentError::Invalid(e.to_string()))?
-    );
-    let shared = server.shared();
-    let logs = dir.join("logs");
-    let real_workers = if virt { 1 } else { workers };
-    let mut children =
-        LocalWorkers::spawn(&plan.worker_exe, &url, &token, &logs, real_workers, "exp")
-            .map_err(|e| ExperimentError::Worker(e.to_string()))?;
-    // Wall clock: snapshots at the same fractions of the deadline, from a blocking thread.
-    let wall_probe = (!virt).then(|| {
-        let ingest = shared.ingest();
-        let probe = probe.clone();
-        let start = Instant::now();
-        let times: Vec<f64> = probe_at.iter().map(|t| t * 0.97).collect();
-        std::thread::Builder::new()
-            .name("experiment-probe".into())
-            .spawn(move || {
-                for t in times {
-                    let wait = t - start.elapsed().as_secs_f64();
-                    if wait > 0.0 {
-                        std::thread::sleep(Duration::from_secs_f64(wait));
-                    }
-                    probe(start.elapsed().as_secs_f64(), &ingest);
-                }
-            })
-            .expect("spawn a thread")
-    });
-    let bar = indicatif::ProgressBar::new((deadline * 1000.0) as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{prefix:>20} {bar:30} {msg}")
-            .expect("valid template"),
-    );
-    bar.set_prefix(label.clone());
-    let follow = {
-        let shared = shared.clone();
-        let bar = bar.clone();
-        let label = label.clone();
-        let (k, n) = *progress;
-        tokio::spawn(async move {
-            use std::io::IsTerminal;
-            // Without a terminal the bar is hidden: the same line every 10 s.
-            let log = !std::io::stderr().is_terminal();
-            let mut last_log = Instant::now();
-            loop {
-                let p = shared.progress();
-                let mean =
-                    p.frame_mean_spp.iter().sum::<f64>() / p.frame_mean_spp.len().max(1) as f64;
-                // Wall seconds left for this run, from its pace so far (virtual seconds need not pass
-                // at wall speed).
-                let w = wall.elapsed().as_secs_f64();
-                let eta = if p.elapsed_s > 0.0 {
-                    format!(
-                        " · about {:.0} s left",
-                        w * (p.deadline_s - p.elapsed_s).max(0.0) / p.elapsed_s
-                    )
-                } else {
-                    String::new()
-                };
-                let line = format!(
-                    "run {k} of {n} · {:.2}/{:.2} s{} · mean {mean:.1} spp · rejected {} · lost {}{eta}",
-                    p.elapsed_s,
-                    p.deadline_s,
-                    if virt { " virtual" } else { "" },
-                    p.samples_rejected,
-                    p.samples_lost
-                );
-                if log && (last_log.elapsed().as_secs_f64() >= 10.0 || p.finished) {
-                    last_log = Instant::now();
-                    eprintln!("{label}: {line}");
-                }
-                bar.set_position((p.elapsed_s * 1000.0) as u64);
-                bar.set_message(line);
-                if p.finished {
-                    break;
-                }
-                tokio::time::sleep(Duration::from_millis(200)).await;
-            }
-        })
-    };
-    let run = server.run();
-    tokio::pin!(run);
-    let summary = if virt {
-        // The simulation moves only when the real worker asks for work: if it dies, say so rather
-        // than wait forever.
-        tokio::select! {
-            s = &mut run => s?,
-            st = children.child(0).wait() => match st {
-                Ok(st) if st.success() => run.await?,
-                st => {
-                    bar.finish_and_clear();
-                    return Err(ExperimentError::Worker(format!(
-                        "the worker rendering the simulated grid of {label} exited ({st:?}) before the run ended; see {}",
-                        children.log(0).display()
-                    )));
-                }
-            }
-        }
-    } else {
-        run.await?
-    };
-    let _ = follow.await;
-    bar.finish_and_clear();
-    if let Some(h) = wall_probe {
-        let _ = h.join();
-    }
-    children.wait(&label).await;
-    let outputs = metrics::read_outputs(&dir, plan.base.settings.frames.clone())?;
-    let spp_sum: u64 = outputs.spp.iter().flatten().map(|&s| s as u64).sum();
-    let cap = summary.passes * summary.spp_per_pass as u64;
-    let max_pixel = outputs.spp.iter().flatten().copied().max().unwrap_or(0) as u64;
-    let spp_hist = metrics::spp_histograms(&outputs.spp);
-    let all_ref: Vec<[f32; 3]> = reference.frames.iter().flatten().copied().collect();
-    let curves = curve.lock().unwrap().clone();
-    let mut results = Vec::new();
-    for (i, &how) in plan.reconstructions.iter().enumerate() {
-        // The outputs hold the first reconstruction; the others fill the same samples again.
-        let rgb = if i == 0 {
-            outputs.rgb.clone()
-        } else {
-            metrics::reconstruct_outputs(
-                &outputs,
-                (plan.base.settings.width, plan.base.settings.height),
-                how,
-            )
-        };
-        let frame_rmse: Vec<f64> = rgb
-            .iter()
-            .zip(&reference.frames)
-            .map(|(a, b)| metrics::rmse(a, b))
+
+    /// The help states the experiment's defaults, not a run's, and lists every flag in its place.
+    #[test]
+    fn the_help_shows_the_experiments_flags_in_order() {
+        let mut cmd = Cli::command();
+        cmd.build();
+        let visible: Vec<&str> = cmd
+            .get_arguments()
+            .filter(|a| !a.is_hide_set() && a.get_id() != "help")
+            .map(|a| a.get_id().as_str())
             .collect();
-        let all_rgb: Vec<[f32; 3]> = rgb.iter().flatten().copied().collect();
-        let mut snapshots = curves[i].clone();
-        snapshots.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let reference_share = frame_rmse
-            .iter()
-            .zip(&reference.noise)
-            .map(|(e, v)| if *e > 0.0 { v / (e * e) } else { 0.0 })
-            .sum::<f64>()
-            / frame_rmse.len().max(1) as f64;
-        results.push(RunResult {
-            method: method.label().into(),
-            faults: faults.label(),
-            sampler: sampler.into(),
-            scenario: sc.name.clone(),
-            seed,
-            lost_work: lost_work.label().into(),
-            reference_share,
-            dir: dir.clone(),
-            deadline_s: deadline,
-            avg_rmse: frame_rmse.iter().sum::<f64>() / frame_rmse.len().max(1) as f64,
-            rmse_all: metrics::rmse(&all_rgb, &all_ref),
-            rel_mse: metrics::relative_mse(&all_rgb, &all_ref),
-            frame_rmse,
-            min_spp: summary.min_spp,
-            mean_spp: summary.mean_spp,
-            max_spp: summary.max_spp,
-            frame_mean_spp: summary.frame_mean_spp.clone(),
-            curve: snapshots.iter().map(|s| (s.0, s.1)).collect(),
-            curve_spp: snapshots.iter().map(|s| s.2).collect(),
-            spp_hist: spp_hist.clone(),
-            samples_conserved: spp_sum == summary.accounting.samples_accepted,
-            within_passes: max_pixel <= cap,
-            summary: Summary {
-                reconstruction: how.label().into(),
-                ..summary.clone()
-            },
-            wall_seconds: wall.elapsed().as_secs_f64(),
-            replayed_samples: tally.replayed.load(std::sync::atomic::Ordering::Relaxed),
-            rendered_samples: tally.rendered.load(std::sync::atomic::Ordering::Relaxed),
-        });
+        let mut sorted = visible.clone();
+        sorted.sort_by_key(|id| HELP_ORDER.iter().position(|o| o == id));
+        assert_eq!(sorted, HELP_ORDER, "a flag is missing from HELP_ORDER");
+        let help = cmd.render_long_help().to_string();
+        for default in [
+            "[default: builtin:cornell]",
+            "[default: 0..24]",
+            "[default: 64]",
+            "[default: 48]",
+            "Maximum path segments [default: 8]",
+            "[default: owen-sobol]",
+        ] {
+            assert!(help.contains(default), "{default} is not in\n{help}");
+        }
+        assert!(!help.contains("--fps") && !help.contains("320"), "{help}");
+        let at = |flag: &str| help.find(&format!("--{flag} <")).unwrap();
+        assert!(at("height") < at("camera-path") && at("yfov") < at("max-depth"));
+        assert!(at("reference-spp") < at("seed") && at("seed") < at("seeds"));
+        assert!(at("lost-work") < at("sampler") && at("sampler") < at("reconstruction"));
     }
-    let r = &results[0];
-    eprintln!(
-        "{label:>20}: avg RMSE {:.5}, spp min {} / mean {:.1} / max {}, rejected {} / lost {} samples ({:.0} s)",
-        r.avg_rmse,
-        r.min_spp,
-        r.mean_spp,
-        r.max_spp,
-        r.summary.accounting.samples_rejected,
-        r.summary.accounting.samples_lost,
-        r.wall_seconds
-    );
-    Ok(results)
 }

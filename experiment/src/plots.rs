@@ -1,5 +1,6 @@
 //! The charts, each as SVG and PNG from one drawing function (plotters, with an embedded font so no
-//! system font library is needed).
+//! system font library is needed), and the report's images, PNG only: the reference's frames, the
+//! crops of each run's middle frame, and where AMQS put its samples.
 
 use std::path::Path;
 use std::sync::Once;
@@ -7,10 +8,12 @@ use std::sync::Once;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+use super::label::as_named;
 use super::reference::Reference;
-use super::{ExperimentError, Plan, RunResult};
+use super::{ExperimentError, Plan, RunResult, TABLE2, paper_faults};
 use gridlight_master::fault::FaultModel;
-use gridlight_master::keys::Method;
+use gridlight_master::keys::{LostWork, Method};
+use gridlight_proto::settings::Sampler;
 
 /// DejaVu Sans (Bitstream Vera licence, `assets/fonts/DejaVu-LICENSE.txt`).
 static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
@@ -104,20 +107,17 @@ fn colour(r: &RunResult, i: usize) -> RGBColor {
         RGBColor(188, 189, 34),
         RGBColor(140, 30, 60),
     ];
-    let k = match r.faults.as_str() {
-        "nf" => 0,
-        "rf25" => 1,
-        "rf50" => 2,
-        "tf50" => 3,
-        _ => i % 4,
-    };
-    let c = match r.method.as_str() {
-        "mqs" => MQS[k],
-        "amqs" => AMQS[k],
-        _ => ETPF[k],
+    let k = paper_faults::ALL
+        .iter()
+        .position(|f| *f == r.faults)
+        .unwrap_or(i % 4);
+    let c = match r.method {
+        Method::Mqs => MQS[k],
+        Method::Amqs => AMQS[k],
+        Method::Etpf => ETPF[k],
     };
     // Independent samples in a paler shade of the same run's colour, discarded work in a darker one.
-    let c = if r.sampler == "independent" {
+    let c = if r.sampler == Sampler::Independent {
         RGBColor(
             ((c.0 as u16 + 255) / 2) as u8,
             ((c.1 as u16 + 255) / 2) as u8,
@@ -126,7 +126,7 @@ fn colour(r: &RunResult, i: usize) -> RGBColor {
     } else {
         c
     };
-    if r.lost_work == "discard" {
+    if r.lost_work == LostWork::Discard {
         RGBColor(
             (c.0 as u16 * 3 / 5) as u8,
             (c.1 as u16 * 3 / 5) as u8,
@@ -138,17 +138,21 @@ fn colour(r: &RunResult, i: usize) -> RGBColor {
 }
 
 fn label(r: &RunResult) -> String {
-    let l = if r.scenario == "table2" {
-        format!("{}-{}", r.method.to_uppercase(), r.faults.to_uppercase())
+    let l = if r.scenario == TABLE2 {
+        format!(
+            "{}-{}",
+            r.method.label().to_uppercase(),
+            r.faults.label().to_uppercase()
+        )
     } else {
-        format!("{} {}", r.method.to_uppercase(), r.scenario)
+        format!("{} {}", r.method.label().to_uppercase(), r.scenario)
     };
-    let l = if r.sampler == "independent" {
+    let l = if r.sampler == Sampler::Independent {
         l + " (indep.)"
     } else {
         l
     };
-    if r.lost_work == "discard" {
+    if r.lost_work == LostWork::Discard {
         l + " discard"
     } else {
         l
@@ -164,12 +168,12 @@ fn groups(runs: &[RunResult]) -> Vec<Group> {
     for r in runs {
         let key = |x: &RunResult| {
             (
-                x.method.clone(),
-                x.faults.clone(),
-                x.sampler.clone(),
-                x.lost_work.clone(),
+                x.method,
+                x.faults,
+                x.sampler,
+                x.lost_work,
                 x.scenario.clone(),
-                x.summary.reconstruction.clone(),
+                x.reconstruction(),
             )
         };
         match out.iter_mut().find(|g| key(&g[0]) == key(r)) {
@@ -437,12 +441,12 @@ pub fn frames_and_crops(
     let czoom = (240 / csize.0.max(1)).clamp(1, 8);
     let pick = |m: &Method, fault: &FaultModel| {
         runs.iter().find(|r| {
-            r.method == m.label()
-                && r.faults == fault.label()
+            r.method == *m
+                && r.faults == as_named(fault)
                 && r.seed == plan.seeds[0]
                 && r.sampler == plan.samplers[0]
-                && r.lost_work == plan.lost_works[0].label()
-                && r.summary.reconstruction == plan.reconstructions[0].label()
+                && r.lost_work == plan.lost_works[0]
+                && r.reconstruction() == Some(plan.reconstructions[0])
         })
     };
     let ref_crop = crop(&reference.frames[mid], size);
@@ -636,7 +640,7 @@ pub fn write_all(
     // The charts show the first reconstruction's runs (another changes only the unsampled pixels).
     let main: Vec<RunResult> = runs
         .iter()
-        .filter(|r| r.summary.reconstruction == plan.reconstructions[0].label())
+        .filter(|r| r.reconstruction() == Some(plan.reconstructions[0]))
         .cloned()
         .collect();
     let g = groups(&main);
@@ -681,23 +685,23 @@ pub fn write_all(
 #[cfg(test)]
 mod tests {
     use super::{RunResult, groups, pooled_hist};
+    use gridlight_master::keys::Method;
 
     /// Seeds of one configuration chart as one: grouped by everything but the seed, their Fig 6
     /// histograms summed frame by frame (every pixel of every seed counted once).
     #[test]
     fn seeds_of_a_configuration_are_pooled() {
-        let run = |m: &str, seed: u32, hist: Vec<Vec<u64>>| RunResult {
-            method: m.into(),
-            faults: "nf".into(),
+        let run = |method: Method, seed: u32, hist: Vec<Vec<u64>>| RunResult {
+            method,
             seed,
-            scenario: "table2".into(),
+            scenario: crate::TABLE2.into(),
             spp_hist: hist,
             ..RunResult::default()
         };
         let runs = vec![
-            run("mqs", 1, vec![vec![0, 4], vec![1, 3]]),
-            run("etpf", 1, vec![vec![4], vec![4]]),
-            run("mqs", 2, vec![vec![0, 2, 2], vec![4]]),
+            run(Method::Mqs, 1, vec![vec![0, 4], vec![1, 3]]),
+            run(Method::Etpf, 1, vec![vec![4], vec![4]]),
+            run(Method::Mqs, 2, vec![vec![0, 2, 2], vec![4]]),
         ];
         let g = groups(&runs);
         assert_eq!(g.len(), 2);

@@ -1,5 +1,7 @@
 //! The reference animation: rendered once per scene and settings by the worker binary (the same
-//! renderer as the runs, so the comparison measures scheduling, not renderer bias), timed, and cached.
+//! renderer as the runs, so the comparison measures scheduling, not renderer bias), as two halves
+//! under their own seeds that measure its noise, timed, and cached. Also the runs' sample tapes
+//! ([`tape`]), rendered once per seed and sampler and cached beside the references.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

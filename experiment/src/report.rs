@@ -1,15 +1,20 @@
-//! Tables (`table2.json/.md/.csv`, `stress.json/.md`), every run's measurements (`results.json`), and
-//! `report.md` with the paper's findings checked against this run's numbers.
+//! Tables (`table2.json/.md/.csv`, `stress.json/.md`), every run's measurements (`results.json`), the
+//! paper's findings checked against this run's numbers, pooled over the seeds (`findings.json`), and
+//! `report.md` with them and its figures.
 
-use gridlight_proto::settings::camera_path_text;
 use std::fmt::Write as _;
 use std::path::Path;
 
+use gridlight_master::fault::FaultModel;
+use gridlight_master::keys::{LostWork, Method, Reconstruction};
+use gridlight_proto::settings::{Sampler, camera_path_text};
 use serde::Serialize;
 
+use super::label::{self, Label as _};
 use super::metrics::mean_std;
+use super::paper_faults::{NF, RF25, RF50, TF50};
 use super::reference::Reference;
-use super::{ClockKind, ExperimentError, Plan, RunResult};
+use super::{ClockKind, ExperimentError, Plan, RunResult, paper_faults};
 
 /// A row of the paper's Table 2: one configuration over its seeds, with what tells a fault's cost
 /// apart from its lost samples. Per-seed values are kept (`avg_rmse`, `loss_factors`) so that anyone
@@ -17,11 +22,17 @@ use super::{ClockKind, ExperimentError, Plan, RunResult};
 /// smallest minimum and the largest maximum).
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct Table2Row {
-    pub method: String,
-    pub faults: String,
-    pub sampler: String,
-    pub reconstruction: String,
-    pub lost_work: String,
+    #[serde(with = "label::as_label")]
+    pub method: Method,
+    #[serde(with = "label::as_label")]
+    pub faults: FaultModel,
+    #[serde(with = "label::as_label")]
+    pub sampler: Sampler,
+    /// Its runs' (none where their summaries name none).
+    #[serde(with = "label::as_label")]
+    pub reconstruction: Option<Reconstruction>,
+    #[serde(with = "label::as_label")]
+    pub lost_work: LostWork,
     pub seeds: Vec<u32>,
     /// Per seed, in the order of `seeds`.
     pub avg_rmse: Vec<f64>,
@@ -71,7 +82,7 @@ const Z99: f64 = 2.5758;
 /// jobs than its first), so the count has mean Σp and variance Σp(1 − p) (`expected`, `variance`;
 /// a summary without them: the model's mean rate over the deadline for every result).
 fn binomial_flag(
-    faults: &str,
+    faults: FaultModel,
     rejected: u64,
     returned: u64,
     (expected, variance): (f64, f64),
@@ -79,9 +90,7 @@ fn binomial_flag(
     let (mean, var) = if expected > 0.0 || variance > 0.0 {
         (expected, variance)
     } else {
-        let p = gridlight_master::fault::FaultModel::parse(faults)
-            .ok()?
-            .mean_rate();
+        let p = faults.mean_rate();
         (p * returned as f64, p * (1.0 - p) * returned as f64)
     };
     let n = returned.max(1) as f64;
@@ -102,30 +111,30 @@ fn binomial_flag(
 /// animations at a uniform spp, so its curve answers directly; ETPF's hold finished and empty frames,
 /// so its NF run's end point is carried along the MQS-NF curve's shape (or 1/√spp without one).
 fn nf_rmse_at(runs: &[RunResult], run: &RunResult, spp: f64) -> Option<f64> {
-    let same = |m: &str| {
+    let same = |m: Method| {
         runs.iter().find(|r| {
             r.method == m
-                && r.faults == "nf"
+                && r.faults == NF
                 && r.sampler == run.sampler
                 && r.seed == run.seed
                 && r.lost_work == run.lost_work
-                && r.summary.reconstruction == run.summary.reconstruction
+                && r.reconstruction() == run.reconstruction()
         })
     };
-    let nf = same(&run.method)?;
+    let nf = same(run.method)?;
     // MQS's and AMQS's snapshots are whole animations (AMQS's at uneven spp, but its NF curve is
     // what its samples buy at each mean spp).
-    if run.method == "mqs" || run.method == "amqs" {
+    if matches!(run.method, Method::Mqs | Method::Amqs) {
         return rmse_at_spp(nf, spp).or_else(|| (spp == nf.mean_spp).then_some(nf.rmse_all));
     }
-    match same("mqs") {
+    match same(Method::Mqs) {
         Some(m) => Some(nf.rmse_all * rmse_at_spp(m, spp)? / rmse_at_spp(m, nf.mean_spp)?),
         None => Some(nf.rmse_all * (nf.mean_spp / spp.max(1e-12)).sqrt()),
     }
 }
 
 fn loss_factor(runs: &[RunResult], r: &RunResult) -> Option<f64> {
-    if r.faults == "nf" {
+    if r.faults == NF {
         return Some(1.0);
     }
     Some(r.rmse_all / nf_rmse_at(runs, r, r.mean_spp)?)
@@ -136,8 +145,10 @@ fn loss_factor(runs: &[RunResult], r: &RunResult) -> Option<f64> {
 pub struct StressRow {
     pub scenario: String,
     pub what: String,
-    pub method: String,
-    pub faults: String,
+    #[serde(with = "label::as_label")]
+    pub method: Method,
+    #[serde(with = "label::as_label")]
+    pub faults: FaultModel,
     pub deadline_s: f64,
     pub avg_rmse: f64,
     pub worst_frame_rmse: f64,
@@ -178,7 +189,7 @@ fn run_row(runs: &[RunResult], r: &RunResult) -> RunRow {
         jobs: returned + s.accounting.jobs_lost,
         rejected_fraction: s.accounting.jobs_rejected as f64 / returned.max(1) as f64,
         flagged: binomial_flag(
-            &r.faults,
+            r.faults,
             s.accounting.jobs_rejected,
             returned,
             (
@@ -190,13 +201,21 @@ fn run_row(runs: &[RunResult], r: &RunResult) -> RunRow {
 }
 
 /// What makes two runs the same configuration (all but the seed).
-fn config(r: &RunResult) -> (&str, &str, &str, &str, &str) {
+fn config(
+    r: &RunResult,
+) -> (
+    Method,
+    FaultModel,
+    Sampler,
+    Option<Reconstruction>,
+    LostWork,
+) {
     (
-        &r.method,
-        &r.faults,
-        &r.sampler,
-        &r.summary.reconstruction,
-        &r.lost_work,
+        r.method,
+        r.faults,
+        r.sampler,
+        r.reconstruction(),
+        r.lost_work,
     )
 }
 
@@ -265,11 +284,11 @@ pub fn table2(runs: &[RunResult], reference_spp: u32) -> Vec<Table2Row> {
                     None => (None, None),
                 };
             Table2Row {
-                method: r0.method.clone(),
-                faults: r0.faults.clone(),
-                sampler: r0.sampler.clone(),
-                reconstruction: r0.summary.reconstruction.clone(),
-                lost_work: r0.lost_work.clone(),
+                method: r0.method,
+                faults: r0.faults,
+                sampler: r0.sampler,
+                reconstruction: r0.reconstruction(),
+                lost_work: r0.lost_work,
                 seeds: g.iter().map(|x| x.0.seed).collect(),
                 avg_rmse,
                 avg_rmse_mean,
@@ -311,8 +330,8 @@ fn stress_rows(plan: &Plan, runs: &[RunResult]) -> Vec<StressRow> {
             StressRow {
                 scenario: r.scenario.clone(),
                 what: what.get(&r.scenario).cloned().unwrap_or_default(),
-                method: r.method.clone(),
-                faults: r.faults.clone(),
+                method: r.method,
+                faults: r.faults,
                 deadline_s: r.deadline_s,
                 avg_rmse: r.avg_rmse,
                 worst_frame_rmse: r.frame_rmse.iter().copied().fold(0.0, f64::max),
@@ -334,7 +353,7 @@ fn stress_rows(plan: &Plan, runs: &[RunResult]) -> Vec<StressRow> {
         .collect()
 }
 
-fn find<'a>(runs: &'a [RunResult], m: &str, f: &str) -> Option<&'a RunResult> {
+fn find(runs: &[RunResult], m: Method, f: FaultModel) -> Option<&RunResult> {
     runs.iter().find(|r| r.method == m && r.faults == f)
 }
 
@@ -520,8 +539,9 @@ pub fn pool(per_seed: &[(u32, Vec<Claim>)]) -> Vec<Finding> {
 /// reference.
 pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<Claim> {
     let mut v = Vec::new();
-    let pair =
-        |a: (&str, &str), b: (&str, &str)| Some((find(runs, a.0, a.1)?, find(runs, b.0, b.1)?));
+    let pair = |a: (Method, FaultModel), b: (Method, FaultModel)| {
+        Some((find(runs, a.0, a.1)?, find(runs, b.0, b.1)?))
+    };
     let ratio = |finding: String, value: f64, rule: Rule, numbers: String| Claim {
         finding,
         value,
@@ -529,17 +549,17 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<Claim> {
         rule,
         numbers,
     };
-    for f in ["nf", "rf25", "rf50", "tf50"] {
-        let Some((a, m)) = pair(("amqs", f), ("mqs", f)) else {
+    for f in paper_faults::ALL {
+        let Some((a, m)) = pair((Method::Amqs, f), (Method::Mqs, f)) else {
             continue;
         };
         let q = a.avg_rmse / m.avg_rmse.max(1e-30);
         v.push(ratio(
             format!(
                 "AMQS-{} at least {:.0} % below MQS-{} (avg RMSE)",
-                f.to_uppercase(),
+                f.label().to_uppercase(),
                 100.0 * (1.0 - AMQS_GOAL),
-                f.to_uppercase()
+                f.label().to_uppercase()
             ),
             q,
             Rule::AtMost(AMQS_GOAL),
@@ -562,7 +582,7 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<Claim> {
             ),
         ));
     }
-    if let Some((m, e)) = pair(("mqs", "nf"), ("etpf", "nf")) {
+    if let Some((m, e)) = pair((Method::Mqs, NF), (Method::Etpf, NF)) {
         let q = m.avg_rmse / e.avg_rmse;
         if cost_ratio < 1.5 {
             v.push(ratio(
@@ -587,10 +607,10 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<Claim> {
             ));
         }
     }
-    for f in ["rf25", "rf50"] {
-        if let Some((m, e)) = pair(("mqs", f), ("etpf", f)) {
+    for f in [RF25, RF50] {
+        if let Some((m, e)) = pair((Method::Mqs, f), (Method::Etpf, f)) {
             let q = m.avg_rmse / e.avg_rmse;
-            let name = f.to_uppercase();
+            let name = f.label().to_uppercase();
             v.push(ratio(
                 format!("MQS-{name} no worse than ETPF-{name}"),
                 q,
@@ -599,7 +619,7 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<Claim> {
             ));
         }
     }
-    if let Some((m, e)) = pair(("mqs", "tf50"), ("etpf", "tf50")) {
+    if let Some((m, e)) = pair((Method::Mqs, TF50), (Method::Etpf, TF50)) {
         let q = m.avg_rmse / e.avg_rmse;
         v.push(ratio(
             "MQS-TF50 at least 10 % below ETPF-TF50".into(),
@@ -608,7 +628,7 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<Claim> {
             format!("MQS-TF50 / ETPF-TF50 = {q:.3}"),
         ));
     }
-    if let Some((t, r)) = pair(("mqs", "tf50"), ("mqs", "rf50")) {
+    if let Some((t, r)) = pair((Method::Mqs, TF50), (Method::Mqs, RF50)) {
         let q = t.avg_rmse / r.avg_rmse;
         v.push(ratio(
             "MQS-TF50 ≈ MQS-RF50 (within 10 %)".into(),
@@ -617,9 +637,9 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<Claim> {
             format!("MQS-TF50 / MQS-RF50 = {q:.3}"),
         ));
     }
-    for m in ["mqs", "etpf"] {
-        let seq: Vec<&RunResult> = ["nf", "rf25", "rf50"]
-            .iter()
+    for m in [Method::Mqs, Method::Etpf] {
+        let seq: Vec<&RunResult> = [NF, RF25, RF50]
+            .into_iter()
             .filter_map(|f| find(runs, m, f))
             .collect();
         if seq.len() == 3 {
@@ -627,7 +647,7 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<Claim> {
             v.push(ratio(
                 format!(
                     "{} RMSE rises with the fault rate (the smaller of RF25/NF and RF50/RF25 above 1)",
-                    m.to_uppercase()
+                    m.label().to_uppercase()
                 ),
                 q,
                 Rule::AtLeast(1.0),
@@ -639,7 +659,7 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<Claim> {
         }
     }
     // Whether each fault costs only its samples: `loss_findings`, from the table's loss factors.
-    if let Some(m) = find(runs, "mqs", "nf") {
+    if let Some(m) = find(runs, Method::Mqs, NF) {
         let cv = pixel_cv(m);
         v.push(Claim {
             finding: "MQS's spp plane is flat under NF (coefficient of variation of the pixels' spp at most 0.1)".into(),
@@ -652,7 +672,7 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<Claim> {
             ),
         });
     }
-    if let (Some(m), Some(n)) = (find(runs, "mqs", "rf50"), find(runs, "mqs", "nf")) {
+    if let (Some(m), Some(n)) = (find(runs, Method::Mqs, RF50), find(runs, Method::Mqs, NF)) {
         // The paper saw a Gaussian-like spread under RF: its rejected samples were gone for good.
         // Re-issued ahead of new work, they keep every pixel within the work in flight of the others.
         let cv = pixel_cv(m);
@@ -662,7 +682,7 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<Claim> {
             "RF50: pixel spp {}..{} around {:.1}, coefficient of variation {cv:.3} (NF {nf_cv:.3}); over 1.5 × NF's + 0.02: {q:.2}",
             m.min_spp, m.max_spp, m.mean_spp
         );
-        v.push(if m.lost_work == "discard" {
+        v.push(if m.lost_work == LostWork::Discard {
             ratio(
                 "MQS's spp spreads under RF50 when lost work is discarded (the paper's Gaussian-like spread; coefficient of variation above 1.5 × NF's + 0.02)".into(),
                 q,
@@ -678,7 +698,7 @@ pub fn findings(runs: &[RunResult], cost_ratio: f64) -> Vec<Claim> {
             )
         });
     }
-    if let Some(e) = find(runs, "etpf", "tf50") {
+    if let Some(e) = find(runs, Method::Etpf, TF50) {
         let q = halves_ratio(e);
         v.push(ratio(
             "ETPF's spp shows two lobes under TF50 (the first half's frames above 1.5 × the second's)".into(),
@@ -705,11 +725,11 @@ fn md_table2(rows: &[Table2Row]) -> String {
         let _ = writeln!(
             s,
             "| {} | {} | {} | {} | {} | {} | {:.5} | {} | {:.5} | {} | {:.1} | {} | {:.1} % | {} | {:.0} | {:.1} %{} |",
-            r.method.to_uppercase(),
-            r.faults.to_uppercase(),
-            r.sampler,
-            r.reconstruction,
-            r.lost_work,
+            r.method.label().to_uppercase(),
+            r.faults.label().to_uppercase(),
+            r.sampler.label(),
+            r.reconstruction.label(),
+            r.lost_work.label(),
             r.seeds.len(),
             r.avg_rmse_mean,
             ci_text(r.avg_rmse_ci95, 5),
@@ -742,15 +762,19 @@ pub const REFERENCE_TIMES: f64 = 10.0;
 const AMQS_GOAL: f64 = 0.8;
 
 /// "MQS-RF50": how the report names a method and fault model.
-fn run_name(method: &str, faults: &str) -> String {
-    format!("{}-{}", method.to_uppercase(), faults.to_uppercase())
+fn run_name(method: Method, faults: FaultModel) -> String {
+    format!(
+        "{}-{}",
+        method.label().to_uppercase(),
+        faults.label().to_uppercase()
+    )
 }
 
 /// One finding per fault model's row: whether it cost only its lost samples, over the seeds whose
 /// run is not flagged.
 fn loss_findings(rows: &[Table2Row]) -> Vec<Finding> {
     rows.iter()
-        .filter(|r| r.faults != "nf")
+        .filter(|r| r.faults != NF)
         .map(|r| {
             let kept: Vec<(u32, f64)> = r
                 .seeds
@@ -767,17 +791,17 @@ fn loss_findings(rows: &[Table2Row]) -> Vec<Finding> {
                         vec![Claim {
                             finding: format!(
                                 "{} ({}, {}, {}) costs only its lost samples (loss factor at most {LOSS_FACTOR_MAX})",
-                                run_name(&r.method, &r.faults),
-                                r.sampler,
-                                r.lost_work,
-                                r.reconstruction
+                                run_name(r.method, r.faults),
+                                r.sampler.label(),
+                                r.lost_work.label(),
+                                r.reconstruction.label()
                             ),
                             value: l,
                             log: false,
                             rule: Rule::AtMost(LOSS_FACTOR_MAX),
                             numbers: format!(
                                 "pooled RMSE {l:.2}× that of {}-NF at the same mean spp ({:.1})",
-                                r.method.to_uppercase(),
+                                r.method.label().to_uppercase(),
                                 r.mean_spp
                             ),
                         }],
@@ -787,10 +811,10 @@ fn loss_findings(rows: &[Table2Row]) -> Vec<Finding> {
             pool(&per_seed).into_iter().next().unwrap_or_else(|| Finding {
                 finding: format!(
                     "{} ({}, {}, {}) costs only its lost samples (loss factor at most {LOSS_FACTOR_MAX})",
-                    run_name(&r.method, &r.faults),
-                    r.sampler,
-                    r.lost_work,
-                    r.reconstruction
+                    run_name(r.method, r.faults),
+                    r.sampler.label(),
+                    r.lost_work.label(),
+                    r.reconstruction.label()
                 ),
                 ratio: f64::NAN,
                 ci95: None,
@@ -801,7 +825,7 @@ fn loss_findings(rows: &[Table2Row]) -> Vec<Finding> {
                 values: Vec::new(),
                 numbers: format!(
                     "no {}-NF run whose snapshots reach mean spp {:.1}",
-                    r.method.to_uppercase(),
+                    r.method.label().to_uppercase(),
                     r.mean_spp
                 ),
             })
@@ -846,18 +870,18 @@ fn lost_work_findings(runs: &[RunResult]) -> Vec<Finding> {
     paired(
         runs,
         |a| {
-            (a.lost_work == "reissue" && a.faults != "nf").then(|| {
+            (a.lost_work == LostWork::Reissue && a.faults != NF).then(|| {
                 let f: Box<dyn Fn(&RunResult) -> bool> = Box::new(move |b: &RunResult| {
-                    b.lost_work == "discard"
-                        && (b.method.as_str(), b.faults.as_str(), b.sampler.as_str(), b.summary.reconstruction.as_str())
-                            == (a.method.as_str(), a.faults.as_str(), a.sampler.as_str(), a.summary.reconstruction.as_str())
+                    b.lost_work == LostWork::Discard
+                        && (b.method, b.faults, b.sampler, b.reconstruction())
+                            == (a.method, a.faults, a.sampler, a.reconstruction())
                 });
                 (
                     format!(
                         "{} ({}, {}): re-issuing lost work no worse than discarding it (reissue / discard avg RMSE at most 1)",
-                        run_name(&a.method, &a.faults),
-                        a.sampler,
-                        a.summary.reconstruction
+                        run_name(a.method, a.faults),
+                        a.sampler.label(),
+                        a.reconstruction().label()
                     ),
                     f,
                 )
@@ -873,18 +897,18 @@ fn sampler_measurements(runs: &[RunResult]) -> Vec<Finding> {
     paired(
         runs,
         |a| {
-            (a.sampler == "independent").then(|| {
+            (a.sampler == Sampler::Independent).then(|| {
                 let f: Box<dyn Fn(&RunResult) -> bool> = Box::new(move |b: &RunResult| {
-                    b.sampler == "owen-sobol"
-                        && (b.method.as_str(), b.faults.as_str(), b.lost_work.as_str(), b.summary.reconstruction.as_str())
-                            == (a.method.as_str(), a.faults.as_str(), a.lost_work.as_str(), a.summary.reconstruction.as_str())
+                    b.sampler == Sampler::OwenSobol
+                        && (b.method, b.faults, b.lost_work, b.reconstruction())
+                            == (a.method, a.faults, a.lost_work, a.reconstruction())
                 });
                 (
                     format!(
                         "What Owen-Sobol buys over independent samples, {} ({}, {}): independent / Owen-Sobol avg RMSE",
-                        run_name(&a.method, &a.faults),
-                        a.lost_work,
-                        a.summary.reconstruction
+                        run_name(a.method, a.faults),
+                        a.lost_work.label(),
+                        a.reconstruction().label()
                     ),
                     f,
                 )
@@ -899,18 +923,18 @@ fn reconstruction_measurements(runs: &[RunResult]) -> Vec<Finding> {
     paired(
         runs,
         |a| {
-            (a.summary.reconstruction == "nearest").then(|| {
+            (a.reconstruction() == Some(Reconstruction::Nearest)).then(|| {
                 let f: Box<dyn Fn(&RunResult) -> bool> = Box::new(move |b: &RunResult| {
-                    b.summary.reconstruction == "spatio-temporal"
-                        && (b.method.as_str(), b.faults.as_str(), b.sampler.as_str(), b.lost_work.as_str())
-                            == (a.method.as_str(), a.faults.as_str(), a.sampler.as_str(), a.lost_work.as_str())
+                    b.reconstruction() == Some(Reconstruction::SpatioTemporal)
+                        && (b.method, b.faults, b.sampler, b.lost_work)
+                            == (a.method, a.faults, a.sampler, a.lost_work)
                 });
                 (
                     format!(
                         "What spatio-temporal reconstruction buys over nearest, {} ({}, {}): nearest / spatio-temporal avg RMSE",
-                        run_name(&a.method, &a.faults),
-                        a.sampler,
-                        a.lost_work
+                        run_name(a.method, a.faults),
+                        a.sampler.label(),
+                        a.lost_work.label()
                     ),
                     f,
                 )
@@ -932,7 +956,7 @@ fn md_stress(rows: &[StressRow]) -> String {
             s,
             "| {} | {} | {:.5} | {:.5} | {:.1}–{:.1} ({:.1}) | {} | {:+.3} | {} |",
             r.scenario,
-            r.method.to_uppercase(),
+            r.method.label().to_uppercase(),
             r.avg_rmse,
             r.worst_frame_rmse,
             r.frame_spp_min,
@@ -950,6 +974,8 @@ fn md_stress(rows: &[StressRow]) -> String {
     s
 }
 
+/// Writes the tables (`table2.json/.md/.csv`, `stress.json/.md`), `results.json`, `findings.json`
+/// and `report.md` with its figures (the reference's frames, the crops, where AMQS put its samples).
 pub fn write_all(
     plan: &Plan,
     reference: &Reference,
@@ -961,7 +987,41 @@ pub fn write_all(
     let rows = table2(runs, reference.spp);
     write(&dir.join("table2.json"), &json(&rows))?;
     write(&dir.join("table2.md"), &md_table2(&rows))?;
-    // One line per run: every seed's numbers, for whoever pools them otherwise.
+    write(&dir.join("table2.csv"), &csv_runs(runs))?;
+    write(
+        &dir.join("results.json"),
+        &json(&serde_json::json!({ "table2": runs, "stress": stress })),
+    )?;
+    let srows = stress_rows(plan, stress);
+    if !stress.is_empty() {
+        write(&dir.join("stress.json"), &json(&srows))?;
+        write(
+            &dir.join("stress.md"),
+            &(md_scenarios(plan) + "\n" + &md_stress(&srows)),
+        )?;
+    }
+    let cost = FrameCost::of(reference);
+    let judged = judge(plan, runs, &rows, cost.ratio());
+    write(&dir.join("findings.json"), &json(&judged.findings))?;
+    let figures = draw_figures(dir, plan, reference, runs)?;
+    let mut report = md_setup(plan, reference, runs, &rows, &cost);
+    report += &format!("## Table 2\n\n{}\n", md_table2(&rows));
+    report += &md_findings(&judged);
+    report += &md_figures(plan, &figures);
+    if !stress.is_empty() {
+        report += &format!(
+            "## Stability (`--stress`)\n\n{}\n{}\n![](stress_rmse_per_frame.png)\n\n",
+            md_scenarios(plan),
+            md_stress(&srows)
+        );
+    }
+    report += &md_versus(versus);
+    report += &md_runs(dir, plan, runs, stress);
+    write(&dir.join("report.md"), &report)
+}
+
+/// One line per run: every seed's numbers, for whoever pools them otherwise.
+fn csv_runs(runs: &[RunResult]) -> String {
     let mut csv = String::from(
         "method,faults,sampler,reconstruction,lost_work,seed,avg_rmse,worst_frame_rmse,rel_mse,min_spp,mean_spp,max_spp,reference_share,loss_factor,jobs,rejected_fraction,flagged\n",
     );
@@ -970,11 +1030,11 @@ pub fn write_all(
         let _ = writeln!(
             csv,
             "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-            r.method,
-            r.faults,
-            r.sampler,
+            r.method.label(),
+            r.faults.label(),
+            r.sampler.label(),
             r.summary.reconstruction,
-            r.lost_work,
+            r.lost_work.label(),
             r.seed,
             r.avg_rmse,
             row.worst_frame_rmse,
@@ -989,27 +1049,51 @@ pub fn write_all(
             row.flagged.is_some()
         );
     }
-    write(&dir.join("table2.csv"), &csv)?;
-    write(
-        &dir.join("results.json"),
-        &json(&serde_json::json!({ "table2": runs, "stress": stress })),
-    )?;
-    let srows = stress_rows(plan, stress);
-    if !stress.is_empty() {
-        write(&dir.join("stress.json"), &json(&srows))?;
-        let mut md = String::new();
-        for sc in plan.stress_scenarios() {
-            let _ = writeln!(md, "- **{}**: {}", sc.name, sc.what);
-        }
-        write(&dir.join("stress.md"), &(md + "\n" + &md_stress(&srows)))?;
+    csv
+}
+
+/// The stability scenarios, one line each.
+fn md_scenarios(plan: &Plan) -> String {
+    let mut md = String::new();
+    for sc in plan.stress_scenarios() {
+        let _ = writeln!(md, "- **{}**: {}", sc.name, sc.what);
+    }
+    md
+}
+
+/// The spread of the frames' cost (rays per frame over the mean) in the reference.
+struct FrameCost {
+    min: f64,
+    max: f64,
+}
+
+impl FrameCost {
+    fn of(reference: &Reference) -> FrameCost {
+        let (min, max) = reference
+            .stats
+            .frame_cost()
+            .iter()
+            .fold((f64::MAX, 0.0f64), |(a, b), &c| (a.min(c), b.max(c)));
+        FrameCost { min, max }
     }
 
+    /// The costliest frame's work over the cheapest's.
+    fn ratio(&self) -> f64 {
+        self.max / self.min.max(1e-12)
+    }
+}
+
+/// The report's head: how to regenerate it, Table 1 (the paper's setup) and every setting the
+/// numbers depend on.
+fn md_setup(
+    plan: &Plan,
+    reference: &Reference,
+    runs: &[RunResult],
+    rows: &[Table2Row],
+    cost: &FrameCost,
+) -> String {
     let b = &plan.base.settings;
-    let cost = reference.stats.frame_cost();
-    let (cmin, cmax) = cost
-        .iter()
-        .fold((f64::MAX, 0.0f64), |(a, b), &c| (a.min(c), b.max(c)));
-    let cost_ratio = cmax / cmin.max(1e-12);
+    let (cmin, cmax, cost_ratio) = (cost.min, cost.max, cost.ratio());
     let deadline = runs.first().map_or(0.0, |r| r.deadline_s);
     let mut r = String::new();
     let _ = writeln!(r, "# gridlight experiment\n");
@@ -1125,10 +1209,10 @@ pub fn write_all(
         if plan.samplers.len() > 1 { "s" } else { "" },
         plan.samplers
             .iter()
-            .map(|s| match s.as_str() {
-                "independent" =>
+            .map(|s| match s {
+                Sampler::Independent =>
                     "independent (a hash per sample and dimension: the paper's setting)",
-                _ => "owen-sobol (Owen-scrambled Sobol per pixel)",
+                Sampler::OwenSobol => "owen-sobol (Owen-scrambled Sobol per pixel)",
             })
             .collect::<Vec<_>>()
             .join(", ")
@@ -1139,9 +1223,9 @@ pub fn write_all(
         plan.lost_works
             .iter()
             .map(|l| match l {
-                gridlight_master::keys::LostWork::Reissue =>
+                LostWork::Reissue =>
                     "reissue (a rejected or lost job's pixels and sample indices handed out again before new work)",
-                gridlight_master::keys::LostWork::Discard =>
+                LostWork::Discard =>
                     "discard (the paper's MQS: later passes cover its pixels; their sample indices keep the hole)",
             })
             .collect::<Vec<_>>()
@@ -1153,9 +1237,9 @@ pub fn write_all(
         plan.reconstructions
             .iter()
             .map(|h| match h {
-                gridlight_master::keys::Reconstruction::Nearest =>
+                Reconstruction::Nearest =>
                     "nearest (the paper's: the nearest sampled pixel of the same frame)",
-                gridlight_master::keys::Reconstruction::SpatioTemporal =>
+                Reconstruction::SpatioTemporal =>
                     "spatio-temporal (the same pixel in the previous or next frame where sampled there, else the nearest in the frame)",
             })
             .collect::<Vec<_>>()
@@ -1169,55 +1253,53 @@ pub fn write_all(
         r,
         "- loss factor: the run's RMSE over every pixel of every frame, over the one its method's NF run had at the same mean spp (from the NF run's store snapshots, interpolated log–log; ETPF's NF snapshots hold finished and empty frames, so its NF end point is carried along MQS-NF's curve); 1 = the faults cost only their samples. jobs: results returned or lost; rejected: rejected results over returned ones, flagged when outside the 99 % binomial band of the fault model's rate\n"
     );
-    let _ = writeln!(r, "## Table 2\n\n{}", md_table2(&rows));
-    let _ = writeln!(
-        r,
-        "## Findings\n\nEach finding's statistic is measured on every seed (ratios paired: both runs of a ratio share a seed) and pooled: ratios as a geometric mean with its 95 % interval on the log scale. A finding **holds** when its whole interval satisfies it, **does not hold** when none of it does, and is **not resolved** when the interval straddles the threshold (or with one seed, which has no interval). `findings.json` holds them with every seed's value.\n"
-    );
-    let flagged: Vec<(u32, String, String, String, String, String)> = runs
+    r
+}
+
+/// A run left out of the findings: its seed, configuration, and why.
+struct Flagged {
+    seed: u32,
+    method: Method,
+    faults: FaultModel,
+    sampler: Sampler,
+    lost_work: LostWork,
+    why: String,
+}
+
+/// The findings, measured: the runs left out and why, the runs with few jobs, the paper's claims
+/// pooled over the seeds (`findings.json`), and the measurements shown without a verdict.
+struct Judged {
+    flagged: Vec<Flagged>,
+    /// "MQS-RF50 seed 3 (120)": runs of fewer than 200 jobs.
+    few_jobs: Vec<String>,
+    findings: Vec<Finding>,
+    measured: Vec<Finding>,
+}
+
+fn judge(plan: &Plan, runs: &[RunResult], rows: &[Table2Row], cost_ratio: f64) -> Judged {
+    let first_rec = plan.reconstructions[0];
+    let flagged = runs
         .iter()
         .filter_map(|x| {
-            let row = run_row(runs, x);
-            row.flagged.map(|why| {
-                (
-                    x.seed,
-                    x.method.clone(),
-                    x.faults.clone(),
-                    x.sampler.clone(),
-                    x.lost_work.clone(),
-                    why,
-                )
+            run_row(runs, x).flagged.map(|why| Flagged {
+                seed: x.seed,
+                method: x.method,
+                faults: x.faults,
+                sampler: x.sampler,
+                lost_work: x.lost_work,
+                why,
             })
         })
         .collect();
-    for (seed, m, f, sampler, lost, why) in &flagged {
-        let _ = writeln!(
-            r,
-            "- {} ({sampler}, {lost}), seed {seed}, is left out of the findings: {why}",
-            run_name(m, f)
-        );
-    }
-    let few: Vec<String> = runs
+    let few_jobs = runs
         .iter()
-        .filter(|x| x.summary.reconstruction == plan.reconstructions[0].label())
+        .filter(|x| x.reconstruction() == Some(first_rec))
         .filter_map(|x| {
             let jobs = run_row(runs, x).jobs;
-            (jobs < 200).then(|| {
-                format!(
-                    "{} seed {} ({jobs})",
-                    run_name(&x.method, &x.faults),
-                    x.seed
-                )
-            })
+            (jobs < 200)
+                .then(|| format!("{} seed {} ({jobs})", run_name(x.method, x.faults), x.seed))
         })
         .collect();
-    if !few.is_empty() {
-        let _ = writeln!(
-            r,
-            "- fewer than 200 jobs (the volume or the deadline allowed no more): {}",
-            few.join(", ")
-        );
-    }
     // The paper's claims within each sampler's and lost-work policy's runs (the first
     // reconstruction's), seed by seed; then what each fault cost; then re-issue against discard.
     let kept: Vec<RunResult> = runs
@@ -1225,10 +1307,10 @@ pub fn write_all(
         .filter(|x| run_row(runs, x).flagged.is_none())
         .cloned()
         .collect();
-    let mut all: Vec<Finding> = Vec::new();
+    let mut findings: Vec<Finding> = Vec::new();
     let groups = plan.samplers.len() * plan.lost_works.len();
-    for sampler in &plan.samplers {
-        for lost in &plan.lost_works {
+    for &sampler in &plan.samplers {
+        for &lost in &plan.lost_works {
             let per_seed: Vec<(u32, Vec<Claim>)> = plan
                 .seeds
                 .iter()
@@ -1236,41 +1318,83 @@ pub fn write_all(
                     let of: Vec<RunResult> = kept
                         .iter()
                         .filter(|x| {
-                            &x.sampler == sampler
-                                && x.lost_work == lost.label()
+                            x.sampler == sampler
+                                && x.lost_work == lost
                                 && x.seed == seed
-                                && x.summary.reconstruction == plan.reconstructions[0].label()
+                                && x.reconstruction() == Some(first_rec)
                         })
                         .cloned()
                         .collect();
-                    (seed, findings(&of, cost_ratio))
+                    (seed, self::findings(&of, cost_ratio))
                 })
                 .collect();
             for mut f in pool(&per_seed) {
                 if groups > 1 {
-                    f.finding = format!("[{sampler}, {}] {}", lost.label(), f.finding);
+                    f.finding = format!("[{}, {}] {}", sampler.label(), lost.label(), f.finding);
                 }
-                all.push(f);
+                findings.push(f);
             }
         }
     }
     // What each fault cost and what re-issue buys, on the first reconstruction's runs (the others
     // differ only where pixels have no sample: the reconstruction measurements below).
-    let first_rec = plan.reconstructions[0].label();
     let first_rows: Vec<Table2Row> = rows
         .iter()
-        .filter(|x| x.reconstruction == first_rec)
+        .filter(|x| x.reconstruction == Some(first_rec))
         .cloned()
         .collect();
     let first_kept: Vec<RunResult> = kept
         .iter()
-        .filter(|x| x.summary.reconstruction == first_rec)
+        .filter(|x| x.reconstruction() == Some(first_rec))
         .cloned()
         .collect();
-    all.extend(loss_findings(&first_rows));
-    all.extend(lost_work_findings(&first_kept));
-    write(&dir.join("findings.json"), &json(&all))?;
-    for f in &all {
+    findings.extend(loss_findings(&first_rows));
+    findings.extend(lost_work_findings(&first_kept));
+    // The reconstructions differ only where a pixel has no sample: compared where some seed's run
+    // left one.
+    let holes = |x: &RunResult| {
+        kept.iter().any(|y| {
+            (y.method, y.faults, y.sampler, y.lost_work)
+                == (x.method, x.faults, x.sampler, x.lost_work)
+                && y.min_spp == 0
+        })
+    };
+    let with_holes: Vec<RunResult> = kept.iter().filter(|x| holes(x)).cloned().collect();
+    let mut measured = sampler_measurements(&first_kept);
+    measured.extend(reconstruction_measurements(&with_holes));
+    Judged {
+        flagged,
+        few_jobs,
+        findings,
+        measured,
+    }
+}
+
+fn md_findings(judged: &Judged) -> String {
+    let mut r = String::new();
+    let _ = writeln!(
+        r,
+        "## Findings\n\nEach finding's statistic is measured on every seed (ratios paired: both runs of a ratio share a seed) and pooled: ratios as a geometric mean with its 95 % interval on the log scale. A finding **holds** when its whole interval satisfies it, **does not hold** when none of it does, and is **not resolved** when the interval straddles the threshold (or with one seed, which has no interval). `findings.json` holds them with every seed's value.\n"
+    );
+    for x in &judged.flagged {
+        let _ = writeln!(
+            r,
+            "- {} ({}, {}), seed {}, is left out of the findings: {}",
+            run_name(x.method, x.faults),
+            x.sampler.label(),
+            x.lost_work.label(),
+            x.seed,
+            x.why
+        );
+    }
+    if !judged.few_jobs.is_empty() {
+        let _ = writeln!(
+            r,
+            "- fewer than 200 jobs (the volume or the deadline allowed no more): {}",
+            judged.few_jobs.join(", ")
+        );
+    }
+    for f in &judged.findings {
         let mark = match f.verdict {
             "holds" => "holds".to_string(),
             v => format!("**{v}**"),
@@ -1287,27 +1411,7 @@ pub fn write_all(
             f.numbers
         );
     }
-    // The reconstructions differ only where a pixel has no sample: compared where some seed's run
-    // left one.
-    let holes = |x: &RunResult| {
-        kept.iter().any(|y| {
-            (
-                y.method.as_str(),
-                y.faults.as_str(),
-                y.sampler.as_str(),
-                y.lost_work.as_str(),
-            ) == (
-                x.method.as_str(),
-                x.faults.as_str(),
-                x.sampler.as_str(),
-                x.lost_work.as_str(),
-            ) && y.min_spp == 0
-        })
-    };
-    let with_holes: Vec<RunResult> = kept.iter().filter(|x| holes(x)).cloned().collect();
-    let mut measured = sampler_measurements(&first_kept);
-    measured.extend(reconstruction_measurements(&with_holes));
-    for m in measured {
+    for m in &judged.measured {
         let _ = writeln!(
             r,
             "- {}: ×{:.2} (95 % CI {}) over {} seed{}",
@@ -1318,82 +1422,124 @@ pub fn write_all(
             if m.seeds.len() == 1 { "" } else { "s" },
         );
     }
-    let (shown, rows_of) = super::plots::frames_and_crops(dir, plan, reference, runs)?;
+    r
+}
+
+/// The figures the report draws itself, and what they show.
+struct Figures {
+    /// The reference's frames in `frames.png`.
+    shown: Vec<u32>,
+    /// The rows of `crops.png`.
+    crop_rows: Vec<String>,
+    /// `amqs_spp.png`: the run shown, its frame, and the spp from dark to bright.
+    adaptive: Option<(String, u32, (u32, u32))>,
+}
+
+/// Draws `frames.png` and `crops.png` (Fig 3 and 5), and `amqs_spp.png`: where the adaptive schedule
+/// put its samples in its first run (NF where it ran), middle frame.
+fn draw_figures(
+    dir: &Path,
+    plan: &Plan,
+    reference: &Reference,
+    runs: &[RunResult],
+) -> Result<Figures, ExperimentError> {
+    let b = &plan.base.settings;
+    let (shown, crop_rows) = super::plots::frames_and_crops(dir, plan, reference, runs)?;
+    let adaptive = runs
+        .iter()
+        .filter(|x| x.method == Method::Amqs)
+        .min_by_key(|x| (x.faults != NF, x.sampler != Sampler::OwenSobol));
+    let adaptive = match adaptive {
+        Some(a) => {
+            let f = b.frames.start + b.frames.len() as u32 / 2;
+            let out = super::metrics::read_outputs(&a.dir, f..f + 1)?;
+            let range = super::plots::spp_map(
+                &dir.join("amqs_spp.png"),
+                (b.width, b.height),
+                &reference.frames[(f - b.frames.start) as usize],
+                &out.spp[0],
+            )?;
+            Some((run_name(a.method, a.faults), f, range))
+        }
+        None => None,
+    };
+    Ok(Figures {
+        shown,
+        crop_rows,
+        adaptive,
+    })
+}
+
+fn md_figures(plan: &Plan, figures: &Figures) -> String {
+    let b = &plan.base.settings;
+    let mut r = String::new();
     let _ = writeln!(
         r,
         "\n## Figures\n\n- The reference's frames {} (Fig 3): ![](frames.png)\n- The central crop of frame {} for each method (rows: {}) × fault model (columns: {}), seed {}, {}, lost work {} (Fig 5): ![](crops.png)\n- RMSE per frame, each configuration's mean over its seeds with the band from the lowest to the highest (Fig 4): ![](rmse_per_frame.png)\n- Pixels per frame and spp, pooled over the seeds (Fig 6): ![](count_vs_spp.png)\n- RMSE against time (first seed), log–log, with the ideal 1/√t: ![](speed_accuracy.png)",
-        shown
+        figures
+            .shown
             .iter()
             .map(|f| f.to_string())
             .collect::<Vec<_>>()
             .join(", "),
-        shown.get(1).copied().unwrap_or(b.frames.start),
-        rows_of.join(", "),
+        figures.shown.get(1).copied().unwrap_or(b.frames.start),
+        figures.crop_rows.join(", "),
         plan.faults
             .iter()
             .map(|f| f.label().to_uppercase())
             .collect::<Vec<_>>()
             .join(", "),
         plan.seeds[0],
-        plan.samplers[0],
+        plan.samplers[0].label(),
         plan.lost_works[0].label()
     );
-    // Where the adaptive schedule put its samples: its first run (NF where it ran), middle frame.
-    let adaptive = runs
-        .iter()
-        .filter(|x| x.method == "amqs")
-        .min_by_key(|x| (x.faults != "nf", x.sampler != "owen-sobol"));
-    if let Some(a) = adaptive {
-        let f = b.frames.start + b.frames.len() as u32 / 2;
-        let out = super::metrics::read_outputs(&a.dir, f..f + 1)?;
-        let (lo, hi) = super::plots::spp_map(
-            &dir.join("amqs_spp.png"),
-            (b.width, b.height),
-            &reference.frames[(f - b.frames.start) as usize],
-            &out.spp[0],
-        )?;
+    if let Some((name, f, (lo, hi))) = &figures.adaptive {
         let _ = writeln!(
             r,
-            "- Where {} put its samples, frame {f}: the reference, and the spp of each pixel from {lo} (dark) to {hi} (bright): ![](amqs_spp.png)",
-            run_name(&a.method, &a.faults)
+            "- Where {name} put its samples, frame {f}: the reference, and the spp of each pixel from {lo} (dark) to {hi} (bright): ![](amqs_spp.png)",
         );
     }
     let _ = writeln!(r);
-    if !stress.is_empty() {
-        let _ = writeln!(r, "## Stability (`--stress`)\n");
-        for sc in plan.stress_scenarios() {
-            let _ = writeln!(r, "- **{}**: {}", sc.name, sc.what);
-        }
-        let _ = writeln!(r, "\n{}", md_stress(&srows));
-        let _ = writeln!(r, "![](stress_rmse_per_frame.png)\n");
+    r
+}
+
+fn md_versus(versus: &[super::renderers::Comparison]) -> String {
+    let mut r = String::new();
+    if versus.is_empty() {
+        return r;
     }
-    if !versus.is_empty() {
+    let _ = writeln!(
+        r,
+        "## The renderer alone: gridlight against Mitsuba 3\n\nSame scene, camera, resolution, depth and (Lambert) materials as `../shared/reference`; both measured against its high-spp Mitsuba reference. Times are render times on this machine (gridlight: `render --stats`, without scene load and pipeline build; Mitsuba: render.py's render time, without scene build, with its kernel compilation).\n"
+    );
+    for c in versus {
         let _ = writeln!(
             r,
-            "## The renderer alone: gridlight against Mitsuba 3\n\nSame scene, camera, resolution, depth and (Lambert) materials as `../shared/reference`; both measured against its high-spp Mitsuba reference. Times are render times on this machine (gridlight: `render --stats`, without scene load and pipeline build; Mitsuba: render.py's render time, without scene build, with its kernel compilation).\n"
+            "### {}\n\n![](renderer_speed_accuracy_{}.png)\n\n| spp | gridlight s | gridlight RMSE | Mitsuba s | Mitsuba RMSE |\n|---:|---:|---:|---:|---:|",
+            c.case, c.case
         );
-        for c in versus {
+        for (g, m) in c.gridlight.iter().zip(&c.mitsuba) {
             let _ = writeln!(
                 r,
-                "### {}\n\n![](renderer_speed_accuracy_{}.png)\n\n| spp | gridlight s | gridlight RMSE | Mitsuba s | Mitsuba RMSE |\n|---:|---:|---:|---:|---:|",
-                c.case, c.case
+                "| {} | {:.2} | {:.4} | {:.2} | {:.4} |",
+                g.spp, g.seconds, g.rmse, m.seconds, m.rmse
             );
-            for (g, m) in c.gridlight.iter().zip(&c.mitsuba) {
-                let _ = writeln!(
-                    r,
-                    "| {} | {:.2} | {:.4} | {:.2} | {:.4} |",
-                    g.spp, g.seconds, g.rmse, m.seconds, m.rmse
-                );
-            }
-            let _ = writeln!(r, "\ngridlight on {}.\n", c.gridlight_adapter);
         }
+        let _ = writeln!(r, "\ngridlight on {}.\n", c.gridlight_adapter);
     }
+    r
+}
+
+/// Every run's folder and sample accounting (the first reconstruction's rows: the others are the
+/// same runs).
+fn md_runs(dir: &Path, plan: &Plan, runs: &[RunResult], stress: &[RunResult]) -> String {
+    let mut r = String::new();
     let _ = writeln!(r, "## Runs\n");
-    let first = plan.reconstructions[0].label();
+    let first = Some(plan.reconstructions[0]);
     let (replayed, rendered) = runs
         .iter()
         .chain(stress)
-        .filter(|x| x.summary.reconstruction == first)
+        .filter(|x| x.reconstruction() == first)
         .fold((0u64, 0u64), |(a, b), x| {
             (a + x.replayed_samples, b + x.rendered_samples)
         });
@@ -1407,7 +1553,7 @@ pub fn write_all(
     for x in runs
         .iter()
         .chain(stress)
-        .filter(|x| x.summary.reconstruction == first)
+        .filter(|x| x.reconstruction() == first)
     {
         let _ = writeln!(
             r,
@@ -1426,46 +1572,50 @@ pub fn write_all(
             x.wall_seconds
         );
     }
-    write(&dir.join("report.md"), &r)
+    r
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
+    fn model(label: &str) -> FaultModel {
+        FaultModel::parse(label).unwrap()
+    }
+
     #[test]
     fn realised_rates_outside_the_99_percent_band_are_flagged() {
         // RF50 over 400 results: the band is 50 % ± 6.4 %.
-        assert_eq!(binomial_flag("rf50", 200, 400, (0.0, 0.0)), None);
-        assert_eq!(binomial_flag("rf50", 225, 400, (0.0, 0.0)), None);
-        assert!(binomial_flag("rf50", 230, 400, (0.0, 0.0)).is_some());
-        assert!(binomial_flag("rf50", 170, 400, (0.0, 0.0)).is_some());
+        assert_eq!(binomial_flag(model("rf50"), 200, 400, (0.0, 0.0)), None);
+        assert_eq!(binomial_flag(model("rf50"), 225, 400, (0.0, 0.0)), None);
+        assert!(binomial_flag(model("rf50"), 230, 400, (0.0, 0.0)).is_some());
+        assert!(binomial_flag(model("rf50"), 170, 400, (0.0, 0.0)).is_some());
         // TF50's mean rate is 50 %.
-        assert_eq!(binomial_flag("tf50", 205, 400, (0.0, 0.0)), None);
+        assert_eq!(binomial_flag(model("tf50"), 205, 400, (0.0, 0.0)), None);
         // The report's example: 67 % of a handful of jobs is inside the band of so few...
-        assert_eq!(binomial_flag("rf50", 4, 6, (0.0, 0.0)), None);
+        assert_eq!(binomial_flag(model("rf50"), 4, 6, (0.0, 0.0)), None);
         // ...and far outside it over 240.
         assert!(
-            binomial_flag("rf50", 161, 240, (0.0, 0.0))
+            binomial_flag(model("rf50"), 161, 240, (0.0, 0.0))
                 .unwrap()
                 .contains("outside the 99 % band")
         );
-        assert_eq!(binomial_flag("nf", 0, 300, (0.0, 0.0)), None);
+        assert_eq!(binomial_flag(model("nf"), 0, 300, (0.0, 0.0)), None);
         // TF50 whose results came back mostly in its second half (rate 75 %): 60 % rejected is what
         // the model predicts there, though outside the band of its 50 % mean rate.
         let (early, late) = (100.0, 300.0);
         let expected = (0.25 * early + 0.75 * late, 0.25 * 0.75 * (early + late));
-        assert!(binomial_flag("tf50", 240, 400, (0.0, 0.0)).is_some());
-        assert_eq!(binomial_flag("tf50", 250, 400, expected), None);
-        assert!(binomial_flag("tf50", 200, 400, expected).is_some());
-        assert!(binomial_flag("nf", 1, 300, (0.0, 0.0)).is_some());
+        assert!(binomial_flag(model("tf50"), 240, 400, (0.0, 0.0)).is_some());
+        assert_eq!(binomial_flag(model("tf50"), 250, 400, expected), None);
+        assert!(binomial_flag(model("tf50"), 200, 400, expected).is_some());
+        assert!(binomial_flag(model("nf"), 1, 300, (0.0, 0.0)).is_some());
     }
 
     /// A run at uniform spp whose snapshots fall as 1/√spp.
     fn run(method: &str, faults: &str, mean_spp: f64, rmse_all: f64, curve: bool) -> RunResult {
         RunResult {
-            method: method.into(),
-            faults: faults.into(),
+            method: Method::parse(method).unwrap(),
+            faults: model(faults),
             mean_spp,
             rmse_all,
             curve: if curve {
@@ -1520,8 +1670,8 @@ mod tests {
         let held = |t: f64| if t < 8.0 { 2.0 * t - 1.0 } else { 16.0 };
         let c = 0.04;
         let nf = RunResult {
-            method: "mqs".into(),
-            faults: "nf".into(),
+            method: Method::Mqs,
+            faults: NF,
             mean_spp: 16.0,
             rmse_all: c / 4.0,
             curve: (1..=8)
@@ -1531,8 +1681,8 @@ mod tests {
             ..RunResult::default()
         };
         let rf = RunResult {
-            method: "mqs".into(),
-            faults: "rf50".into(),
+            method: Method::Mqs,
+            faults: RF50,
             mean_spp: 7.0,
             rmse_all: c / 7f64.sqrt(),
             ..RunResult::default()
@@ -1587,9 +1737,9 @@ mod tests {
     /// the interval straddles 0.9.
     #[test]
     fn findings_pool_paired_ratios_over_seeds() {
-        let run = |m: &str, seed: u32, rmse: f64| RunResult {
-            method: m.into(),
-            faults: "tf50".into(),
+        let run = |method: Method, seed: u32, rmse: f64| RunResult {
+            method,
+            faults: TF50,
             seed,
             avg_rmse: rmse,
             ..RunResult::default()
@@ -1598,7 +1748,7 @@ mod tests {
             (1..=5)
                 .map(|s| {
                     let e = 0.01 * (1.0 + 0.1 * s as f64);
-                    let runs = vec![run("mqs", s, q(s) * e), run("etpf", s, e)];
+                    let runs = vec![run(Method::Mqs, s, q(s) * e), run(Method::Etpf, s, e)];
                     (s, findings(&runs, 1.0))
                 })
                 .collect()

@@ -387,6 +387,20 @@ pub fn read_summary(dir: &Path) -> Result<Summary, FramesError> {
     Ok(s)
 }
 
+/// Every accepted sample is counted in exactly one output pixel, so the spp of every pixel of every
+/// frame (`spp_sum`) must equal the summary's `samples_accepted`: the one check `gridlight-master
+/// check` and the experiments both make of a finished run.
+pub fn check_spp_sum(spp_sum: u64, summary: &Summary) -> Result<(), String> {
+    let accepted = summary.accounting.samples_accepted;
+    if spp_sum == accepted {
+        Ok(())
+    } else {
+        Err(format!(
+            "the frames' spp sum to {spp_sum}, the summary's samples_accepted is {accepted}"
+        ))
+    }
+}
+
 /// What `gridlight-worker render --stats FILE` writes: the declared contract between the worker and
 /// the experiments that drive it (the reference's timing and per-frame cost come from it).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -616,6 +630,27 @@ mod tests {
         )
         .unwrap();
         assert!(read_summary(dir.path()).is_err());
+    }
+
+    #[test]
+    fn the_spp_sum_must_be_the_samples_accepted() {
+        let s = Summary {
+            accounting: Accounting {
+                samples_accepted: 12,
+                samples_rejected: 5,
+                ..Accounting::default()
+            },
+            ..Summary::default()
+        };
+        assert_eq!(check_spp_sum(12, &s), Ok(()));
+        // Rejected samples are in no pixel: counting them is as wrong as losing accepted ones.
+        for wrong in [11, 17] {
+            let e = check_spp_sum(wrong, &s).unwrap_err();
+            assert_eq!(
+                e,
+                format!("the frames' spp sum to {wrong}, the summary's samples_accepted is 12")
+            );
+        }
     }
 
     #[test]

@@ -93,11 +93,8 @@ pub fn check(a: CheckArgs) -> Result<()> {
             problems.push(format!("frame {f}: no PNG"));
         }
     }
-    let accepted = s.accounting.samples_accepted;
-    if spp_sum != accepted {
-        problems.push(format!(
-            "the frames' spp sum to {spp_sum}, the summary's samples_accepted is {accepted}"
-        ));
+    if let Err(p) = gridlight_frames::check_spp_sum(spp_sum, &s) {
+        problems.push(p);
     }
     if max_spp > cap {
         problems.push(format!(
@@ -111,7 +108,7 @@ pub fn check(a: CheckArgs) -> Result<()> {
         serde_json::json!({
             "frames": s.frames,
             "spp_sum": spp_sum,
-            "samples_accepted": accepted,
+            "samples_accepted": s.accounting.samples_accepted,
             "samples_lost": s.accounting.samples_lost,
             "max_spp": max_spp,
             "passes": s.passes,

@@ -3,7 +3,9 @@
 //! - `serve`: serves a run to remote `gridlight-worker connect` processes until its deadline.
 //! - `run`: `serve` on 127.0.0.1 plus N local workers — the one-command main job.
 //! - `experiment`: the paper's comparisons (`gridlight-experiment`).
-//! - `bench store` / `bench grid`: ingestion figures (JSON lines, [`bench`]).
+//! - `check DIR`: whether a finished run's outputs hold what its summary says (one JSON line,
+//!   [`check`](mod@check)).
+//! - `bench store` / `bench grid`: ingestion figures (JSON lines, [`bench`](mod@bench)).
 //!
 //! This crate sits above the master and the experiments: the one binary needs both.
 
