@@ -282,11 +282,14 @@ impl VirtualGrid {
                     }));
                 }
                 Next::Probe(t) => {
-                    self.advance(shared, t);
-                    self.next_probe += 1;
+                    // The probe reads the store before the clock reaches t: at the last probe, t is
+                    // the deadline, where advancing ends the run and the server closes the store —
+                    // a probe still reading then lost its snapshot (now and then: a race).
                     if let Some(p) = &self.cfg.probe {
                         p(t, &shared.ingest);
                     }
+                    self.next_probe += 1;
+                    self.advance(shared, t);
                 }
                 Next::Depart(t) => {
                     self.advance(shared, t);
