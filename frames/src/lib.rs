@@ -248,6 +248,22 @@ pub fn write_png(path: &Path, (width, height): (u32, u32), rgb8: &[u8]) -> Resul
     std::io::Write::flush(&mut out).map_err(|e| e.to_string())
 }
 
+/// Linear RGB as an sRGB PNG after multiplying by `exposure` (the plain sRGB curve, clamped: no
+/// tonemap), written atomically — how the worker shows a render's values as they are (previews,
+/// a failed test's actual and diff images).
+pub fn write_exposed_png(
+    path: &Path,
+    size: (u32, u32),
+    rgb: &[[f32; 3]],
+    exposure: f32,
+) -> Result<(), FramesError> {
+    let bytes: Vec<u8> = rgb
+        .iter()
+        .flat_map(|p| p.map(|c| srgb8(c * exposure)))
+        .collect();
+    atomically(path, |tmp| write_png(tmp, size, &bytes))
+}
+
 /// Writes `path` through a temporary name beside it and renames it into place, so a full disk or a
 /// crash leaves the previous file (or none), never a torn one under the final name.
 pub fn atomically(

@@ -155,14 +155,7 @@ pub fn write_failure_images(
         .map(|(a, e)| [0, 1, 2].map(|c| (a[c] - e[c]).abs() * 4.0))
         .collect();
     let out = |name: &str, rgb: &[[f32; 3]]| {
-        let bytes: Vec<u8> = rgb
-            .iter()
-            .flat_map(|p| p.map(|c| gridlight_frames::srgb8(c * exposure)))
-            .collect();
-        gridlight_frames::atomically(&d.join(name), |tmp| {
-            gridlight_frames::write_png(tmp, (w, h), &bytes)
-        })
-        .unwrap();
+        gridlight_frames::write_exposed_png(&d.join(name), (w, h), rgb, exposure).unwrap();
     };
     out("actual.png", actual);
     out("expected.png", expected);

@@ -17,7 +17,7 @@ use gridlight_proto::settings::SceneSettings;
 use gridlight_proto::v1::{self, worker_client::WorkerClient};
 use gridlight_proto::{MAX_CHUNK, MAX_MESSAGE_BYTES, PROTOCOL_VERSION, payload};
 use gridlight_renderer::{
-    Gpu, PixelBatch, PixelRef, Renderer, RendererOptions, Scene, SceneSource, SceneSpec, Traversal,
+    Gpu, PixelBatch, PixelRef, Renderer, Scene, SceneSource, SceneSpec, Traversal,
 };
 use tonic::Code;
 use tonic::service::interceptor::InterceptedService;
@@ -413,17 +413,8 @@ async fn session(
         for w in &scene.warnings {
             eprintln!("{name}: warning: {w}");
         }
-        let mut renderer = tokio::task::block_in_place(|| {
-            Renderer::with_options(
-                &gpu.device,
-                &gpu.queue,
-                &scene,
-                RendererOptions {
-                    traversal,
-                    ..RendererOptions::for_adapter(&gpu.info)
-                },
-            )
-        })?;
+        let mut renderer =
+            tokio::task::block_in_place(|| super::renderer_for(&gpu, &scene, traversal))?;
         // Compile every pipeline now, not inside the first lease.
         tokio::task::block_in_place(|| {
             renderer.render(&PixelBatch {

@@ -213,15 +213,7 @@ fn render(args: RenderArgs) -> Result<()> {
         traversal.name()
     );
     let t_build = Instant::now();
-    let mut renderer = Renderer::with_options(
-        &gpu.device,
-        &gpu.queue,
-        &scene,
-        RendererOptions {
-            traversal,
-            ..RendererOptions::for_adapter(&gpu.info)
-        },
-    )?;
+    let mut renderer = renderer_for(&gpu, &scene, traversal)?;
     tracing::info!(seconds = t_build.elapsed().as_secs_f64(), "renderer ready");
     let (w, h) = (settings.width, settings.height);
     let frames: Vec<u32> = settings.frames.clone().collect();
@@ -356,15 +348,7 @@ fn tape(args: TapeArgs) -> Result<()> {
     let gpu = Gpu::new()?;
     gpu.log_start("tape");
     let traversal = choose_traversal(&gpu, args.traversal)?;
-    let mut renderer = Renderer::with_options(
-        &gpu.device,
-        &gpu.queue,
-        &scene,
-        RendererOptions {
-            traversal,
-            ..RendererOptions::for_adapter(&gpu.info)
-        },
-    )?;
+    let mut renderer = renderer_for(&gpu, &scene, traversal)?;
     let (w, h) = (settings.width, settings.height);
     let header = TapeHeader {
         width: w,
@@ -645,15 +629,22 @@ fn main() -> Result<()> {
                 .with_context(|| format!("{} has no R, G, B channels", input.display()))?;
             // The plain sRGB curve (clamped) at an exposure, not the output frames' Reinhard tonemap:
             // the PNG shows the render's values as they are.
-            let exposure = ev.exp2();
-            let bytes: Vec<u8> = rgb
-                .iter()
-                .flat_map(|p| p.map(|c| gridlight_frames::srgb8(c * exposure)))
-                .collect();
-            gridlight_frames::atomically(&output, |tmp| {
-                gridlight_frames::write_png(tmp, (img.width, img.height), &bytes)
-            })?;
+            gridlight_frames::write_exposed_png(&output, (img.width, img.height), &rgb, ev.exp2())?;
             Ok(())
         }
     }
+}
+
+/// The renderer for `scene` on `gpu` with the adapter's options and the chosen traversal (`render`,
+/// `tape` and `connect` alike).
+fn renderer_for(gpu: &Gpu, scene: &Scene, traversal: Traversal) -> Result<Renderer> {
+    Ok(Renderer::with_options(
+        &gpu.device,
+        &gpu.queue,
+        scene,
+        RendererOptions {
+            traversal,
+            ..RendererOptions::for_adapter(&gpu.info)
+        },
+    )?)
 }
