@@ -69,7 +69,7 @@ pub async fn run_one(
         token: token.clone(),
         tls: None,
         timing: control_timing(virt, deadline),
-        sizing: job_sizing(plan, reference, deadline),
+        sizing: job_sizing(plan, reference, deadline, virt),
         linger: Duration::from_millis(if virt { 200 } else { 1500 }),
         grid: if virt {
             simulated_grid(
@@ -287,26 +287,45 @@ fn simulated_grid(
 /// paper's large volumes: a fault then hits a small part of the animation, not a whole pass of every
 /// pixel. ETPF also needs jobs well inside a frame's slice, or a slice ends with workers idle or over
 /// it.
-fn job_sizing(plan: &Plan, reference: &Reference, deadline: f64) -> JobSizing {
+///
+/// On a virtual grid every term is in proportion to the deadline or to a pass's time, both of which
+/// scale with the reference's measured speed, so a faster or slower machine (or a busy one) gives
+/// the same jobs and the same tables. The real master's capacities (its 2 s job target, ingestion
+/// and wire rates in results per wall second) do not apply to a simulated grid and would make its
+/// tables depend on the machine: they are lifted there, kept on the wall clock.
+fn job_sizing(plan: &Plan, reference: &Reference, deadline: f64, virt: bool) -> JobSizing {
     let frames = plan.base.settings.frames.len() as f64;
     let workers = plan.speeds.len() as f64;
     let pass_seconds = pass_samples(&plan.base.settings) / reference.stats.samples_per_second();
     // A fault model's rate is per result: at least ~240 results (where the volume allows) keep the
-    // realised fraction near its nominal one. The ingestion balance (results/s the master absorbs)
-    // would cap a short deadline at a few dozen jobs: it is raised so that it allows them.
+    // realised fraction near its nominal one.
     let min_jobs = 240.0;
+    let target = (deadline / 40.0)
+        .min(deadline / frames / 4.0)
+        .min(pass_seconds / 16.0)
+        .min(deadline * workers / min_jobs);
+    let default = JobSizing::default();
+    if virt {
+        return JobSizing {
+            target_seconds: target,
+            initial_rate: reference.stats.samples_per_second(),
+            min_pixels: 16,
+            max_results_per_second: f64::MAX,
+            max_worker_results_per_second: f64::MAX,
+            max_pixel_results_per_second: f64::MAX,
+            ..default
+        };
+    }
+    // The ingestion balance (results/s the master absorbs) would cap a short deadline at a few
+    // dozen jobs: it is raised so that it allows them.
     JobSizing {
-        target_seconds: (deadline / 40.0)
-            .min(deadline / frames / 4.0)
-            .min(pass_seconds / 16.0)
-            .min(deadline * workers / min_jobs)
-            .min(2.0),
+        target_seconds: target.min(default.target_seconds),
         initial_rate: reference.stats.samples_per_second(),
         min_pixels: 16,
-        max_results_per_second: JobSizing::default()
+        max_results_per_second: default
             .max_results_per_second
             .max(2.0 * min_jobs / deadline.max(1e-9)),
-        ..JobSizing::default()
+        ..default
     }
 }
 
@@ -323,6 +342,9 @@ fn control_timing(virt: bool, deadline: f64) -> Timing {
         lease_min: deadline / 4.0,
         // A waiting worker asks again the moment the scheduler has work (ETPF's next slice).
         retry_min: 0.0,
+        // In virtual seconds like the rest: a fixed second would be a different share of the run on
+        // a faster or slower machine.
+        retry_max: deadline / 64.0,
     }
 }
 

@@ -400,6 +400,7 @@ async fn leases_expire_and_silent_workers_are_dropped() {
         lease_factor: 1.0,
         lease_min: 0.4,
         retry_min: 0.05,
+        retry_max: 1.0,
     };
     let run = start(small("6s"), timing, None, false).await;
     let (mut w, mut m) = clients(&run.url, TOKEN).await;
@@ -737,6 +738,7 @@ async fn virtual_run(
             lease_factor: 4.0,
             lease_min: deadline / 4.0,
             retry_min: 0.0,
+            retry_max: 1.0,
         },
         sizing: JobSizing {
             min_pixels: 16,

@@ -608,6 +608,69 @@ fn replayed_runs_give_exactly_the_tables_rendering_gives() {
     assert_eq!(tally(&rendered), (0, 0));
 }
 
+/// The virtual clock counts in reference-worker seconds: a machine 1024× slower (the same reference
+/// with its measured times × 1024, as a busy or old box would measure them) must give the same jobs
+/// and the same tables. Before the virtual grid lifted the real master's absolute capacities (a 2 s
+/// job target, 200 results/s of ingestion) the slow machine's runs were cut into other jobs.
+#[test]
+fn the_virtual_tables_do_not_depend_on_the_machines_speed() {
+    let _one = gridlight_tests::one_at_a_time();
+    let tmp = tempfile::tempdir().unwrap();
+    let fast = tmp.path().join("fast");
+    let flags = [
+        ("--methods", "mqs,etpf"),
+        ("--faults", "nf,rf50"),
+        ("--workers", "8"),
+    ];
+    let a = tmp.path().join("a");
+    experiment(&a, &fast, &flags);
+    // The same cache, every measured second × 1024 (a power of two: the scaled arithmetic stays exact).
+    let slow = tmp.path().join("slow");
+    let mut halves = 0;
+    for e in walk(&fast) {
+        let to = slow.join(e.strip_prefix(&fast).unwrap());
+        std::fs::create_dir_all(to.parent().unwrap()).unwrap();
+        if e.file_name().unwrap() != "stats.json" {
+            std::fs::copy(&e, &to).unwrap();
+            continue;
+        }
+        let mut st = json(&e);
+        let scale = |v: &mut Value| *v = (v.as_f64().unwrap() * 1024.0).into();
+        scale(&mut st["seconds"]);
+        for f in st["frames"].as_array_mut().unwrap() {
+            scale(&mut f["seconds"]);
+        }
+        std::fs::write(&to, serde_json::to_vec(&st).unwrap()).unwrap();
+        halves += 1;
+    }
+    assert_eq!(halves, 2, "the reference's two halves");
+    let b = tmp.path().join("b");
+    let log = experiment(&b, &slow, &flags);
+    assert!(!log.contains("rendering half"), "{log}");
+    for f in ["table2.json", "findings.json"] {
+        let (x, y) = (json(&a.join(f)), json(&b.join(f)));
+        assert!(x.to_string().len() > 100, "{f}");
+        assert_eq!(x, y, "{f}: the slow machine's tables differ");
+    }
+    for r in json(&a.join("table2.json")).as_array().unwrap() {
+        assert!(r["jobs"].as_f64().unwrap() >= 20.0, "{r}");
+    }
+}
+
+/// Every file under `dir`.
+fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            out.extend(walk(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out
+}
+
 #[test]
 fn stress_scenarios_finish_with_their_samples_accounted_for() {
     let _one = gridlight_tests::one_at_a_time();

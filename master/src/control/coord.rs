@@ -27,6 +27,9 @@ pub struct Timing {
     /// The shortest wait a worker with nothing to do is told (seconds): polling faster only loads the
     /// master.
     pub retry_min: f64,
+    /// The longest: a waiting worker asks again at least this often, so that work handed back (a
+    /// lost job's, ETPF's next slice) finds it soon.
+    pub retry_max: f64,
 }
 
 impl Default for Timing {
@@ -37,6 +40,7 @@ impl Default for Timing {
             lease_factor: 4.0,
             lease_min: 15.0,
             retry_min: 0.05,
+            retry_max: 1.0,
         }
     }
 }
@@ -337,7 +341,7 @@ impl Coordinator {
                 .retry_at(now)
                 .unwrap_or(self.accept_until)
                 .min(self.accept_until);
-            let wait = (until - now).clamp(self.timing.retry_min, 1.0);
+            let wait = (until - now).clamp(self.timing.retry_min, self.timing.retry_max);
             return Ok((Decision::RetryAfter(wait), None));
         };
         let expected = job.expected_at - job.issued_at;

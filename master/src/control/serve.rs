@@ -492,7 +492,7 @@ impl Server {
         }
         let now_ms = unix_ms();
         let (mut store, spec, pkg) = open_store(&out, spec, resume, now_ms)?;
-        let when = match run_times(&store, &out, grid.wall_time(), resume, now_ms) {
+        let when = match run_times(&store, &out, &spec, grid.wall_time(), resume, now_ms) {
             Ok(when) => when,
             Err(e) => {
                 let path = store.path().to_path_buf();
@@ -651,12 +651,20 @@ fn open_store(
 fn run_times(
     store: &Store,
     out: &Path,
+    spec: &RunSpec,
     wall_time: bool,
     resume: bool,
     now_ms: u64,
 ) -> Result<RunTimes, ServeError> {
     let st = store.state();
-    let deadline_s = (st.deadline_unix_ms as f64 - st.started_unix_ms as f64) / 1000.0;
+    // A simulated run (never resumed) keeps its deadline exact: the store's whole milliseconds would
+    // be a different share of a short virtual deadline than of a long one, and its tables would then
+    // depend on how fast the machine that measured the reference was.
+    let deadline_s = if wall_time {
+        (st.deadline_unix_ms as f64 - st.started_unix_ms as f64) / 1000.0
+    } else {
+        spec.deadline
+    };
     let accept_until = if !wall_time {
         deadline_s
     } else {
