@@ -203,6 +203,8 @@ pub struct SceneSettings {
     /// Seed of the per-pixel sample sequences.
     pub seed: u32,
     pub sampler: Sampler,
+    /// The glTF animation played, by name or index; empty: the file's first.
+    pub animation: String,
 }
 
 impl Default for SceneSettings {
@@ -221,6 +223,7 @@ impl Default for SceneSettings {
             yfov: DEFAULT_YFOV_DEG,
             seed: 0,
             sampler: Sampler::OwenSobol,
+            animation: String::new(),
         }
     }
 }
@@ -242,6 +245,7 @@ impl SceneSettings {
             yfov,
             seed: _,
             sampler: _,
+            animation,
         } = self;
         if *width == 0 || *height == 0 || *width > 16384 || *height > 16384 {
             return Err(invalid(format!(
@@ -278,6 +282,11 @@ impl SceneSettings {
         if !(*yfov > 0.0 && *yfov < 180.0) {
             return Err(invalid("--yfov must be between 0 and 180 degrees"));
         }
+        if animation.len() > 256 || animation.chars().any(char::is_control) {
+            return Err(invalid(
+                "--animation must be a name or index of at most 256 printable characters",
+            ));
+        }
         if scene.starts_with("builtin:") && !BUILTIN_SCENES.contains(&scene.as_str()) {
             return Err(invalid(format!(
                 "unknown built-in scene '{scene}' (known: {})",
@@ -303,6 +312,7 @@ impl SceneSettings {
             yfov,
             seed,
             sampler,
+            animation,
         } = self;
         // `--flag=value`, so that values starting with '-' are never read as flags.
         let mut a = vec![
@@ -321,6 +331,9 @@ impl SceneSettings {
         ];
         if !camera_path.is_empty() {
             a.push(format!("--camera-path={}", camera_path_text(camera_path)));
+        }
+        if !animation.is_empty() {
+            a.push(format!("--animation={animation}"));
         }
         a
     }
@@ -366,6 +379,7 @@ impl SceneSettings {
             yfov,
             seed,
             sampler,
+            animation,
         } = self;
         let vec3 = |v: &[f32; 3]| v1::Vec3 {
             x: v[0],
@@ -401,6 +415,7 @@ impl SceneSettings {
                 })
                 .collect(),
             up_vector: Some(vec3(up)),
+            animation: animation.clone(),
         }
     }
 
@@ -423,6 +438,7 @@ impl SceneSettings {
             sample_sequence,
             camera_keys,
             up_vector,
+            animation,
         } = info;
         let vec3 = |v: &Option<v1::Vec3>, what: &str| {
             v.as_ref()
@@ -462,6 +478,7 @@ impl SceneSettings {
             up: vec3(up_vector, "up vector")?,
             yfov: *yfov,
             seed: *seed,
+            animation: animation.clone(),
             sampler: match v1::SampleSequence::try_from(*sample_sequence) {
                 Ok(v1::SampleSequence::OwenSobol) => Sampler::OwenSobol,
                 Ok(v1::SampleSequence::Independent) => Sampler::Independent,
@@ -526,6 +543,10 @@ pub struct SceneFlags {
     /// samples) [default: owen-sobol].
     #[arg(long)]
     pub sampler: Option<String>,
+    /// The glTF animation to play (skins, morph targets, node transforms): its name or index
+    /// [default: the file's first].
+    #[arg(long)]
+    pub animation: Option<String>,
 }
 
 impl SceneFlags {
@@ -545,6 +566,7 @@ impl SceneFlags {
             fps,
             seed,
             sampler,
+            animation,
         } = self;
         SceneFlags {
             scene: scene.or(file.scene),
@@ -560,6 +582,7 @@ impl SceneFlags {
             fps: fps.or(file.fps),
             seed: seed.or(file.seed),
             sampler: sampler.or(file.sampler),
+            animation: animation.or(file.animation),
         }
     }
 
@@ -579,6 +602,7 @@ impl SceneFlags {
             fps,
             seed,
             sampler,
+            animation,
         } = self;
         let ctx = |flag: &'static str| move |e: SettingsError| invalid(format!("--{flag}: {e}"));
         let s = SceneSettings {
@@ -614,6 +638,9 @@ impl SceneFlags {
                 Some(s) => Sampler::parse(s)?,
                 None => base.sampler,
             },
+            animation: animation
+                .as_deref()
+                .map_or_else(|| base.animation.clone(), |a| a.trim().to_owned()),
         };
         s.check()?;
         Ok(s)
@@ -655,6 +682,7 @@ mod tests {
             yfov: 61.5,
             seed: 4_000_000_000,
             sampler: Sampler::Independent,
+            animation: "Walk cycle 2".into(),
         }
     }
 

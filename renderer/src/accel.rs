@@ -86,12 +86,16 @@ impl RqPlan {
             if plan.geometries[inst.mesh as usize].is_empty() {
                 continue;
             }
+            // Runs of frames with one transform and one mesh share an entry (a deformed instance's
+            // mesh is each frame's own).
             let mut f = 0usize;
             while f < scene.frames.len() {
                 let world = scene.frames[f].instance_world[i];
+                let mesh = inst.mesh_at(f);
                 let mut end = f;
                 while end + 1 < scene.frames.len()
                     && scene.frames[end + 1].instance_world[i] == world
+                    && inst.mesh_at(end + 1) == mesh
                 {
                     end += 1;
                 }
@@ -102,7 +106,7 @@ impl RqPlan {
                 transform[8..12].copy_from_slice(&t.z_axis.to_array());
                 plan.entries.push(PlanEntry {
                     instance: i as u32,
-                    mesh: inst.mesh,
+                    mesh,
                     frames: f as u32..=end as u32,
                     transform,
                 });

@@ -183,11 +183,11 @@ pub fn build_with_depths(
     let aspect = scene.settings.width as f32 / scene.settings.height as f32;
     let live = live_instances(scene);
     let light_base = instance_light_base(scene, &emissive.by_mesh);
-    for f in &scene.frames {
+    for (i, f) in scene.frames.iter().enumerate() {
         a.cameras.push(camera(&f.camera, aspect));
-        push_instances(scene, f, &blas.roots, &light_base, &mut a.instances).map_err(err)?;
+        push_instances(scene, (i, f), &blas.roots, &light_base, &mut a.instances).map_err(err)?;
         a.punctual.extend(f.lights.iter().map(punctual));
-        let nodes = top_level(scene, f, &live, &blas.bounds, tlas_depth);
+        let nodes = top_level(scene, (i, f), &live, &blas.bounds, tlas_depth);
         if a.tlas_nodes_per_frame == 0 {
             a.tlas_nodes_per_frame = nodes.len() as u32;
         }
@@ -415,10 +415,11 @@ fn camera(c: &Camera, aspect: f32) -> GpuCamera {
     }
 }
 
-/// Appends frame `f`'s instances (every instance, in scene order) to `out`.
+/// Appends frame `f`'s instances (every instance, in scene order) to `out`; `fi` is its index in the
+/// range (a deformed instance's mesh is the frame's own).
 fn push_instances(
     scene: &Scene,
-    f: &FrameState,
+    (fi, f): (usize, &FrameState),
     blas_roots: &[u32],
     light_base: &[u32],
     out: &mut Vec<GpuInstance>,
@@ -431,7 +432,7 @@ fn push_instances(
         out.push(GpuInstance {
             world_from_object: rows(world),
             object_from_world: rows(inverse),
-            blas_root: blas_roots[inst.mesh as usize],
+            blas_root: blas_roots[inst.mesh_at(fi) as usize],
             identity: (world == Mat4::IDENTITY) as u32,
             light_base: light_base[i],
             pad: 0,
@@ -462,7 +463,7 @@ fn punctual(l: &PunctualLight) -> GpuPunctual {
 /// Frame `f`'s top-level tree over the `live` instances' world boxes; its leaves name instances.
 fn top_level(
     scene: &Scene,
-    f: &FrameState,
+    (fi, f): (usize, &FrameState),
     live: &[u32],
     mesh_bounds: &[Aabb],
     max_depth: usize,
@@ -470,7 +471,7 @@ fn top_level(
     let boxes: Vec<Aabb> = live
         .iter()
         .map(|&i| {
-            let b = mesh_bounds[scene.instances[i as usize].mesh as usize];
+            let b = mesh_bounds[scene.instances[i as usize].mesh_at(fi) as usize];
             let mut w = Aabb::EMPTY;
             for corner in 0..8 {
                 let p = Vec3::new(

@@ -117,43 +117,54 @@ fn check(path: &Path) -> Result<(), TestCaseError> {
     Ok(())
 }
 
+fn damaged_loads_or_fails_cleanly(mut v: Value, damages: Vec<Damage>) -> Result<(), TestCaseError> {
+    let mut text_flips = Vec::new();
+    for d in damages {
+        let mut all = Vec::new();
+        paths(&v, &mut Vec::new(), &mut all);
+        match d {
+            Damage::Replace(i, new) => {
+                let p = i.get(&all).clone();
+                if let Some(slot) = get_mut(&mut v, &p) {
+                    *slot = new;
+                }
+            }
+            Damage::Remove(i) => {
+                let p = i.get(&all).clone();
+                if let Some((last, parent)) = p.split_last()
+                    && let Some(Value::Object(m)) = get_mut(&mut v, parent)
+                {
+                    m.remove(last);
+                }
+            }
+            Damage::FlipText(i, x) => text_flips.push((i, x)),
+        }
+    }
+    let mut text = serde_json::to_vec(&v).unwrap();
+    for (i, x) in text_flips {
+        let at = i.index(text.len());
+        text[at] ^= x | 1;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("scene.gltf");
+    std::fs::write(&p, &text).unwrap();
+    check(&p)?;
+    Ok(())
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(1500))]
 
     #[test]
     fn damaged_gltf_loads_or_fails_cleanly(damages in prop::collection::vec(damage(), 1..4)) {
-        let mut v = quad();
-        let mut text_flips = Vec::new();
-        for d in damages {
-            let mut all = Vec::new();
-            paths(&v, &mut Vec::new(), &mut all);
-            match d {
-                Damage::Replace(i, new) => {
-                    let p = i.get(&all).clone();
-                    if let Some(slot) = get_mut(&mut v, &p) {
-                        *slot = new;
-                    }
-                }
-                Damage::Remove(i) => {
-                    let p = i.get(&all).clone();
-                    if let Some((last, parent)) = p.split_last()
-                        && let Some(Value::Object(m)) = get_mut(&mut v, parent)
-                    {
-                        m.remove(last);
-                    }
-                }
-                Damage::FlipText(i, x) => text_flips.push((i, x)),
-            }
-        }
-        let mut text = serde_json::to_vec(&v).unwrap();
-        for (i, x) in text_flips {
-            let at = i.index(text.len());
-            text[at] ^= x | 1;
-        }
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("scene.gltf");
-        std::fs::write(&p, &text).unwrap();
-        check(&p)?;
+        damaged_loads_or_fails_cleanly(quad(), damages)?;
+    }
+
+    /// The same on a skinned, morphed and animated quad: the skin, joints, weights, morph targets
+    /// and their animation damaged.
+    #[test]
+    fn damaged_skinned_gltf_loads_or_fails_cleanly(damages in prop::collection::vec(damage(), 1..4)) {
+        damaged_loads_or_fails_cleanly(common::skinned_quad().to_json(), damages)?;
     }
 
     #[test]
@@ -181,4 +192,12 @@ fn the_undamaged_quad_loads() {
     let p = dir.path().join("scene.gltf");
     std::fs::write(&p, serde_json::to_vec(&quad()).unwrap()).unwrap();
     load(&p).expect("the quad the properties damage is itself valid");
+    let p = dir.path().join("skinned.gltf");
+    std::fs::write(
+        &p,
+        serde_json::to_vec(&common::skinned_quad().to_json()).unwrap(),
+    )
+    .unwrap();
+    let s = load(&p).expect("the skinned quad the properties damage is itself valid");
+    assert!(s.instances.iter().any(|i| i.is_deformed()));
 }

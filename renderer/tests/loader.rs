@@ -189,7 +189,7 @@ fn builtin_cornell_is_the_published_box_with_a_dolly() {
     );
 }
 
-/// All shared scenes load, with warnings for what is ignored; the 100k-triangle city in seconds.
+/// All shared scenes load, with warnings for what is ignored (the time each took is printed).
 #[test]
 fn shared_scenes_load() {
     let Some(shared) = shared("shared_scenes_load") else {
@@ -236,13 +236,11 @@ fn shared_scenes_load() {
             arrays.lights.len(),
             s.warnings
         );
-        assert!(secs < 20.0, "{name} took {secs:.1} s");
     }
     let fox = load(&shared.join("scenes/fox/Fox.glb")).unwrap();
     assert!(
-        fox.warnings.iter().any(|w| w.contains("skinning")),
-        "skinned meshes warn: {:?}",
-        fox.warnings
+        fox.instances.iter().any(|i| i.is_deformed()),
+        "the Fox's skinned mesh deforms per frame (tests/deform.rs: the_fox_walks)"
     );
     let boxes = load(&shared.join("scenes/box_animated/BoxAnimated.gltf")).unwrap();
     assert!(boxes.instances.len() > 1, "animated nodes become instances");

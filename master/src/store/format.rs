@@ -155,6 +155,10 @@ pub struct SceneKeys {
     /// Empty in stores from before the key, which drew Owen-Sobol samples.
     #[serde(default, with = "sampler_text")]
     pub sampler: Sampler,
+    /// The glTF animation played; absent in stores from before the key (and whenever it is the
+    /// file's first), so their headers and scene hashes stay as they were.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub animation: String,
 }
 
 mod camera_path_text {
@@ -227,6 +231,7 @@ impl RunKeys {
             yfov,
             seed,
             sampler,
+            animation,
         } = settings.clone();
         let scene = SceneKeys {
             scene,
@@ -239,6 +244,7 @@ impl RunKeys {
             up,
             yfov,
             sampler,
+            animation,
         };
         let hashed = serde_json::json!({
             "scene": scene, "width": width, "height": height, "seed": seed,
@@ -273,6 +279,7 @@ impl RunKeys {
             up,
             yfov,
             sampler,
+            animation,
         } = self.scene.clone();
         SceneSettings {
             scene,
@@ -288,6 +295,7 @@ impl RunKeys {
             yfov,
             seed: self.seed as u32,
             sampler,
+            animation,
         }
     }
 }

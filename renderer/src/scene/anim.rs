@@ -1,5 +1,6 @@
 //! Node TRS animation: LINEAR (slerp on the shortest path for rotations), STEP and CUBICSPLINE samplers,
-//! clamped outside the key range, a later channel overriding an earlier one on the same node and path.
+//! clamped outside the key range, a later channel overriding an earlier one on the same node and path;
+//! and morph target weights, interpolated the same way (component by component).
 
 use glam::{Mat4, Quat, Vec3, Vec4};
 
@@ -79,6 +80,68 @@ impl Channel {
             Vec4::from(Quat::from_vec4(out).normalize())
         } else {
             out
+        }
+    }
+}
+
+/// A glTF animation as the file names it: its node channels and its morph weight channels.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Animation {
+    pub name: Option<String>,
+    pub channels: Vec<Channel>,
+    pub weights: Vec<WeightChannel>,
+}
+
+/// One `weights` channel: per key, one value per morph target (×3 for CUBICSPLINE: in-tangents,
+/// values, out-tangents, each `targets` long).
+#[derive(Clone, Debug)]
+pub(crate) struct WeightChannel {
+    pub node: usize,
+    pub interpolation: Interpolation,
+    pub times: Vec<f32>,
+    pub targets: usize,
+    pub values: Vec<f32>,
+}
+
+impl WeightChannel {
+    /// The weights at time `t` (seconds).
+    pub fn sample(&self, t: f32) -> Vec<f32> {
+        let (k, n) = (self.times.len(), self.targets);
+        let cubic = self.interpolation == Interpolation::CubicSpline;
+        let block = |i: usize, part: usize| -> &[f32] {
+            let start = if cubic { (3 * i + part) * n } else { i * n };
+            &self.values[start..start + n]
+        };
+        let value = |i: usize| block(i, 1).to_vec();
+        if k == 1 || t <= self.times[0] {
+            return value(0);
+        }
+        if t >= self.times[k - 1] {
+            return value(k - 1);
+        }
+        let j = self.times.partition_point(|&x| x <= t) - 1;
+        let (t0, t1) = (self.times[j], self.times[j + 1]);
+        let dt = t1 - t0;
+        let u = if dt > 0.0 { (t - t0) / dt } else { 0.0 };
+        match self.interpolation {
+            Interpolation::Step => value(j),
+            Interpolation::Linear => {
+                let (a, b) = (block(j, 1), block(j + 1, 1));
+                a.iter().zip(b).map(|(a, b)| a + (b - a) * u).collect()
+            }
+            Interpolation::CubicSpline => {
+                let (u2, u3) = (u * u, u * u * u);
+                let (p0, m0) = (block(j, 1), block(j, 2));
+                let (p1, m1) = (block(j + 1, 1), block(j + 1, 0));
+                (0..n)
+                    .map(|c| {
+                        p0[c] * (2.0 * u3 - 3.0 * u2 + 1.0)
+                            + m0[c] * (dt * (u3 - 2.0 * u2 + u))
+                            + p1[c] * (-2.0 * u3 + 3.0 * u2)
+                            + m1[c] * (dt * (u3 - u2))
+                    })
+                    .collect()
+            }
         }
     }
 }
@@ -186,6 +249,35 @@ mod tests {
         );
         let mid = Quat::from_vec4(c.sample(0.5));
         assert!(mid.angle_between(Quat::from_rotation_y(0.25)) < 1e-5);
+    }
+
+    #[test]
+    fn weights_interpolate_per_target() {
+        let c = WeightChannel {
+            node: 0,
+            interpolation: Interpolation::Linear,
+            times: vec![0.0, 2.0],
+            targets: 2,
+            values: vec![0.0, 1.0, 1.0, 0.0],
+        };
+        assert_eq!(c.sample(-1.0), vec![0.0, 1.0]);
+        assert_eq!(c.sample(1.0), vec![0.5, 0.5]);
+        assert_eq!(c.sample(3.0), vec![1.0, 0.0]);
+        let s = WeightChannel {
+            interpolation: Interpolation::Step,
+            ..c.clone()
+        };
+        assert_eq!(s.sample(1.9), vec![0.0, 1.0]);
+        // CUBICSPLINE: [in, value, out] per key; zero tangents give a smoothstep per target.
+        let k = WeightChannel {
+            interpolation: Interpolation::CubicSpline,
+            values: vec![9.0, 9.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 9.0, 9.0],
+            ..c
+        };
+        assert_eq!(k.sample(0.0), vec![0.0, 1.0]);
+        assert_eq!(k.sample(2.0), vec![1.0, 0.0]);
+        let mid = k.sample(1.0);
+        assert!((mid[0] - 0.5).abs() < 1e-6 && (mid[1] - 0.5).abs() < 1e-6);
     }
 
     #[test]

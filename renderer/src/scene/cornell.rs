@@ -9,7 +9,7 @@
 
 use glam::{Quat, Vec3, Vec4};
 
-use super::anim::{Channel, Interpolation, Local, Path};
+use super::anim::{Animation, Channel, Interpolation, Local, Path};
 use super::{Asset, Material, Node, Primitive, Projection};
 
 const WHITE: [f32; 3] = [0.885809, 0.698859, 0.666422];
@@ -156,6 +156,8 @@ fn primitive(quads: &[[Vec3; 4]], material: u32) -> Primitive {
         uvs: None,
         indices,
         material,
+        skin: None,
+        targets: Vec::new(),
     }
 }
 
@@ -223,6 +225,8 @@ pub(crate) fn asset() -> Asset {
             mesh: Some(m),
             camera: None,
             light: None,
+            skin: None,
+            weights: None,
         })
         .collect();
     let camera = nodes.len();
@@ -238,6 +242,8 @@ pub(crate) fn asset() -> Asset {
             yfov: 2.0 * (12.5f32 / 35.0).atan(),
         }),
         light: None,
+        skin: None,
+        weights: None,
     });
     let times = vec![0.0, 1.0, 2.0];
     let yaw = |deg: f32| Vec4::from(Quat::from_rotation_y((180.0 + deg).to_radians()));
@@ -265,7 +271,11 @@ pub(crate) fn asset() -> Asset {
         nodes,
         meshes,
         materials,
-        channels,
+        animations: vec![Animation {
+            name: Some("camera dolly".into()),
+            channels,
+            weights: Vec::new(),
+        }],
         ..Asset::default()
     }
 }

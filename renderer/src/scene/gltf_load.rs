@@ -10,7 +10,8 @@ use gridlight_proto::bundle::percent_decode;
 use glam::{Mat4, Quat, Vec2, Vec3, Vec4};
 use gltf::animation::util::ReadOutputs;
 
-use super::anim::{Channel, Interpolation, Local, Path as AnimPath};
+use super::anim::{Animation, Channel, Interpolation, Local, Path as AnimPath, WeightChannel};
+use super::deform::{MorphTarget, Skin, SkinWeights, normalised};
 use super::{
     AlphaMode, Asset, Image, LightDef, MAX_IMAGE_SIDE, MAX_TRIANGLES, Material, Node, Primitive,
     Projection, SceneError, TexRef, Wrap,
@@ -99,6 +100,38 @@ fn load_unguarded(path: &Path) -> Result<Asset, SceneError> {
         // gltf-json 1.4.1's validation indexes the POSITION accessor before checking it exists and
         // panics on a file that names a missing one (found by tests/gltf_properties.rs): check first.
         let root = unvalidated.document.as_json();
+        // gltf-json 1.4.1 does not validate animation channels' targets (an unknown path, a node
+        // that does not exist) nor an unknown interpolation, and the reader unwraps them (panics;
+        // found by tests/gltf_properties.rs): check first.
+        use gltf::json::validation::Checked;
+        for (ai, a) in root.animations.iter().enumerate() {
+            for (ci, ch) in a.channels.iter().enumerate() {
+                if ch.target.node.value() >= root.nodes.len() {
+                    return Err(SceneError::invalid(
+                        path,
+                        format!(
+                            "animation {ai} channel {ci} targets node {}, the file has {}",
+                            ch.target.node.value(),
+                            root.nodes.len()
+                        ),
+                    ));
+                }
+                if !matches!(ch.target.path, Checked::Valid(_)) {
+                    return Err(SceneError::invalid(
+                        path,
+                        format!("animation {ai} channel {ci}: unknown target path"),
+                    ));
+                }
+            }
+            for (si, smp) in a.samplers.iter().enumerate() {
+                if !matches!(smp.interpolation, Checked::Valid(_)) {
+                    return Err(SceneError::invalid(
+                        path,
+                        format!("animation {ai} sampler {si}: unknown interpolation"),
+                    ));
+                }
+            }
+        }
         for (m, mesh) in root.meshes.iter().enumerate() {
             for (p, prim) in mesh.primitives.iter().enumerate() {
                 let pos = gltf::json::validation::Checked::Valid(gltf::Semantic::Positions);
@@ -198,7 +231,16 @@ fn load_unguarded(path: &Path) -> Result<Asset, SceneError> {
             }
         }
         asset.meshes.push(prims);
+        let weights = mesh.weights().map_or_else(Vec::new, <[f32]>::to_vec);
+        if weights.iter().any(|w| !w.is_finite()) {
+            return Err(SceneError::invalid(
+                path,
+                format!("mesh {} has non-finite morph target weights", mesh.index()),
+            ));
+        }
+        asset.mesh_weights.push(weights);
     }
+    asset.skins = skins(path, &document, &buffers)?;
     for n in document.nodes() {
         let local = match n.transform() {
             gltf::scene::Transform::Matrix { matrix } => {
@@ -224,10 +266,15 @@ fn load_unguarded(path: &Path) -> Result<Asset, SceneError> {
                 format!("node {} has a non-finite transform", n.index()),
             ));
         }
-        if n.skin().is_some() {
-            asset.warn(
-                "skinning ignored: skinned meshes are drawn in bind pose with the node transform",
-            );
+        let weights = n.weights().map(<[f32]>::to_vec);
+        if weights
+            .as_ref()
+            .is_some_and(|w| w.iter().any(|x| !x.is_finite()))
+        {
+            return Err(SceneError::invalid(
+                path,
+                format!("node {} has non-finite morph target weights", n.index()),
+            ));
         }
         let camera = n.camera().map(|c| match c.projection() {
             gltf::camera::Projection::Perspective(p) => Projection::Perspective { yfov: p.yfov() },
@@ -249,6 +296,8 @@ fn load_unguarded(path: &Path) -> Result<Asset, SceneError> {
             mesh: n.mesh().map(|m| m.index()),
             camera,
             light: n.light().map(|l| l.index()),
+            skin: n.skin().map(|s| s.index()),
+            weights,
         });
     }
     asset.roots = match document
@@ -259,16 +308,17 @@ fn load_unguarded(path: &Path) -> Result<Asset, SceneError> {
         None => (0..asset.nodes.len()).collect(),
     };
     for a in document.animations() {
+        let mut anim = Animation {
+            name: a.name().map(str::to_owned),
+            ..Animation::default()
+        };
         for ch in a.channels() {
             let reader = ch.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
             let path_kind = match ch.target().property() {
-                gltf::animation::Property::Translation => AnimPath::Translation,
-                gltf::animation::Property::Rotation => AnimPath::Rotation,
-                gltf::animation::Property::Scale => AnimPath::Scale,
-                gltf::animation::Property::MorphTargetWeights => {
-                    asset.warn("morph target weight animation ignored (base shape rendered)");
-                    continue;
-                }
+                gltf::animation::Property::Translation => Some(AnimPath::Translation),
+                gltf::animation::Property::Rotation => Some(AnimPath::Rotation),
+                gltf::animation::Property::Scale => Some(AnimPath::Scale),
+                gltf::animation::Property::MorphTargetWeights => None,
             };
             let interpolation = match ch.sampler().interpolation() {
                 gltf::animation::Interpolation::Linear => Interpolation::Linear,
@@ -281,8 +331,11 @@ fn load_unguarded(path: &Path) -> Result<Asset, SceneError> {
             {
                 use gltf::accessor::{DataType as D, Dimensions as Dim};
                 let out: (&[D], Dim) = match path_kind {
-                    AnimPath::Rotation => (&[D::F32, D::I8, D::U8, D::I16, D::U16], Dim::Vec4),
-                    _ => (&[D::F32], Dim::Vec3),
+                    Some(AnimPath::Rotation) => {
+                        (&[D::F32, D::I8, D::U8, D::I16, D::U16], Dim::Vec4)
+                    }
+                    Some(_) => (&[D::F32], Dim::Vec3),
+                    None => (&[D::F32, D::I8, D::U8, D::I16, D::U16], Dim::Scalar),
                 };
                 check_accessor(&ch.sampler().input(), &[D::F32], Dim::Scalar, &buffers)
                     .map_err(|e| bad(&format!("key times: {e}")))?;
@@ -293,19 +346,51 @@ fn load_unguarded(path: &Path) -> Result<Asset, SceneError> {
                 .read_inputs()
                 .ok_or_else(|| bad("no key times"))?
                 .collect();
+            if times.iter().any(|t| !t.is_finite()) || times.windows(2).any(|w| w[1] < w[0]) {
+                return Err(bad("key times are not finite and increasing"));
+            }
+            let per_key = if interpolation == Interpolation::CubicSpline {
+                3
+            } else {
+                1
+            };
+            let node = ch.target().node().index();
+            let Some(path_kind) = path_kind else {
+                let values: Vec<f32> =
+                    match reader.read_outputs().ok_or_else(|| bad("no key values"))? {
+                        ReadOutputs::MorphTargetWeights(w) => w.into_f32().collect(),
+                        _ => return Err(bad("weights channel without weights")),
+                    };
+                let keys = times.len() * per_key;
+                if times.is_empty() || values.is_empty() || values.len() % keys != 0 {
+                    return Err(bad(&format!(
+                        "{} morph weights for {} key times: not a whole number per key",
+                        values.len(),
+                        times.len()
+                    )));
+                }
+                if values.iter().any(|v| !v.is_finite()) {
+                    return Err(bad("non-finite morph weights"));
+                }
+                anim.weights.push(WeightChannel {
+                    node,
+                    interpolation,
+                    targets: values.len() / keys,
+                    times,
+                    values,
+                });
+                continue;
+            };
             let values: Vec<Vec4> =
                 match reader.read_outputs().ok_or_else(|| bad("no key values"))? {
                     ReadOutputs::Translations(it) | ReadOutputs::Scales(it) => {
                         it.map(|v| Vec3::from(v).extend(0.0)).collect()
                     }
                     ReadOutputs::Rotations(r) => r.into_f32().map(Vec4::from).collect(),
-                    ReadOutputs::MorphTargetWeights(_) => continue,
+                    ReadOutputs::MorphTargetWeights(_) => {
+                        return Err(bad("a transform channel with weights"));
+                    }
                 };
-            let per_key = if interpolation == Interpolation::CubicSpline {
-                3
-            } else {
-                1
-            };
             if times.is_empty() || values.len() != times.len() * per_key {
                 return Err(bad(&format!(
                     "{} key times but {} values",
@@ -313,22 +398,68 @@ fn load_unguarded(path: &Path) -> Result<Asset, SceneError> {
                     values.len()
                 )));
             }
-            if times.iter().any(|t| !t.is_finite()) || times.windows(2).any(|w| w[1] < w[0]) {
-                return Err(bad("key times are not finite and increasing"));
-            }
             if values.iter().any(|v| !v.is_finite()) {
                 return Err(bad("non-finite key values"));
             }
-            asset.channels.push(Channel {
-                node: ch.target().node().index(),
+            anim.channels.push(Channel {
+                node,
                 path: path_kind,
                 interpolation,
                 times,
                 values,
             });
         }
+        asset.animations.push(anim);
     }
     Ok(asset)
+}
+
+/// The file's skins: joint nodes and inverse bind matrices (identity where the file gives none).
+fn skins(
+    path: &Path,
+    document: &gltf::Document,
+    buffers: &[gltf::buffer::Data],
+) -> Result<Vec<Skin>, SceneError> {
+    use gltf::accessor::{DataType as D, Dimensions as Dim};
+    let mut out = Vec::new();
+    for skin in document.skins() {
+        let bad =
+            |what: String| SceneError::invalid(path, format!("skin {}: {what}", skin.index()));
+        let joints: Vec<usize> = skin.joints().map(|j| j.index()).collect();
+        if joints.is_empty() {
+            return Err(bad("has no joints".into()));
+        }
+        let inverse_bind = match skin.inverse_bind_matrices() {
+            None => vec![Mat4::IDENTITY; joints.len()],
+            Some(a) => {
+                check_accessor(&a, &[D::F32], Dim::Mat4, buffers)
+                    .map_err(|e| bad(format!("inverse bind matrices: {e}")))?;
+                if a.count() < joints.len() {
+                    return Err(bad(format!(
+                        "{} inverse bind matrices for {} joints",
+                        a.count(),
+                        joints.len()
+                    )));
+                }
+                let m: Vec<Mat4> = skin
+                    .reader(|b| buffers.get(b.index()).map(|d| &d.0[..]))
+                    .read_inverse_bind_matrices()
+                    .ok_or_else(|| bad("inverse bind matrices cannot be read".into()))?
+                    .take(joints.len())
+                    .map(|m| Mat4::from_cols_array_2d(&m))
+                    .collect();
+                if m.iter().any(|m| !m.is_finite()) {
+                    return Err(bad("non-finite inverse bind matrices".into()));
+                }
+                m
+            }
+        };
+        out.push(Skin {
+            joints,
+            inverse_bind,
+        });
+    }
+    Ok(out)
 }
 
 fn load_images(
@@ -546,9 +677,6 @@ fn primitive(
         ));
         return Ok(None);
     }
-    if p.morph_targets().len() > 0 {
-        asset.warn("morph targets ignored (base shape rendered)");
-    }
     // gltf 1.4.1 reads accessors trusting their types, counts and ranges (an index accessor of floats
     // reaches an `unreachable!`, a count of 0 underflows): check every one this primitive reads.
     use gltf::accessor::{DataType as D, Dimensions as Dim};
@@ -577,6 +705,18 @@ fn primitive(
             p.indices(),
             &[D::U8, D::U16, D::U32][..],
             Dim::Scalar,
+        ),
+        (
+            "JOINTS_0",
+            attr(gltf::Semantic::Joints(0)),
+            &[D::U8, D::U16][..],
+            Dim::Vec4,
+        ),
+        (
+            "WEIGHTS_0",
+            attr(gltf::Semantic::Weights(0)),
+            &[D::F32, D::U8, D::U16][..],
+            Dim::Vec4,
         ),
     ];
     for (what, acc, types, dims) in checks {
@@ -616,6 +756,13 @@ fn primitive(
             "TEXCOORD_0 does not match POSITION or is not finite".into()
         ));
     }
+    let skin = skin_weights(p, buffers, n).map_err(bad)?;
+    let targets = morph_targets(p, buffers, n).map_err(bad)?;
+    if normals.is_none() && targets.iter().any(|t| t.normals.is_some()) {
+        asset.warn(
+            "morph target normals ignored on primitives without NORMAL (geometric normals are used)",
+        );
+    }
     let flat: Vec<u32> = match reader.read_indices() {
         Some(i) => i.into_u32().collect(),
         None => (0..n as u32).collect(),
@@ -639,11 +786,14 @@ fn primitive(
             .collect(),
     };
     let before = tris.len();
+    // A deformable primitive keeps its triangles flat in the bind pose: a pose may open them (and
+    // one that closes them is never hit).
+    let deformable = skin.is_some() || !targets.is_empty();
     let indices: Vec<[u32; 3]> = tris
         .into_iter()
         .filter(|t| {
             let [a, b, c] = t.map(|i| positions[i as usize]);
-            (b - a).cross(c - a).length_squared() > 0.0
+            deformable || (b - a).cross(c - a).length_squared() > 0.0
         })
         .collect();
     if indices.len() < before {
@@ -662,5 +812,84 @@ fn primitive(
         uvs,
         indices,
         material,
+        skin,
+        targets,
     }))
+}
+
+/// JOINTS_0 and WEIGHTS_0, both or neither, one per vertex, the weights normalised.
+fn skin_weights(
+    p: &gltf::Primitive<'_>,
+    buffers: &[gltf::buffer::Data],
+    n: usize,
+) -> Result<Option<SkinWeights>, String> {
+    let reader = p.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
+    if p.get(&gltf::Semantic::Joints(1)).is_some() {
+        return Err("JOINTS_1/WEIGHTS_1 (more than four joints a vertex) are not supported".into());
+    }
+    let (joints, weights) = match (reader.read_joints(0), reader.read_weights(0)) {
+        (None, None) => return Ok(None),
+        (Some(j), Some(w)) => (
+            j.into_u16().collect::<Vec<_>>(),
+            w.into_f32().collect::<Vec<_>>(),
+        ),
+        (Some(_), None) => return Err("JOINTS_0 without WEIGHTS_0".into()),
+        (None, Some(_)) => return Err("WEIGHTS_0 without JOINTS_0".into()),
+    };
+    if joints.len() != n || weights.len() != n {
+        return Err(format!(
+            "{} JOINTS_0 and {} WEIGHTS_0 for {n} positions",
+            joints.len(),
+            weights.len()
+        ));
+    }
+    let weights = weights
+        .into_iter()
+        .enumerate()
+        .map(|(i, w)| {
+            normalised(w).ok_or_else(|| {
+                format!("vertex {i} has joint weights {w:?}: negative, non-finite or all zero")
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Some(SkinWeights { joints, weights }))
+}
+
+/// The primitive's morph targets: POSITION and NORMAL displacements, one per vertex each.
+fn morph_targets(
+    p: &gltf::Primitive<'_>,
+    buffers: &[gltf::buffer::Data],
+    n: usize,
+) -> Result<Vec<MorphTarget>, String> {
+    let reader = p.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
+    use gltf::accessor::{DataType as D, Dimensions as Dim};
+    for (k, t) in p.morph_targets().enumerate() {
+        for (what, a) in [("POSITION", t.positions()), ("NORMAL", t.normals())] {
+            if let Some(a) = a {
+                check_accessor(&a, &[D::F32], Dim::Vec3, buffers)
+                    .map_err(|e| format!("morph target {k} {what}: {e}"))?;
+                if a.count() != n {
+                    return Err(format!(
+                        "morph target {k} {what} has {} elements for {n} positions",
+                        a.count()
+                    ));
+                }
+            }
+        }
+    }
+    let finite = |v: &Option<Vec<Vec3>>| v.as_ref().is_none_or(|v| v.iter().all(|x| x.is_finite()));
+    reader
+        .read_morph_targets()
+        .enumerate()
+        .map(|(k, (pos, nor, _tangents))| {
+            let t = MorphTarget {
+                positions: pos.map(|it| it.map(Vec3::from).collect()),
+                normals: nor.map(|it| it.map(Vec3::from).collect()),
+            };
+            if !finite(&t.positions) || !finite(&t.normals) {
+                return Err(format!("morph target {k} has non-finite displacements"));
+            }
+            Ok(t)
+        })
+        .collect()
 }

@@ -9,6 +9,7 @@
 mod anim;
 pub mod camera;
 mod cornell;
+mod deform;
 mod gltf_load;
 
 use std::ops::Range;
@@ -112,6 +113,8 @@ pub struct SceneSpec {
     pub camera: CameraOverride,
     /// Uniform environment radiance seen by every escaping ray.
     pub env: [f32; 3],
+    /// The glTF animation played, by name or index; empty: the file's first.
+    pub animation: String,
     pub settings: RenderSettings,
 }
 
@@ -123,6 +126,7 @@ impl SceneSpec {
             fps: 24.0,
             camera: CameraOverride::None,
             env: [0.0; 3],
+            animation: String::new(),
             settings,
         }
     }
@@ -149,6 +153,7 @@ impl SceneSpec {
             yfov,
             seed,
             sampler,
+            animation,
         } = s;
         let camera = match look_at {
             Some(l) => CameraOverride::LookAt(l),
@@ -160,6 +165,7 @@ impl SceneSpec {
             fps: *fps,
             camera,
             env: *env,
+            animation: animation.clone(),
             settings: RenderSettings {
                 width: *width,
                 height: *height,
@@ -270,6 +276,28 @@ pub struct Mesh {
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Instance {
     pub mesh: u32,
+    /// A deformed (skinned or morphed) node's: its own mesh in each frame of the range, already in
+    /// world space (its transform is the identity). Empty for a rigid placement, whose mesh is `mesh`
+    /// in every frame.
+    pub frame_meshes: Vec<u32>,
+}
+
+impl Instance {
+    pub fn rigid(mesh: u32) -> Instance {
+        Instance {
+            mesh,
+            frame_meshes: Vec::new(),
+        }
+    }
+
+    /// The mesh placed in the range's frame `i` (0 = its first).
+    pub fn mesh_at(&self, i: usize) -> u32 {
+        self.frame_meshes.get(i).copied().unwrap_or(self.mesh)
+    }
+
+    pub fn is_deformed(&self) -> bool {
+        !self.frame_meshes.is_empty()
+    }
 }
 
 /// KHR_lights_punctual lights, read as radiometric quantities (no 683 lm/W).
@@ -313,6 +341,11 @@ pub struct Scene {
     /// as a whole (bounds, light-selection weights, the automatic camera) comes from these, so it is the
     /// same whichever frame range a worker built.
     pub reference_placements: Vec<Vec<Mat4>>,
+    /// The deformed meshes' world bounds at the same times (empty boxes where there are none).
+    pub reference_deformed: Vec<(Vec3, Vec3)>,
+    /// Bytes the range's deformed geometry takes in the scene and its upload (see
+    /// [`MAX_DEFORMED_BYTES`]).
+    pub deformed_bytes: u64,
     pub env: [f32; 3],
     pub settings: RenderSettings,
     /// Features seen and ignored (skins, morph targets, unsupported extensions…), each once.
@@ -325,6 +358,14 @@ pub const MAX_IMAGE_SIDE: u32 = 16384;
 pub const MAX_FRAMES: u32 = 1 << 20;
 /// How many of the animation's key times [`Scene::reference_placements`] samples.
 pub const MAX_REFERENCE_PLACEMENTS: usize = 64;
+/// Deformed geometry is held for every frame of a worker's range (a mesh and its tree per frame):
+/// more than this is refused with the size it would take, rather than exhausting the host or GPU.
+pub const MAX_DEFORMED_BYTES: u64 = 2 << 30;
+/// Bytes a deformed vertex and triangle take per frame, host and device together (positions,
+/// normals and UVs on the host, the GPU vertex; the host triangle, the GPU triangle and its info,
+/// and its share of the tree's nodes).
+const DEFORMED_VERTEX_BYTES: u64 = 32 + 32;
+const DEFORMED_TRIANGLE_BYTES: u64 = 16 + 48 + 16 + 24;
 
 impl Scene {
     /// Loads (or generates) the scene and flattens it for `spec.frames`.
@@ -355,7 +396,25 @@ impl Scene {
     /// World-space bounds of the animation at its reference times (used for directional-light power and
     /// ray epsilons): a property of the scene, not of the frame range being rendered.
     pub fn world_bounds(&self) -> (Vec3, Vec3) {
-        self.bounds_of(self.reference_placements.iter().map(|p| &p[..]))
+        let rigid = self.bounds_of(self.reference_placements.iter().map(|p| &p[..]));
+        self.with_deformed(rigid, &self.reference_deformed)
+    }
+
+    /// `rigid` (the bounds of the rigid placements) grown by the `deformed` boxes; only those when
+    /// no rigid placement has triangles.
+    fn with_deformed(&self, rigid: (Vec3, Vec3), deformed: &[(Vec3, Vec3)]) -> (Vec3, Vec3) {
+        let rigid_empty = self
+            .instances
+            .iter()
+            .all(|i| i.is_deformed() || self.meshes[i.mesh as usize].triangles.is_empty());
+        let mut acc = (!rigid_empty).then_some(rigid);
+        for &(a, b) in deformed.iter().filter(|(a, b)| a.x <= b.x) {
+            acc = Some(match acc {
+                None => (a, b),
+                Some((lo, hi)) => (lo.min(a), hi.max(b)),
+            });
+        }
+        acc.unwrap_or(rigid)
     }
 
     /// Bounds of the geometry placed by each of the given sets of instance transforms.
@@ -375,6 +434,9 @@ impl Scene {
         }
         for worlds in placements {
             for (inst, world) in self.instances.iter().zip(worlds) {
+                if inst.is_deformed() {
+                    continue; // its meshes are this range's; `reference_deformed` holds its bounds
+                }
                 let (a, b) = mesh_bounds[inst.mesh as usize];
                 if a.x > b.x {
                     continue;
@@ -440,10 +502,11 @@ fn validate_spec(spec: &SceneSpec) -> Result<(), SceneError> {
 
 /// t = 0 and the channels' key times (t ≥ 0), in order, thinned evenly to at most
 /// [`MAX_REFERENCE_PLACEMENTS`]; the first is always 0.
-fn reference_times(channels: &[anim::Channel]) -> Vec<f32> {
+fn reference_times(channels: &[anim::Channel], weights: &[anim::WeightChannel]) -> Vec<f32> {
     let mut times: Vec<f32> = channels
         .iter()
         .flat_map(|c| c.times.iter().copied())
+        .chain(weights.iter().flat_map(|c| c.times.iter().copied()))
         .filter(|t| t.is_finite() && *t > 0.0)
         .collect();
     times.push(0.0);
@@ -468,7 +531,14 @@ pub(crate) struct Asset {
     pub materials: Vec<Material>,
     pub images: Vec<Image>,
     pub lights: Vec<LightDef>,
+    /// Per glTF mesh: its default morph target weights (empty when it gives none).
+    pub mesh_weights: Vec<Vec<f32>>,
+    pub skins: Vec<deform::Skin>,
+    /// Every animation of the file; [`Asset::play`] picks the one rendered.
+    pub animations: Vec<anim::Animation>,
+    /// The node channels and morph weight channels of the animation played.
     pub channels: Vec<anim::Channel>,
+    pub weight_channels: Vec<anim::WeightChannel>,
     pub warnings: Vec<String>,
 }
 
@@ -479,6 +549,9 @@ pub(crate) struct Node {
     pub mesh: Option<usize>,
     pub camera: Option<Projection>,
     pub light: Option<usize>,
+    pub skin: Option<usize>,
+    /// Morph target weights of this node's mesh (instead of the mesh's own defaults).
+    pub weights: Option<Vec<f32>>,
 }
 
 #[derive(Debug, Clone)]
@@ -488,6 +561,8 @@ pub(crate) struct Primitive {
     pub uvs: Option<Vec<Vec2>>,
     pub indices: Vec<[u32; 3]>,
     pub material: u32,
+    pub skin: Option<deform::SkinWeights>,
+    pub targets: Vec<deform::MorphTarget>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -532,7 +607,9 @@ impl Asset {
     }
 
     fn flatten(mut self, spec: &SceneSpec) -> Result<Scene, SceneError> {
+        self.play(&spec.animation)?;
         let order = self.traversal();
+        let deformed = self.deformed_nodes(&order)?;
         // A node moves if it or an ancestor is animated; its meshes become instances.
         let animated: Vec<bool> = {
             let mut a = vec![false; self.nodes.len()];
@@ -559,12 +636,14 @@ impl Asset {
                 name: "static".into(),
                 triangles: 0..0,
             }],
-            instances: vec![Instance { mesh: 0 }],
+            instances: vec![Instance::rigid(0)],
             materials: std::mem::take(&mut self.materials),
             images: std::mem::take(&mut self.images),
             first_frame: spec.frames.start,
             frames: Vec::new(),
             reference_placements: Vec::new(),
+            reference_deformed: Vec::new(),
+            deformed_bytes: 0,
             env: spec.env,
             settings: spec.settings.clone(),
             warnings: Vec::new(),
@@ -574,7 +653,7 @@ impl Asset {
 
         // Static geometry first (baked to world space), then one mesh per animated glTF mesh.
         for &(n, _) in &order {
-            if let (Some(m), false) = (self.nodes[n].mesh, animated[n]) {
+            if let (Some(m), false, false) = (self.nodes[n].mesh, animated[n], deformed[n]) {
                 self.append_mesh(&mut scene, m, world0[n], default_material);
             }
         }
@@ -582,7 +661,7 @@ impl Asset {
         let mut dynamic_nodes = Vec::new();
         let mut mesh_of_gltf_mesh = std::collections::HashMap::new();
         for &(n, _) in &order {
-            if let (Some(m), true) = (self.nodes[n].mesh, animated[n]) {
+            if let (Some(m), true, false) = (self.nodes[n].mesh, animated[n], deformed[n]) {
                 let mesh = *mesh_of_gltf_mesh.entry(m).or_insert_with(|| {
                     let start = scene.triangles.len() as u32;
                     self.append_mesh(&mut scene, m, Mat4::IDENTITY, default_material);
@@ -592,23 +671,44 @@ impl Asset {
                     });
                     scene.meshes.len() as u32 - 1
                 });
-                scene.instances.push(Instance { mesh });
+                scene.instances.push(Instance::rigid(mesh));
                 dynamic_nodes.push(n);
             }
         }
-        if scene.triangles.is_empty() {
-            return Err(SceneError::invalid(
-                &self.path,
-                "the scene has no (non-degenerate) triangles to render",
-            ));
-        }
-        if scene.triangles.len() > MAX_TRIANGLES {
+        // Deformed nodes: one instance each, placed by the identity, whose mesh is the frame's own.
+        let deformed_nodes: Vec<usize> = order
+            .iter()
+            .map(|&(n, _)| n)
+            .filter(|&n| deformed[n])
+            .collect();
+        let first_deformed = scene.instances.len();
+        let per_frame: (u64, u64) = deformed_nodes.iter().fold((0, 0), |(v, t), &n| {
+            let prims = &self.meshes[self.nodes[n].mesh.expect("a deformed node has a mesh")];
+            (
+                v + prims.iter().map(|p| p.positions.len() as u64).sum::<u64>(),
+                t + prims.iter().map(|p| p.indices.len() as u64).sum::<u64>(),
+            )
+        });
+        let frames = spec.frames.len() as u64;
+        scene.deformed_bytes =
+            frames * (per_frame.0 * DEFORMED_VERTEX_BYTES + per_frame.1 * DEFORMED_TRIANGLE_BYTES);
+        if scene.deformed_bytes > MAX_DEFORMED_BYTES {
             return Err(SceneError::invalid(
                 &self.path,
                 format!(
-                    "{} triangles is more than the {MAX_TRIANGLES} supported",
-                    scene.triangles.len()
+                    "the skinned and morphed meshes take {:.1} GiB over {frames} frames ({} \
+                     triangles a frame), more than the {} GiB a worker holds: render fewer \
+                     frames per worker (--frames)",
+                    scene.deformed_bytes as f64 / (1u64 << 30) as f64,
+                    per_frame.1,
+                    MAX_DEFORMED_BYTES >> 30
                 ),
+            ));
+        }
+        if deformed_nodes.is_empty() && scene.triangles.is_empty() {
+            return Err(SceneError::invalid(
+                &self.path,
+                "the scene has no (non-degenerate) triangles to render",
             ));
         }
 
@@ -619,13 +719,36 @@ impl Asset {
         let placement = |world: &[Mat4]| -> Vec<Mat4> {
             std::iter::once(Mat4::IDENTITY)
                 .chain(dynamic_nodes.iter().map(|&n| world[n]))
+                .chain(deformed_nodes.iter().map(|_| Mat4::IDENTITY))
                 .collect()
         };
-        scene.reference_placements = reference_times(&self.channels)
-            .into_iter()
-            .map(|t| placement(&self.world_matrices(&order, t)))
-            .collect();
-        let (lo, hi) = scene.bounds_of(std::iter::once(&scene.reference_placements[0][..]));
+        for _ in &deformed_nodes {
+            // Its meshes come with the frames below.
+            scene.instances.push(Instance::rigid(0));
+        }
+        for t in reference_times(&self.channels, &self.weight_channels) {
+            let world = self.world_matrices(&order, t);
+            scene.reference_placements.push(placement(&world));
+            let mut b = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
+            for &n in &deformed_nodes {
+                for (p, _, _) in self.deformed_primitives(n, &world, t) {
+                    for v in p {
+                        if !v.is_finite() {
+                            return Err(SceneError::invalid(
+                                &self.path,
+                                format!(
+                                    "node {n}: its pose at {t} s moves vertices to non-finite positions"
+                                ),
+                            ));
+                        }
+                        b = (b.0.min(v), b.1.max(v));
+                    }
+                }
+            }
+            scene.reference_deformed.push(b);
+        }
+        let rigid0 = scene.bounds_of(std::iter::once(&scene.reference_placements[0][..]));
+        let (lo, hi) = scene.with_deformed(rigid0, &scene.reference_deformed[..1]);
         let auto = camera::auto_camera(lo, hi);
         if camera_node.is_none() && matches!(spec.camera, CameraOverride::None) {
             self.warn(format!(
@@ -652,6 +775,12 @@ impl Asset {
                 .unwrap_or(auto);
             let mut instance_world = vec![Mat4::IDENTITY];
             instance_world.extend(dynamic_nodes.iter().map(|&n| world[n]));
+            for (k, &n) in deformed_nodes.iter().enumerate() {
+                let t = frame as f32 / spec.fps;
+                let mesh = self.append_deformed(&mut scene, n, &world, t, default_material)?;
+                scene.instances[first_deformed + k].frame_meshes.push(mesh);
+                instance_world.push(Mat4::IDENTITY);
+            }
             let lights = order
                 .iter()
                 .filter_map(|&(n, _)| {
@@ -675,8 +804,301 @@ impl Asset {
                 lights,
             });
         }
+        for inst in &mut scene.instances[first_deformed..] {
+            inst.mesh = inst.frame_meshes[0];
+        }
+        if scene.triangles.is_empty() {
+            return Err(SceneError::invalid(
+                &self.path,
+                "the scene has no (non-degenerate) triangles to render",
+            ));
+        }
+        if scene.triangles.len() > MAX_TRIANGLES {
+            return Err(SceneError::invalid(
+                &self.path,
+                format!(
+                    "{} triangles is more than the {MAX_TRIANGLES} supported",
+                    scene.triangles.len()
+                ),
+            ));
+        }
         scene.warnings = self.warnings;
         Ok(scene)
+    }
+
+    /// Keeps the channels of the animation `which` names (by name, else by index; empty: the first)
+    /// and drops the others.
+    fn play(&mut self, which: &str) -> Result<(), SceneError> {
+        let names = || {
+            let n: Vec<String> = self
+                .animations
+                .iter()
+                .enumerate()
+                .map(|(i, a)| match &a.name {
+                    Some(name) => format!("{i} '{name}'"),
+                    None => i.to_string(),
+                })
+                .collect();
+            if n.is_empty() {
+                "none".to_owned()
+            } else {
+                n.join(", ")
+            }
+        };
+        let pick = if which.is_empty() {
+            (!self.animations.is_empty()).then_some(0)
+        } else if let Some(i) = self
+            .animations
+            .iter()
+            .position(|a| a.name.as_deref() == Some(which))
+        {
+            Some(i)
+        } else {
+            match which.parse::<usize>() {
+                Ok(i) if i < self.animations.len() => Some(i),
+                _ => {
+                    return Err(SceneError::Settings(format!(
+                        "--animation {which}: {} has no such animation (it has: {})",
+                        self.path.display(),
+                        names()
+                    )));
+                }
+            }
+        };
+        if let Some(i) = pick {
+            let a = std::mem::take(&mut self.animations[i]);
+            self.channels = a.channels;
+            self.weight_channels = a.weights;
+        }
+        Ok(())
+    }
+
+    /// Which nodes draw a deformed mesh (skinned, or with morph targets), checked against their skin
+    /// and weights: every problem an error naming the node, never a silent wrong shape.
+    fn deformed_nodes(
+        &mut self,
+        order: &[(usize, Option<usize>)],
+    ) -> Result<Vec<bool>, SceneError> {
+        let mut out = vec![false; self.nodes.len()];
+        let bad =
+            |n: usize, what: String| SceneError::invalid(&self.path, format!("node {n}: {what}"));
+        let mut unskinned_joints = false;
+        for &(n, _) in order {
+            let node = &self.nodes[n];
+            let Some(m) = node.mesh else { continue };
+            let prims = &self.meshes[m];
+            let targets = prims.first().map_or(0, |p| p.targets.len());
+            if prims.iter().any(|p| p.targets.len() != targets) {
+                return Err(bad(
+                    n,
+                    format!("the primitives of mesh {m} have different numbers of morph targets"),
+                ));
+            }
+            let counts = [
+                (
+                    "the mesh's",
+                    self.mesh_weights.get(m).filter(|w| !w.is_empty()),
+                ),
+                ("the node's", node.weights.as_ref()),
+            ];
+            for (whose, w) in counts {
+                if let Some(w) = w
+                    && w.len() != targets
+                {
+                    return Err(bad(
+                        n,
+                        format!("{whose} {} morph weights for {targets} targets", w.len()),
+                    ));
+                }
+            }
+            if let Some(c) = self
+                .weight_channels
+                .iter()
+                .find(|c| c.node == n && c.targets != targets)
+            {
+                return Err(bad(
+                    n,
+                    format!(
+                        "its animated weights have {} a key for {targets} targets",
+                        c.targets
+                    ),
+                ));
+            }
+            match node.skin {
+                Some(s) => {
+                    let Some(skin) = self.skins.get(s) else {
+                        return Err(bad(n, format!("skin {s} does not exist")));
+                    };
+                    for (pi, p) in prims.iter().enumerate() {
+                        let Some(sw) = &p.skin else {
+                            return Err(bad(
+                                n,
+                                format!(
+                                    "skinned, but mesh {m} primitive {pi} has no JOINTS_0/WEIGHTS_0"
+                                ),
+                            ));
+                        };
+                        if let Some(j) = sw
+                            .joints
+                            .iter()
+                            .flatten()
+                            .find(|&&j| j as usize >= skin.joints.len())
+                        {
+                            return Err(bad(
+                                n,
+                                format!(
+                                    "mesh {m} primitive {pi} names joint {j}; skin {s} has {}",
+                                    skin.joints.len()
+                                ),
+                            ));
+                        }
+                    }
+                    if skin.joints.iter().any(|&j| j >= self.nodes.len()) {
+                        return Err(bad(n, format!("skin {s} names a node that does not exist")));
+                    }
+                }
+                None => unskinned_joints |= prims.iter().any(|p| p.skin.is_some()),
+            }
+            out[n] = node.skin.is_some() || targets > 0;
+            if out[n]
+                && prims.iter().any(|p| {
+                    self.materials
+                        .get(p.material as usize)
+                        .is_some_and(Material::is_emissive)
+                })
+            {
+                return Err(bad(
+                    n,
+                    "emissive materials on a skinned or morphed mesh are not supported (its \
+                     emission could not be sampled as a light)"
+                        .into(),
+                ));
+            }
+        }
+        if unskinned_joints {
+            self.warn(
+                "JOINTS_0/WEIGHTS_0 on meshes of nodes without a skin ignored (drawn rigidly)",
+            );
+        }
+        Ok(out)
+    }
+
+    /// Morph weights of node `n`'s mesh `m` at `t`: its animated weights, else the node's, else the
+    /// mesh's defaults, else none.
+    fn morph_weights(&self, n: usize, m: usize, t: f32) -> Vec<f32> {
+        if let Some(c) = self.weight_channels.iter().rev().find(|c| c.node == n) {
+            return c.sample(t);
+        }
+        self.nodes[n]
+            .weights
+            .clone()
+            .unwrap_or_else(|| self.mesh_weights.get(m).cloned().unwrap_or_default())
+    }
+
+    /// Node `n`'s primitives at `t` in world space, given the nodes' `world` matrices at `t`: per
+    /// primitive, positions, normals (where it has them) and whether the winding flips.
+    fn deformed_primitives(
+        &self,
+        n: usize,
+        world: &[Mat4],
+        t: f32,
+    ) -> Vec<(Vec<Vec3>, Option<Vec<Vec3>>, bool)> {
+        let node = &self.nodes[n];
+        let m = node.mesh.expect("a deformed node has a mesh");
+        let weights = self.morph_weights(n, m, t);
+        let joints = node
+            .skin
+            .map(|s| deform::joint_matrices(&self.skins[s], world));
+        self.meshes[m]
+            .iter()
+            .map(|p| {
+                let pos = deform::morphed(
+                    &p.positions,
+                    p.targets.iter().map(|t| t.positions.as_deref()),
+                    &weights,
+                );
+                let nor = p.normals.as_ref().map(|base| {
+                    deform::morphed(
+                        base,
+                        p.targets.iter().map(|t| t.normals.as_deref()),
+                        &weights,
+                    )
+                });
+                match (&joints, &p.skin) {
+                    (Some(j), Some(sw)) => {
+                        let (pos, nor) = deform::skinned(&pos, nor.as_deref(), sw, j);
+                        (pos, nor, false)
+                    }
+                    _ => {
+                        let w = world[n];
+                        let nm = glam::Mat3::from_mat4(w).inverse().transpose();
+                        (
+                            pos.iter().map(|&v| w.transform_point3(v)).collect(),
+                            nor.map(|ns| ns.iter().map(|&v| nm * v).collect()),
+                            w.determinant() < 0.0,
+                        )
+                    }
+                }
+            })
+            .collect()
+    }
+
+    /// Appends node `n`'s mesh as deformed at `t` (world space) as a mesh of its own; its index.
+    fn append_deformed(
+        &self,
+        scene: &mut Scene,
+        n: usize,
+        world: &[Mat4],
+        t: f32,
+        default_material: u32,
+    ) -> Result<u32, SceneError> {
+        let start = scene.triangles.len() as u32;
+        let m = self.nodes[n].mesh.expect("a deformed node has a mesh");
+        for (p, (pos, nor, mirrored)) in self.meshes[m]
+            .iter()
+            .zip(self.deformed_primitives(n, world, t))
+        {
+            if pos.iter().any(|v| !v.is_finite()) {
+                return Err(SceneError::invalid(
+                    &self.path,
+                    format!("node {n}: its pose at {t} s moves vertices to non-finite positions"),
+                ));
+            }
+            let base = scene.positions.len() as u32;
+            let count = pos.len();
+            scene.positions.extend(pos);
+            match nor {
+                Some(ns) => scene
+                    .normals
+                    .extend(ns.into_iter().map(Vec3::normalize_or_zero)),
+                None => scene.normals.extend(std::iter::repeat_n(Vec3::ZERO, count)),
+            }
+            match &p.uvs {
+                Some(uv) => scene.uvs.extend_from_slice(uv),
+                None => scene.uvs.extend(std::iter::repeat_n(Vec2::ZERO, count)),
+            }
+            let material = self.material_of(scene, p, default_material);
+            for &[a, b, c] in &p.indices {
+                let v = if mirrored { [a, c, b] } else { [a, b, c] };
+                scene.triangles.push(Triangle {
+                    v: v.map(|i| base + i),
+                    material,
+                });
+            }
+        }
+        scene.meshes.push(Mesh {
+            name: format!("node {n} at {t} s"),
+            triangles: start..scene.triangles.len() as u32,
+        });
+        Ok(scene.meshes.len() as u32 - 1)
+    }
+
+    fn material_of(&self, scene: &Scene, p: &Primitive, default_material: u32) -> u32 {
+        if (p.material as usize) < scene.materials.len() - 1 {
+            p.material
+        } else {
+            default_material
+        }
     }
 
     /// Appends every primitive of glTF mesh `m`, transformed by `world`, to the scene arrays.
@@ -703,11 +1125,7 @@ impl Asset {
                     .uvs
                     .extend(std::iter::repeat_n(Vec2::ZERO, p.positions.len())),
             }
-            let material = if (p.material as usize) < scene.materials.len() - 1 {
-                p.material
-            } else {
-                default_material
-            };
+            let material = self.material_of(scene, p, default_material);
             for &[a, b, c] in &p.indices {
                 let v = if mirrored { [a, c, b] } else { [a, b, c] };
                 scene.triangles.push(Triangle {

@@ -175,6 +175,7 @@ pub struct GltfBuilder {
     pub cameras: Vec<Value>,
     pub lights: Vec<Value>,
     pub animations: Vec<Value>,
+    pub skins: Vec<Value>,
     pub extra: serde_json::Map<String, Value>,
 }
 
@@ -252,7 +253,97 @@ impl GltfBuilder {
         self.nodes.len() - 1
     }
 
-    /// Animates `path` ("translation" or "scale", VEC3 values) of `node` with one LINEAR sampler.
+    /// An accessor over `bytes` (a component type of glTF's: 5121 u8, 5123 u16, 5125 u32, 5126 f32).
+    pub fn raw_accessor(&mut self, bytes: &[u8], component: u32, count: usize, ty: &str) -> usize {
+        self.accessor(bytes, component, count, ty, None)
+    }
+
+    /// The primitive of `node`'s mesh.
+    pub fn primitive_of(&mut self, node: usize) -> &mut Value {
+        let m = self.nodes[node]["mesh"].as_u64().unwrap() as usize;
+        &mut self.meshes[m]["primitives"][0]
+    }
+
+    /// JOINTS_0 (u16) and WEIGHTS_0 (f32) on `node`'s mesh.
+    pub fn joints_and_weights(&mut self, node: usize, joints: &[[u16; 4]], weights: &[[f32; 4]]) {
+        let j = self.raw_accessor(bytemuck::cast_slice(joints), 5123, joints.len(), "VEC4");
+        let w = self.raw_accessor(bytemuck::cast_slice(weights), 5126, weights.len(), "VEC4");
+        let p = self.primitive_of(node);
+        p["attributes"]["JOINTS_0"] = json!(j);
+        p["attributes"]["WEIGHTS_0"] = json!(w);
+    }
+
+    /// A skin over `joints` (node indices), with inverse bind matrices (column-major) or without;
+    /// `node` uses it.
+    pub fn skin(
+        &mut self,
+        node: usize,
+        joints: &[usize],
+        inverse_bind: Option<&[[f32; 16]]>,
+    ) -> usize {
+        let mut s = json!({"joints": joints});
+        if let Some(m) = inverse_bind {
+            s["inverseBindMatrices"] =
+                json!(self.raw_accessor(bytemuck::cast_slice(m), 5126, m.len(), "MAT4"));
+        }
+        self.skins.push(s);
+        self.nodes[node]["skin"] = json!(self.skins.len() - 1);
+        self.skins.len() - 1
+    }
+
+    /// A morph target with POSITION displacements on `node`'s mesh.
+    pub fn morph_target(&mut self, node: usize, positions: &[[f32; 3]]) {
+        let a = self.raw_accessor(
+            bytemuck::cast_slice(positions),
+            5126,
+            positions.len(),
+            "VEC3",
+        );
+        let p = self.primitive_of(node);
+        if p.get("targets").is_none() {
+            p["targets"] = json!([]);
+        }
+        p["targets"]
+            .as_array_mut()
+            .unwrap()
+            .push(json!({"POSITION": a}));
+    }
+
+    /// An animation named `name` with one LINEAR channel: `path` of `node`, `values` flat
+    /// (`ty`: "VEC3" for translation and scale, "VEC4" for rotation, "SCALAR" for weights).
+    pub fn animate_named(
+        &mut self,
+        name: &str,
+        node: usize,
+        path: &str,
+        times: &[f32],
+        values: &[f32],
+        ty: &str,
+    ) {
+        let lo = times.iter().cloned().fold(f32::INFINITY, f32::min);
+        let hi = times.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+        let input = self.accessor(
+            bytemuck::cast_slice(times),
+            5126,
+            times.len(),
+            "SCALAR",
+            Some((json!([lo]), json!([hi]))),
+        );
+        let per = match ty {
+            "VEC3" => 3,
+            "VEC4" => 4,
+            _ => 1,
+        };
+        let output = self.raw_accessor(bytemuck::cast_slice(values), 5126, values.len() / per, ty);
+        self.animations.push(json!({
+            "name": name,
+            "channels": [{"sampler": 0, "target": {"node": node, "path": path}}],
+            "samplers": [{"input": input, "output": output, "interpolation": "LINEAR"}],
+        }));
+    }
+
+    /// Animates `path` ("translation" or "scale", VEC3 values) of `node` with one LINEAR sampler, in
+    /// the file's first animation.
     pub fn animate(&mut self, node: usize, path: &str, times: &[f32], values: &[[f32; 3]]) {
         let lo = times.iter().cloned().fold(f32::INFINITY, f32::min);
         let hi = times.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
@@ -270,10 +361,21 @@ impl GltfBuilder {
             "VEC3",
             None,
         );
-        self.animations.push(json!({
-            "channels": [{"sampler": 0, "target": {"node": node, "path": path}}],
-            "samplers": [{"input": input, "output": output, "interpolation": "LINEAR"}],
-        }));
+        // Every call adds to one animation, the first, which the renderer plays by default.
+        if self.animations.is_empty() {
+            self.animations
+                .push(json!({"channels": [], "samplers": []}));
+        }
+        let a = &mut self.animations[0];
+        let sampler = a["samplers"].as_array().unwrap().len();
+        a["channels"]
+            .as_array_mut()
+            .unwrap()
+            .push(json!({"sampler": sampler, "target": {"node": node, "path": path}}));
+        a["samplers"]
+            .as_array_mut()
+            .unwrap()
+            .push(json!({"input": input, "output": output, "interpolation": "LINEAR"}));
     }
 
     pub fn material(&mut self, base: [f32; 3], emissive: [f32; 3]) -> usize {
@@ -309,6 +411,9 @@ impl GltfBuilder {
         }
         if !self.animations.is_empty() {
             root["animations"] = json!(self.animations);
+        }
+        if !self.skins.is_empty() {
+            root["skins"] = json!(self.skins);
         }
         if !self.lights.is_empty() {
             root["extensions"] = json!({"KHR_lights_punctual": {"lights": self.lights}});
@@ -404,6 +509,47 @@ mod base64_engine {
         }
         out
     }
+}
+
+/// The quad skinned to two joints (one of them turned by an animation) with a morph target whose
+/// weight is animated: every part of the deformation the loader reads, for the property tests to
+/// damage.
+pub fn skinned_quad() -> GltfBuilder {
+    let mut g = quad();
+    g.joints_and_weights(
+        0,
+        &[[0, 1, 0, 0], [0, 1, 0, 0], [1, 0, 0, 0], [1, 0, 0, 0]],
+        &[
+            [0.5, 0.5, 0.0, 0.0],
+            [1.0, 0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0, 0.0],
+            [0.2, 0.8, 0.0, 0.0],
+        ],
+    );
+    g.morph_target(0, &[[0.0, 0.0, 0.5]; 4]);
+    let j0 = g.nodes.len();
+    g.nodes.push(json!({}));
+    let j1 = g.nodes.len();
+    g.nodes.push(json!({"translation": [0.0, 1.0, 0.0]}));
+    let ibm = [
+        [
+            1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+        ],
+        [
+            1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, -1.0, 0.0, 1.0,
+        ],
+    ];
+    g.skin(0, &[j0, j1], Some(&ibm[..]));
+    g.animate_named(
+        "bend",
+        j1,
+        "rotation",
+        &[0.0, 1.0],
+        &[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.38268343, 0.9238795],
+        "VEC4",
+    );
+    g.animate_named("breathe", 0, "weights", &[0.0, 1.0], &[0.0, 1.0], "SCALAR");
+    g
 }
 
 /// A unit quad of two triangles with one grey material: the smallest valid scene, for the loader's
