@@ -165,6 +165,7 @@ const HELP_ORDER: &[&str] = &[
     "up",
     "yfov",
     "max_depth",
+    "animation",
     "methods",
     "faults",
     "clock",

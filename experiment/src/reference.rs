@@ -54,7 +54,7 @@ pub fn check_run_seeds(seeds: &[u32]) -> Result<(), ExperimentError> {
 /// Cache key: everything that changes the picture, the renderer's build (`build-id`) included.
 fn key(spec: &RunSpec, pkg: &ScenePackage, spp: u32, seed: u32, renderer: &str) -> String {
     let s = &spec.settings;
-    let k = serde_json::json!({
+    let mut k = serde_json::json!({
         "renderer": renderer,
         "bundle": pkg.sha256, "entry": pkg.entry, "frames": [s.frames.start, s.frames.end],
         "width": s.width, "height": s.height, "max_depth": s.max_depth,
@@ -63,6 +63,10 @@ fn key(spec: &RunSpec, pkg: &ScenePackage, spp: u32, seed: u32, renderer: &str) 
         "up": s.up.map(|c| c.to_string()).join(","), "yfov": s.yfov, "fps": s.fps, "spp": spp,
         "seed": seed,
     });
+    // Only where one is chosen: the keys of references cached before the setting stay as they were.
+    if !s.animation.is_empty() {
+        k["animation"] = s.animation.clone().into();
+    }
     gridlight_proto::bundle::sha256_hex(k.to_string().as_bytes())[..24].to_string()
 }
 

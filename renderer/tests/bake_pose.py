@@ -77,6 +77,21 @@ def point(m, p):
     return [m[r] * p[0] + m[4 + r] * p[1] + m[8 + r] * p[2] + m[12 + r] for r in range(3)]
 
 
+def normal_matrix(m):
+    """The cofactor matrix of m's upper 3x3 times the sign of its determinant: the inverse transpose up
+    to a positive scale (normals are normalised by whoever reads them), as rows."""
+    a = [[m[c * 4 + r] for c in range(3)] for r in range(3)]
+    cof = [[a[(r + 1) % 3][(c + 1) % 3] * a[(r + 2) % 3][(c + 2) % 3]
+            - a[(r + 1) % 3][(c + 2) % 3] * a[(r + 2) % 3][(c + 1) % 3] for c in range(3)] for r in range(3)]
+    det = sum(a[0][c] * cof[0][c] for c in range(3))
+    sign = -1.0 if det < 0 else 1.0
+    return [[sign * x for x in row] for row in cof]
+
+
+def apply(rows, v):
+    return [sum(rows[r][c] * v[c] for c in range(3)) for r in range(3)]
+
+
 def normalize(q):
     n = math.sqrt(sum(c * c for c in q)) or 1.0
     return [c / n for c in q]
@@ -208,11 +223,12 @@ def main():
                     m = [sum(wts[i][k] / s * jm[joints[i][k]][e] for k in range(4)) for e in range(16)]
                     pos[i] = point(m, pos[i])
                     if nor is not None:
-                        # Rigid enough joints: the blended matrix's 3x3 is a rotation times a scale, and
-                        # the renderer normalises; the inverse transpose agrees up to that scale.
-                        nor[i] = [m[r] * nor[i][0] + m[4 + r] * nor[i][1] + m[8 + r] * nor[i][2] for r in range(3)]
+                        nor[i] = apply(normal_matrix(m), nor[i])
             else:
                 pos = [point(world[n], v) for v in pos]
+                if nor is not None:
+                    nm = normal_matrix(world[n])
+                    nor = [apply(nm, v) for v in nor]
             attrs = {"POSITION": put(pos, "f", "VEC3", 5126)}
             if nor is not None:
                 attrs["NORMAL"] = put(nor, "f", "VEC3", 5126)

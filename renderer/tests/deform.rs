@@ -29,6 +29,21 @@ fn build(path: &Path, frames: std::ops::Range<u32>, animation: &str) -> Result<S
 
 /// The deformed instance's vertices in absolute frame `frame`, in vertex order.
 fn vertices(s: &Scene, frame: u32) -> Vec<Vec3> {
+    vertex_indices(s, frame)
+        .iter()
+        .map(|&k| s.positions[k as usize])
+        .collect()
+}
+
+/// Their normals.
+fn normals(s: &Scene, frame: u32) -> Vec<Vec3> {
+    vertex_indices(s, frame)
+        .iter()
+        .map(|&k| s.normals[k as usize])
+        .collect()
+}
+
+fn vertex_indices(s: &Scene, frame: u32) -> Vec<u32> {
     let i = (frame - s.first_frame) as usize;
     let inst = s
         .instances
@@ -46,7 +61,7 @@ fn vertices(s: &Scene, frame: u32) -> Vec<Vec3> {
         .collect();
     v.sort_unstable();
     v.dedup();
-    v.iter().map(|&k| s.positions[k as usize]).collect()
+    v
 }
 
 fn close(a: &[Vec3], b: &[[f32; 3]]) -> bool {
@@ -66,7 +81,7 @@ fn strip(w2: [f32; 4], inverse_bind: bool) -> GltfBuilder {
     let mut g = GltfBuilder::default();
     let mesh = g.mesh(
         &[[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [1.0, 0.5, 0.0]],
-        None,
+        Some(&[[0.0, 1.0, 0.0]; 3]),
         &[0, 1, 2],
         None,
     );
@@ -116,6 +131,14 @@ fn a_two_joint_strip_deforms_as_worked_by_hand() {
     assert!(
         close(&v1, &[[0.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.75, 0.25, 0.0]]),
         "{v1:?}"
+    );
+    // Normals: +y stays on joint 0, turns to −x on joint 1, and halfway to their blend's direction
+    // (the blend of the identity and a 90° turn takes +y to (−0.5, 0.5), normalised).
+    let n1 = normals(&s, 1);
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    assert!(
+        close(&n1, &[[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [-h, h, 0.0]]),
+        "{n1:?}"
     );
     // The scene's bounds hold the deformed mesh at its animation's times, not the unused node's place.
     let (lo, hi) = s.world_bounds();
@@ -357,6 +380,100 @@ fn bad_skins_and_targets_are_refused_clearly() {
         &g.to_json(),
         "emissive_skin.gltf",
         &["emissive materials on a skinned"],
+    );
+}
+
+#[test]
+fn the_skinned_quads_default_animation_bends_and_breathes() {
+    // Both channels in the first animation: at t = 0.5 the morph weight is 0.5 (z = 0.25 everywhere:
+    // the joints turn about z, which leaves z alone) and joint 1 has turned halfway.
+    let p = skinned_quad().write(&dir(), "skinned_quad.gltf");
+    let s = build(&p, 0..2, "").unwrap();
+    let mut spec = SceneSpec::new(SceneSource::File(p), 12..13, RenderSettings::default());
+    spec.fps = 24.0;
+    let half = Scene::build(&spec).unwrap();
+    let v = vertices(&half, 12);
+    assert!(v.iter().all(|v| (v.z - 0.25).abs() < 1e-6), "{v:?}");
+    assert!(vertices(&s, 0).iter().all(|v| v.z == 0.0));
+    assert!(vertices(&s, 1).iter().all(|v| (v.z - 0.5).abs() < 1e-6));
+    assert_ne!(vertices(&s, 1)[2], v[2], "joint 1 turns on");
+}
+
+#[test]
+fn more_bad_deformations_are_refused_clearly() {
+    // The node's weights, of another count than the targets.
+    let mut g = quad();
+    g.morph_target(0, &[[0.0, 0.0, 1.0]; 4]);
+    let mut v = g.to_json();
+    v["nodes"][0]["weights"] = json!([1.0, 0.0, 0.5]);
+    expect_error(
+        &v,
+        "node_weights_count.gltf",
+        &["the node's 3 morph weights for 1 targets"],
+    );
+    // Two primitives of one mesh with different numbers of targets.
+    let mut v = g.to_json();
+    let mut second = v["meshes"][0]["primitives"][0].clone();
+    second.as_object_mut().unwrap().remove("targets");
+    v["meshes"][0]["primitives"]
+        .as_array_mut()
+        .unwrap()
+        .push(second);
+    expect_error(
+        &v,
+        "targets_differ.gltf",
+        &["different numbers of morph targets"],
+    );
+    // An alpha-blended skinned mesh (its cut-outs would move with the frame range).
+    let mut g = strip([0.5, 0.5, 0.0, 0.0], true);
+    let m = g.material([1.0; 3], [0.0; 3]);
+    g.materials[m]["alphaMode"] = json!("BLEND");
+    g.primitive_of(0)["material"] = json!(m);
+    expect_error(
+        &g.to_json(),
+        "blended_skin.gltf",
+        &["alpha-masked or blended materials"],
+    );
+    // A joint that is not in the scene's node tree.
+    let mut v = strip([0.5, 0.5, 0.0, 0.0], true).to_json();
+    v["scenes"][0]["nodes"] = json!([0, 1]);
+    expect_error(
+        &v,
+        "joint_outside.gltf",
+        &["joint node 2 is not in the scene's node tree"],
+    );
+}
+
+/// More deformed geometry than a worker holds is refused before any of it is built, with its size.
+#[test]
+fn a_range_whose_deformed_geometry_exceeds_the_budget_is_refused() {
+    // 128 × 96 cells of two triangles each: 24 576 triangles of their own three vertices, ~7 MB a
+    // frame by the estimate.
+    let mut g = GltfBuilder::default();
+    let (mut pos, mut idx) = (Vec::new(), Vec::new());
+    for j in 0..96 {
+        for i in 0..128 {
+            let (x, y) = (i as f32, j as f32);
+            let b = pos.len() as u32;
+            pos.extend([[x, y, 0.0], [x + 1.0, y, 0.0], [x + 1.0, y + 1.0, 0.0]]);
+            pos.extend([[x, y, 0.0], [x + 1.0, y + 1.0, 0.0], [x, y + 1.0, 0.0]]);
+            idx.extend(b..b + 6);
+        }
+    }
+    let mesh = g.mesh(&pos, None, &idx, None);
+    let n = pos.len();
+    g.joints_and_weights(mesh, &vec![[0, 0, 0, 0]; n], &vec![[1.0, 0.0, 0.0, 0.0]; n]);
+    let joint = g.nodes.len();
+    g.nodes.push(json!({}));
+    g.skin(mesh, &[joint], None);
+    let p = g.write(&dir(), "big_skin.gltf");
+    assert!(build(&p, 0..2, "").is_ok());
+    let e = build(&p, 0..720, "").unwrap_err().to_string();
+    assert!(
+        e.contains("big_skin.gltf")
+            && e.contains("over 720 frames (24576 triangles a frame)")
+            && e.contains("more than the 2 GiB a worker holds"),
+        "{e}"
     );
 }
 

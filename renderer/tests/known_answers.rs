@@ -1047,6 +1047,9 @@ fn a_sample_does_not_depend_on_the_frame_range() {
         .push(json!({"type": "directional", "color": [0.3, 0.3, 0.4], "intensity": 1.0}));
     g.nodes.push(json!({"rotation": glam::Quat::from_rotation_x(-1.0).to_array(), "extensions": {"KHR_lights_punctual": {"light": 1}}}));
     let file = g.write(&output_dir("range_invariance"), "animated.gltf");
+    // A skinned, morphed quad: each frame's pose is that frame's own mesh and tree, and the range's
+    // other frames must not change it.
+    let skinned = skinned_quad().write(&output_dir("range_invariance"), "skinned.gltf");
     let settings = RenderSettings {
         width: 24,
         height: 18,
@@ -1089,6 +1092,11 @@ fn a_sample_does_not_depend_on_the_frame_range() {
         ),
         // The issue's own case: builtin:cornell, frame 1 of 0..3 and of 1..2.
         (SceneSource::Cornell, 1, vec![0..3, 1..2]),
+        (
+            SceneSource::File(skinned.clone()),
+            10,
+            vec![0..24, 10..11, 6..13],
+        ),
     ] {
         // Under ray queries the TLAS itself differs between ranges (the animated instances' runs of
         // frames), and the sample must not.

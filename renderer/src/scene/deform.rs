@@ -182,9 +182,9 @@ mod tests {
     }
 
     #[test]
-    fn a_skin_whose_joints_move_while_the_mesh_node_does_not() {
-        // The whole skeleton translated by (0, 3, 0): every vertex follows, whatever the mesh node does
-        // (its transform is not part of the computation at all).
+    fn a_translated_skeleton_carries_its_vertices() {
+        // The whole skeleton translated by (0, 3, 0): every vertex follows (the mesh node's transform
+        // is not an input at all; tests/deform.rs checks that a node's own offset is ignored).
         let world = [Mat4::from_translation(Vec3::Y * 3.0)];
         let skin = Skin {
             joints: vec![0],

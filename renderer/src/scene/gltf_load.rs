@@ -864,7 +864,12 @@ fn morph_targets(
     let reader = p.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
     use gltf::accessor::{DataType as D, Dimensions as Dim};
     for (k, t) in p.morph_targets().enumerate() {
-        for (what, a) in [("POSITION", t.positions()), ("NORMAL", t.normals())] {
+        for (what, a) in [
+            ("POSITION", t.positions()),
+            ("NORMAL", t.normals()),
+            // Not used, but the reader builds its iterator all the same.
+            ("TANGENT", t.tangents()),
+        ] {
             if let Some(a) = a {
                 check_accessor(&a, &[D::F32], Dim::Vec3, buffers)
                     .map_err(|e| format!("morph target {k} {what}: {e}"))?;

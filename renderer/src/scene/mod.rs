@@ -960,18 +960,47 @@ impl Asset {
                 None => unskinned_joints |= prims.iter().any(|p| p.skin.is_some()),
             }
             out[n] = node.skin.is_some() || targets > 0;
+            let material = |p: &Primitive| self.materials.get(p.material as usize);
             if out[n]
-                && prims.iter().any(|p| {
-                    self.materials
-                        .get(p.material as usize)
-                        .is_some_and(Material::is_emissive)
-                })
+                && prims
+                    .iter()
+                    .any(|p| material(p).is_some_and(Material::is_emissive))
             {
                 return Err(bad(
                     n,
                     "emissive materials on a skinned or morphed mesh are not supported (its \
                      emission could not be sampled as a light)"
                         .into(),
+                ));
+            }
+            // The stochastic alpha test hashes a triangle's index in the scene's arrays, and a
+            // deformed frame's triangles sit at an offset that depends on the range built: its
+            // cut-outs would move with the range (the invariant).
+            if out[n]
+                && prims
+                    .iter()
+                    .any(|p| material(p).is_some_and(|m| m.alpha != AlphaMode::Opaque))
+            {
+                return Err(bad(
+                    n,
+                    "alpha-masked or blended materials on a skinned or morphed mesh are not \
+                     supported (its cut-outs would depend on the frames a worker renders)"
+                        .into(),
+                ));
+            }
+        }
+        // Joints are placed by the scene's node tree: one outside it has no world matrix.
+        let mut in_scene = vec![false; self.nodes.len()];
+        for &(n, _) in order {
+            in_scene[n] = true;
+        }
+        for &(n, _) in order {
+            if let Some(s) = self.nodes[n].skin.filter(|_| out[n])
+                && let Some(&j) = self.skins[s].joints.iter().find(|&&j| !in_scene[j])
+            {
+                return Err(bad(
+                    n,
+                    format!("skin {s}'s joint node {j} is not in the scene's node tree"),
                 ));
             }
         }
@@ -1080,6 +1109,10 @@ impl Asset {
             let material = self.material_of(scene, p, default_material);
             for &[a, b, c] in &p.indices {
                 let v = if mirrored { [a, c, b] } else { [a, b, c] };
+                let [pa, pb, pc] = v.map(|i| scene.positions[(base + i) as usize]);
+                if (pb - pa).cross(pc - pa).length_squared() == 0.0 {
+                    continue; // closed in this pose (no normal to shade it by); never hit
+                }
                 scene.triangles.push(Triangle {
                     v: v.map(|i| base + i),
                     material,
@@ -1126,8 +1159,16 @@ impl Asset {
                     .extend(std::iter::repeat_n(Vec2::ZERO, p.positions.len())),
             }
             let material = self.material_of(scene, p, default_material);
+            // A deformable primitive kept its flat triangles at load; drawn rigidly, they stay flat.
+            let deformable = p.skin.is_some() || !p.targets.is_empty();
             for &[a, b, c] in &p.indices {
                 let v = if mirrored { [a, c, b] } else { [a, b, c] };
+                if deformable {
+                    let [pa, pb, pc] = v.map(|i| scene.positions[(base + i) as usize]);
+                    if (pb - pa).cross(pc - pa).length_squared() == 0.0 {
+                        continue;
+                    }
+                }
                 scene.triangles.push(Triangle {
                     v: v.map(|i| base + i),
                     material,

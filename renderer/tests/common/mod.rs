@@ -309,7 +309,7 @@ impl GltfBuilder {
             .push(json!({"POSITION": a}));
     }
 
-    /// An animation named `name` with one LINEAR channel: `path` of `node`, `values` flat
+    /// A LINEAR channel in the animation named `name` (made if new): `path` of `node`, `values` flat
     /// (`ty`: "VEC3" for translation and scale, "VEC4" for rotation, "SCALAR" for weights).
     pub fn animate_named(
         &mut self,
@@ -335,11 +335,24 @@ impl GltfBuilder {
             _ => 1,
         };
         let output = self.raw_accessor(bytemuck::cast_slice(values), 5126, values.len() / per, ty);
-        self.animations.push(json!({
-            "name": name,
-            "channels": [{"sampler": 0, "target": {"node": node, "path": path}}],
-            "samplers": [{"input": input, "output": output, "interpolation": "LINEAR"}],
-        }));
+        // A name given before adds this channel to that animation.
+        let a = match self.animations.iter().position(|a| a["name"] == name) {
+            Some(i) => &mut self.animations[i],
+            None => {
+                self.animations
+                    .push(json!({"name": name, "channels": [], "samplers": []}));
+                self.animations.last_mut().unwrap()
+            }
+        };
+        let sampler = a["samplers"].as_array().unwrap().len();
+        a["channels"]
+            .as_array_mut()
+            .unwrap()
+            .push(json!({"sampler": sampler, "target": {"node": node, "path": path}}));
+        a["samplers"]
+            .as_array_mut()
+            .unwrap()
+            .push(json!({"input": input, "output": output, "interpolation": "LINEAR"}));
     }
 
     /// Animates `path` ("translation" or "scale", VEC3 values) of `node` with one LINEAR sampler, in
@@ -548,7 +561,8 @@ pub fn skinned_quad() -> GltfBuilder {
         &[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.38268343, 0.9238795],
         "VEC4",
     );
-    g.animate_named("breathe", 0, "weights", &[0.0, 1.0], &[0.0, 1.0], "SCALAR");
+    // In the same animation, the one played by default.
+    g.animate_named("bend", 0, "weights", &[0.0, 1.0], &[0.0, 1.0], "SCALAR");
     g
 }
 
