@@ -14,6 +14,8 @@ import sys
 
 
 def cell(f):
+    if f.get("ratio") is None:
+        return f"unmeasured ({f.get('numbers', '')}) **{f['verdict']}**"
     lo, hi = f["ci95"] if f.get("ci95") else (None, None)
     interval = f" ({lo:.3f}–{hi:.3f})" if lo is not None else ""
     return f"{f['ratio']:.3f}{interval} **{f['verdict']}**"
