@@ -26,8 +26,10 @@ pub mod v1 {
 /// Bumped when a change to the protocol would make old workers misbehave. 2: the scene settings in
 /// typed fields (`SceneInfo`), no longer as text. 3: a job may give each pixel its own first sample
 /// (`Job.first_samples`, adaptive MQS): a worker of protocol 2 would ignore it and render sample
-/// indices that pixels already have.
-pub const PROTOCOL_VERSION: u32 = 3;
+/// indices that pixels already have. 4: the animation played (`SceneInfo.animation`), skins and morph
+/// targets: a worker of protocol 3 would render every animation's channels at once, in bind pose,
+/// whatever the run's `--animation` — other samples than the grid's.
+pub const PROTOCOL_VERSION: u32 = 4;
 
 /// Largest message either side accepts: a job of [`MAX_JOB_PIXELS`] pixels with its results fits.
 pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
