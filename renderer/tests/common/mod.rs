@@ -356,39 +356,10 @@ impl GltfBuilder {
     }
 
     /// Animates `path` ("translation" or "scale", VEC3 values) of `node` with one LINEAR sampler, in
-    /// the file's first animation.
+    /// one animation for every call (named "animation"), the file's first where it is called first.
     pub fn animate(&mut self, node: usize, path: &str, times: &[f32], values: &[[f32; 3]]) {
-        let lo = times.iter().cloned().fold(f32::INFINITY, f32::min);
-        let hi = times.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
-        let input = self.accessor(
-            bytemuck::cast_slice(times),
-            5126,
-            times.len(),
-            "SCALAR",
-            Some((json!([lo]), json!([hi]))),
-        );
-        let output = self.accessor(
-            bytemuck::cast_slice(values),
-            5126,
-            values.len(),
-            "VEC3",
-            None,
-        );
-        // Every call adds to one animation, the first, which the renderer plays by default.
-        if self.animations.is_empty() {
-            self.animations
-                .push(json!({"channels": [], "samplers": []}));
-        }
-        let a = &mut self.animations[0];
-        let sampler = a["samplers"].as_array().unwrap().len();
-        a["channels"]
-            .as_array_mut()
-            .unwrap()
-            .push(json!({"sampler": sampler, "target": {"node": node, "path": path}}));
-        a["samplers"]
-            .as_array_mut()
-            .unwrap()
-            .push(json!({"input": input, "output": output, "interpolation": "LINEAR"}));
+        let flat: Vec<f32> = values.iter().flatten().copied().collect();
+        self.animate_named("animation", node, path, times, &flat, "VEC3");
     }
 
     pub fn material(&mut self, base: [f32; 3], emissive: [f32; 3]) -> usize {
